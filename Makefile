@@ -1,0 +1,33 @@
+# Two entry points: `make demo` (the main job on shipped defaults) and `make test`.
+# Both create or refresh .venv idempotently. torch==2.13.0 is installed first: it is the
+# CPU build on this machine's disk; asking pip for plain `torch` would fetch a CUDA build.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test setup bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q torch==2.13.0
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/ncl-nav dataset generate --domains office,lab --samples 240 --resolution 160x120 \
+		--seed 0 --workers 2 --out runs/demo/dataset
+	$(BIN)/ncl-nav dataset preview runs/demo/dataset --out runs/demo/preview.png
+	@echo "preview written to runs/demo/preview.png"
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_world.py
+
+clean:
+	rm -rf runs .pytest_cache

@@ -1,0 +1,138 @@
+"""A building drawn from a domain: plan, furniture, floors, walls, light, lidar mount error.
+
+:func:`generate_building` is pure (no simulator): every random choice comes from one
+``numpy.random.Generator`` seeded by the building seed, so the same (domain, seed) always
+gives the same building. :class:`envs.world.World` instantiates it in PyBullet.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from envs.domains import Domain
+from envs.furnish import furnish
+from envs.layout import WALL_THICKNESS, FloorPlan, Rect, Room, generate_plan
+from envs.objects import ObjectSpec, jitter_rgb
+from envs.sensors import Lighting
+from envs.textures import floor_texture
+
+
+@dataclass(frozen=True)
+class FloorSurface:
+    """One floor patch (the whole building or one room) and its material draw."""
+
+    rect: Rect
+    material: str
+    rgb: tuple[float, float, float]
+    contrast: float
+    scale: float
+    texture_seed: int
+
+    def texture(self):
+        """The seamless texture tile for this surface (deterministic from its seed)."""
+        return floor_texture(self.material, self.rgb, np.random.default_rng(self.texture_seed),
+                             contrast=self.contrast, scale=self.scale)
+
+
+@dataclass
+class Building:
+    """Everything needed to build one floor of one building in the simulator."""
+
+    domain: Domain
+    seed: int
+    plan: FloorPlan
+    floors: list[FloorSurface]
+    wall_rgb: tuple[float, float, float]
+    ceiling_rgb: tuple[int, int, int]
+    room_lights: list[Lighting]
+    hall_light: Lighting
+    objects: list[ObjectSpec] = field(default_factory=list)
+    lidar_yaw_offset: float = 0.0  # radians
+    lidar_offset_xy: tuple[float, float] = (0.0, 0.0)
+    floor_mean_rgb: tuple[float, float, float] = (0.5, 0.5, 0.5)
+
+    def light_at(self, x: float, y: float) -> Lighting:
+        """The lighting of the room containing (x, y)."""
+        i = self.plan.room_at(x, y)
+        return self.room_lights[i] if i >= 0 else self.hall_light
+
+
+def _pick(rng: np.random.Generator, options) -> int:
+    return int(rng.integers(len(options)))
+
+
+def _draw_floor(domain: Domain, rect: Rect, rng: np.random.Generator) -> FloorSurface:
+    f = domain.floor
+    names = [m for m, w in f.materials.items() if w > 0]
+    w = np.array([f.materials[m] for m in names], dtype=float)
+    material = names[int(rng.choice(len(names), p=w / w.sum()))]
+    rgb = jitter_rgb(f.colors[_pick(rng, f.colors)], f.color_jitter, rng)
+    return FloorSurface(rect, material, rgb, float(rng.uniform(*f.contrast)), float(rng.uniform(*f.scale)),
+                        int(rng.integers(2**31)))
+
+
+def _draw_lights(domain: Domain, n_rooms: int, rng: np.random.Generator) -> tuple[list[Lighting], Lighting]:
+    L = domain.lighting
+    elevation = math.radians(float(rng.uniform(*L.elevation_deg)))
+    azimuth = float(rng.uniform(-math.pi, math.pi))
+    ambient, diffuse = float(rng.uniform(*L.ambient)), float(rng.uniform(*L.diffuse))
+    specular, brightness = float(rng.uniform(*L.specular)), float(rng.uniform(*L.brightness))
+    shadows = bool(rng.random() < L.shadows)
+    warm = float(rng.uniform(-1, 1)) * L.tint  # > 0 warm (tungsten), < 0 cool (daylight)
+
+    def light(var: float, az: float) -> Lighting:
+        b = max(0.2, brightness * (1.0 + var))
+        color = (b * (1 + warm), b, b * (1 - warm))
+        d = (math.cos(elevation) * math.cos(az), math.cos(elevation) * math.sin(az), math.sin(elevation))
+        return Lighting(d, color, ambient, diffuse, specular, shadows)
+
+    rooms = [light(L.room_variation * float(rng.uniform(-1, 1)), azimuth + float(rng.normal(0, 0.5)))
+             for _ in range(n_rooms)]
+    return rooms, light(0.0, azimuth)
+
+
+def generate_building(domain: Domain, seed: int) -> Building:
+    """Draw a complete building of ``domain`` from ``seed``."""
+    rng = np.random.default_rng(seed)
+    plan = generate_plan(domain.layout, rng)
+    t = WALL_THICKNESS / 2
+    base = _draw_floor(domain, Rect(-t, -t, plan.width + t, plan.depth + t), rng)
+    floors = [base]
+    for room in plan.rooms:
+        if rng.random() < domain.floor.per_room:
+            floors.append(_draw_floor(domain, room.rect, rng))
+    floor_mean = tuple(float(c) for c in base.texture().mean_rgb)
+    W = domain.walls
+    if rng.random() < W.match_floor:
+        wall_rgb = jitter_rgb(floor_mean, 0.03, rng)  # the hard case: walls the floor's colour
+    else:
+        wall_rgb = jitter_rgb(W.colors[_pick(rng, W.colors)], W.color_jitter, rng)
+    ceiling = tuple(int(round(255 * min(1.0, c * 1.05 + 0.05))) for c in jitter_rgb(wall_rgb, 0.03, rng))
+    room_lights, hall_light = _draw_lights(domain, len(plan.rooms), rng)
+    objects = furnish(plan, domain, floor_mean, rng)
+    lm = domain.lidar
+    yaw_off = math.radians(float(rng.uniform(*lm.yaw_offset_deg)))
+    r = float(rng.uniform(0, lm.offset_m))
+    a = float(rng.uniform(-math.pi, math.pi))
+    return Building(domain, int(seed), plan, floors, wall_rgb, ceiling, room_lights, hall_light, objects,
+                    yaw_off, (r * math.cos(a), r * math.sin(a)), floor_mean)
+
+
+def single_room(domain: Domain, width: float = 6.0, depth: float = 6.0,
+                objects: list[ObjectSpec] | None = None, seed: int = 0) -> Building:
+    """A walled empty room with hand-placed ``objects``: for tests and examples.
+
+    Uses the domain's first floor material and colour with neutral, shadow-free light.
+    """
+    plan = FloorPlan(width, depth, 2.5, style="rooms", rooms=[Room(Rect(0, 0, width, depth))])
+    t = WALL_THICKNESS / 2
+    plan.walls += [Rect(-t, -t, width + t, t), Rect(-t, depth - t, width + t, depth + t),
+                   Rect(-t, -t, t, depth + t), Rect(width - t, -t, width + t, depth + t)]
+    material = next(iter(domain.floor.materials))
+    floor = FloorSurface(Rect(-t, -t, width + t, depth + t), material, domain.floor.colors[0], 1.0, 1.0, seed)
+    light = Lighting()
+    return Building(domain, seed, plan, [floor], domain.walls.colors[0], (220, 220, 220), [light], light,
+                    list(objects or []), 0.0, (0.0, 0.0), tuple(float(c) for c in floor.texture().mean_rgb))

@@ -1,0 +1,115 @@
+"""Strict construction of frozen dataclasses from plain dicts (JSON/TOML documents).
+
+Domain files are written by hand, so every unknown key and every bad value must be an
+error that names the field by its dotted path (``furniture.mix.chiar``) — free-form
+nested dicts let typos through silently. Field rules live in ``dataclasses.field``
+metadata: ``min``/``max`` bounds, ``choices`` and ``keys`` (allowed keys of a dict field).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A config document has an unknown key or a bad value; the message names the field."""
+
+
+def from_dict(cls: type, data: Any, path: str = "") -> Any:
+    """Build dataclass ``cls`` from ``data``, validating keys, types and bounds recursively."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path or cls.__name__}: expected a table/object, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        where = f"{path}." if path else ""
+        raise ConfigError(
+            f"unknown key {where}{unknown[0]!r}; valid keys here: {', '.join(sorted(fields))}"
+        )
+    kwargs = {}
+    for name, value in data.items():
+        fpath = f"{path}.{name}" if path else name
+        kwargs[name] = _convert(hints[name], value, fpath, fields[name].metadata)
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:  # a required field is missing
+        raise ConfigError(f"{path or cls.__name__}: {exc}") from None
+
+
+def to_dict(obj: Any) -> Any:
+    """Inverse of :func:`from_dict`: plain dicts/lists of a (nested) dataclass."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: to_dict(v) for k, v in obj.items()}
+    return obj
+
+
+def _check_bounds(value: float, path: str, meta: typing.Mapping) -> None:
+    lo, hi = meta.get("min"), meta.get("max")
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise ConfigError(f"{path} = {value!r} is out of range [{lo}, {hi}]")
+
+
+def _convert(tp: Any, value: Any, path: str, meta: typing.Mapping) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if dataclasses.is_dataclass(tp):
+        return from_dict(tp, value, path)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _convert(inner[0], value, path, meta)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path} = {value!r} must be true or false")
+        return value
+    if tp in (int, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{path} = {value!r} must be a number")
+        if tp is int and int(value) != value:
+            raise ConfigError(f"{path} = {value!r} must be an integer")
+        value = tp(value)
+        _check_bounds(value, path, meta)
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path} = {value!r} must be a string")
+        choices = meta.get("choices")
+        if choices and value not in choices:
+            raise ConfigError(f"{path} = {value!r} is not one of: {', '.join(choices)}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{path} = {value!r} must be a list")
+        if len(args) == 2 and args[1] is Ellipsis:
+            if meta.get("nonempty") and not value:
+                raise ConfigError(f"{path} must not be empty")
+            item_meta = meta.get("items", {})
+            return tuple(_convert(args[0], v, f"{path}[{i}]", item_meta) for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{path} = {value!r} must have {len(args)} values")
+        out = tuple(_convert(a, v, f"{path}[{i}]", meta) for i, (a, v) in enumerate(zip(args, value)))
+        if meta.get("range") and out[0] > out[1]:
+            raise ConfigError(f"{path} = {list(value)!r}: low end is above high end")
+        return out
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{path} must be a table/object")
+        allowed = meta.get("keys")
+        out = {}
+        for k, v in value.items():
+            if allowed and k not in allowed:
+                raise ConfigError(f"unknown key {path}.{k!r}; valid keys here: {', '.join(allowed)}")
+            out[k] = _convert(args[1], v, f"{path}.{k}", meta.get("values", {}))
+        if meta.get("nonempty") and not out:
+            raise ConfigError(f"{path} must not be empty")
+        return out
+    raise TypeError(f"unsupported config type {tp!r} at {path}")  # a bug in a dataclass, not user input

@@ -1,0 +1,233 @@
+"""Generate a labelled RGB + lidar dataset by driving the robot through buildings.
+
+Samples are split evenly over the requested domains; each shard is one freshly generated
+building of one domain and one drive through it. Every shard's randomness derives from
+(seed, shard index) alone, so shards are independent of the number of workers and of
+the order they finish in, and the same seed gives byte-identical shards. Generation
+resumes: shards already on disk are kept, and the manifest is written last.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from envs import semantics as sem
+from envs.building import generate_building
+from envs.domains import Domain, resolve_domains
+from envs.recording import DriveConfig, DriveStats, drive
+from envs.sensors import CameraConfig, LidarConfig
+from envs.shards import MANIFEST, load_manifest, read_meta, shard_name, write_json_atomic, write_shard
+from envs.world import World
+
+GENERATOR_VERSION = "1.0"
+LEG_WIDTH_BINS = 12  # histogram of chair-leg run widths: 1..11 px, then >= 12
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """What to generate. ``domains`` is any domain spec (names, groups, files)."""
+
+    domains: str = "office,lab"
+    samples: int = 1000
+    resolution: tuple[int, int] = (160, 120)  # width, height
+    seed: int = 0
+    samples_per_shard: int = 500
+    frame_every: int = 1  # record every n-th control step (10 Hz control)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    drive: DriveConfig = field(default_factory=DriveConfig)
+
+    def __post_init__(self):
+        if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 1:
+            raise ValueError(f"samples = {self.samples!r} must be a positive integer")
+        if not isinstance(self.samples_per_shard, int) or self.samples_per_shard < 1:
+            raise ValueError(f"samples_per_shard = {self.samples_per_shard!r} must be a positive integer")
+        if not isinstance(self.frame_every, int) or self.frame_every < 1:
+            raise ValueError(f"frame_every = {self.frame_every!r} must be a positive integer")
+        w, h = self.resolution
+        if not (isinstance(w, int) and isinstance(h, int)) or w < 8 or h < 8:
+            raise ValueError(f"resolution = {self.resolution!r} must be two integers of at least 8 (width, height)")
+
+    @property
+    def camera(self) -> CameraConfig:
+        return CameraConfig(width=self.resolution[0], height=self.resolution[1])
+
+
+@dataclass(frozen=True)
+class ShardPlan:
+    """One unit of work: a building of ``domain`` (index into the resolved list) and a drive."""
+
+    index: int
+    domain: int
+    building: int  # building number within the domain
+    count: int
+
+
+def parse_resolution(text: str) -> tuple[int, int]:
+    """Parse ``WIDTHxHEIGHT`` (e.g. ``160x120``)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"resolution {text!r} must look like 160x120 (width x height)") from None
+    return w, h
+
+
+def plan_shards(config: DatasetConfig, n_domains: int) -> list[ShardPlan]:
+    """Split ``samples`` evenly over domains (remainder to the first), then into shards."""
+    base, extra = divmod(config.samples, n_domains)
+    plans: list[ShardPlan] = []
+    for d in range(n_domains):
+        n = base + (d < extra)
+        for b in range(math.ceil(n / config.samples_per_shard)):
+            count = min(config.samples_per_shard, n - b * config.samples_per_shard)
+            plans.append(ShardPlan(len(plans), d, b, count))
+    return plans
+
+
+def shard_seeds(seed: int, domain: int, building: int) -> tuple[int, int]:
+    """(building seed, drive seed) for one shard, derived from the dataset seed only."""
+    state = np.random.SeedSequence([seed, domain, building]).generate_state(2)
+    return int(state[0]), int(state[1])
+
+
+def chair_leg_widths(labels: np.ndarray) -> np.ndarray:
+    """Histogram (LEG_WIDTH_BINS) of horizontal run lengths of chair-leg pixels, per image row."""
+    legs = labels == sem.CHAIR_LEG
+    if not legs.any():
+        return np.zeros(LEG_WIDTH_BINS, dtype=np.int64)
+    flat = legs.reshape(-1, legs.shape[-1])
+    padded = np.pad(flat, ((0, 0), (1, 1))).astype(np.int8)
+    d = np.diff(padded, axis=1)
+    starts, ends = np.nonzero(d == 1), np.nonzero(d == -1)
+    widths = ends[1] - starts[1]
+    return np.bincount(np.minimum(widths, LEG_WIDTH_BINS) - 1, minlength=LEG_WIDTH_BINS)
+
+
+def _generate_shard(job: tuple[DatasetConfig, Domain, ShardPlan, str]) -> dict:
+    """Build the shard's building, drive it and write the shard; returns its meta."""
+    config, domain, plan, out = job
+    building_seed, drive_seed = shard_seeds(config.seed, plan.domain, plan.building)
+    building = generate_building(domain, building_seed)
+    stats = DriveStats()
+    frames = {k: [] for k in ("rgb", "scan", "scan_class", "labels", "pose")}
+    with World(building, camera=config.camera, lidar=config.lidar) as world:
+        rng = np.random.default_rng(drive_seed)
+        for f in drive(world, rng, plan.count, config.frame_every, config.drive, stats):
+            for k in frames:
+                frames[k].append(getattr(f, k))
+    arrays = {k: np.stack(v) for k, v in frames.items()}
+    arrays["freespace"] = sem.freespace(arrays["labels"])
+    meta = {
+        "index": plan.index, "domain": domain.name, "domain_source": domain.source,
+        "building": plan.building, "building_seed": building_seed, "drive_seed": drive_seed,
+        "count": plan.count, "rooms": len(building.plan.rooms), "objects": len(building.objects),
+        "lidar_yaw_offset_deg": math.degrees(building.lidar_yaw_offset),
+        "lidar_offset_xy": list(building.lidar_offset_xy),
+        "distance_m": stats.distance, "contacts": stats.contacts, "control_steps": stats.steps,
+        "freespace_fraction": float(arrays["freespace"].mean()),
+        "chair_leg_pixel_fraction": float((arrays["labels"] == sem.CHAIR_LEG).mean()),
+        "chair_leg_widths": chair_leg_widths(arrays["labels"]).tolist(),
+        "class_pixels": np.bincount(arrays["labels"].ravel(), minlength=sem.NUM_CLASSES).tolist(),
+    }
+    write_shard(Path(out) / shard_name(plan.index), arrays, meta)
+    return meta
+
+
+def _config_record(config: DatasetConfig, domains: list[Domain]) -> dict:
+    cam = config.camera
+    return {
+        "generator_version": GENERATOR_VERSION,
+        "domains": [d.name for d in domains],
+        "domain_specs": [d.to_dict() for d in domains],
+        "samples": config.samples, "resolution": list(config.resolution), "seed": config.seed,
+        "samples_per_shard": config.samples_per_shard, "frame_every": config.frame_every,
+        "camera": {**asdict(cam), "intrinsics": cam.intrinsics.tolist(),
+                   "extrinsics_base_from_camera": cam.extrinsics.tolist(), "vfov_deg": cam.vfov_deg},
+        "lidar": {**asdict(config.lidar), "beam_angle_convention": "beam i at 2*pi*i/num_beams CCW from forward"},
+        "drive": asdict(config.drive),
+        "classes": [{"id": c.id, "name": c.name} for c in sem.CLASSES],
+    }
+
+
+def _summarise(metas: list[dict], domains: list[Domain]) -> dict:
+    per_domain = {}
+    for d in domains:
+        ms = [m for m in metas if m["domain"] == d.name]
+        n = sum(m["count"] for m in ms)
+        widths = np.sum([m["chair_leg_widths"] for m in ms], axis=0) if ms else np.zeros(LEG_WIDTH_BINS)
+        per_domain[d.name] = {
+            "samples": n, "buildings": len(ms),
+            "freespace_fraction": sum(m["freespace_fraction"] * m["count"] for m in ms) / max(n, 1),
+            "chair_leg_pixel_fraction": sum(m["chair_leg_pixel_fraction"] * m["count"] for m in ms) / max(n, 1),
+            "chair_leg_widths": [int(v) for v in widths],
+            "contacts": sum(m["contacts"] for m in ms), "distance_m": sum(m["distance_m"] for m in ms),
+        }
+    widths = np.sum([v["chair_leg_widths"] for v in per_domain.values()], axis=0)
+    return {"per_domain": per_domain, "chair_leg_widths": [int(v) for v in widths],
+            "chair_leg_width_median_px": _hist_median(widths), "contacts": sum(m["contacts"] for m in metas)}
+
+
+def _hist_median(hist: np.ndarray) -> float | None:
+    total = int(np.sum(hist))
+    if total == 0:
+        return None
+    return float(np.searchsorted(np.cumsum(hist), total / 2) + 1)
+
+
+def generate(config: DatasetConfig, out: str | Path, workers: int = 1,
+             progress: Callable[[int], None] | None = None) -> dict:
+    """Generate (or resume) the dataset in ``out``; returns the manifest.
+
+    ``progress`` is called with the number of samples of each shard as it completes.
+    """
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers = {workers!r} must be a positive integer")
+    domains = resolve_domains(config.domains)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    record = json.loads(json.dumps(_config_record(config, domains)))  # as it reads back from disk
+    manifest_path = out / MANIFEST
+    if manifest_path.exists():
+        previous = json.loads(manifest_path.read_text())
+        changed = [k for k in record if previous.get("config", {}).get(k) != record[k]]
+        if changed:
+            raise ValueError(f"{out} already holds a dataset generated with different settings ({', '.join(changed)}); "
+                             "choose a new --out directory or delete the old one")
+    else:
+        write_json_atomic(manifest_path, {"status": "incomplete", "config": record})
+    for stale in out.glob(".shard-*.tmp"):  # left by a killed run; never a complete shard
+        stale.unlink()
+    plans = plan_shards(config, len(domains))
+    done = {p.index: read_meta(out / shard_name(p.index)) for p in plans if (out / shard_name(p.index)).exists()}
+    todo = [(config, domains[p.domain], p, str(out)) for p in plans if p.index not in done]
+    if progress:
+        progress(sum(m["count"] for m in done.values()))
+    if workers == 1 or len(todo) <= 1:
+        for job in todo:
+            meta = _generate_shard(job)
+            done[meta["index"]] = meta
+            if progress:
+                progress(meta["count"])
+    else:
+        # spawn, not fork: each worker starts clean and opens its own PyBullet client.
+        with mp.get_context("spawn").Pool(min(workers, len(todo))) as pool:
+            for meta in pool.imap_unordered(_generate_shard, todo):
+                done[meta["index"]] = meta
+                if progress:
+                    progress(meta["count"])
+    metas = [done[p.index] for p in plans]
+    manifest = {
+        "status": "complete", "config": record,
+        "shards": [{"file": shard_name(m["index"]), **{k: v for k, v in m.items() if k not in ("class_pixels",)}}
+                   for m in metas],
+        "total_samples": sum(m["count"] for m in metas),
+        "stats": _summarise(metas, domains),
+    }
+    write_json_atomic(manifest_path, manifest)
+    return load_manifest(out)

@@ -1,0 +1,196 @@
+"""Furniture placement: groups of objects drawn from a domain's mix and put into rooms.
+
+Pure geometry on top of :mod:`envs.objects` — no simulator. Groups (a desk with its chair,
+a dining table with chairs around it) are composed here. Objects keep a walking gap from
+each other and stay clear of doorways so buildings remain navigable; cabinets and shelves
+stand against walls. Leg colours sometimes copy the floor's (``leg_match_floor``): the
+paper's hard case of chair legs that vanish against the floor.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from envs import objects as obj
+from envs.domains import Domain
+from envs.layout import FloorPlan, Rect, Room
+
+GROUP_GAP = 0.9  # free space kept around each group (the robot is 0.6 m wide)
+DOOR_KEEPOUT = 1.2
+_TRIES = 25
+
+
+class _Palette:
+    """Colour draws for one building, so every chair in it does not look the same."""
+
+    def __init__(self, domain: Domain, floor_rgb, rng: np.random.Generator):
+        f = domain.furniture
+        self.rng, self.f, self.floor_rgb = rng, f, floor_rgb
+
+    def leg(self):
+        if self.rng.random() < self.f.leg_match_floor:
+            return obj.jitter_rgb(self.floor_rgb, 0.03, self.rng)
+        return obj.jitter_rgb(self.f.leg_colors[int(self.rng.integers(len(self.f.leg_colors)))], 0.03, self.rng)
+
+    def body(self):
+        return obj.jitter_rgb(self.f.body_colors[int(self.rng.integers(len(self.f.body_colors)))], 0.04, self.rng)
+
+    def any(self):
+        if self.rng.random() < 0.3:  # boxes and the like sometimes blend into the floor
+            return obj.jitter_rgb(self.floor_rgb, 0.06, self.rng)
+        return tuple(float(c) for c in self.rng.uniform(0.1, 0.9, 3))
+
+
+def _place(o: obj.ObjectSpec, x: float, y: float, yaw: float) -> obj.ObjectSpec:
+    """Compose a local pose (x, y, yaw) with the object's pose."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    o.x, o.y = x + c * o.x - s * o.y, y + s * o.x + c * o.y
+    o.yaw = yaw + o.yaw
+    return o
+
+
+def _group(kind: str, rng: np.random.Generator, pal: _Palette) -> list[obj.ObjectSpec]:
+    """A group in its own frame (centred at the origin)."""
+    f = pal.f
+    if kind == "chair":
+        return [obj.chair(rng, pal.leg(), pal.body(), f.leg_radius)]
+    if kind == "stool":
+        return [obj.stool(rng, pal.leg(), pal.body(), f.leg_radius)]
+    if kind == "table":
+        return [obj.table(rng, pal.leg(), pal.body())]
+    if kind == "low_obstacle":
+        return [obj.low_obstacle(rng, pal.any())]
+    if kind == "cabinet":
+        return [obj.cabinet(rng, pal.body())]
+    if kind == "shelf":
+        return [obj.shelf(rng, pal.body())]
+    if kind == "person":
+        return [obj.person(rng, pal.any())]
+    if kind == "desk_set":
+        hx, hy = float(rng.uniform(0.55, 0.8)), float(rng.uniform(0.3, 0.4))
+        leg, top = pal.leg(), pal.body()
+        out = [obj.table(rng, leg, top, (hx, hy))]
+        n = 2 if hx > 0.7 and rng.random() < 0.5 else 1
+        chair_leg, chair_body = pal.leg(), pal.body()
+        for k in range(n):
+            cx = (k - (n - 1) / 2) * hx
+            ch = obj.chair(rng, chair_leg, chair_body, f.leg_radius)
+            dy = hy + float(rng.uniform(0.15, 0.45))
+            out.append(_place(ch, cx + float(rng.normal(0, 0.08)), -dy, math.pi / 2 + float(rng.normal(0, 0.3))))
+        return out
+    if kind == "dining_set":
+        hx, hy = float(rng.uniform(0.4, 0.9)), float(rng.uniform(0.4, 0.5))
+        out = [obj.table(rng, pal.leg(), pal.body(), (hx, hy))]
+        chair_leg, chair_body = pal.leg(), pal.body()
+        per_side = max(1, int(round(2 * hx / 0.6)))
+        for side in (-1, 1):
+            for k in range(per_side):
+                if rng.random() < 0.2:  # an empty place
+                    continue
+                cx = (k - (per_side - 1) / 2) * (2 * hx / per_side)
+                ch = obj.chair(rng, chair_leg, chair_body, f.leg_radius)
+                dy = hy + float(rng.uniform(0.1, 0.35))
+                yaw = (math.pi / 2 if side < 0 else -math.pi / 2) + float(rng.normal(0, 0.25))
+                out.append(_place(ch, cx + float(rng.normal(0, 0.05)), side * dy, yaw))
+        return out
+    raise KeyError(f"unknown furniture kind {kind!r}")
+
+
+def _aabb(objs: list[obj.ObjectSpec]) -> Rect:
+    pts = np.concatenate([o.footprint_corners() for o in objs])
+    return Rect(float(pts[:, 0].min()), float(pts[:, 1].min()), float(pts[:, 0].max()), float(pts[:, 1].max()))
+
+
+def _overlaps(r: Rect, others: list[Rect], gap: float) -> bool:
+    return any(r.x0 - gap < o.x1 and o.x0 < r.x1 + gap and r.y0 - gap < o.y1 and o.y0 < r.y1 + gap for o in others)
+
+
+class _Placer:
+    """Rejection sampling of group poses against walls, doors and earlier groups."""
+
+    def __init__(self, plan: FloorPlan, rng: np.random.Generator):
+        self.plan, self.rng = plan, rng
+        self.placed: list[Rect] = []
+        self.doors = [Rect(x - DOOR_KEEPOUT, y - DOOR_KEEPOUT, x + DOOR_KEEPOUT, y + DOOR_KEEPOUT) for x, y in plan.doors]
+
+    def fits(self, box: Rect, room: Rect, wall_gap: float) -> bool:
+        """True if ``box`` lies ``wall_gap`` inside ``room`` and clear of doors and groups."""
+        inner = room.shrink(wall_gap)
+        if box.x0 < inner.x0 or box.y0 < inner.y0 or box.x1 > inner.x1 or box.y1 > inner.y1:
+            return False
+        # Pillars and partition walls inside the room count as obstacles too; an object
+        # standing against a wall (wall_gap 0) may come within 1 cm of it.
+        wall_margin = 0.01 if wall_gap == 0.0 else 0.05
+        return not (_overlaps(box, self.placed, GROUP_GAP) or _overlaps(box, self.doors, 0.0)
+                    or _overlaps(box, self.plan.walls, wall_margin))
+
+    def try_group(self, group: list[obj.ObjectSpec], room: Room) -> list[obj.ObjectSpec] | None:
+        against = any(o.tags.get("against_wall") for o in group)
+        r = room.rect
+        for _ in range(_TRIES):
+            if against:
+                side = int(self.rng.integers(4))
+                hy = group[0].half_extents[1]
+                yaw = (0.0, math.pi / 2, math.pi, -math.pi / 2)[side]
+                # Back of the cabinet touches the wall: the object's -y face faces the wall.
+                t = 0.06 + hy + 0.02
+                u = float(self.rng.uniform(0.1, 0.9))
+                x, y = [(r.x0 + u * r.width, r.y0 + t), (r.x1 - t, r.y0 + u * r.depth),
+                        (r.x0 + u * r.width, r.y1 - t), (r.x0 + t, r.y0 + u * r.depth)][side]
+                wall_gap = 0.0
+            else:
+                x, y = float(self.rng.uniform(r.x0, r.x1)), float(self.rng.uniform(r.y0, r.y1))
+                yaw = float(self.rng.uniform(-math.pi, math.pi))
+                wall_gap = 0.06 + float(self.rng.uniform(0.05, 0.8))
+            trial = [obj.ObjectSpec(o.kind, o.parts, o.half_extents, o.x, o.y, o.yaw, o.tags) for o in group]
+            trial = [_place(o, x, y, yaw) for o in trial]
+            box = _aabb(trial)
+            if self.fits(box, r, wall_gap):
+                self.placed.append(box)
+                return trial
+        return None
+
+
+def _rows(room: Room, rng: np.random.Generator, pal: _Palette, placer: _Placer) -> list[obj.ObjectSpec]:
+    """Classroom-style rows of desk sets facing one wall."""
+    out: list[obj.ObjectSpec] = []
+    r = room.rect.shrink(1.0)
+    dx, dy = float(rng.uniform(1.7, 2.2)), float(rng.uniform(1.9, 2.4))
+    yaw = 0.0 if room.rect.width >= room.rect.depth else math.pi / 2
+    for gx in np.arange(r.x0 + 0.8, r.x1 - 0.7, dx):
+        for gy in np.arange(r.y0 + 0.8, r.y1 - 0.7, dy):
+            if rng.random() < 0.2:
+                continue
+            group = [_place(o, float(gx), float(gy), yaw) for o in _group("desk_set", rng, pal)]
+            box = _aabb(group)
+            if placer.fits(box, room.rect, 0.06) and not _overlaps(box, placer.placed, 0.6):
+                placer.placed.append(box)
+                out.extend(group)
+    return out
+
+
+def furnish(plan: FloorPlan, domain: Domain, floor_rgb, rng: np.random.Generator) -> list[obj.ObjectSpec]:
+    """Draw and place all furniture of a building; returns the placed objects."""
+    f = domain.furniture
+    pal = _Palette(domain, floor_rgb, rng)
+    kinds = [k for k, w in f.mix.items() if w > 0]
+    weights = np.array([f.mix[k] for k in kinds], dtype=float)
+    if not kinds:
+        return []
+    weights /= weights.sum()
+    placer = _Placer(plan, rng)
+    placed: list[obj.ObjectSpec] = []
+    for room in plan.rooms:
+        if f.arrangement == "rows" and room.kind == "room" and room.rect.area > 20:
+            placed.extend(_rows(room, rng, pal, placer))
+        n = int(round(float(rng.uniform(*f.density)) * room.rect.area / 10.0))
+        if room.kind == "corridor":
+            n = n // 2  # corridors stay mostly clear
+        for _ in range(n):
+            kind = kinds[int(rng.choice(len(kinds), p=weights))]
+            group = placer.try_group(_group(kind, rng, pal), room)
+            if group:
+                placed.extend(group)
+    return placed

@@ -1,0 +1,128 @@
+"""Occupancy grid of a building floor and an A* planner on it.
+
+Used to drive collision-free recording trajectories (like the paper's tele-operated runs)
+and, later, for geodesic start/goal distances and the scripted reference agent. The grid
+marks walls and the full footprint of every furniture object as occupied; it is inflated
+by the robot's radius so that planning a point path is planning the robot.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+_SQRT2 = math.sqrt(2.0)
+_NEIGHBOURS = ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
+               (1, 1, _SQRT2), (1, -1, _SQRT2), (-1, 1, _SQRT2), (-1, -1, _SQRT2))
+
+
+@dataclass
+class OccupancyGrid:
+    """A boolean grid (row = y, column = x) over the building; True means occupied."""
+
+    occupied: np.ndarray
+    resolution: float = 0.1
+    origin: tuple[float, float] = (0.0, 0.0)
+
+    @classmethod
+    def empty(cls, width: float, depth: float, resolution: float = 0.1, margin: float = 0.5) -> "OccupancyGrid":
+        """An all-free grid covering [-margin, width+margin] × [-margin, depth+margin]."""
+        nx = int(math.ceil((width + 2 * margin) / resolution))
+        ny = int(math.ceil((depth + 2 * margin) / resolution))
+        return cls(np.zeros((ny, nx), dtype=bool), resolution, (-margin, -margin))
+
+    def world_to_cell(self, x: float, y: float) -> tuple[int, int]:
+        """(row, col) of the cell holding world point (x, y), clipped into the grid."""
+        c = int((x - self.origin[0]) / self.resolution)
+        r = int((y - self.origin[1]) / self.resolution)
+        return (min(max(r, 0), self.occupied.shape[0] - 1), min(max(c, 0), self.occupied.shape[1] - 1))
+
+    def cell_to_world(self, r: int, c: int) -> tuple[float, float]:
+        """World coordinates of the centre of cell (r, c)."""
+        return (self.origin[0] + (c + 0.5) * self.resolution, self.origin[1] + (r + 0.5) * self.resolution)
+
+    def fill_rect(self, x0: float, y0: float, x1: float, y1: float) -> None:
+        """Mark an axis-aligned rectangle occupied (cells it touches)."""
+        r0, c0 = self.world_to_cell(x0, y0)
+        r1, c1 = self.world_to_cell(x1, y1)
+        self.occupied[r0 : r1 + 1, c0 : c1 + 1] = True
+
+    def fill_polygon(self, corners: np.ndarray) -> None:
+        """Mark a convex polygon (N×2 world corners) occupied."""
+        pts = (corners - np.asarray(self.origin)) / self.resolution
+        cv2.fillConvexPoly(self.occupied.view(np.uint8), np.round(pts - 0.5).astype(np.int32), 1)
+
+    def clearance(self) -> np.ndarray:
+        """Distance in metres from each cell to the nearest occupied cell."""
+        free = (~self.occupied).astype(np.uint8)
+        return cv2.distanceTransform(free, cv2.DIST_L2, 5) * self.resolution
+
+    def free_space(self, radius: float) -> np.ndarray:
+        """Cells where a disc of ``radius`` fits, restricted to the largest connected region."""
+        ok = (self.clearance() > radius).astype(np.uint8)
+        n, comp, stats, _ = cv2.connectedComponentsWithStats(ok, connectivity=8)
+        if n <= 1:
+            return np.zeros_like(ok, dtype=bool)
+        largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        return comp == largest
+
+    def sample_free(self, free: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
+        """A uniformly random world point in the ``free`` cell set."""
+        rows, cols = np.nonzero(free)
+        if rows.size == 0:
+            raise RuntimeError("no free cell to sample: the building has no navigable floor")
+        i = int(rng.integers(rows.size))
+        return self.cell_to_world(int(rows[i]), int(cols[i]))
+
+
+def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
+          cost: np.ndarray | None = None) -> list[tuple[int, int]] | None:
+    """8-connected A* over ``free`` cells from ``start`` to ``goal`` (row, col).
+
+    ``cost`` adds a per-cell penalty (e.g. for low clearance) on top of path length.
+    Returns the cell path including both ends, or None if the goal is unreachable.
+    """
+    h, w = free.shape
+    if not (free[start] and free[goal]):
+        return None
+    extra = np.zeros(free.shape, dtype=np.float64) if cost is None else cost
+    g = np.full(h * w, np.inf)
+    parent = np.full(h * w, -1, dtype=np.int64)
+    s, t = start[0] * w + start[1], goal[0] * w + goal[1]
+    g[s] = 0.0
+    gr, gc = goal
+    heap = [(0.0, s)]
+    closed = np.zeros(h * w, dtype=bool)
+    while heap:
+        _, u = heapq.heappop(heap)
+        if closed[u]:
+            continue
+        if u == t:
+            break
+        closed[u] = True
+        ur, uc = divmod(u, w)
+        gu = g[u]
+        for dr, dc, step in _NEIGHBOURS:
+            vr, vc = ur + dr, uc + dc
+            if not (0 <= vr < h and 0 <= vc < w) or not free[vr, vc]:
+                continue
+            if dr and dc and not (free[ur, vc] and free[vr, uc]):  # no corner cutting
+                continue
+            v = vr * w + vc
+            nv = gu + step * (1.0 + extra[vr, vc])
+            if nv < g[v]:
+                g[v] = nv
+                parent[v] = u
+                ar, ac = abs(vr - gr), abs(vc - gc)
+                heapq.heappush(heap, (nv + max(ar, ac) + (_SQRT2 - 1) * min(ar, ac), v))
+    if not np.isfinite(g[t]):
+        return None
+    path, u = [], t
+    while u != -1:
+        path.append(divmod(int(u), w))
+        u = parent[u]
+    return path[::-1]

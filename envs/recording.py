@@ -1,0 +1,130 @@
+"""Collision-free recording drives through a building, like the paper's tele-operated runs.
+
+The driver picks goals on the inflated occupancy grid, plans with A*, shortens the path
+and follows it with pure pursuit on the physics-simulated robot. Frames are taken every
+``frame_every`` control steps from the robot's real pose, so the camera moves as a driven
+robot's does (not a floating camera). Contacts are counted; with the planner's clearance
+they should stay at zero and the dataset manifest reports them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+
+from envs.planning import astar
+from envs.world import Frame, World
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """How the recording robot drives."""
+
+    max_speed: float = 0.8  # m/s, a tele-operator's pace indoors
+    lookahead: float = 0.6  # m
+    clearance: float = 0.15  # m kept beyond the robot radius when planning
+    min_goal_distance: float = 3.0  # m
+    turn_in_place_deg: float = 55.0  # heading error above which the robot turns on the spot
+    stuck_steps: int = 40  # control steps without progress before re-planning
+
+
+@dataclass
+class DriveStats:
+    """What a drive did: frames, distance, contacts, re-plans."""
+
+    frames: int = 0
+    steps: int = 0
+    distance: float = 0.0
+    contacts: int = 0
+    replans: int = 0
+
+
+def _angle(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def drive(world: World, rng: np.random.Generator, n_frames: int, frame_every: int = 1,
+          config: DriveConfig | None = None, stats: DriveStats | None = None) -> Iterator[Frame]:
+    """Yield ``n_frames`` frames from a collision-free drive through ``world``'s building."""
+    cfg = config or DriveConfig()
+    stats = stats if stats is not None else DriveStats()
+    grid = world.grid
+    free = grid.free_space(world.robot.config.radius + cfg.clearance)
+    # Prefer the middle of free space: the A* cost rises as clearance drops.
+    clearance = grid.clearance()
+    cost = 2.0 * np.clip(1.2 - clearance, 0.0, None)
+    x, y = grid.sample_free(free, rng)
+    world.reset_robot(x, y, float(rng.uniform(-math.pi, math.pi)))
+    path: list[tuple[float, float]] = []
+    best, since_best, failures = math.inf, 0, 0
+    while stats.frames < n_frames:
+        if not path:
+            path = _plan(world, free, cost, rng, cfg)
+            stats.replans += 1
+            best, since_best = math.inf, 0
+            if not path:
+                failures += 1
+                if failures > 20:
+                    raise RuntimeError(f"no reachable goal in building {world.building.domain.name}"
+                                       f"/{world.building.seed}: the free floor is too small")
+                continue
+            failures = 0
+        s = world.robot.state()
+        while len(path) > 1 and math.hypot(path[0][0] - s.x, path[0][1] - s.y) < cfg.lookahead:
+            path.pop(0)
+        tx, ty = path[0]
+        dist = math.hypot(tx - s.x, ty - s.y)
+        if len(path) == 1 and dist < 0.3:
+            path = []
+            continue
+        err = _angle(math.atan2(ty - s.y, tx - s.x) - s.yaw)
+        if abs(err) > math.radians(cfg.turn_in_place_deg):
+            v, w = 0.0, math.copysign(1.0, err)
+        else:
+            v = cfg.max_speed * max(0.25, math.cos(err)) * min(1.0, dist / 0.8 + 0.3)
+            w = float(np.clip(2.0 * v * math.sin(err) / max(dist, 0.2) + 0.8 * err, -1.2, 1.2))
+        touched = world.step(v, w)
+        stats.contacts += len(touched)
+        stats.steps += 1
+        s2 = world.robot.state()
+        stats.distance += math.hypot(s2.x - s.x, s2.y - s.y)
+        remaining = _remaining(path, s2.x, s2.y)
+        if remaining < best - 0.05:
+            best, since_best = remaining, 0
+        else:
+            since_best += 1
+            if since_best > cfg.stuck_steps:
+                path = []
+        if stats.steps % frame_every == 0:
+            stats.frames += 1
+            yield world.observe(rng)
+
+
+def _remaining(path: list[tuple[float, float]], x: float, y: float) -> float:
+    d = math.hypot(path[0][0] - x, path[0][1] - y)
+    return d + sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(path[:-1], path[1:]))
+
+
+def _plan(world: World, free: np.ndarray, cost: np.ndarray, rng: np.random.Generator,
+          cfg: DriveConfig) -> list[tuple[float, float]]:
+    """A shortened A* path from the robot to a random goal at least ``min_goal_distance`` away."""
+    grid = world.grid
+    s = world.robot.state()
+    start = grid.world_to_cell(s.x, s.y)
+    if not free[start]:  # pushed off the free set: snap to the nearest free cell
+        rows, cols = np.nonzero(free)
+        k = int(np.argmin((rows - start[0]) ** 2 + (cols - start[1]) ** 2))
+        start = (int(rows[k]), int(cols[k]))
+    for _ in range(10):
+        gx, gy = grid.sample_free(free, rng)
+        if math.hypot(gx - s.x, gy - s.y) < cfg.min_goal_distance:
+            continue
+        cells = astar(free, start, grid.world_to_cell(gx, gy), cost)
+        if cells:
+            # Follow the dense cell path (every other cell): A*'s clearance cost keeps it
+            # mid-corridor, and pure pursuit's lookahead smooths the 8-connected zig-zag.
+            return [grid.cell_to_world(r, c) for r, c in cells[2::2]] + [grid.cell_to_world(*cells[-1])]
+    return []

@@ -1,0 +1,212 @@
+"""A skid-steer four-wheel robot of Summit-XL class, built from primitive shapes.
+
+Footprint about 0.70 × 0.60 m (wheels included). The four wheels are revolute joints under
+velocity control; a body command (v, ω) becomes left/right wheel speeds through the
+skid-steer model with an effective track width ``track * icr_factor``. To turn, the
+wheels of a skid-steer base must slide sideways; that slip comes from PyBullet's contact
+friction (anisotropic: less along the axle, as for rubber tyres) and makes the open-loop
+mapping turn too little, so — as on the real base — a PI loop on the measured body
+velocity corrects it. Wheels collide as spheres (Bullet's cylinder-plane contact jitters)
+and the world disables cone friction (with it, sliding contacts stick for seconds; see
+:func:`configure_physics`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as p
+
+from envs.semantics import ROBOT
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Geometry, dynamics and limits of the robot. Lengths in metres."""
+
+    chassis_size: tuple[float, float, float] = (0.62, 0.40, 0.22)  # length, width, height
+    chassis_clearance: float = 0.08  # ground to chassis bottom
+    wheel_radius: float = 0.12
+    wheel_width: float = 0.08
+    wheel_base: float = 0.46  # front-rear axle distance
+    track: float = 0.50  # left-right wheel centre distance
+    chassis_mass: float = 45.0
+    wheel_mass: float = 2.0
+    wheel_friction: float = 1.0
+    max_wheel_torque: float = 40.0
+    icr_factor: float = 1.0  # effective track / geometric track (skid-steer slip)
+    lateral_friction_scale: float = 0.3  # anisotropic: rubber slides more along the axle
+    kp_linear: float = 0.5
+    ki_linear: float = 4.0
+    kp_angular: float = 1.0
+    ki_angular: float = 1.0
+    max_wheel_speed: float = 25.0  # rad/s
+    max_linear: float = 1.0  # m/s
+    max_angular: float = 1.5  # rad/s
+    mast_height: float = 0.55  # top of the camera mast above the ground
+
+    @property
+    def footprint(self) -> tuple[float, float]:
+        """(length, width) of the outer footprint, wheels included."""
+        return (max(self.chassis_size[0], self.wheel_base + 2 * self.wheel_radius), self.track + self.wheel_width)
+
+    @property
+    def radius(self) -> float:
+        """Radius of the disc that covers the footprint."""
+        length, width = self.footprint
+        return 0.5 * math.hypot(length, width)
+
+
+@dataclass
+class RobotState:
+    """Planar pose and body-frame velocity, read once per control step."""
+
+    x: float
+    y: float
+    yaw: float
+    v: float
+    omega: float
+    z: float = 0.0
+    extras: dict = field(default_factory=dict)
+
+
+def configure_physics(client: int, physics_hz: int = 240) -> None:
+    """Gravity, time step and the friction model the robot was tuned for."""
+    p.setGravity(0, 0, -9.81, physicsClientId=client)
+    p.setTimeStep(1.0 / physics_hz, physicsClientId=client)
+    p.setPhysicsEngineParameter(enableConeFriction=0, physicsClientId=client)
+
+
+class Robot:
+    """The robot body in one PyBullet client. Every call passes ``physicsClientId``."""
+
+    def __init__(self, client: int, config: RobotConfig | None = None,
+                 pose: tuple[float, float, float] = (0.0, 0.0, 0.0)):
+        self.client = client
+        self.config = config or RobotConfig()
+        self.body = self._build(pose)
+        self.wheel_joints = [0, 1, 2, 3]  # front-left, rear-left, front-right, rear-right
+        self._target = (0.0, 0.0)
+        self._integral = [0.0, 0.0]
+
+    def _build(self, pose: tuple[float, float, float]) -> int:
+        c, cid = self.config, self.client
+        lx, ly, lz = c.chassis_size
+        chassis_z = c.chassis_clearance + lz / 2
+        base_col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[lx / 2, ly / 2, lz / 2], physicsClientId=cid)
+        base_vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[lx / 2, ly / 2, lz / 2],
+                                       rgbaColor=[0.85, 0.45, 0.1, 1], physicsClientId=cid)
+        wheel_col = p.createCollisionShape(p.GEOM_SPHERE, radius=c.wheel_radius, physicsClientId=cid)
+        wheel_vis = p.createVisualShape(p.GEOM_CYLINDER, radius=c.wheel_radius, length=c.wheel_width,
+                                        rgbaColor=[0.1, 0.1, 0.1, 1], physicsClientId=cid)
+        mast_h = c.mast_height - (c.chassis_clearance + lz)
+        mast_col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.04, 0.06, mast_h / 2], physicsClientId=cid)
+        mast_vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.04, 0.06, mast_h / 2],
+                                       rgbaColor=[0.2, 0.2, 0.2, 1], physicsClientId=cid)
+        wx, wy = c.wheel_base / 2, c.track / 2
+        wz = c.wheel_radius - chassis_z  # wheel centres relative to the chassis centre
+        wheel_pos = [[wx, wy, wz], [-wx, wy, wz], [wx, -wy, wz], [-wx, -wy, wz]]
+        # Cylinders are along local z; rotate them so the axle is the body y axis.
+        axle = p.getQuaternionFromEuler([math.pi / 2, 0, 0])
+        n = 4
+        body = p.createMultiBody(
+            baseMass=c.chassis_mass,
+            baseCollisionShapeIndex=base_col,
+            baseVisualShapeIndex=base_vis,
+            basePosition=[pose[0], pose[1], chassis_z + 0.002],
+            baseOrientation=p.getQuaternionFromEuler([0, 0, pose[2]]),
+            linkMasses=[c.wheel_mass] * n + [0.5],
+            linkCollisionShapeIndices=[wheel_col] * n + [mast_col],
+            linkVisualShapeIndices=[wheel_vis] * n + [mast_vis],
+            linkPositions=wheel_pos + [[lx / 2 - 0.06, 0, lz / 2 + mast_h / 2]],
+            linkOrientations=[axle] * n + [[0, 0, 0, 1]],
+            linkInertialFramePositions=[[0, 0, 0]] * (n + 1),
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * (n + 1),
+            linkParentIndices=[0] * (n + 1),
+            linkJointTypes=[p.JOINT_REVOLUTE] * n + [p.JOINT_FIXED],
+            linkJointAxis=[[0, 0, 1]] * n + [[0, 0, 1]],  # the rotated cylinder's axis
+            physicsClientId=cid,
+        )
+        for j in range(n):
+            p.changeDynamics(body, j, lateralFriction=c.wheel_friction, rollingFriction=0.0,
+                             spinningFriction=0.0, anisotropicFriction=[1.0, 1.0, c.lateral_friction_scale],
+                             physicsClientId=cid)
+            p.setJointMotorControl2(body, j, p.VELOCITY_CONTROL, targetVelocity=0, force=0, physicsClientId=cid)
+        return body
+
+    @property
+    def semantic_class(self) -> int:
+        return ROBOT
+
+    def reset_pose(self, x: float, y: float, yaw: float) -> None:
+        """Teleport to (x, y, yaw) at rest."""
+        c = self.config
+        z = c.chassis_clearance + c.chassis_size[2] / 2 + 0.002
+        p.resetBasePositionAndOrientation(self.body, [x, y, z], p.getQuaternionFromEuler([0, 0, yaw]),
+                                          physicsClientId=self.client)
+        p.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+        for j in self.wheel_joints:
+            p.resetJointState(self.body, j, 0.0, 0.0, physicsClientId=self.client)
+        self.command(0.0, 0.0)
+
+    def clip_command(self, v: float, omega: float) -> tuple[float, float]:
+        """Clip (v, ω) to the configured limits."""
+        c = self.config
+        return (float(np.clip(v, -c.max_linear, c.max_linear)), float(np.clip(omega, -c.max_angular, c.max_angular)))
+
+    def wheel_speeds(self, v: float, omega: float) -> tuple[float, float]:
+        """Left and right wheel angular speeds (rad/s) for body command (v, ω)."""
+        c = self.config
+        half_track = 0.5 * c.track * c.icr_factor
+        return ((v - omega * half_track) / c.wheel_radius, (v + omega * half_track) / c.wheel_radius)
+
+    def command(self, v: float, omega: float) -> tuple[float, float]:
+        """Set the body velocity target (clipped to limits); returns the clipped command.
+
+        The wheels follow it through :meth:`update`, called every physics step.
+        """
+        self._target = self.clip_command(v, omega)
+        self._integral = [0.0, 0.0]
+        return self._target
+
+    def update(self, dt: float) -> None:
+        """One step of the base controller: feed-forward wheel speeds plus PI on (v, ω).
+
+        A real skid-steer base closes the loop with wheel odometry and a gyro, because
+        lateral slip makes the open-loop mapping turn too little; this does the same with
+        the body's measured velocity.
+        """
+        c = self.config
+        v_ref, w_ref = self._target
+        lin, ang = p.getBaseVelocity(self.body, physicsClientId=self.client)
+        _, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
+        yaw = p.getEulerFromQuaternion(orn)[2]
+        v_meas = lin[0] * math.cos(yaw) + lin[1] * math.sin(yaw)
+        err_v, err_w = v_ref - v_meas, w_ref - ang[2]
+        self._integral[0] = float(np.clip(self._integral[0] + err_v * dt, -0.5, 0.5))
+        self._integral[1] = float(np.clip(self._integral[1] + err_w * dt, -1.0, 1.0))
+        v_cmd = v_ref + c.kp_linear * err_v + c.ki_linear * self._integral[0]
+        w_cmd = w_ref + c.kp_angular * err_w + c.ki_angular * self._integral[1]
+        wl, wr = self.wheel_speeds(v_cmd, w_cmd)
+        limit = c.max_wheel_speed
+        wl, wr = float(np.clip(wl, -limit, limit)), float(np.clip(wr, -limit, limit))
+        # The wheel cylinders' axis points along body -y after the rotation, so a positive
+        # joint speed rolls the wheel backwards; negate to drive forwards.
+        p.setJointMotorControlArray(self.body, self.wheel_joints, p.VELOCITY_CONTROL,
+                                    targetVelocities=[-wl, -wl, -wr, -wr], forces=[c.max_wheel_torque] * 4,
+                                    physicsClientId=self.client)
+
+    def state(self) -> RobotState:
+        """Current planar pose and body-frame (v, ω)."""
+        pos, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
+        lin, ang = p.getBaseVelocity(self.body, physicsClientId=self.client)
+        yaw = p.getEulerFromQuaternion(orn)[2]
+        v = lin[0] * math.cos(yaw) + lin[1] * math.sin(yaw)
+        return RobotState(pos[0], pos[1], yaw, v, ang[2], z=pos[2])
+
+    def contacts(self, floor_bodies: set[int]) -> list[tuple[int, int]]:
+        """(body, link) pairs the robot touches, excluding floor bodies."""
+        pts = p.getContactPoints(bodyA=self.body, physicsClientId=self.client)
+        return sorted({(pt[2], pt[4]) for pt in pts if pt[2] not in floor_bodies})

@@ -1,0 +1,92 @@
+"""The dataset's on-disk format: compressed shards of frames and a JSON manifest.
+
+A shard is a zip of ``.npy`` arrays (``rgb`` N×H×W×3 uint8, ``scan`` N×B float32,
+``scan_class`` N×B uint8, ``labels`` N×H×W uint8, ``freespace`` N×H×W uint8, ``pose`` N×3
+float32) plus ``meta.json``. Zip entries carry a fixed timestamp so the same data gives
+byte-identical files, and shards are written to a temporary name and renamed into place,
+so a shard that exists under its final name is complete.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ARRAYS: tuple[str, ...] = ("rgb", "scan", "scan_class", "labels", "freespace", "pose")
+MANIFEST = "manifest.json"
+_EPOCH = (1980, 1, 1, 0, 0, 0)  # the zip format's earliest date: no wall clock in the bytes
+
+
+def shard_name(index: int) -> str:
+    """File name of shard ``index``."""
+    return f"shard-{index:05d}.npz"
+
+
+def write_shard(path: str | Path, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+    """Write one shard atomically (temporary file, fsync, rename) and deterministically."""
+    path = Path(path)
+    missing = [k for k in ARRAYS if k not in arrays]
+    if missing:
+        raise ValueError(f"shard is missing arrays {missing}; a shard holds {', '.join(ARRAYS)}")
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=6) as zf:
+                for name in ARRAYS:
+                    buf = io.BytesIO()
+                    np.lib.format.write_array(buf, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+                    zf.writestr(zipfile.ZipInfo(f"{name}.npy", _EPOCH), buf.getvalue(),
+                                compress_type=zipfile.ZIP_DEFLATED, compresslevel=6)
+                zf.writestr(zipfile.ZipInfo("meta.json", _EPOCH), json.dumps(meta, sort_keys=True, indent=1))
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def read_shard(path: str | Path, arrays: tuple[str, ...] = ARRAYS) -> tuple[dict[str, np.ndarray], dict]:
+    """Read the named arrays and the meta of one shard."""
+    path = Path(path)
+    unknown = [a for a in arrays if a not in ARRAYS]
+    if unknown:
+        raise KeyError(f"unknown shard arrays {unknown}; valid: {', '.join(ARRAYS)}")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            meta = json.loads(zf.read("meta.json"))
+            out = {a: np.load(io.BytesIO(zf.read(f"{a}.npy")), allow_pickle=False) for a in arrays}
+    except (zipfile.BadZipFile, KeyError, ValueError) as exc:
+        raise ValueError(f"{path} is not a valid ncl-nav shard ({exc}); regenerate it") from None
+    return out, meta
+
+
+def read_meta(path: str | Path) -> dict:
+    """Only the meta of a shard (cheap: no arrays are decompressed)."""
+    with zipfile.ZipFile(path) as zf:
+        return json.loads(zf.read("meta.json"))
+
+
+def write_json_atomic(path: str | Path, data: dict) -> None:
+    """Write JSON to ``path`` via a temporary file and a rename."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, sort_keys=True, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def load_manifest(root: str | Path) -> dict:
+    """The manifest of the dataset in ``root``; a clear error if there is none."""
+    path = Path(root) / MANIFEST
+    if not path.is_file():
+        raise FileNotFoundError(f"no dataset in {root}: {MANIFEST} is missing (run `ncl-nav dataset generate`)")
+    manifest = json.loads(path.read_text())
+    if manifest.get("status") != "complete":
+        raise ValueError(f"dataset in {root} is incomplete; rerun the same `ncl-nav dataset generate` to resume")
+    return manifest

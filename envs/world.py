@@ -1,0 +1,216 @@
+"""A building instantiated in its own PyBullet client, with the robot and its sensors.
+
+The world owns one DIRECT client (created here; every call passes its id), so many worlds
+can live in one process or in worker processes. Physics runs at ``physics_hz`` (240 Hz);
+:meth:`World.step` advances one control period (``control_hz``, 10 Hz) with the base
+controller updated every physics step.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pybullet as p
+
+from envs import semantics as sem
+from envs.building import Building
+from envs.objects import spawn
+from envs.planning import OccupancyGrid
+from envs.robot import Robot, RobotConfig, configure_physics
+from envs.sensors import Camera, CameraConfig, Lidar, LidarConfig
+
+
+_SHAPE_ARRAY_MAX = 16
+
+
+@dataclass
+class Frame:
+    """One synchronised observation with its ground truth."""
+
+    rgb: np.ndarray  # uint8 H×W×3
+    labels: np.ndarray  # uint8 H×W class ids
+    scan: np.ndarray  # float32 [num_beams] metres
+    scan_class: np.ndarray  # uint8 [num_beams] class of each hit
+    pose: np.ndarray  # float32 (x, y, yaw)
+
+    @property
+    def freespace(self) -> np.ndarray:
+        """uint8 0/1 mask of visible floor."""
+        return sem.freespace(self.labels)
+
+
+class World:
+    """One building, one robot, one camera and one lidar in a private PyBullet client."""
+
+    def __init__(self, building: Building, camera: CameraConfig | None = None, lidar: LidarConfig | None = None,
+                 robot: RobotConfig | None = None, physics_hz: int = 240, control_hz: int = 10):
+        if physics_hz % control_hz:
+            raise ValueError(f"physics_hz ({physics_hz}) must be a multiple of control_hz ({control_hz})")
+        self.building = building
+        self.physics_hz, self.control_hz = physics_hz, control_hz
+        self.client = p.connect(p.DIRECT)
+        configure_physics(self.client, physics_hz)
+        self._classes: dict[int, list[int]] = {}
+        self.floor_bodies: set[int] = set()
+        self._build_floors()
+        self._build_walls()
+        self.object_bodies = [self._add(*spawn(self.client, o)) for o in building.objects]
+        self.robot = Robot(self.client, robot)
+        self._add(self.robot.body, [sem.ROBOT] * 6)
+        self.camera = Camera(self.client, camera)
+        half = tuple(0.5 * v for v in self.robot.config.footprint)
+        self.lidar = Lidar(self.client, lidar, footprint_half=half)
+        self.lidar.set_misregistration(building.lidar_yaw_offset, building.lidar_offset_xy)
+        self.label_lut = self._make_lut()
+        self._filter_static_collisions()
+        # Rays only see bodies after a collision-detection pass has built the broadphase.
+        p.performCollisionDetection(physicsClientId=self.client)
+        self.grid = self._make_grid()
+        self._closed = False
+
+    # -- construction -------------------------------------------------------------------------
+    def _add(self, body: int, classes: list[int]) -> int:
+        self._classes[body] = classes
+        return body
+
+    def _floor_visual(self, surface, z: float) -> int:
+        tex = surface.texture()
+        r = surface.rect
+        verts = [[r.x0, r.y0, z], [r.x1, r.y0, z], [r.x1, r.y1, z], [r.x0, r.y1, z]]
+        uvs = [[x / tex.metres, y / tex.metres] for x, y, _ in verts]
+        vis = p.createVisualShape(p.GEOM_MESH, vertices=verts, indices=[0, 1, 2, 0, 2, 3], uvs=uvs,
+                                  normals=[[0, 0, 1]] * 4, physicsClientId=self.client)
+        # PyBullet loads textures from files only; the file is deleted right after.
+        fd, path = tempfile.mkstemp(suffix=".png")
+        os.close(fd)
+        try:
+            cv2.imwrite(path, cv2.cvtColor(tex.image, cv2.COLOR_RGB2BGR))
+            tex_id = p.loadTexture(path, physicsClientId=self.client)
+        finally:
+            os.unlink(path)
+        return vis, tex_id
+
+    def _build_floors(self) -> None:
+        base, *rooms = self.building.floors
+        vis, tex = self._floor_visual(base, 0.0)
+        col = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=self.client)
+        body = p.createMultiBody(0, col, vis, physicsClientId=self.client)
+        p.changeDynamics(body, -1, lateralFriction=0.8, physicsClientId=self.client)
+        self._texture(body, tex)
+        self.floor_bodies.add(self._add(body, [sem.FLOOR]))
+        for i, surface in enumerate(rooms):
+            vis, tex = self._floor_visual(surface, 0.0008 * (i + 1))  # above the base, no z-fighting
+            body = p.createMultiBody(0, -1, vis, physicsClientId=self.client)
+            self._texture(body, tex)
+            self.floor_bodies.add(self._add(body, [sem.FLOOR]))
+
+    def _texture(self, body: int, tex: int) -> None:
+        p.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=self.client)
+
+    def _build_walls(self) -> None:
+        """Walls as a few compound bodies: Bullet's per-step cost grows with the number of
+        bodies, and walls need no per-part labels. PyBullet's shape arrays crash beyond 16
+        shapes, hence the chunks."""
+        h = self.building.plan.wall_height
+        walls = self.building.plan.walls
+        rgba = [*self.building.wall_rgb, 1.0]
+        self.wall_bodies = []
+        for i in range(0, len(walls), _SHAPE_ARRAY_MAX):
+            chunk = walls[i : i + _SHAPE_ARRAY_MAX]
+            halves = [[w.width / 2, w.depth / 2, h / 2] for w in chunk]
+            centres = [[*w.center, h / 2] for w in chunk]
+            n = len(chunk)
+            col = p.createCollisionShapeArray([p.GEOM_BOX] * n, halfExtents=halves, collisionFramePositions=centres,
+                                              physicsClientId=self.client)
+            vis = p.createVisualShapeArray([p.GEOM_BOX] * n, halfExtents=halves, visualFramePositions=centres,
+                                           visualFrameOrientations=[[0, 0, 0, 1]] * n, rgbaColors=[rgba] * n,
+                                           physicsClientId=self.client)
+            body = p.createMultiBody(0, col, vis, physicsClientId=self.client)
+            self.wall_bodies.append(self._add(body, [sem.WALL]))
+
+    def _filter_static_collisions(self) -> None:
+        """Static bodies collide only with the robot, never with each other or the floor.
+
+        Every chair leg rests on the floor; without this Bullet computes those static-static
+        contacts every physics step (most of the step time). Rays cast with Bullet's default
+        filter group (1), which static bodies accept and the robot does not — so the lidar
+        sees the building but never its own chassis.
+        """
+        ray_group, robot_group, static_group = 1, 2, 4
+        for body, classes in self._classes.items():
+            if body == self.robot.body:
+                group, mask = robot_group, static_group
+            else:
+                group, mask = static_group, robot_group | ray_group
+            for link in range(-1, len(classes) - 1):
+                p.setCollisionFilterGroupMask(body, link, group, mask, physicsClientId=self.client)
+
+    def _make_lut(self) -> np.ndarray:
+        n_links = max(len(v) for v in self._classes.values())
+        lut = np.full((max(self._classes) + 1, n_links), sem.VOID, dtype=np.uint8)
+        for body, classes in self._classes.items():
+            lut[body, : len(classes)] = classes
+        return lut
+
+    def _make_grid(self, resolution: float = 0.1) -> OccupancyGrid:
+        plan = self.building.plan
+        grid = OccupancyGrid.empty(plan.width, plan.depth, resolution)
+        for w in plan.walls:
+            grid.fill_rect(w.x0, w.y0, w.x1, w.y1)
+        for o in self.building.objects:
+            grid.fill_polygon(o.footprint_corners())
+        return grid
+
+    # -- simulation ---------------------------------------------------------------------------
+    def body_class(self, body: int, link: int = -1) -> int:
+        """Semantic class of (body, link); unknown bodies are ``void``."""
+        classes = self._classes.get(body)
+        if not classes:
+            return sem.VOID
+        return classes[min(link + 1, len(classes) - 1)]
+
+    def reset_robot(self, x: float, y: float, yaw: float, settle_steps: int = 12) -> None:
+        """Put the robot at rest at (x, y, yaw) and let it settle on its wheels."""
+        self.robot.reset_pose(x, y, yaw)
+        for _ in range(settle_steps):
+            self.robot.update(1.0 / self.physics_hz)
+            p.stepSimulation(physicsClientId=self.client)
+
+    def step(self, v: float, omega: float) -> list[tuple[int, int]]:
+        """Drive with body command (v, ω) for one control period.
+
+        Returns the (body, link) pairs the robot touched during the period (floor excluded).
+        """
+        self.robot.command(v, omega)
+        touched: set[tuple[int, int]] = set()
+        dt = 1.0 / self.physics_hz
+        for _ in range(self.physics_hz // self.control_hz):
+            self.robot.update(dt)
+            p.stepSimulation(physicsClientId=self.client)
+            touched.update(self.robot.contacts(self.floor_bodies))
+        return sorted(touched)
+
+    def observe(self, rng: np.random.Generator | None = None) -> Frame:
+        """Render the camera and cast the lidar from the robot's current pose."""
+        s = self.robot.state()
+        pose = (s.x, s.y, s.yaw)
+        light = self.building.light_at(s.x, s.y)
+        rgb, labels = self.camera.render(pose, light, self.label_lut, self.building.ceiling_rgb, rng=rng)
+        scan, scan_class = self.lidar.scan(pose, self.label_lut, rng)
+        return Frame(rgb, labels, scan, scan_class, np.array(pose, dtype=np.float32))
+
+    def close(self) -> None:
+        """Disconnect the client; safe to call twice."""
+        if not self._closed:
+            p.disconnect(self.client)
+            self._closed = True
+
+    def __enter__(self) -> "World":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
