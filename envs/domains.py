@@ -144,9 +144,11 @@ class Domain:
 
 
 def _merge(base: dict, over: dict) -> dict:
+    """Override ``base`` section by section: keys inside a section replace the parent's,
+    and a value (also a weight table such as ``materials``) replaces it whole."""
     out = dict(base)
     for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        out[k] = {**out[k], **v} if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
 
 

@@ -1,0 +1,80 @@
+"""PyTorch access to ncl-nav datasets: (rgb, scan, mask, labels) per frame.
+
+Reads the shards written by ``ncl-nav dataset generate`` (format in :mod:`envs.shards`).
+Frames can be filtered by domain and building, which the few-shot protocol needs (support
+and queries from one building). Shards are decompressed lazily and kept in a small LRU
+cache, or all at once with ``preload=True`` for small sets.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from envs.shards import load_manifest, read_shard
+
+_ARRAYS = ("rgb", "scan", "labels", "freespace")
+
+
+class FrameDataset(Dataset):
+    """Frames of one dataset directory as tensors.
+
+    Each item is a dict: ``rgb`` float32 3×H×W in [0, 1], ``scan`` float32 [beams] in
+    metres, ``mask`` int64 H×W (1 = freespace), ``labels`` int64 H×W class ids, and the
+    frame's ``domain`` and ``building`` (an int unique within the dataset).
+    """
+
+    def __init__(self, root: str | Path, domains: Iterable[str] | None = None,
+                 buildings: Iterable[int] | None = None, preload: bool = False, cache_shards: int = 4):
+        self.root = Path(root)
+        self.manifest = load_manifest(self.root)
+        wanted = set(domains) if domains is not None else None
+        available = sorted({s["domain"] for s in self.manifest["shards"]})
+        if wanted is not None and not wanted <= set(available):
+            raise KeyError(f"domains {sorted(wanted - set(available))} are not in {root}; it holds {', '.join(available)}")
+        self.shards = [s for s in self.manifest["shards"] if wanted is None or s["domain"] in wanted]
+        if buildings is not None:
+            keep = set(buildings)
+            self.shards = [s for s in self.shards if s["index"] in keep]
+        self.index = [(k, i) for k, s in enumerate(self.shards) for i in range(s["count"])]
+        self._cache: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
+        self._cache_size = len(self.shards) if preload else max(1, cache_shards)
+        if preload:
+            for k in range(len(self.shards)):
+                self._shard(k)
+
+    @property
+    def num_beams(self) -> int:
+        return int(self.manifest["config"]["lidar"]["num_beams"])
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def _shard(self, k: int) -> dict[str, np.ndarray]:
+        if k in self._cache:
+            self._cache.move_to_end(k)
+            return self._cache[k]
+        arrays, _ = read_shard(self.root / self.shards[k]["file"], _ARRAYS)
+        self._cache[k] = arrays
+        while len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
+        return arrays
+
+    def __getitem__(self, idx: int) -> dict:
+        if not -len(self) <= idx < len(self):
+            raise IndexError(f"frame {idx} out of range for {len(self)} frames")
+        k, i = self.index[idx]
+        a = self._shard(k)
+        return {
+            "rgb": torch.from_numpy(a["rgb"][i]).permute(2, 0, 1).float().div_(255.0),
+            "scan": torch.from_numpy(a["scan"][i].astype(np.float32)),
+            "mask": torch.from_numpy(a["freespace"][i].astype(np.int64)),
+            "labels": torch.from_numpy(a["labels"][i].astype(np.int64)),
+            "domain": self.shards[k]["domain"],
+            "building": int(self.shards[k]["index"]),
+        }

@@ -1,0 +1,144 @@
+"""The ``ncl-nav`` command line.
+
+Subcommands each have ``--help``; long work shows a progress bar on stderr; ``--json``
+prints a machine-readable summary as the last line of stdout. Errors in user input exit
+with status 2 and a one-line message (never a traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Callable, Sequence
+
+from envs.config import ConfigError
+
+
+def _emit(args: argparse.Namespace, summary: dict, lines: Sequence[str]) -> None:
+    for line in lines:
+        print(line)
+    if getattr(args, "json", False):
+        print(json.dumps(summary, sort_keys=True))
+
+
+def _cmd_dataset_generate(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    from envs.dataset import DatasetConfig, generate, parse_resolution
+
+    config = DatasetConfig(domains=args.domains, samples=args.samples, resolution=parse_resolution(args.resolution),
+                           seed=args.seed, samples_per_shard=args.samples_per_shard, frame_every=args.frame_every)
+    t0 = time.perf_counter()
+    with tqdm(total=config.samples, unit="sample", desc="generating", disable=args.quiet, file=sys.stderr) as bar:
+        manifest = generate(config, args.out, workers=args.workers, progress=bar.update)
+    wall = time.perf_counter() - t0
+    stats = manifest["stats"]
+    lines = [f"wrote {manifest['total_samples']} samples in {len(manifest['shards'])} shards to {args.out} "
+             f"({wall:.1f} s, {manifest['total_samples'] / wall:.1f} samples/s incl. resumed shards)"]
+    for name, d in stats["per_domain"].items():
+        lines.append(f"  {name:<10} {d['samples']:>7} samples  {d['buildings']:>3} buildings  "
+                     f"freespace {d['freespace_fraction']:.3f}  chair-leg px {100 * d['chair_leg_pixel_fraction']:.3f}%  "
+                     f"contacts {d['contacts']}")
+    lines.append(f"  chair-leg run widths (px 1..{len(stats['chair_leg_widths'])}+): {stats['chair_leg_widths']} "
+                 f"median {stats['chair_leg_width_median_px']}")
+    summary = {"command": "dataset generate", "out": args.out, "samples": manifest["total_samples"],
+               "shards": len(manifest["shards"]), "seconds": wall, "samples_per_second": manifest["total_samples"] / wall,
+               "stats": stats}
+    _emit(args, summary, lines)
+
+
+def _cmd_dataset_preview(args: argparse.Namespace) -> None:
+    from envs.render import preview_dataset
+
+    result = preview_dataset(args.dir, args.out, rows=args.rows)
+    _emit(args, {"command": "dataset preview", **result}, [f"wrote {result['out']} ({result['rows']} rows)"])
+
+
+def _cmd_dataset_info(args: argparse.Namespace) -> None:
+    from envs.shards import load_manifest
+
+    m = load_manifest(args.dir)
+    cfg = m["config"]
+    lines = [f"{args.dir}: {m['total_samples']} samples, {len(m['shards'])} shards, domains {', '.join(cfg['domains'])}, "
+             f"{cfg['resolution'][0]}x{cfg['resolution'][1]}, seed {cfg['seed']}, generator {cfg['generator_version']}"]
+    for name, d in m["stats"]["per_domain"].items():
+        lines.append(f"  {name:<10} {d['samples']:>7} samples  freespace {d['freespace_fraction']:.3f}")
+    _emit(args, {"command": "dataset info", "dir": args.dir, "samples": m["total_samples"], "stats": m["stats"]}, lines)
+
+
+def _cmd_domains(args: argparse.Namespace) -> None:
+    from envs.domains import GROUPS, builtin_domain
+
+    lines = []
+    for group in ("base", "novel"):
+        for name in GROUPS[group]:
+            lines.append(f"{name:<10} {group:<5} {builtin_domain(name).description}")
+    _emit(args, {"command": "domains", "groups": {k: list(v) for k, v in GROUPS.items()}}, lines)
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (exposed for docs and tests)."""
+    parser = argparse.ArgumentParser(prog="ncl-nav", description="NCL few-shot traversability segmentation "
+                                     "and indoor navigation benchmark.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    ds = sub.add_parser("dataset", help="generate, inspect and preview labelled RGB + lidar datasets")
+    ds_sub = ds.add_subparsers(dest="action", required=True, metavar="ACTION")
+    gen = ds_sub.add_parser("generate", help="drive robots through buildings and record shards",
+                            description="Generate (or resume) a dataset. Same seed => byte-identical shards.")
+    gen.add_argument("--domains", default="office,lab",
+                     help="built-in names, groups (base, novel, all) or .toml/.json domain files, comma-separated")
+    gen.add_argument("--samples", type=int, default=1000, help="total frames (split evenly over domains)")
+    gen.add_argument("--resolution", default="160x120", help="camera WIDTHxHEIGHT (default 160x120; 640x480 as the paper)")
+    gen.add_argument("--seed", type=int, default=0, help="dataset seed")
+    gen.add_argument("--workers", type=int, default=2, help="worker processes")
+    gen.add_argument("--samples-per-shard", type=int, default=500, help="frames per shard (one building each)")
+    gen.add_argument("--frame-every", type=int, default=1, help="record every n-th 10 Hz control step")
+    gen.add_argument("--out", required=True, help="output directory")
+    gen.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_common(gen)
+    gen.set_defaults(func=_cmd_dataset_generate)
+
+    pv = ds_sub.add_parser("preview", help="write a PNG grid: RGB | label overlay | lidar polar plot")
+    pv.add_argument("dir", help="dataset directory")
+    pv.add_argument("--out", default="preview.png", help="output PNG")
+    pv.add_argument("--rows", type=int, default=6, help="number of frames")
+    _add_common(pv)
+    pv.set_defaults(func=_cmd_dataset_preview)
+
+    info = ds_sub.add_parser("info", help="summarise a dataset's manifest")
+    info.add_argument("dir", help="dataset directory")
+    _add_common(info)
+    info.set_defaults(func=_cmd_dataset_info)
+
+    dom = sub.add_parser("domains", help="list the built-in building domains and groups")
+    _add_common(dom)
+    dom.set_defaults(func=_cmd_domains)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``ncl-nav`` console script; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func: Callable[[argparse.Namespace], None] = args.func
+    try:
+        func(args)
+    except (ConfigError, ValueError, KeyError, FileNotFoundError) as exc:
+        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+        print(f"ncl-nav: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("ncl-nav: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,153 @@
+"""Dataset generation: round trip, determinism, atomic shards, resume, bad input."""
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from envs import semantics as sem
+from envs import shards as shards_mod
+from envs.dataset import DatasetConfig, chair_leg_widths, generate, parse_resolution, plan_shards
+from envs.shards import read_shard, shard_name
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _digests(root: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.glob("shard-*.npz"))}
+
+
+def test_round_trip(tiny_dataset):
+    root, manifest = tiny_dataset
+    from tests.conftest import TINY
+
+    assert manifest["status"] == "complete" and manifest["total_samples"] == TINY.samples
+    assert [s["domain"] for s in manifest["shards"]] == ["office", "office", "lab", "lab"]
+    arrays, meta = read_shard(root / manifest["shards"][0]["file"])
+    n = meta["count"]
+    assert arrays["rgb"].shape == (n, 48, 64, 3) and arrays["rgb"].dtype == np.uint8
+    assert arrays["scan"].shape == (n, 360) and arrays["scan"].dtype == np.float32
+    assert arrays["labels"].shape == (n, 48, 64) and arrays["pose"].shape == (n, 3)
+    assert np.array_equal(arrays["freespace"], sem.freespace(arrays["labels"]))
+    assert arrays["scan_class"].max() < sem.NUM_CLASSES
+    cam = manifest["config"]["camera"]
+    assert cam["width"] == 64 and len(cam["intrinsics"]) == 3 and manifest["config"]["lidar"]["num_beams"] == 360
+
+
+def test_frames_come_from_a_driven_collision_free_trajectory(tiny_dataset):
+    root, manifest = tiny_dataset
+    arrays, meta = read_shard(root / manifest["shards"][0]["file"], ("pose",))
+    steps = np.linalg.norm(np.diff(arrays["pose"][:, :2], axis=0), axis=1)
+    assert steps.max() < 0.15  # 10 Hz control at <= 1 m/s: no teleporting camera
+    assert meta["contacts"] == 0 and manifest["stats"]["contacts"] == 0
+    assert sum(s["distance_m"] for s in manifest["shards"]) > 0.3  # short drives: mostly turning off
+
+
+def test_freespace_fraction_is_sane(tiny_dataset):
+    _, manifest = tiny_dataset
+    for name, d in manifest["stats"]["per_domain"].items():
+        assert 0.2 < d["freespace_fraction"] < 0.9, (name, d["freespace_fraction"])
+
+
+def test_same_seed_is_byte_identical_and_independent_of_workers(tiny_dataset, tmp_path):
+    from tests.conftest import TINY
+
+    root, _ = tiny_dataset
+    generate(TINY, tmp_path / "again", workers=2)
+    assert _digests(tmp_path / "again") == _digests(root)
+    other = replace(TINY, seed=8, samples=15, domains="office")
+    generate(other, tmp_path / "other")
+    assert _digests(tmp_path / "other")["shard-00000.npz"] != _digests(root)["shard-00000.npz"]
+
+
+def test_failed_write_leaves_no_partial_shard(tmp_path, monkeypatch):
+    cfg = DatasetConfig(domains="office", samples=10, resolution=(32, 24), seed=1, samples_per_shard=5)
+    calls = {"n": 0}
+    real = np.lib.format.write_array
+
+    def flaky(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 9:  # mid-way through the second shard
+            raise OSError("disk full")
+        return real(*a, **k)
+
+    monkeypatch.setattr(shards_mod.np.lib.format, "write_array", flaky)
+    with pytest.raises(OSError, match="disk full"):
+        generate(cfg, tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["manifest.json", shard_name(0)]
+    monkeypatch.undo()
+    manifest = generate(cfg, tmp_path)  # resumes with the missing shard only
+    assert manifest["total_samples"] == 10 and len(list(tmp_path.glob("shard-*.npz"))) == 2
+
+
+def test_killed_generation_resumes_to_identical_bytes(tmp_path):
+    cfg = "DatasetConfig(domains='lab', samples=48, resolution=(32, 24), seed=3, samples_per_shard=8)"
+    script = textwrap.dedent(f"""
+        from envs.dataset import DatasetConfig, generate
+        generate({cfg}, {str(tmp_path / 'killed')!r})
+    """)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-c", script], env=env, cwd=ROOT)
+    deadline = time.time() + 60
+    while time.time() < deadline and not (tmp_path / "killed" / shard_name(1)).exists():
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    killed = tmp_path / "killed"
+    present = sorted(killed.glob("shard-*.npz"))
+    assert 2 <= len(present) < 6, "the kill should land mid-run"
+    for p in present:  # whatever has a final name is a complete, readable shard
+        read_shard(p)
+    subprocess.run([sys.executable, "-c", script], env=env, cwd=ROOT, check=True)
+    generate(eval(cfg), tmp_path / "clean")
+    assert not list(killed.glob(".*.tmp"))
+    assert _digests(killed) == _digests(tmp_path / "clean")
+
+
+def test_changed_settings_on_an_existing_dataset_are_refused(tiny_dataset):
+    from tests.conftest import TINY
+
+    root, _ = tiny_dataset
+    before = _digests(root)
+    with pytest.raises(ValueError, match="different settings.*samples"):
+        generate(replace(TINY, samples=80), root)
+    assert _digests(root) == before  # nothing lost
+
+
+@pytest.mark.parametrize("samples", [0, -3, 2.5, "10", True])
+def test_bad_sample_counts(samples):
+    with pytest.raises(ValueError, match="samples"):
+        DatasetConfig(samples=samples)
+
+
+def test_bad_workers_and_resolution(tmp_path):
+    with pytest.raises(ValueError, match="workers"):
+        generate(DatasetConfig(samples=2), tmp_path, workers=0)
+    with pytest.raises(ValueError, match="160x120"):
+        parse_resolution("160-120")
+    with pytest.raises(ValueError, match="resolution"):
+        DatasetConfig(resolution=(4, 120))
+
+
+def test_plan_splits_samples_evenly():
+    plans = plan_shards(DatasetConfig(samples=1001, samples_per_shard=300), 3)
+    per = [sum(p.count for p in plans if p.domain == d) for d in range(3)]
+    assert per == [334, 334, 333] and sum(per) == 1001
+    assert max(p.count for p in plans) == 300 and [p.index for p in plans] == list(range(len(plans)))
+
+
+def test_chair_leg_width_histogram():
+    labels = np.zeros((2, 6), dtype=np.uint8)
+    labels[0, 1] = sem.CHAIR_LEG
+    labels[0, 3:5] = sem.CHAIR_LEG
+    labels[1, 0:3] = sem.CHAIR_LEG
+    hist = chair_leg_widths(labels)
+    assert hist[:3].tolist() == [1, 1, 1] and hist.sum() == 3

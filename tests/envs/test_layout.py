@@ -1,0 +1,70 @@
+"""Floor plans and furniture: deterministic, connected, with doorways and thin-legged chairs."""
+
+import numpy as np
+import pytest
+
+from envs import semantics as sem
+from envs.building import generate_building
+from envs.domains import GROUPS, builtin_domain
+from envs.planning import OccupancyGrid, astar
+
+
+def _grid(building, res=0.1):
+    plan = building.plan
+    grid = OccupancyGrid.empty(plan.width, plan.depth, res)
+    for w in plan.walls:
+        grid.fill_rect(w.x0, w.y0, w.x1, w.y1)
+    return grid
+
+
+@pytest.mark.parametrize("name", GROUPS["all"])
+def test_plan_is_connected_and_deterministic(name):
+    d = builtin_domain(name)
+    a, b = generate_building(d, 11), generate_building(d, 11)
+    assert a.plan.walls == b.plan.walls and [o.parts for o in a.objects] == [o.parts for o in b.objects]
+    assert generate_building(d, 12).plan.walls != a.plan.walls
+    assert 2.0 <= a.plan.wall_height <= 3.6
+    grid = _grid(a)
+    free = ~grid.occupied
+    # Every room centre that is free must be reachable from the first: doors connect rooms.
+    centres = [grid.world_to_cell(*r.rect.center) for r in a.plan.rooms]
+    centres = [c for c in centres if free[c]]
+    for c in centres[1:]:
+        assert astar(free, centres[0], c) is not None, f"room at {c} unreachable in {name}"
+
+
+def test_rooms_style_has_doors_and_several_rooms():
+    b = generate_building(builtin_domain("office"), 3)
+    assert len(b.plan.rooms) >= 3 and len(b.plan.doors) >= len(b.plan.rooms) - 1
+
+
+def test_chairs_have_four_thin_legs_and_a_seat_at_045():
+    b = generate_building(builtin_domain("classroom"), 5)
+    chairs = [o for o in b.objects if o.kind == "chair"]
+    assert chairs
+    for c in chairs:
+        legs = [p for p in c.parts if p.cls == sem.CHAIR_LEG]
+        assert len(legs) == 4 and all(0.010 <= p.size[0] <= 0.015 for p in legs)
+        seat = c.parts[0]
+        assert 0.40 <= seat.pos[2] + seat.size[2] <= 0.50
+
+
+def test_low_obstacles_are_below_the_lidar_plane():
+    for seed in range(5):
+        for o in generate_building(builtin_domain("warehouse"), seed).objects:
+            if o.kind == "low_obstacle":
+                assert 0.08 - 1e-9 <= o.height <= 0.20 + 1e-9
+
+
+def test_hard_cases_occur_across_buildings():
+    """Walls the floor's colour and legs the floor's colour both happen in the built-ins."""
+    wall_like, leg_like = 0, 0
+    for seed in range(12):
+        b = generate_building(builtin_domain("corridor"), seed)
+        floor = np.array(b.floor_mean_rgb)
+        wall_like += np.abs(np.array(b.wall_rgb) - floor).max() < 0.12
+        for o in b.objects:
+            for p in o.parts:
+                if p.cls == sem.CHAIR_LEG and np.abs(np.array(p.color) - floor).max() < 0.12:
+                    leg_like += 1
+    assert wall_like >= 2 and leg_like >= 4

@@ -1,0 +1,60 @@
+"""Skid-steer drive: the achieved (v, ω) follows the command; limits are enforced."""
+
+import math
+
+import numpy as np
+import pytest
+
+from envs.building import single_room
+from envs.domains import builtin_domain
+from envs.world import World
+
+
+@pytest.fixture(scope="module")
+def world():
+    w = World(single_room(builtin_domain("office"), 30, 30))
+    yield w
+    w.close()
+
+
+def _measure(world, v, omega, settle=10, window=10):
+    world.reset_robot(15.0, 15.0, 0.0)
+    for _ in range(settle):
+        world.step(v, omega)
+    s0 = world.robot.state()
+    x0, y0, yaw0 = s0.x, s0.y, s0.yaw
+    turned, travelled, prev = 0.0, 0.0, s0
+    for _ in range(window):
+        world.step(v, omega)
+        s = world.robot.state()
+        turned += (s.yaw - prev.yaw + math.pi) % (2 * math.pi) - math.pi
+        travelled += math.copysign(math.hypot(s.x - prev.x, s.y - prev.y), s.v)
+        prev = s
+    t = window / world.control_hz
+    return travelled / t, turned / t
+
+
+@pytest.mark.parametrize("v, omega", [(0.8, 0.0), (-0.4, 0.0), (0.5, 0.8), (0.3, -1.0), (0.0, 1.2)])
+def test_drive_matches_command(world, v, omega):
+    v_meas, w_meas = _measure(world, v, omega)
+    assert abs(v_meas - v) < 0.08, (v_meas, v)
+    assert abs(w_meas - omega) < 0.12, (w_meas, omega)
+
+
+def test_commands_are_clipped_to_limits(world):
+    assert world.robot.command(5.0, -9.0) == (1.0, -1.5)
+    v_meas, _ = _measure(world, 3.0, 0.0, settle=15)
+    assert v_meas < 1.08
+
+
+def test_robot_stays_upright_and_footprint_is_summit_class(world):
+    length, width = world.robot.config.footprint
+    assert 0.6 <= length <= 0.8 and 0.5 <= width <= 0.7
+    _measure(world, 1.0, 1.5)
+    assert world.robot.state().z == pytest.approx(0.19, abs=0.02)
+
+
+def test_physics_and_control_rates(world):
+    assert world.physics_hz == 240 and world.control_hz == 10
+    with pytest.raises(ValueError, match="multiple"):
+        World(single_room(builtin_domain("office")), physics_hz=240, control_hz=7)
