@@ -17,7 +17,7 @@ from envs.furnish import furnish
 from envs.layout import WALL_THICKNESS, FloorPlan, Rect, Room, generate_plan
 from envs.objects import ObjectSpec, jitter_rgb
 from envs.sensors import Lighting
-from envs.textures import floor_texture
+from envs.textures import floor_texture, wall_texture
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,11 @@ class Building:
     lidar_yaw_offset: float = 0.0  # radians
     lidar_offset_xy: tuple[float, float] = (0.0, 0.0)
     floor_mean_rgb: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    wall_texture_seed: int = 0  # 0: flat paint
+
+    def wall_texture(self):
+        """Faint paint texture for the walls (white so the wall colour tints it)."""
+        return wall_texture((1.0, 1.0, 1.0), np.random.default_rng(self.wall_texture_seed), contrast=1.0)
 
     def light_at(self, x: float, y: float) -> Lighting:
         """The lighting of the room containing (x, y)."""
@@ -118,7 +123,7 @@ def generate_building(domain: Domain, seed: int) -> Building:
     r = float(rng.uniform(0, lm.offset_m))
     a = float(rng.uniform(-math.pi, math.pi))
     return Building(domain, int(seed), plan, floors, wall_rgb, ceiling, room_lights, hall_light, objects,
-                    yaw_off, (r * math.cos(a), r * math.sin(a)), floor_mean)
+                    yaw_off, (r * math.cos(a), r * math.sin(a)), floor_mean, int(rng.integers(1, 2**31)))
 
 
 def single_room(domain: Domain, width: float = 6.0, depth: float = 6.0,

@@ -56,7 +56,7 @@ class LayoutSpec:
     depth: Range = field(default=(10.0, 14.0), metadata={**_RANGE, "min": 6.0, "max": 60.0})
     room_size: Range = field(default=(3.5, 7.0), metadata={**_RANGE, "min": 2.5, "max": 30.0})
     corridor_width: Range = field(default=(1.6, 2.4), metadata={**_RANGE, "min": 1.2, "max": 6.0})
-    door_width: Range = field(default=(1.0, 1.4), metadata={**_RANGE, "min": 0.9, "max": 4.0})
+    door_width: Range = field(default=(1.2, 1.6), metadata={**_RANGE, "min": 0.9, "max": 4.0})
     wall_height: Range = field(default=(2.4, 2.7), metadata={**_RANGE, "min": 2.0, "max": 5.0})
     open_fraction: float = field(default=0.15, metadata=_UNIT)  # share of inner walls left open
     pillars: bool = False

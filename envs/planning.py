@@ -64,7 +64,8 @@ class OccupancyGrid:
     def free_space(self, radius: float) -> np.ndarray:
         """Cells where a disc of ``radius`` fits, restricted to the largest connected region."""
         ok = (self.clearance() > radius).astype(np.uint8)
-        n, comp, stats, _ = cv2.connectedComponentsWithStats(ok, connectivity=8)
+        # 4-connectivity: A* never cuts corners, so a diagonal-only link is no passage.
+        n, comp, stats, _ = cv2.connectedComponentsWithStats(ok, connectivity=4)
         if n <= 1:
             return np.zeros_like(ok, dtype=bool)
         largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))

@@ -25,7 +25,7 @@ class DriveConfig:
 
     max_speed: float = 0.8  # m/s, a tele-operator's pace indoors
     lookahead: float = 0.6  # m
-    clearance: float = 0.15  # m kept beyond the robot radius when planning
+    clearance: float = 0.1  # m kept beyond the robot's circumscribed radius when planning
     min_goal_distance: float = 3.0  # m
     turn_in_place_deg: float = 55.0  # heading error above which the robot turns on the spot
     stuck_steps: int = 40  # control steps without progress before re-planning
@@ -84,7 +84,10 @@ def drive(world: World, rng: np.random.Generator, n_frames: int, frame_every: in
         if abs(err) > math.radians(cfg.turn_in_place_deg):
             v, w = 0.0, math.copysign(1.0, err)
         else:
-            v = cfg.max_speed * max(0.25, math.cos(err)) * min(1.0, dist / 0.8 + 0.3)
+            # Slow down in turns and near obstacles: a skid-steer base slides outwards in
+            # fast turns, the way a careful tele-operator would not let it.
+            near = float(np.clip((clearance[grid.world_to_cell(s.x, s.y)] - 0.45) / 0.6, 0.3, 1.0))
+            v = cfg.max_speed * max(0.25, math.cos(err)) ** 2 * min(1.0, dist / 0.8 + 0.3) * near
             w = float(np.clip(2.0 * v * math.sin(err) / max(dist, 0.2) + 0.8 * err, -1.2, 1.2))
         touched = world.step(v, w)
         stats.contacts += len(touched)
@@ -118,11 +121,16 @@ def _plan(world: World, free: np.ndarray, cost: np.ndarray, rng: np.random.Gener
         rows, cols = np.nonzero(free)
         k = int(np.argmin((rows - start[0]) ** 2 + (cols - start[1]) ** 2))
         start = (int(rows[k]), int(cols[k]))
-    for _ in range(10):
-        gx, gy = grid.sample_free(free, rng)
-        if math.hypot(gx - s.x, gy - s.y) < cfg.min_goal_distance:
-            continue
-        cells = astar(free, start, grid.world_to_cell(gx, gy), cost)
+    # Goals at least min_goal_distance away when the free floor allows it; in a small free
+    # region, fall back to the farthest of the candidates drawn.
+    candidates = [grid.sample_free(free, rng) for _ in range(12)]
+    dists = [math.hypot(gx - s.x, gy - s.y) for gx, gy in candidates]
+    far = [i for i, d in enumerate(dists) if d >= cfg.min_goal_distance]
+    order = far or sorted(range(len(candidates)), key=lambda i: -dists[i])
+    for i in order:
+        if dists[i] < 0.5:
+            break
+        cells = astar(free, start, grid.world_to_cell(*candidates[i]), cost)
         if cells:
             # Follow the dense cell path (every other cell): A*'s clearance cost keeps it
             # mid-corridor, and pure pursuit's lookahead smooths the 8-connected zig-zag.

@@ -84,15 +84,17 @@ class World:
         uvs = [[x / tex.metres, y / tex.metres] for x, y, _ in verts]
         vis = p.createVisualShape(p.GEOM_MESH, vertices=verts, indices=[0, 1, 2, 0, 2, 3], uvs=uvs,
                                   normals=[[0, 0, 1]] * 4, physicsClientId=self.client)
-        # PyBullet loads textures from files only; the file is deleted right after.
+        return vis, self._load_texture(tex.image)
+
+    def _load_texture(self, image: np.ndarray) -> int:
+        """PyBullet loads textures from files only; the file is deleted right after."""
         fd, path = tempfile.mkstemp(suffix=".png")
         os.close(fd)
         try:
-            cv2.imwrite(path, cv2.cvtColor(tex.image, cv2.COLOR_RGB2BGR))
-            tex_id = p.loadTexture(path, physicsClientId=self.client)
+            cv2.imwrite(path, cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+            return p.loadTexture(path, physicsClientId=self.client)
         finally:
             os.unlink(path)
-        return vis, tex_id
 
     def _build_floors(self) -> None:
         base, *rooms = self.building.floors
@@ -118,6 +120,7 @@ class World:
         h = self.building.plan.wall_height
         walls = self.building.plan.walls
         rgba = [*self.building.wall_rgb, 1.0]
+        tex_id = self._load_texture(self.building.wall_texture().image) if self.building.wall_texture_seed else None
         self.wall_bodies = []
         for i in range(0, len(walls), _SHAPE_ARRAY_MAX):
             chunk = walls[i : i + _SHAPE_ARRAY_MAX]
@@ -130,6 +133,8 @@ class World:
                                            visualFrameOrientations=[[0, 0, 0, 1]] * n, rgbaColors=[rgba] * n,
                                            physicsClientId=self.client)
             body = p.createMultiBody(0, col, vis, physicsClientId=self.client)
+            if tex_id is not None:
+                self._texture(body, tex_id)
             self.wall_bodies.append(self._add(body, [sem.WALL]))
 
     def _filter_static_collisions(self) -> None:

@@ -28,3 +28,12 @@ def test_drive_is_reproducible():
     a, _ = _run("lab", 9, 40)
     b, _ = _run("lab", 9, 40)
     assert a.tobytes() == b.tobytes()
+
+
+def test_drive_where_free_space_touches_only_diagonally():
+    """Regression: classroom/332611 once had free cells linked only at a corner, which the
+    component search counted as connected but A* (no corner cutting) could not cross."""
+    stats = DriveStats()
+    with World(generate_building(builtin_domain("classroom"), 332611), camera=CameraConfig(32, 24)) as w:
+        frames = list(drive(w, np.random.default_rng(42), 20, stats=stats))
+    assert len(frames) == 20 and stats.contacts == 0
