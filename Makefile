@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test setup bench clean
+.PHONY: demo test setup bench figures clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -28,6 +28,12 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_world.py
+
+# The README's preview figure: one drive per domain, one frame each.
+figures: $(STAMP)
+	$(BIN)/ncl-nav dataset generate --domains all --samples 1400 --samples-per-shard 200 --seed 1 \
+		--workers 2 --out runs/figures/dataset
+	$(BIN)/ncl-nav dataset preview runs/figures/dataset --rows 7 --out docs/preview.png
 
 clean:
 	rm -rf runs .pytest_cache

@@ -20,6 +20,9 @@ from envs.sensors import Lighting
 from envs.textures import floor_texture, wall_texture
 
 
+LIGHT_ZONE = 5.0  # metres
+
+
 @dataclass(frozen=True)
 class FloorSurface:
     """One floor patch (the whole building or one room) and its material draw."""
@@ -47,7 +50,7 @@ class Building:
     floors: list[FloorSurface]
     wall_rgb: tuple[float, float, float]
     ceiling_rgb: tuple[int, int, int]
-    room_lights: list[Lighting]
+    room_lights: dict[tuple[int, int, int], Lighting]  # (room, zone x, zone y) -> light
     hall_light: Lighting
     objects: list[ObjectSpec] = field(default_factory=list)
     lidar_yaw_offset: float = 0.0  # radians
@@ -60,9 +63,13 @@ class Building:
         return wall_texture((1.0, 1.0, 1.0), np.random.default_rng(self.wall_texture_seed), contrast=1.0)
 
     def light_at(self, x: float, y: float) -> Lighting:
-        """The lighting of the room containing (x, y)."""
+        """The lighting at (x, y): rooms are split into zones of about ``LIGHT_ZONE`` metres
+        (a sunlit window bay, a dim corner), so light changes while the robot drives."""
         i = self.plan.room_at(x, y)
-        return self.room_lights[i] if i >= 0 else self.hall_light
+        if i < 0:
+            return self.hall_light
+        r = self.plan.rooms[i].rect
+        return self.room_lights.get((i, int((x - r.x0) // LIGHT_ZONE), int((y - r.y0) // LIGHT_ZONE)), self.hall_light)
 
 
 def _pick(rng: np.random.Generator, options) -> int:
@@ -79,7 +86,8 @@ def _draw_floor(domain: Domain, rect: Rect, rng: np.random.Generator) -> FloorSu
                         int(rng.integers(2**31)))
 
 
-def _draw_lights(domain: Domain, n_rooms: int, rng: np.random.Generator) -> tuple[list[Lighting], Lighting]:
+def _draw_lights(domain: Domain, plan: FloorPlan, rng: np.random.Generator):
+    """Building-wide light, varied per room and per light zone by ``room_variation``."""
     L = domain.lighting
     elevation = math.radians(float(rng.uniform(*L.elevation_deg)))
     azimuth = float(rng.uniform(-math.pi, math.pi))
@@ -94,9 +102,15 @@ def _draw_lights(domain: Domain, n_rooms: int, rng: np.random.Generator) -> tupl
         d = (math.cos(elevation) * math.cos(az), math.cos(elevation) * math.sin(az), math.sin(elevation))
         return Lighting(d, color, ambient, diffuse, specular, shadows)
 
-    rooms = [light(L.room_variation * float(rng.uniform(-1, 1)), azimuth + float(rng.normal(0, 0.5)))
-             for _ in range(n_rooms)]
-    return rooms, light(0.0, azimuth)
+    lights: dict[tuple[int, int, int], Lighting] = {}
+    for i, room in enumerate(plan.rooms):
+        room_var = L.room_variation * float(rng.uniform(-1, 1))
+        room_az = azimuth + float(rng.normal(0, 0.5))
+        for zx in range(int(math.ceil(room.rect.width / LIGHT_ZONE))):
+            for zy in range(int(math.ceil(room.rect.depth / LIGHT_ZONE))):
+                zone_var = 0.5 * L.room_variation * float(rng.uniform(-1, 1))
+                lights[(i, zx, zy)] = light(room_var + zone_var, room_az + float(rng.normal(0, 0.2)))
+    return lights, light(0.0, azimuth)
 
 
 def generate_building(domain: Domain, seed: int) -> Building:
@@ -116,7 +130,7 @@ def generate_building(domain: Domain, seed: int) -> Building:
     else:
         wall_rgb = jitter_rgb(W.colors[_pick(rng, W.colors)], W.color_jitter, rng)
     ceiling = tuple(int(round(255 * min(1.0, c * 1.05 + 0.05))) for c in jitter_rgb(wall_rgb, 0.03, rng))
-    room_lights, hall_light = _draw_lights(domain, len(plan.rooms), rng)
+    room_lights, hall_light = _draw_lights(domain, plan, rng)
     objects = furnish(plan, domain, floor_mean, rng)
     lm = domain.lidar
     yaw_off = math.radians(float(rng.uniform(*lm.yaw_offset_deg)))
@@ -139,5 +153,5 @@ def single_room(domain: Domain, width: float = 6.0, depth: float = 6.0,
     material = next(iter(domain.floor.materials))
     floor = FloorSurface(Rect(-t, -t, width + t, depth + t), material, domain.floor.colors[0], 1.0, 1.0, seed)
     light = Lighting()
-    return Building(domain, seed, plan, [floor], domain.walls.colors[0], (220, 220, 220), [light], light,
+    return Building(domain, seed, plan, [floor], domain.walls.colors[0], (220, 220, 220), {}, light,
                     list(objects or []), 0.0, (0.0, 0.0), tuple(float(c) for c in floor.texture().mean_rgb))

@@ -27,9 +27,7 @@ def from_dict(cls: type, data: Any, path: str = "") -> Any:
     unknown = sorted(set(data) - set(fields))
     if unknown:
         where = f"{path}." if path else ""
-        raise ConfigError(
-            f"unknown key {where}{unknown[0]!r}; valid keys here: {', '.join(sorted(fields))}"
-        )
+        raise ConfigError(f"unknown key '{where}{unknown[0]}'; valid keys here: {', '.join(sorted(fields))}")
     kwargs = {}
     for name, value in data.items():
         fpath = f"{path}.{name}" if path else name
@@ -107,7 +105,7 @@ def _convert(tp: Any, value: Any, path: str, meta: typing.Mapping) -> Any:
         out = {}
         for k, v in value.items():
             if allowed and k not in allowed:
-                raise ConfigError(f"unknown key {path}.{k!r}; valid keys here: {', '.join(allowed)}")
+                raise ConfigError(f"unknown key '{path}.{k}'; valid keys here: {', '.join(allowed)}")
             out[k] = _convert(args[1], v, f"{path}.{k}", meta.get("values", {}))
         if meta.get("nonempty") and not out:
             raise ConfigError(f"{path} must not be empty")

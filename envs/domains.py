@@ -56,7 +56,7 @@ class LayoutSpec:
     depth: Range = field(default=(10.0, 14.0), metadata={**_RANGE, "min": 6.0, "max": 60.0})
     room_size: Range = field(default=(3.5, 7.0), metadata={**_RANGE, "min": 2.5, "max": 30.0})
     corridor_width: Range = field(default=(1.6, 2.4), metadata={**_RANGE, "min": 1.2, "max": 6.0})
-    door_width: Range = field(default=(1.2, 1.6), metadata={**_RANGE, "min": 0.9, "max": 4.0})
+    door_width: Range = field(default=(1.3, 1.7), metadata={**_RANGE, "min": 0.9, "max": 4.0})
     wall_height: Range = field(default=(2.4, 2.7), metadata={**_RANGE, "min": 2.0, "max": 5.0})
     open_fraction: float = field(default=0.15, metadata=_UNIT)  # share of inner walls left open
     pillars: bool = False
@@ -75,6 +75,10 @@ class FloorSpec:
     contrast: Range = field(default=(0.6, 1.2), metadata={**_RANGE, "min": 0.0, "max": 3.0})
     scale: Range = field(default=(0.8, 1.2), metadata={**_RANGE, "min": 0.1, "max": 4.0})
     per_room: float = field(default=0.3, metadata=_UNIT)  # chance a room gets its own floor
+
+    def __post_init__(self):
+        if sum(self.materials.values()) <= 0:
+            raise ConfigError(f"floor.materials = {self.materials}: at least one weight must be positive")
 
 
 @dataclass(frozen=True)
@@ -114,6 +118,10 @@ class FurnitureSpec:
     leg_match_floor: float = field(default=0.3, metadata=_UNIT)  # chance legs look like the floor
     leg_radius: Range = field(default=(0.010, 0.015), metadata={**_RANGE, "min": 0.005, "max": 0.05})
     body_colors: tuple[RGB, ...] = field(default=((0.3, 0.3, 0.35),), metadata=_RGB_LIST)
+
+    def __post_init__(self):
+        if sum(self.mix.values()) <= 0 and self.density[1] > 0:
+            raise ConfigError(f"furniture.mix = {self.mix}: at least one weight must be positive (or density = [0, 0])")
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ class OccupancyGrid:
     occupied: np.ndarray
     resolution: float = 0.1
     origin: tuple[float, float] = (0.0, 0.0)
+    clearance_map: np.ndarray | None = None  # precise clearance, set by :meth:`coarsen`
 
     @classmethod
     def empty(cls, width: float, depth: float, resolution: float = 0.1, margin: float = 0.5) -> "OccupancyGrid":
@@ -57,9 +58,31 @@ class OccupancyGrid:
         cv2.fillConvexPoly(self.occupied.view(np.uint8), np.round(pts - 0.5).astype(np.int32), 1)
 
     def clearance(self) -> np.ndarray:
-        """Distance in metres from each cell to the nearest occupied cell."""
+        """Distance in metres from each cell to the nearest occupied cell.
+
+        For a grid made by :meth:`coarsen`, the smallest distance from any point of the cell,
+        measured on the fine grid — a lower bound wherever in the cell the robot stands.
+        """
+        if self.clearance_map is not None:
+            return self.clearance_map
         free = (~self.occupied).astype(np.uint8)
-        return cv2.distanceTransform(free, cv2.DIST_L2, 5) * self.resolution
+        return cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * self.resolution
+
+    def coarsen(self, factor: int) -> "OccupancyGrid":
+        """A grid ``factor`` times coarser for fast planning that keeps this grid's precision.
+
+        A coarse cell is occupied if any fine cell in it is, and its clearance is the minimum
+        fine clearance over its block. Rasterising obstacles on a coarse grid instead errs by
+        up to a cell, enough for a robot planned with a 10 cm margin to graze a wall.
+        """
+        ny, nx = (-(-d // factor) * factor for d in self.occupied.shape)
+        occ = np.ones((ny, nx), dtype=bool)  # padding beyond the building counts as occupied
+        occ[: self.occupied.shape[0], : self.occupied.shape[1]] = self.occupied
+        clear = np.zeros((ny, nx), dtype=np.float32)
+        clear[: self.occupied.shape[0], : self.occupied.shape[1]] = self.clearance()
+        blocks = (ny // factor, factor, nx // factor, factor)
+        return OccupancyGrid(occ.reshape(blocks).any(axis=(1, 3)), self.resolution * factor, self.origin,
+                             clear.reshape(blocks).min(axis=(1, 3)))
 
     def free_space(self, radius: float) -> np.ndarray:
         """Cells where a disc of ``radius`` fits, restricted to the largest connected region."""

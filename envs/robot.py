@@ -14,12 +14,10 @@ and the world disables cone friction (with it, sliding contacts stick for second
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pybullet as p
-
-from envs.semantics import ROBOT
 
 
 @dataclass(frozen=True)
@@ -69,7 +67,6 @@ class RobotState:
     v: float
     omega: float
     z: float = 0.0
-    extras: dict = field(default_factory=dict)
 
 
 def configure_physics(client: int, physics_hz: int = 240) -> None:
@@ -135,10 +132,6 @@ class Robot:
                              physicsClientId=cid)
             p.setJointMotorControl2(body, j, p.VELOCITY_CONTROL, targetVelocity=0, force=0, physicsClientId=cid)
         return body
-
-    @property
-    def semantic_class(self) -> int:
-        return ROBOT
 
     def reset_pose(self, x: float, y: float, yaw: float) -> None:
         """Teleport to (x, y, yaw) at rest."""

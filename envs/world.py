@@ -161,14 +161,15 @@ class World:
             lut[body, : len(classes)] = classes
         return lut
 
-    def _make_grid(self, resolution: float = 0.1) -> OccupancyGrid:
+    def _make_grid(self, resolution: float = 0.1, oversample: int = 4) -> OccupancyGrid:
+        """Planning grid of walls and object footprints, rasterised ``oversample`` times finer."""
         plan = self.building.plan
-        grid = OccupancyGrid.empty(plan.width, plan.depth, resolution)
+        fine = OccupancyGrid.empty(plan.width, plan.depth, resolution / oversample)
         for w in plan.walls:
-            grid.fill_rect(w.x0, w.y0, w.x1, w.y1)
+            fine.fill_rect(w.x0, w.y0, w.x1, w.y1)
         for o in self.building.objects:
-            grid.fill_polygon(o.footprint_corners())
-        return grid
+            fine.fill_polygon(o.footprint_corners())
+        return fine.coarsen(oversample)
 
     # -- simulation ---------------------------------------------------------------------------
     def body_class(self, body: int, link: int = -1) -> int:

@@ -27,7 +27,9 @@ def _cmd_dataset_generate(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
     from envs.dataset import DatasetConfig, generate, parse_resolution
+    from envs.domains import resolve_domains
 
+    resolve_domains(args.domains)  # fail on a bad domain before any progress bar appears
     config = DatasetConfig(domains=args.domains, samples=args.samples, resolution=parse_resolution(args.resolution),
                            seed=args.seed, samples_per_shard=args.samples_per_shard, frame_every=args.frame_every)
     t0 = time.perf_counter()

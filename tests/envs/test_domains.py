@@ -60,6 +60,8 @@ def test_json_domain_file(tmp_path):
     ('name = "x"\n[furniture]\ndensity = "high"\n', "furniture.density"),
     ('name = "x"\ncolour = 3\n', "colour"),
     ('[floor]\nper_room = 0.5\n', "name"),
+    ('name = "x"\n[floor]\nmaterials = { tiles = 0.0 }\n', "floor.materials"),
+    ('name = "x"\n[furniture]\nmix = { chair = 0.0 }\n', "furniture.mix"),
 ])
 def test_malformed_domain_file_names_the_field(tmp_path, body, field):
     path = tmp_path / "bad.toml"

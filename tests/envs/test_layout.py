@@ -68,3 +68,21 @@ def test_hard_cases_occur_across_buildings():
                 if p.cls == sem.CHAIR_LEG and np.abs(np.array(p.color) - floor).max() < 0.12:
                     leg_like += 1
     assert wall_like >= 2 and leg_like >= 4
+
+
+def test_white_walls_over_light_tiles_and_strong_light_changes():
+    """The paper's hard cases: classroom walls and tiles both near white; lobby rooms lit
+    very differently from each other."""
+    white_on_white = 0
+    for seed in range(10):
+        b = generate_building(builtin_domain("classroom"), seed)
+        base = b.floors[0]
+        if base.material == "tiles" and min(b.floor_mean_rgb) > 0.7 and min(b.wall_rgb) > 0.8:
+            white_on_white += 1
+    assert white_on_white >= 3
+    spreads = []
+    for seed in range(10):
+        b = generate_building(builtin_domain("lobby"), seed)
+        bright = [max(light.color) for light in b.room_lights.values()]
+        spreads.append(max(bright) / min(bright))
+    assert max(spreads) > 1.8

@@ -125,3 +125,22 @@ def test_bad_camera_and_lidar_configs():
         CameraConfig(4, 4)
     with pytest.raises(ValueError, match="dropout"):
         LidarConfig(dropout=1.5)
+
+
+def test_contacts_report_their_semantic_class(office):
+    building = single_room(office, 8, 6, [_leg(3.2, 3.0, 0.015)])
+    with World(building) as w:
+        w.reset_robot(2.5, 3.0, 0.0)
+        touched = []
+        for _ in range(10):
+            touched += w.step(0.5, 0.0)
+        classes = {w.body_class(b, link) for b, link in touched}
+    assert classes == {sem.CHAIR_LEG}
+
+
+def test_paper_resolution_640x480(office):
+    with World(single_room(office, 8, 6, [_leg(4.0, 3.0)]), camera=CameraConfig(640, 480)) as w:
+        w.reset_robot(2.5, 3.0, 0.0)
+        f = w.observe()
+    assert f.rgb.shape == (480, 640, 3) and f.labels.shape == (480, 640)
+    assert (f.labels == sem.CHAIR_LEG).any() and f.freespace.mean() > 0.3
