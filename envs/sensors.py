@@ -122,14 +122,14 @@ class Camera:
         return p.computeViewMatrix(eye.tolist(), (eye + R @ self._fwd_b).tolist(), (R @ self._up_b).tolist())
 
     def render(self, pose: tuple[float, float, float], light: Lighting, label_lut: np.ndarray,
-               ceiling_rgb: tuple[int, int, int] = (200, 200, 200), gain: float = 1.0,
+               ceiling_rgb: tuple[int, int, int] = (200, 200, 200),
                rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Render (rgb uint8 H×W×3, labels uint8 H×W) from the robot at ``pose``.
 
         ``label_lut[body, link + 1]`` maps the segmentation buffer to class ids. Pixels that
         hit nothing look at the ceiling (buildings are closed), so they are labelled
         ``ceiling`` and filled with ``ceiling_rgb`` — cheaper than a ceiling body, which
-        would also block the shadow light. ``gain`` scales exposure; ``rng`` adds sensor noise.
+        would also block the shadow light. ``rng`` adds sensor noise.
         """
         c = self.config
         _, _, rgba, _, seg = p.getCameraImage(
@@ -139,19 +139,18 @@ class Camera:
             lightAmbientCoeff=light.ambient, lightDiffuseCoeff=light.diffuse,
             lightSpecularCoeff=light.specular,
             flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX, physicsClientId=self.client)
-        rgb = np.array(rgba, dtype=np.uint8).reshape(c.height, c.width, 4)[:, :, :3]
-        seg = np.asarray(seg, dtype=np.int64).reshape(c.height, c.width)
-        labels = decode_segmentation(seg, label_lut)
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(c.height, c.width, 4)[:, :, :3].copy()
+        labels = decode_segmentation(np.asarray(seg).reshape(c.height, c.width), label_lut)
         # A vertical gradient on the ceiling: lit near the lamps, darker towards the walls.
-        rows = np.linspace(1.0, 0.8, c.height, dtype=np.float32)[:, None, None]
-        ceiling = np.clip(np.asarray(ceiling_rgb, np.float32) * rows, 0, 255).astype(np.uint8)
         mask = labels == sem.CEILING
-        rgb[mask] = np.broadcast_to(ceiling, rgb.shape)[mask]
-        if gain != 1.0 or (rng is not None and c.noise_std > 0):
-            img = rgb.astype(np.float32) * gain
-            if rng is not None and c.noise_std > 0:
-                img += rng.normal(0.0, c.noise_std, img.shape).astype(np.float32)
-            rgb = np.clip(img, 0, 255).astype(np.uint8)
+        if mask.any():
+            rows = np.linspace(1.0, 0.8, c.height, dtype=np.float32)[:, None, None]
+            ceiling = np.clip(np.asarray(ceiling_rgb, np.float32) * rows, 0, 255).astype(np.uint8)
+            rgb[mask] = np.broadcast_to(ceiling, rgb.shape)[mask]
+        if rng is not None and c.noise_std > 0:
+            img = rgb.astype(np.float32)
+            img += c.noise_std * rng.standard_normal(img.shape, dtype=np.float32)
+            rgb = np.clip(img, 0, 255, out=img).astype(np.uint8)
         return np.ascontiguousarray(rgb), labels
 
 

@@ -2,7 +2,6 @@
 
 import math
 
-import numpy as np
 import pytest
 
 from envs.building import single_room
@@ -21,9 +20,7 @@ def _measure(world, v, omega, settle=10, window=10):
     world.reset_robot(15.0, 15.0, 0.0)
     for _ in range(settle):
         world.step(v, omega)
-    s0 = world.robot.state()
-    x0, y0, yaw0 = s0.x, s0.y, s0.yaw
-    turned, travelled, prev = 0.0, 0.0, s0
+    turned, travelled, prev = 0.0, 0.0, world.robot.state()
     for _ in range(window):
         world.step(v, omega)
         s = world.robot.state()
