@@ -14,10 +14,11 @@ import numpy as np
 
 from envs.domains import Domain
 from envs.furnish import furnish
-from envs.layout import WALL_THICKNESS, FloorPlan, Rect, Room, generate_plan
+from envs.layout import WALL_THICKNESS, FloorPlan, Rect, Room, generate_plan, outer_walls
 from envs.objects import ObjectSpec, jitter_rgb
+from envs.planning import OccupancyGrid, floor_grid
 from envs.sensors import Lighting
-from envs.textures import floor_texture, wall_texture
+from envs.textures import MATERIALS, floor_texture, wall_texture
 
 
 LIGHT_ZONE = 5.0  # metres
@@ -53,6 +54,7 @@ class Building:
     room_lights: dict[tuple[int, int, int], Lighting]  # (room, zone x, zone y) -> light
     hall_light: Lighting
     objects: list[ObjectSpec] = field(default_factory=list)
+    grid: OccupancyGrid | None = None  # planning grid of walls and footprints (0.1 m)
     lidar_yaw_offset: float = 0.0  # radians
     lidar_offset_xy: tuple[float, float] = (0.0, 0.0)
     floor_mean_rgb: tuple[float, float, float] = (0.5, 0.5, 0.5)
@@ -78,7 +80,7 @@ def _pick(rng: np.random.Generator, options) -> int:
 
 def _draw_floor(domain: Domain, rect: Rect, rng: np.random.Generator) -> FloorSurface:
     f = domain.floor
-    names = [m for m, w in f.materials.items() if w > 0]
+    names = [m for m in MATERIALS if f.materials.get(m, 0) > 0]  # canonical order: see furnish
     w = np.array([f.materials[m] for m in names], dtype=float)
     material = names[int(rng.choice(len(names), p=w / w.sum()))]
     rgb = jitter_rgb(f.colors[_pick(rng, f.colors)], f.color_jitter, rng)
@@ -131,12 +133,12 @@ def generate_building(domain: Domain, seed: int) -> Building:
         wall_rgb = jitter_rgb(W.colors[_pick(rng, W.colors)], W.color_jitter, rng)
     ceiling = tuple(int(round(255 * min(1.0, c * 1.05 + 0.05))) for c in jitter_rgb(wall_rgb, 0.03, rng))
     room_lights, hall_light = _draw_lights(domain, plan, rng)
-    objects = furnish(plan, domain, floor_mean, rng)
+    objects, grid = furnish(plan, domain, floor_mean, rng)
     lm = domain.lidar
     yaw_off = math.radians(float(rng.uniform(*lm.yaw_offset_deg)))
     r = float(rng.uniform(0, lm.offset_m))
     a = float(rng.uniform(-math.pi, math.pi))
-    return Building(domain, int(seed), plan, floors, wall_rgb, ceiling, room_lights, hall_light, objects,
+    return Building(domain, int(seed), plan, floors, wall_rgb, ceiling, room_lights, hall_light, objects, grid,
                     yaw_off, (r * math.cos(a), r * math.sin(a)), floor_mean, int(rng.integers(1, 2**31)))
 
 
@@ -144,14 +146,15 @@ def single_room(domain: Domain, width: float = 6.0, depth: float = 6.0,
                 objects: list[ObjectSpec] | None = None, seed: int = 0) -> Building:
     """A walled empty room with hand-placed ``objects``: for tests and examples.
 
-    Uses the domain's first floor material and colour with neutral, shadow-free light.
+    Uses the domain's most likely floor material, its first colour and neutral, shadow-free light.
     """
-    plan = FloorPlan(width, depth, 2.5, style="rooms", rooms=[Room(Rect(0, 0, width, depth))])
+    plan = FloorPlan(width, depth, 2.5, style="rooms", rooms=[Room(Rect(0, 0, width, depth))],
+                     walls=outer_walls(width, depth))
     t = WALL_THICKNESS / 2
-    plan.walls += [Rect(-t, -t, width + t, t), Rect(-t, depth - t, width + t, depth + t),
-                   Rect(-t, -t, t, depth + t), Rect(width - t, -t, width + t, depth + t)]
-    material = next(iter(domain.floor.materials))
+    material = max(domain.floor.materials, key=domain.floor.materials.get)
     floor = FloorSurface(Rect(-t, -t, width + t, depth + t), material, domain.floor.colors[0], 1.0, 1.0, seed)
     light = Lighting()
+    objects = list(objects or [])
+    _, grid = floor_grid(width, depth, plan.walls, [o.footprint_corners() for o in objects])
     return Building(domain, seed, plan, [floor], domain.walls.colors[0], (220, 220, 220), {}, light,
-                    list(objects or []), 0.0, (0.0, 0.0), tuple(float(c) for c in floor.texture().mean_rgb))
+                    objects, grid, 0.0, (0.0, 0.0), tuple(float(c) for c in floor.texture().mean_rgb))

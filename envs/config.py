@@ -9,7 +9,7 @@ metadata: ``min``/``max`` bounds, ``choices`` and ``keys`` (allowed keys of a di
 from __future__ import annotations
 
 import dataclasses
-import types
+import math
 import typing
 from typing import Any
 
@@ -60,11 +60,6 @@ def _convert(tp: Any, value: Any, path: str, meta: typing.Mapping) -> Any:
     args = typing.get_args(tp)
     if dataclasses.is_dataclass(tp):
         return from_dict(tp, value, path)
-    if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        inner = [a for a in args if a is not type(None)]
-        return _convert(inner[0], value, path, meta)
     if tp is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{path} = {value!r} must be true or false")
@@ -75,6 +70,8 @@ def _convert(tp: Any, value: Any, path: str, meta: typing.Mapping) -> Any:
         if tp is int and int(value) != value:
             raise ConfigError(f"{path} = {value!r} must be an integer")
         value = tp(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{path} = {value!r} must be a finite number")
         _check_bounds(value, path, meta)
         return value
     if tp is str:

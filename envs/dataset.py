@@ -2,8 +2,9 @@
 
 Samples are split evenly over the requested domains; each shard is one freshly generated
 building of one domain and one drive through it. Every shard's randomness derives from
-(seed, shard index) alone, so shards are independent of the number of workers and of
-the order they finish in, and the same seed gives byte-identical shards. Generation
+(seed, the domain's position in the list, the building number) alone, so shards are
+independent of the number of workers and of the order they finish in, and the same
+command gives byte-identical shards. Generation
 resumes: shards already on disk are kept, and the manifest is written last.
 """
 
@@ -44,12 +45,11 @@ class DatasetConfig:
     drive: DriveConfig = field(default_factory=DriveConfig)
 
     def __post_init__(self):
-        if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 1:
-            raise ValueError(f"samples = {self.samples!r} must be a positive integer")
-        if not isinstance(self.samples_per_shard, int) or self.samples_per_shard < 1:
-            raise ValueError(f"samples_per_shard = {self.samples_per_shard!r} must be a positive integer")
-        if not isinstance(self.frame_every, int) or self.frame_every < 1:
-            raise ValueError(f"frame_every = {self.frame_every!r} must be a positive integer")
+        for name, low in (("samples", 1), ("samples_per_shard", 1), ("frame_every", 1), ("seed", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                kind = "a positive" if low else "a non-negative"
+                raise ValueError(f"{name} = {value!r} must be {kind} integer")
         w, h = self.resolution
         if not (isinstance(w, int) and isinstance(h, int)) or w < 8 or h < 8:
             raise ValueError(f"resolution = {self.resolution!r} must be two integers of at least 8 (width, height)")
@@ -124,7 +124,7 @@ def _generate_shard(job: tuple[DatasetConfig, Domain, ShardPlan, str]) -> dict:
     arrays = {k: np.stack(v) for k, v in frames.items()}
     arrays["freespace"] = sem.freespace(arrays["labels"])
     meta = {
-        "index": plan.index, "domain": domain.name, "domain_source": domain.source,
+        "index": plan.index, "domain": domain.name,
         "building": plan.building, "building_seed": building_seed, "drive_seed": drive_seed,
         "count": plan.count, "rooms": len(building.plan.rooms), "objects": len(building.objects),
         "lidar_yaw_offset_deg": math.degrees(building.lidar_yaw_offset),
@@ -144,7 +144,8 @@ def _config_record(config: DatasetConfig, domains: list[Domain]) -> dict:
     return {
         "generator_version": GENERATOR_VERSION,
         "domains": [d.name for d in domains],
-        "domain_specs": [d.to_dict() for d in domains],
+        # The spec without its file path: the same domain read via another path is the same data.
+        "domain_specs": [{k: v for k, v in d.to_dict().items() if k != "source"} for d in domains],
         "samples": config.samples, "resolution": list(config.resolution), "seed": config.seed,
         "samples_per_shard": config.samples_per_shard, "frame_every": config.frame_every,
         "camera": {**asdict(cam), "intrinsics": cam.intrinsics.tolist(),
@@ -190,6 +191,8 @@ def generate(config: DatasetConfig, out: str | Path, workers: int = 1,
         raise ValueError(f"workers = {workers!r} must be a positive integer")
     domains = resolve_domains(config.domains)
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file; give a directory for the dataset")
     out.mkdir(parents=True, exist_ok=True)
     record = json.loads(json.dumps(_config_record(config, domains)))  # as it reads back from disk
     manifest_path = out / MANIFEST
@@ -223,7 +226,7 @@ def generate(config: DatasetConfig, out: str | Path, workers: int = 1,
                     progress(meta["count"])
     metas = [done[p.index] for p in plans]
     manifest = {
-        "status": "complete", "config": record,
+        "status": "complete", "config": record, "domain_sources": [d.source for d in domains],
         "shards": [{"file": shard_name(m["index"]), **{k: v for k, v in m.items() if k not in ("class_pixels",)}}
                    for m in metas],
         "total_samples": sum(m["count"] for m in metas),

@@ -61,6 +61,15 @@ class LayoutSpec:
     open_fraction: float = field(default=0.15, metadata=_UNIT)  # share of inner walls left open
     pillars: bool = False
 
+    def __post_init__(self):
+        if self.door_width[0] > self.room_size[0] - 0.7:
+            raise ConfigError(f"layout.door_width = {list(self.door_width)} does not fit layout.room_size = "
+                              f"{list(self.room_size)}: doors need room_size[0] - 0.7 m or less")
+        if self.style == "corridor" and self.corridor_width[1] > min(self.width[0], self.depth[0]) - 2 * self.room_size[0]:
+            raise ConfigError(f"layout.corridor_width = {list(self.corridor_width)} leaves no room for side rooms "
+                              f"(layout.room_size = {list(self.room_size)}) in a building as small as "
+                              f"{self.width[0]} x {self.depth[0]} m")
+
 
 @dataclass(frozen=True)
 class FloorSpec:
@@ -183,14 +192,17 @@ def _builtin_document(name: str) -> dict:
 
 def domain_from_dict(data: dict, source: str = "dict") -> Domain:
     """Validate a domain document (with optional ``extends``) into a :class:`Domain`."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: a domain must be a table/object, got {type(data).__name__}")
+    if "name" not in data:  # checked before `extends`, which would inherit the parent's name
+        raise ConfigError(f"{source}: missing required key 'name'")
     data = dict(data)
     parent = data.pop("extends", None)
     if parent is not None:
         if parent not in GROUPS["all"]:
-            raise ConfigError(f"extends = {parent!r} is not a built-in domain; valid: {', '.join(GROUPS['all'])}")
+            raise ConfigError(f"{source}: extends = {parent!r} is not a built-in domain; "
+                              f"valid: {', '.join(GROUPS['all'])}")
         data = _merge(_builtin_document(parent), data)
-    if "name" not in data:
-        raise ConfigError(f"{source}: missing required key 'name'")
     try:
         return from_dict(Domain, {**data, "source": source})
     except ConfigError as exc:
@@ -236,11 +248,16 @@ def resolve_domains(spec: str | Domain | Iterable[str | Domain]) -> list[Domain]
                 out.append(load_domain_file(token))
             else:
                 out.append(builtin_domain(token))
-    seen, unique = set(), []
+    by_name: dict[str, Domain] = {}
+    unique = []
     for d in out:
-        if (d.name, d.source) not in seen:
-            seen.add((d.name, d.source))
-            unique.append(d)
+        if d.name in by_name:
+            if by_name[d.name].source != d.source:
+                raise ConfigError(f"two domains are named {d.name!r} ({by_name[d.name].source} and {d.source}); "
+                                  "give each a unique name")
+            continue
+        by_name[d.name] = d
+        unique.append(d)
     if not unique:
         raise ValueError(f"no domains in {spec!r}; choose from {', '.join(GROUPS['all'])} or {', '.join(GROUPS)}")
     return unique

@@ -2,8 +2,8 @@
 
 Pure geometry on top of :mod:`envs.objects` — no simulator. Groups (a desk with its chair,
 a dining table with chairs around it) are composed here. Objects keep a walking gap from
-each other and stay clear of doorways so buildings remain navigable; cabinets and shelves
-stand against walls. Leg colours sometimes copy the floor's (``leg_match_floor``): the
+each other, stay clear of doorways, and are only placed where they cut no reachable floor
+off from the rest, so buildings remain navigable; cabinets and shelves stand against walls. Leg colours sometimes copy the floor's (``leg_match_floor``): the
 paper's hard case of chair legs that vanish against the floor.
 """
 
@@ -14,11 +14,15 @@ import math
 import numpy as np
 
 from envs import objects as obj
-from envs.domains import Domain
+from envs.domains import FURNITURE_KINDS, Domain
 from envs.layout import FloorPlan, Rect, Room
+from envs.planning import OccupancyGrid, floor_grid
 
 GROUP_GAP = 0.9  # free space kept around each group (the robot is 0.6 m wide)
 DOOR_KEEPOUT = 1.2
+PASSAGE_RADIUS = 0.555  # floor stays connected for the recording robot: radius 0.455 m + 0.1 m
+OVERSAMPLE = 4  # fine rasterisation for the planning grid (0.1 m / 4)
+_POCKET_CELLS = 8  # 0.08 m² of floor may be cut off (corners behind a cabinet)
 _TRIES = 25
 
 
@@ -108,14 +112,17 @@ def _overlaps(r: Rect, others: list[Rect], gap: float) -> bool:
 
 
 class _Placer:
-    """Rejection sampling of group poses against walls, doors and earlier groups."""
+    """Rejection sampling of group poses against walls, doors, earlier groups — and against
+    cutting the navigable floor in two."""
 
     def __init__(self, plan: FloorPlan, rng: np.random.Generator):
         self.plan, self.rng = plan, rng
         self.placed: list[Rect] = []
         self.doors = [Rect(x - DOOR_KEEPOUT, y - DOOR_KEEPOUT, x + DOOR_KEEPOUT, y + DOOR_KEEPOUT) for x, y in plan.doors]
+        self.fine, self.grid = floor_grid(plan.width, plan.depth, plan.walls, oversample=OVERSAMPLE)
+        self.reach = self.grid.free_space(PASSAGE_RADIUS)
 
-    def fits(self, box: Rect, room: Rect, wall_gap: float) -> bool:
+    def fits(self, box: Rect, room: Rect, wall_gap: float, group_gap: float = GROUP_GAP) -> bool:
         """True if ``box`` lies ``wall_gap`` inside ``room`` and clear of doors and groups."""
         inner = room.shrink(wall_gap)
         if box.x0 < inner.x0 or box.y0 < inner.y0 or box.x1 > inner.x1 or box.y1 > inner.y1:
@@ -123,10 +130,33 @@ class _Placer:
         # Pillars and partition walls inside the room count as obstacles too; an object
         # standing against a wall (wall_gap 0) may come within 1 cm of it.
         wall_margin = 0.01 if wall_gap == 0.0 else 0.05
-        return not (_overlaps(box, self.placed, GROUP_GAP) or _overlaps(box, self.doors, 0.0)
+        return not (_overlaps(box, self.placed, group_gap) or _overlaps(box, self.doors, 0.0)
                     or _overlaps(box, self.plan.walls, wall_margin))
 
+    def keeps_floor_connected(self, group: list[obj.ObjectSpec]) -> bool:
+        """Accept ``group`` only if no reachable floor becomes unreachable (a few cells of
+        slack for pockets in corners); on success the group joins the grid."""
+        fine = OccupancyGrid(self.fine.occupied.copy(), self.fine.resolution, self.fine.origin)
+        for o in group:
+            fine.fill_polygon(o.footprint_corners())
+        grid = fine.coarsen(OVERSAMPLE)
+        reach = grid.free_space(PASSAGE_RADIUS)
+        still_free = (grid.clearance() > PASSAGE_RADIUS) & self.reach
+        if int((still_free & ~reach).sum()) > _POCKET_CELLS:
+            return False
+        self.fine, self.grid, self.reach = fine, grid, reach
+        return True
+
+    def accept(self, group: list[obj.ObjectSpec], box: Rect, room: Rect, wall_gap: float,
+               group_gap: float = GROUP_GAP) -> bool:
+        """Place ``group`` (bounding box ``box``) if it fits and keeps the floor connected."""
+        if self.fits(box, room, wall_gap, group_gap) and self.keeps_floor_connected(group):
+            self.placed.append(box)
+            return True
+        return False
+
     def try_group(self, group: list[obj.ObjectSpec], room: Room) -> list[obj.ObjectSpec] | None:
+        """Up to ``_TRIES`` random poses for ``group`` in ``room``; the placed copy or None."""
         against = any(o.tags.get("against_wall") for o in group)
         r = room.rect
         for _ in range(_TRIES):
@@ -146,15 +176,13 @@ class _Placer:
                 wall_gap = 0.06 + float(self.rng.uniform(0.05, 0.8))
             trial = [obj.ObjectSpec(o.kind, o.parts, o.half_extents, o.x, o.y, o.yaw, o.tags) for o in group]
             trial = [_place(o, x, y, yaw) for o in trial]
-            box = _aabb(trial)
-            if self.fits(box, r, wall_gap):
-                self.placed.append(box)
+            if self.accept(trial, _aabb(trial), r, wall_gap):
                 return trial
         return None
 
 
 def _rows(room: Room, rng: np.random.Generator, pal: _Palette, placer: _Placer) -> list[obj.ObjectSpec]:
-    """Classroom-style rows of desk sets facing one wall."""
+    """Classroom-style rows of desk sets facing one wall, with 0.6 m aisles."""
     out: list[obj.ObjectSpec] = []
     r = room.rect.shrink(1.0)
     dx, dy = float(rng.uniform(1.7, 2.2)), float(rng.uniform(1.9, 2.4))
@@ -164,23 +192,24 @@ def _rows(room: Room, rng: np.random.Generator, pal: _Palette, placer: _Placer) 
             if rng.random() < 0.2:
                 continue
             group = [_place(o, float(gx), float(gy), yaw) for o in _group("desk_set", rng, pal)]
-            box = _aabb(group)
-            if placer.fits(box, room.rect, 0.06) and not _overlaps(box, placer.placed, 0.6):
-                placer.placed.append(box)
+            if placer.accept(group, _aabb(group), room.rect, 0.06, group_gap=0.6):
                 out.extend(group)
     return out
 
 
-def furnish(plan: FloorPlan, domain: Domain, floor_rgb, rng: np.random.Generator) -> list[obj.ObjectSpec]:
-    """Draw and place all furniture of a building; returns the placed objects."""
+def furnish(plan: FloorPlan, domain: Domain, floor_rgb,
+            rng: np.random.Generator) -> tuple[list[obj.ObjectSpec], OccupancyGrid]:
+    """Draw and place all furniture of a building; returns the objects and the planning grid
+    (walls and footprints, see :func:`envs.planning.floor_grid`)."""
     f = domain.furniture
     pal = _Palette(domain, floor_rgb, rng)
-    kinds = [k for k, w in f.mix.items() if w > 0]
-    weights = np.array([f.mix[k] for k in kinds], dtype=float)
-    if not kinds:
-        return []
-    weights /= weights.sum()
+    # Canonical order, not the file's key order: the same domain must give the same building.
+    kinds = [k for k in FURNITURE_KINDS if f.mix.get(k, 0) > 0]
     placer = _Placer(plan, rng)
+    if not kinds:
+        return [], placer.grid
+    weights = np.array([f.mix[k] for k in kinds], dtype=float)
+    weights /= weights.sum()
     placed: list[obj.ObjectSpec] = []
     for room in plan.rooms:
         if f.arrangement == "rows" and room.kind == "room" and room.rect.area > 20:
@@ -193,4 +222,4 @@ def furnish(plan: FloorPlan, domain: Domain, floor_rgb, rng: np.random.Generator
             group = placer.try_group(_group(kind, rng, pal), room)
             if group:
                 placed.extend(group)
-    return placed
+    return placed, placer.grid

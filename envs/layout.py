@@ -5,10 +5,11 @@ building frame whose origin is the south-west outer corner. Three styles:
 
 - ``rooms``: binary space partition into rooms; each partition wall gets a doorway, so the
   plan is connected by construction (each subtree is connected, the doorway joins them).
+  A wall with a single doorway may instead be left open (``open_fraction``).
 - ``corridor``: a spine corridor along the long axis with rooms on both sides, one door each.
 - ``hall``: one open hall with a partitioned strip of side rooms (and optional pillars).
 
-Some inner walls are left open (``open_fraction``) to make larger open areas.
+Walls between neighbouring side rooms have no doors; those rooms open onto the corridor or hall.
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ class FloorPlan:
     style: str = "rooms"
 
     def room_at(self, x: float, y: float) -> int:
-        """Index of the room containing (x, y), or -1 (inside a wall / outside)."""
+        """Index of the first room whose rectangle (between wall centre lines) holds (x, y), or -1."""
         for i, r in enumerate(self.rooms):
             if r.rect.x0 <= x <= r.rect.x1 and r.rect.y0 <= y <= r.rect.y1:
                 return i
@@ -104,19 +105,23 @@ def generate_plan(spec: LayoutSpec, rng: np.random.Generator) -> FloorPlan:
     builder = {"rooms": _plan_rooms, "corridor": _plan_corridor, "hall": _plan_hall}[spec.style]
     builder(outer, spec, rng, segments, rooms)
     for s in segments:
-        s.open = s.doors > 0 and bool(rng.random() < spec.open_fraction)
-    plan = FloorPlan(width, depth, height, style=spec.style, rooms=rooms)
-    t = WALL_THICKNESS / 2
-    plan.walls += [
-        Rect(-t, -t, width + t, t), Rect(-t, depth - t, width + t, depth + t),
-        Rect(-t, -t, t, depth + t), Rect(width - t, -t, width + t, depth + t),
-    ]
+        # Only a wall with a single doorway may become an opening: a wall carrying one door
+        # per side room (corridor and hall walls) would seal the rooms the opening misses.
+        s.open = s.doors == 1 and bool(rng.random() < spec.open_fraction)
+    plan = FloorPlan(width, depth, height, style=spec.style, rooms=rooms, walls=outer_walls(width, depth))
     _mark_junctions(segments)
     for s in segments:
         _cut_segment(s, spec, rng, plan)
     if spec.pillars:
         _add_pillars(plan, rng)
     return plan
+
+
+def outer_walls(width: float, depth: float) -> list[Rect]:
+    """The four exterior walls of a ``width`` × ``depth`` building, centred on its outline."""
+    t = WALL_THICKNESS / 2
+    return [Rect(-t, -t, width + t, t), Rect(-t, depth - t, width + t, depth + t),
+            Rect(-t, -t, t, depth + t), Rect(width - t, -t, width + t, depth + t)]
 
 
 def _split_range(lo: float, hi: float, min_size: float, rng: np.random.Generator) -> float | None:
@@ -193,11 +198,11 @@ def _plan_corridor(outer: Rect, spec, rng, segments, rooms) -> None:
         _side_rooms(band, along_x, spec, rng, segments, rooms)
     # Corridor walls: one long segment per side with one doorway per adjoining room.
     for (axis, c), band in zip(walls, bands):
-        n_rooms = sum(1 for r in rooms[first_room:] if _touches(r.rect, band))
+        n_rooms = sum(1 for r in rooms[first_room:] if _inside(r.rect, band))
         segments.append(_Segment(axis, c, long_lo, long_hi, doors=n_rooms))
 
 
-def _touches(r: Rect, band: Rect) -> bool:
+def _inside(r: Rect, band: Rect) -> bool:
     return band.x0 <= r.x0 and r.x1 <= band.x1 and band.y0 <= r.y0 and r.y1 <= band.y1
 
 
@@ -237,8 +242,7 @@ def _cut_segment(s: _Segment, spec: LayoutSpec, rng: np.random.Generator, plan: 
     if s.open:
         lo, hi = s.a + _DOOR_END_CLEARANCE, s.b - _DOOR_END_CLEARANCE
         if hi - lo > spec.door_width[0]:
-            frac = float(rng.uniform(0.5, 1.0))
-            w = (hi - lo) * frac
+            w = max(spec.door_width[0], (hi - lo) * float(rng.uniform(0.5, 1.0)))
             start = float(rng.uniform(lo, hi - w))
             gaps.append((start, start + w))
     else:

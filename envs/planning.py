@@ -75,14 +75,17 @@ class OccupancyGrid:
         fine clearance over its block. Rasterising obstacles on a coarse grid instead errs by
         up to a cell, enough for a robot planned with a 10 cm margin to graze a wall.
         """
-        ny, nx = (-(-d // factor) * factor for d in self.occupied.shape)
-        occ = np.ones((ny, nx), dtype=bool)  # padding beyond the building counts as occupied
-        occ[: self.occupied.shape[0], : self.occupied.shape[1]] = self.occupied
-        clear = np.zeros((ny, nx), dtype=np.float32)
-        clear[: self.occupied.shape[0], : self.occupied.shape[1]] = self.clearance()
-        blocks = (ny // factor, factor, nx // factor, factor)
-        return OccupancyGrid(occ.reshape(blocks).any(axis=(1, 3)), self.resolution * factor, self.origin,
-                             clear.reshape(blocks).min(axis=(1, 3)))
+        h, w = self.occupied.shape
+        ny, nx = -(-h // factor) * factor, -(-w // factor) * factor
+        clear = np.zeros((ny, nx), dtype=np.float32)  # padding beyond the building counts as occupied
+        clear[:h, :w] = self.clearance()
+        # Block minimum as an erosion (a min filter) anchored at each block's corner, then
+        # subsampled: an order of magnitude faster than numpy reductions over small axes.
+        kernel = np.ones((factor, factor), np.uint8)
+        clear = cv2.erode(clear, kernel, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        clear = np.ascontiguousarray(clear[::factor, ::factor])
+        # A coarse cell holds an occupied fine cell exactly where its minimum clearance is 0.
+        return OccupancyGrid(clear <= 0.0, self.resolution * factor, self.origin, clear)
 
     def free_space(self, radius: float) -> np.ndarray:
         """Cells where a disc of ``radius`` fits, restricted to the largest connected region."""
@@ -101,6 +104,22 @@ class OccupancyGrid:
             raise RuntimeError("no free cell to sample: the building has no navigable floor")
         i = int(rng.integers(rows.size))
         return self.cell_to_world(int(rows[i]), int(cols[i]))
+
+
+def floor_grid(width: float, depth: float, walls, footprints=(), resolution: float = 0.1,
+               oversample: int = 4) -> tuple[OccupancyGrid, OccupancyGrid]:
+    """(fine, planning) grids of a building: walls (rectangles with x0, y0, x1, y1) and
+    object footprints (N×2 corner arrays) rasterised ``oversample`` times finer than the
+    planning grid, which keeps the fine grid's clearance (see :meth:`OccupancyGrid.coarsen`).
+
+    Furniture placement and the world both use this, so "reachable" means the same to both.
+    """
+    fine = OccupancyGrid.empty(width, depth, resolution / oversample)
+    for w in walls:
+        fine.fill_rect(w.x0, w.y0, w.x1, w.y1)
+    for corners in footprints:
+        fine.fill_polygon(corners)
+    return fine, fine.coarsen(oversample)
 
 
 def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int],

@@ -73,22 +73,31 @@ def preview_row(rgb: np.ndarray, labels: np.ndarray, scan: np.ndarray, scan_clas
 def preview_dataset(root, out, rows: int = 6, height: int = 240) -> dict:
     """Write a PNG grid of ``rows`` frames spread over the dataset's shards; returns a summary.
 
-    Frames are picked deterministically: shards in turn (so every domain shows), and within
-    a shard the frame with the most chair-leg pixels, then evenly spaced ones.
+    Frames are picked deterministically: shards taken one domain at a time in turn (so
+    every domain shows), and within a shard the frame with the most chair-leg pixels, then
+    evenly spaced ones.
     """
+    import itertools
     from pathlib import Path
 
     from envs.shards import load_manifest, read_shard
 
     if rows < 1:
         raise ValueError(f"rows = {rows} must be at least 1")
+    out = Path(out)
+    if out.suffix.lower() != ".png":
+        raise ValueError(f"--out {out} must be a .png file")
     root = Path(root)
     manifest = load_manifest(root)
     cfg = manifest["config"]
     shards = manifest["shards"]
+    by_domain: dict[str, list[int]] = {}
+    for i, s in enumerate(shards):
+        by_domain.setdefault(s["domain"], []).append(i)
+    order = [i for group in itertools.zip_longest(*by_domain.values()) for i in group if i is not None]
     picks: dict[int, list[int]] = {}
     for k in range(rows):
-        picks.setdefault(k % len(shards), []).append(k // len(shards))
+        picks.setdefault(order[k % len(order)], []).append(k // len(order))
     lines = []
     for s, ranks in picks.items():
         arrays, meta = read_shard(root / shards[s]["file"], ("rgb", "labels", "scan", "scan_class"))
@@ -101,7 +110,6 @@ def preview_dataset(root, out, rows: int = 6, height: int = 240) -> dict:
             lines.append(preview_row(arrays["rgb"][i], arrays["labels"][i], arrays["scan"][i], arrays["scan_class"][i],
                                      cfg["lidar"]["max_range"], cfg["camera"]["hfov_deg"], height, title))
     grid = np.vstack([np.vstack([ln, np.full((4, ln.shape[1], 3), 255, np.uint8)]) for ln in lines])
-    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR)):
         raise OSError(f"could not write {out}; use a .png path in a writable directory")

@@ -143,6 +143,7 @@ class Robot:
         for j in self.wheel_joints:
             p.resetJointState(self.body, j, 0.0, 0.0, physicsClientId=self.client)
         self.command(0.0, 0.0)
+        self._integral = [0.0, 0.0]  # the PI state lives across commands, not across resets
 
     def clip_command(self, v: float, omega: float) -> tuple[float, float]:
         """Clip (v, ω) to the configured limits."""
@@ -161,7 +162,6 @@ class Robot:
         The wheels follow it through :meth:`update`, called every physics step.
         """
         self._target = self.clip_command(v, omega)
-        self._integral = [0.0, 0.0]
         return self._target
 
     def update(self, dt: float) -> None:

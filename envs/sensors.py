@@ -154,17 +154,21 @@ class Camera:
         return np.ascontiguousarray(rgb), labels
 
 
+def lookup_class(label_lut: np.ndarray, body: np.ndarray, link1: np.ndarray) -> np.ndarray:
+    """``label_lut[body, link + 1]``, with ids outside the table reading ``void``."""
+    known = (body >= 0) & (body < label_lut.shape[0]) & (link1 >= 0) & (link1 < label_lut.shape[1])
+    out = np.full(np.shape(body), sem.VOID, dtype=np.uint8)
+    out[known] = label_lut[body[known], link1[known]]
+    return out
+
+
 def decode_segmentation(seg: np.ndarray, label_lut: np.ndarray) -> np.ndarray:
     """Class ids from PyBullet's object+link segmentation buffer (background → ceiling)."""
     background = seg < 0
     safe = np.where(background, 0, seg)
-    body = safe & ((1 << 24) - 1)
-    link1 = safe >> 24  # link index + 1; 0 is the base
-    body = np.minimum(body, label_lut.shape[0] - 1)
-    link1 = np.minimum(link1, label_lut.shape[1] - 1)
-    labels = label_lut[body, link1]
+    labels = lookup_class(label_lut, safe & ((1 << 24) - 1), safe >> 24)  # >> 24: link index + 1
     labels[background] = sem.CEILING
-    return labels.astype(np.uint8)
+    return labels
 
 
 def footprint_exit_distance(angles: np.ndarray, origin: tuple[float, float],
@@ -227,9 +231,7 @@ class Lidar:
         ranges = np.where(hit, self._start + frac * (c.max_range - self._start), c.max_range)
         classes = np.full(c.num_beams, sem.VOID, dtype=np.uint8)
         if hit.any():
-            b = np.minimum(body[hit], label_lut.shape[0] - 1)
-            l1 = np.minimum(link[hit] + 1, label_lut.shape[1] - 1)
-            classes[hit] = label_lut[b, l1]
+            classes[hit] = lookup_class(label_lut, body[hit], link[hit] + 1)
         if rng is not None:
             if c.noise_std > 0:
                 ranges = ranges + np.where(hit, rng.normal(0.0, c.noise_std, c.num_beams), 0.0)

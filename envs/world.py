@@ -19,7 +19,6 @@ import pybullet as p
 from envs import semantics as sem
 from envs.building import Building
 from envs.objects import spawn
-from envs.planning import OccupancyGrid
 from envs.robot import Robot, RobotConfig, configure_physics
 from envs.sensors import Camera, CameraConfig, Lidar, LidarConfig
 
@@ -69,7 +68,7 @@ class World:
         self._filter_static_collisions()
         # Rays only see bodies after a collision-detection pass has built the broadphase.
         p.performCollisionDetection(physicsClientId=self.client)
-        self.grid = self._make_grid()
+        self.grid = building.grid
         self._closed = False
 
     # -- construction -------------------------------------------------------------------------
@@ -161,23 +160,11 @@ class World:
             lut[body, : len(classes)] = classes
         return lut
 
-    def _make_grid(self, resolution: float = 0.1, oversample: int = 4) -> OccupancyGrid:
-        """Planning grid of walls and object footprints, rasterised ``oversample`` times finer."""
-        plan = self.building.plan
-        fine = OccupancyGrid.empty(plan.width, plan.depth, resolution / oversample)
-        for w in plan.walls:
-            fine.fill_rect(w.x0, w.y0, w.x1, w.y1)
-        for o in self.building.objects:
-            fine.fill_polygon(o.footprint_corners())
-        return fine.coarsen(oversample)
-
     # -- simulation ---------------------------------------------------------------------------
     def body_class(self, body: int, link: int = -1) -> int:
         """Semantic class of (body, link); unknown bodies are ``void``."""
-        classes = self._classes.get(body)
-        if not classes:
-            return sem.VOID
-        return classes[min(link + 1, len(classes) - 1)]
+        classes = self._classes.get(body, [])
+        return classes[link + 1] if 0 <= link + 1 < len(classes) else sem.VOID
 
     def reset_robot(self, x: float, y: float, yaw: float, settle_steps: int = 12) -> None:
         """Put the robot at rest at (x, y, yaw) and let it settle on its wheels."""

@@ -1,8 +1,8 @@
 """PyTorch access to ncl-nav datasets: (rgb, scan, mask, labels) per frame.
 
 Reads the shards written by ``ncl-nav dataset generate`` (format in :mod:`envs.shards`).
-Frames can be filtered by domain and building, which the few-shot protocol needs (support
-and queries from one building). Shards are decompressed lazily and kept in a small LRU
+Frames can be filtered by domain and by shard (one shard = one building), which the
+few-shot protocol needs (support and queries from one building). Shards are decompressed lazily and kept in a small LRU
 cache, or all at once with ``preload=True`` for small sets.
 """
 
@@ -25,21 +25,30 @@ class FrameDataset(Dataset):
     """Frames of one dataset directory as tensors.
 
     Each item is a dict: ``rgb`` float32 3×H×W in [0, 1], ``scan`` float32 [beams] in
-    metres, ``mask`` int64 H×W (1 = freespace), ``labels`` int64 H×W class ids, and the
-    frame's ``domain`` and ``building`` (an int unique within the dataset).
+    metres, ``mask`` int64 H×W (1 = freespace), ``labels`` int64 H×W class ids, the
+    frame's ``domain`` and its ``shard`` (the manifest's shard index: one building each).
+
+    ``domains`` (names, or one comma-separated string) and ``shards`` (shard indices)
+    select frames; an unknown name or index is an error listing what the dataset holds.
     """
 
-    def __init__(self, root: str | Path, domains: Iterable[str] | None = None,
-                 buildings: Iterable[int] | None = None, preload: bool = False, cache_shards: int = 4):
+    def __init__(self, root: str | Path, domains: Iterable[str] | str | None = None,
+                 shards: Iterable[int] | None = None, preload: bool = False, cache_shards: int = 4):
         self.root = Path(root)
         self.manifest = load_manifest(self.root)
+        all_shards = self.manifest["shards"]
+        if isinstance(domains, str):
+            domains = [d.strip() for d in domains.split(",") if d.strip()]
         wanted = set(domains) if domains is not None else None
-        available = sorted({s["domain"] for s in self.manifest["shards"]})
+        available = sorted({s["domain"] for s in all_shards})
         if wanted is not None and not wanted <= set(available):
             raise KeyError(f"domains {sorted(wanted - set(available))} are not in {root}; it holds {', '.join(available)}")
-        self.shards = [s for s in self.manifest["shards"] if wanted is None or s["domain"] in wanted]
-        if buildings is not None:
-            keep = set(buildings)
+        self.shards = [s for s in all_shards if wanted is None or s["domain"] in wanted]
+        if shards is not None:
+            keep = set(shards)
+            unknown = keep - {s["index"] for s in all_shards}
+            if unknown:
+                raise KeyError(f"shards {sorted(unknown)} are not in {root}; it holds 0..{len(all_shards) - 1}")
             self.shards = [s for s in self.shards if s["index"] in keep]
         self.index = [(k, i) for k, s in enumerate(self.shards) for i in range(s["count"])]
         self._cache: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
@@ -76,5 +85,5 @@ class FrameDataset(Dataset):
             "mask": torch.from_numpy(a["freespace"][i].astype(np.int64)),
             "labels": torch.from_numpy(a["labels"][i].astype(np.int64)),
             "domain": self.shards[k]["domain"],
-            "building": int(self.shards[k]["index"]),
+            "shard": int(self.shards[k]["index"]),
         }

@@ -128,6 +128,21 @@ def test_bad_sample_counts(samples):
         DatasetConfig(samples=samples)
 
 
+@pytest.mark.parametrize("field, value", [("seed", -1), ("samples_per_shard", True), ("frame_every", 0)])
+def test_bad_seed_and_shard_options(field, value):
+    with pytest.raises(ValueError, match=field):
+        DatasetConfig(**{field: value})
+
+
+def test_same_domain_file_via_another_path_resumes(tmp_path, monkeypatch):
+    (tmp_path / "d.toml").write_text('name = "mine"\nextends = "lab"\n')
+    monkeypatch.chdir(tmp_path)
+    cfg = DatasetConfig(domains="d.toml", samples=4, resolution=(32, 24), samples_per_shard=2)
+    generate(cfg, tmp_path / "out")
+    again = generate(replace(cfg, domains=str(tmp_path / "d.toml")), tmp_path / "out")
+    assert again["total_samples"] == 4
+
+
 def test_bad_workers_and_resolution(tmp_path):
     with pytest.raises(ValueError, match="workers"):
         generate(DatasetConfig(samples=2), tmp_path, workers=0)

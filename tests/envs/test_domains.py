@@ -62,6 +62,10 @@ def test_json_domain_file(tmp_path):
     ('[floor]\nper_room = 0.5\n', "name"),
     ('name = "x"\n[floor]\nmaterials = { tiles = 0.0 }\n', "floor.materials"),
     ('name = "x"\n[furniture]\nmix = { chair = 0.0 }\n', "furniture.mix"),
+    ('name = "x"\n[layout]\nwidth = [nan, 12.0]\n', "layout.width[0]"),
+    ('name = "x"\n[layout]\nroom_size = [2.5, 4.0]\ndoor_width = [3.5, 4.0]\n', "layout.door_width"),
+    ('name = "x"\n[layout]\nstyle = "corridor"\nwidth = [8.0, 9.0]\ndepth = [8.0, 9.0]\n', "corridor_width"),
+    ('extends = "lobby"\n', "name"),
 ])
 def test_malformed_domain_file_names_the_field(tmp_path, body, field):
     path = tmp_path / "bad.toml"
@@ -79,3 +83,25 @@ def test_invalid_toml_and_missing_file(tmp_path):
         load_domain_file(bad)
     with pytest.raises(FileNotFoundError):
         resolve_domains(str(tmp_path / "nope.toml"))
+
+
+def test_non_table_json_and_duplicate_names(tmp_path):
+    bad = tmp_path / "list.json"
+    bad.write_text("[1, 2]")
+    with pytest.raises(ConfigError, match="table/object"):
+        load_domain_file(bad)
+    twin = tmp_path / "lobby2.toml"
+    twin.write_text('name = "lobby"\nextends = "lobby"\n[lighting]\nshadows = 0.0\n')
+    with pytest.raises(ConfigError, match="two domains are named 'lobby'"):
+        resolve_domains(f"lobby,{twin}")
+
+
+def test_key_order_does_not_change_the_building(tmp_path):
+    from envs.building import generate_building
+
+    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
+    a.write_text('name = "t"\n[furniture]\nmix = { chair = 1.0, table = 1.0 }\n[floor]\nmaterials = { wood = 1.0, carpet = 1.0 }\n')
+    b.write_text('name = "t"\n[furniture]\nmix = { table = 1.0, chair = 1.0 }\n[floor]\nmaterials = { carpet = 1.0, wood = 1.0 }\n')
+    ba, bb = generate_building(load_domain_file(a), 5), generate_building(load_domain_file(b), 5)
+    assert [o.kind for o in ba.objects] == [o.kind for o in bb.objects]
+    assert [f.material for f in ba.floors] == [f.material for f in bb.floors]

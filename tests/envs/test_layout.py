@@ -18,6 +18,24 @@ def _grid(building, res=0.1):
 
 
 @pytest.mark.parametrize("name", GROUPS["all"])
+def test_every_room_is_reachable_with_furniture_in_place(name):
+    """Over many buildings: doors (not sealed by openings) and furniture (never cutting the
+    floor in two) leave almost all clear floor reachable for the recording robot."""
+    from envs.recording import DriveConfig
+    from envs.world import World
+
+    for seed in range(6):
+        b = generate_building(builtin_domain(name), 100 + seed)
+        with World(b) as w:
+            grid = w.grid
+            radius = w.robot.config.radius + DriveConfig().clearance
+            reach = grid.free_space(radius)
+            ok = grid.clearance() > radius
+            cut_off = ok & ~reach
+            assert cut_off.sum() <= 0.02 * ok.sum(), f"{name}/{100 + seed}: {cut_off.sum()} of {ok.sum()} cells cut off"
+
+
+@pytest.mark.parametrize("name", GROUPS["all"])
 def test_plan_is_connected_and_deterministic(name):
     d = builtin_domain(name)
     a, b = generate_building(d, 11), generate_building(d, 11)

@@ -27,5 +27,10 @@ def test_filter_by_domain_and_errors(tiny_dataset):
         FrameDataset(root, domains=["warehouse"])
     with pytest.raises(IndexError):
         lab[30]
+    assert len(FrameDataset(root, domains="office, lab")) == 60
+    first = FrameDataset(root, shards=[2])
+    assert len(first) == 15 and first[0]["shard"] == 2 and first[0]["domain"] == "lab"
+    with pytest.raises(KeyError, match="shards"):
+        FrameDataset(root, shards=[9])
     with pytest.raises(FileNotFoundError, match="manifest"):
         FrameDataset(root / "nope")

@@ -42,6 +42,7 @@ def test_generate_json_and_preview(tmp_path, capsys):
     (["--domains", "offcie"], "offcie"),
     (["--samples", "0"], "samples"),
     (["--resolution", "big"], "160x120"),
+    (["--seed", "-1"], "seed"),
 ])
 def test_generate_errors_are_one_line_exit_2(tmp_path, args, needle):
     res = _run("dataset", "generate", "--out", str(tmp_path / "x"), *args)
@@ -54,3 +55,13 @@ def test_malformed_domain_file_via_cli(tmp_path):
     bad.write_text(json.dumps({"name": "b", "lighting": {"ambiant": 0.5}}))
     res = _run("dataset", "generate", "--domains", str(bad), "--out", str(tmp_path / "x"))
     assert res.returncode == 2 and "ambiant" in res.stderr
+
+
+def test_preview_and_out_errors(tmp_path, tiny_dataset):
+    root, _ = tiny_dataset
+    res = _run("dataset", "preview", str(root), "--out", str(tmp_path / "p.jpgx"))
+    assert res.returncode == 2 and ".png" in res.stderr and "Traceback" not in res.stderr
+    afile = tmp_path / "file"
+    afile.write_text("x")
+    res = _run("dataset", "generate", "--out", str(afile), "--samples", "2")
+    assert res.returncode == 2 and "is a file" in res.stderr
