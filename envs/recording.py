@@ -113,7 +113,8 @@ def _remaining(path: list[tuple[float, float]], x: float, y: float) -> float:
 
 def _plan(world: World, free: np.ndarray, cost: np.ndarray, rng: np.random.Generator,
           cfg: DriveConfig) -> list[tuple[float, float]]:
-    """A shortened A* path from the robot to a random goal at least ``min_goal_distance`` away."""
+    """An A* path (every other cell) from the robot to a random goal, preferably at least
+    ``min_goal_distance`` away."""
     grid = world.grid
     s = world.robot.state()
     start = grid.world_to_cell(s.x, s.y)
@@ -134,5 +135,6 @@ def _plan(world: World, free: np.ndarray, cost: np.ndarray, rng: np.random.Gener
         if cells:
             # Follow the dense cell path (every other cell): A*'s clearance cost keeps it
             # mid-corridor, and pure pursuit's lookahead smooths the 8-connected zig-zag.
-            return [grid.cell_to_world(r, c) for r, c in cells[2::2]] + [grid.cell_to_world(*cells[-1])]
+            keep = cells[2::2] if len(cells) % 2 else cells[2::2] + [cells[-1]]  # always end on the goal
+            return [grid.cell_to_world(r, c) for r, c in keep]
     return []

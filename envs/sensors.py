@@ -96,6 +96,8 @@ class LidarConfig:
             raise ValueError(f"need 0 < min_range < max_range, got {self.min_range}, {self.max_range}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout = {self.dropout} must lie in [0, 1)")
+        if not 0.0 <= self.noise_std <= 1.0:
+            raise ValueError(f"noise_std = {self.noise_std} must lie in [0, 1] metres")
 
     @property
     def angles(self) -> np.ndarray:

@@ -28,10 +28,13 @@ def _cmd_dataset_generate(args: argparse.Namespace) -> None:
 
     from envs.dataset import DatasetConfig, generate, parse_resolution
     from envs.domains import resolve_domains
+    from envs.sensors import LidarConfig
 
     resolve_domains(args.domains)  # fail on a bad domain before any progress bar appears
+    lidar = LidarConfig(noise_std=args.lidar_noise, dropout=args.lidar_dropout)
     config = DatasetConfig(domains=args.domains, samples=args.samples, resolution=parse_resolution(args.resolution),
-                           seed=args.seed, samples_per_shard=args.samples_per_shard, frame_every=args.frame_every)
+                           seed=args.seed, samples_per_shard=args.samples_per_shard, frame_every=args.frame_every,
+                           lidar=lidar)
     t0 = time.perf_counter()
     with tqdm(total=config.samples, unit="sample", desc="generating", disable=args.quiet, file=sys.stderr) as bar:
         manifest = generate(config, args.out, workers=args.workers, progress=bar.update)
@@ -102,6 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--workers", type=int, default=2, help="worker processes")
     gen.add_argument("--samples-per-shard", type=int, default=500, help="frames per shard (one building each)")
     gen.add_argument("--frame-every", type=int, default=1, help="record every n-th 10 Hz control step")
+    gen.add_argument("--lidar-noise", type=float, default=0.01, help="lidar range noise std in metres")
+    gen.add_argument("--lidar-dropout", type=float, default=0.005, help="probability a beam returns nothing")
     gen.add_argument("--out", required=True, help="output directory")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_common(gen)

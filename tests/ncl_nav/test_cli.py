@@ -36,6 +36,12 @@ def test_generate_json_and_preview(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"] == 3
     assert png.stat().st_size > 1000
     assert main(["dataset", "info", str(out)]) == 0
+    exact = tmp_path / "exact"
+    assert main(["dataset", "generate", "--domains", "corridor", "--samples", "4", "--resolution", "32x24",
+                 "--lidar-noise", "0", "--lidar-dropout", "0", "--out", str(exact), "--quiet", "--workers", "1"]) == 0
+    from envs.shards import load_manifest
+
+    assert load_manifest(exact)["config"]["lidar"]["noise_std"] == 0.0
 
 
 @pytest.mark.parametrize("args, needle", [
@@ -43,6 +49,7 @@ def test_generate_json_and_preview(tmp_path, capsys):
     (["--samples", "0"], "samples"),
     (["--resolution", "big"], "160x120"),
     (["--seed", "-1"], "seed"),
+    (["--lidar-dropout", "1.5"], "dropout"),
 ])
 def test_generate_errors_are_one_line_exit_2(tmp_path, args, needle):
     res = _run("dataset", "generate", "--out", str(tmp_path / "x"), *args)
