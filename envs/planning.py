@@ -169,3 +169,46 @@ def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
         path.append(divmod(int(u), w))
         u = parent[u]
     return path[::-1]
+
+
+def distance_field(free: np.ndarray, goal: tuple[int, int], resolution: float) -> np.ndarray:
+    """Geodesic distance (metres) from every cell to ``goal`` through ``free`` cells.
+
+    8-connected Dijkstra without corner cutting (the same moves as :func:`astar`). Cells
+    outside ``free`` take the value of the nearest free cell plus the straight-line gap, so
+    a robot nudged off the free set still reads a sensible distance.
+    """
+    h, w = free.shape
+    dist = np.full(h * w, np.inf)
+    if not free[goal]:
+        raise ValueError(f"goal cell {goal} is not free")
+    g = goal[0] * w + goal[1]
+    dist[g] = 0.0
+    heap = [(0.0, g)]
+    while heap:
+        d, u = heapq.heappop(heap)
+        if d > dist[u]:
+            continue
+        ur, uc = divmod(u, w)
+        for dr, dc, step in _NEIGHBOURS:
+            vr, vc = ur + dr, uc + dc
+            if not (0 <= vr < h and 0 <= vc < w) or not free[vr, vc]:
+                continue
+            if dr and dc and not (free[ur, vc] and free[vr, uc]):
+                continue
+            v = vr * w + vc
+            nd = d + step
+            if nd < dist[v]:
+                dist[v] = nd
+                heapq.heappush(heap, (nd, v))
+    field = dist.reshape(h, w)
+    reached = np.isfinite(field)
+    # Nearest reached cell for every other cell (labels index the zero pixels of the input).
+    gap, labels = cv2.distanceTransformWithLabels((~reached).astype(np.uint8), cv2.DIST_L2, 5,
+                                                  labelType=cv2.DIST_LABEL_PIXEL)
+    rows, cols = np.nonzero(reached)
+    order = np.zeros(labels.max() + 1, dtype=np.int64)
+    zero_pixels = np.nonzero((~reached).astype(np.uint8) == 0)
+    order[labels[zero_pixels]] = np.arange(zero_pixels[0].size)
+    nearest = field[zero_pixels][order[labels]]
+    return np.where(reached, field, nearest + gap) * resolution

@@ -1,3 +1,12 @@
-"""ncl-nav: NCL perception inside an indoor navigation benchmark (env, shield, PPO, CLI)."""
+"""ncl-nav: NCL perception inside an indoor navigation benchmark (env, shield, PPO, CLI).
+
+Importing the package registers ``NCLIndoorNav-v0`` with Gymnasium (Gymnasium 1.x has no
+plug-in entry points); ``gym.make("ncl_nav:NCLIndoorNav-v0")`` imports it on demand.
+"""
+
+import gymnasium as gym
 
 __version__ = "0.1.0"
+
+if "NCLIndoorNav-v0" not in gym.registry:
+    gym.register(id="NCLIndoorNav-v0", entry_point="ncl_nav.env:NCLIndoorNavEnv", max_episode_steps=500)

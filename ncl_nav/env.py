@@ -1,0 +1,291 @@
+"""``NCLIndoorNav-v0``: point-goal navigation through generated buildings, seen through a
+pluggable perception module.
+
+Work in progress (issue 3): task, observation, rewards, perception plug-ins and
+registration are here; the safety shield, the composite render, the scripted reference
+agent and the env benchmark are not yet.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from envs import semantics as sem
+from envs.building import generate_building
+from envs.domains import Domain, resolve_domains
+from envs.planning import astar, distance_field
+from envs.sensors import CameraConfig, LidarConfig
+from envs.world import Frame, World
+from ncl_nav.perception import Perception, make_perception
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the named reward terms (each term is reported in ``info["rewards"]``)."""
+
+    progress: float = 1.0  # per metre of geodesic distance gained
+    success: float = 10.0
+    collision: float = -10.0
+    time: float = -0.01  # per control step
+
+
+@dataclass(frozen=True)
+class NavConfig:
+    """Everything that defines an ``NCLIndoorNav-v0`` instance."""
+
+    domains: str = "base"
+    resolution: tuple[int, int] = (160, 120)  # camera width, height
+    mask_size: tuple[int, int] = (40, 30)  # observation mask width, height
+    scan_bins: int = 360  # lidar beams grouped into this many bins (minimum range per bin)
+    include_rgb: bool = False
+    perception: str = "oracle"
+    min_goal_distance: float = 4.0  # geodesic metres
+    max_goal_distance: float = 15.0
+    success_radius: float = 0.5
+    terminate_on_collision: bool = True
+    episodes_per_building: int = 20  # then a fresh building (and a fresh PyBullet client)
+    reward: RewardWeights = field(default_factory=RewardWeights)
+
+    def __post_init__(self):
+        if 360 % self.scan_bins:
+            raise ValueError(f"scan_bins = {self.scan_bins} must divide 360")
+        if not 0 < self.min_goal_distance < self.max_goal_distance:
+            raise ValueError(f"need 0 < min_goal_distance < max_goal_distance, got "
+                             f"{self.min_goal_distance}, {self.max_goal_distance}")
+        if self.success_radius <= 0 or self.episodes_per_building < 1:
+            raise ValueError("success_radius must be positive and episodes_per_building at least 1")
+
+
+PRESETS: dict[str, NavConfig] = {
+    "default": NavConfig(),
+    "fast": NavConfig(resolution=(80, 60), mask_size=(40, 30), scan_bins=90),
+    "paper": NavConfig(resolution=(640, 480), mask_size=(80, 60)),
+}
+
+
+def make_config(config: str | NavConfig | None = None, **overrides) -> NavConfig:
+    """A preset (by name) or a config, with keyword overrides; unknown names are errors."""
+    if config is None:
+        config = "default"
+    if isinstance(config, str):
+        if config not in PRESETS:
+            raise KeyError(f"unknown preset {config!r}; valid: {', '.join(PRESETS)}")
+        config = PRESETS[config]
+    names = {f.name for f in dataclasses.fields(NavConfig)}
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        raise TypeError(f"unknown NCLIndoorNav-v0 argument {unknown[0]!r}; valid: {', '.join(sorted(names))}")
+    return dataclasses.replace(config, **overrides)
+
+
+class NCLIndoorNavEnv(gym.Env):
+    """Point-goal navigation for a skid-steer robot in a procedurally generated building.
+
+    ## Description
+    The robot starts on free floor and must reach a goal at least ``min_goal_distance``
+    (geodesic) away. It sees the world through a perception module that turns its RGB image
+    and 360-beam lidar scan into a freespace mask; that mask is the policy's main input.
+
+    ## Action Space
+    ``Box(-1, 1, (2,), float32)``: normalised (v, ω), scaled to the robot's limits (1 m/s,
+    1.5 rad/s). Values outside [-1, 1] are clipped; NaN/inf or a wrong shape is an error.
+
+    ## Observation Space
+    | key | space | meaning |
+    |---|---|---|
+    | ``freespace`` | ``Box(0, 255, (1, h, w), uint8)`` | perception mask at ``mask_size`` (255 = free) |
+    | ``scan`` | ``Box(0, 1, (scan_bins,), float32)`` | lidar range / 5 m, minimum per bin |
+    | ``goal`` | ``Box([0, -1, -1], [100, 1, 1], float32)`` | geodesic distance (m), cos and sin of the bearing |
+    | ``velocity`` | ``Box([-1, -1.5], [1, 1.5], float32)`` | current (v, ω) |
+    | ``rgb`` (``include_rgb``) | ``Box(0, 255, (H, W, 3), uint8)`` | the camera image |
+
+    ## Rewards
+    ``progress`` (geodesic metres gained), ``success`` (on arrival), ``collision`` (on a
+    contact step), ``time`` (every step), each weighted by ``RewardWeights``; the unweighted
+    terms are in ``info["rewards"]``.
+
+    ## Starting State
+    A building of one of ``domains`` (new every ``episodes_per_building`` episodes), start
+    and goal drawn on the robot-reachable floor with the geodesic distance in
+    [``min_goal_distance``, ``max_goal_distance``], a random start heading.
+
+    ## Episode End
+    Terminated on success (within ``success_radius`` of the goal) or, with
+    ``terminate_on_collision``, on any contact with a non-floor body. Truncation is left to
+    ``TimeLimit`` (registered with ``max_episode_steps``); the env returns ``truncated=False``.
+
+    ## Arguments
+    ``gym.make("NCLIndoorNav-v0", config="default" | "fast" | "paper" | NavConfig, **overrides)``
+    where overrides are any ``NavConfig`` field (``perception="none"``, ``domains="novel"``).
+    ``reset(options={"domain": name_or_file})`` switches the domain for the next episode.
+
+    ## Version History
+    - v0: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, config: str | NavConfig | None = None, render_mode: str | None = None, **overrides):
+        self.config = make_config(config, **overrides)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode {render_mode!r} is not supported; valid: rgb_array or None")
+        self.render_mode = render_mode
+        self.domains: list[Domain] = resolve_domains(self.config.domains)
+        self.perception: Perception = make_perception(self.config.perception)
+        self.camera = CameraConfig(*self.config.resolution)
+        self.lidar = LidarConfig()
+        c = self.config
+        w, h = c.mask_size
+        obs = {
+            "freespace": spaces.Box(0, 255, (1, h, w), np.uint8),
+            "scan": spaces.Box(0.0, 1.0, (c.scan_bins,), np.float32),
+            "goal": spaces.Box(np.array([0, -1, -1], np.float32), np.array([100, 1, 1], np.float32)),
+            "velocity": spaces.Box(np.array([-1.0, -1.5], np.float32), np.array([1.0, 1.5], np.float32)),
+        }
+        if c.include_rgb:
+            obs["rgb"] = spaces.Box(0, 255, (self.camera.height, self.camera.width, 3), np.uint8)
+        self.observation_space = spaces.Dict(obs)
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.world: World | None = None
+        self._episodes_here = 0
+        self._next_domain: Domain | None = None
+        self._frame: Frame | None = None
+
+    # -- episode set-up -----------------------------------------------------------------------
+    def _new_world(self, domain: Domain) -> None:
+        if self.world is not None:
+            self.world.close()
+        seed = int(self.np_random.integers(2**31))
+        self.world = World(generate_building(domain, seed), camera=self.camera, lidar=self.lidar)
+        self.domain = domain
+        self._free = self.world.grid.free_space(self.world.robot.config.radius + 0.1)
+        self._episodes_here = 0
+
+    def _sample_task(self) -> None:
+        grid, c = self.world.grid, self.config
+        for _ in range(50):
+            start = grid.sample_free(self._free, self.np_random)
+            goal = grid.sample_free(self._free, self.np_random)
+            if not c.min_goal_distance <= math.hypot(goal[0] - start[0], goal[1] - start[1]) <= c.max_goal_distance:
+                continue
+            cells = astar(self._free, grid.world_to_cell(*start), grid.world_to_cell(*goal))
+            if cells is None:
+                continue
+            length = sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(cells[:-1], cells[1:])) * grid.resolution
+            if c.min_goal_distance <= length <= c.max_goal_distance:
+                self.start, self.goal, self.shortest = start, goal, length
+                self._field = distance_field(self._free, grid.world_to_cell(*goal), grid.resolution)
+                return
+        raise RuntimeError(f"no start/goal pair {c.min_goal_distance}-{c.max_goal_distance} m apart in "
+                           f"{self.domain.name}/{self.world.building.seed}; lower min_goal_distance")
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        unknown = sorted(set(options) - {"domain"})
+        if unknown:
+            raise KeyError(f"unknown reset option {unknown[0]!r}; valid: domain")
+        if "domain" in options:
+            self._next_domain = resolve_domains(options["domain"])[0]
+        if (self.world is None or seed is not None or self._next_domain is not None
+                or self._episodes_here >= self.config.episodes_per_building):
+            domain = self._next_domain or self.domains[int(self.np_random.integers(len(self.domains)))]
+            self._next_domain = None
+            self._new_world(domain)
+        self._episodes_here += 1
+        self._sample_task()
+        yaw = float(self.np_random.uniform(-math.pi, math.pi))
+        self.world.reset_robot(*self.start, yaw)
+        self._distance = self._geodesic()
+        self._path_length = 0.0
+        obs = self._observe()
+        return obs, self._info(False, [], 0.0, np.zeros(2, np.float32), {})
+
+    # -- stepping -----------------------------------------------------------------------------
+    def _geodesic(self) -> float:
+        s = self.world.robot.state()
+        grid = self.world.grid
+        return float(self._field[grid.world_to_cell(s.x, s.y)])
+
+    def _observe(self) -> dict:
+        rng = self.np_random
+        self._frame = f = self.world.observe(rng)
+        truth = f.labels if self.perception.needs_truth else None
+        mask = self.perception.predict(f.rgb, f.scan, truth=truth)
+        w, h = self.config.mask_size
+        # A mask cell is free only if all of its pixels are: a 1-px chair leg must survive
+        # the downsampling as an obstacle.
+        small = cv2.resize(mask.astype(np.uint8) * 255, (w, h), interpolation=cv2.INTER_AREA) > 250
+        s = self.world.robot.state()
+        bins = f.scan.reshape(self.config.scan_bins, -1).min(axis=1) / self.lidar.max_range
+        bearing = math.atan2(self.goal[1] - s.y, self.goal[0] - s.x) - s.yaw
+        obs = {
+            "freespace": small[None].astype(np.uint8) * 255,
+            "scan": np.clip(bins, 0.0, 1.0).astype(np.float32),
+            "goal": np.array([min(self._distance, 100.0), math.cos(bearing), math.sin(bearing)], np.float32),
+            "velocity": np.clip(np.array([s.v, s.omega], np.float32), [-1.0, -1.5], [1.0, 1.5]).astype(np.float32),
+        }
+        if self.config.include_rgb:
+            obs["rgb"] = f.rgb
+        return obs
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (2,):
+            raise ValueError(f"action must have shape (2,) (normalised v, omega), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action {a.tolist()} contains NaN or inf")
+        a = np.clip(a, -1.0, 1.0)
+        rc = self.world.robot.config
+        before = self.world.robot.state()
+        touched = self.world.step(float(a[0]) * rc.max_linear, float(a[1]) * rc.max_angular)
+        after = self.world.robot.state()
+        self._path_length += math.hypot(after.x - before.x, after.y - before.y)
+        distance = self._geodesic()
+        progress, self._distance = self._distance - distance, distance
+        success = math.hypot(self.goal[0] - after.x, self.goal[1] - after.y) <= self.config.success_radius
+        collision = bool(touched)
+        terms = {"progress": progress, "success": float(success), "collision": float(collision), "time": 1.0}
+        w = self.config.reward
+        reward = (w.progress * terms["progress"] + w.success * terms["success"]
+                  + w.collision * terms["collision"] + w.time * terms["time"])
+        terminated = success or (collision and self.config.terminate_on_collision)
+        obs = self._observe()
+        return obs, float(reward), bool(terminated), False, self._info(success, touched, float(collision),
+                                                                       a.astype(np.float32), terms, terminated)
+
+    def _info(self, success, touched, cost, executed, terms, done=False) -> dict:
+        classes = sorted({self.world.body_class(b, link) for b, link in touched})
+        info = {
+            "is_success": bool(success), "collision": bool(touched),
+            "collision_class": sem.class_name(classes[0]) if classes else None,
+            "cost": cost, "shield_intervened": False, "proposed_action": executed, "executed_action": executed,
+            "distance_to_goal": self._distance, "path_length": self._path_length, "domain": self.domain.name,
+            "rewards": terms,
+        }
+        if done:
+            info["spl"] = float(success) * self.shortest / max(self._path_length, self.shortest)
+        return info
+
+    def render(self):
+        """Camera view with the perception mask overlaid (green) — the full composite with the
+        shield's swept footprint and a top-down map comes with the shield."""
+        if self.render_mode != "rgb_array" or self._frame is None:
+            return None
+        f = self._frame
+        mask = self.perception.predict(f.rgb, f.scan, truth=f.labels if self.perception.needs_truth else None)
+        out = f.rgb.astype(np.float32)
+        out[mask > 0] = 0.6 * out[mask > 0] + 0.4 * np.array([60, 180, 75], np.float32)
+        return out.astype(np.uint8)
+
+    def close(self):
+        if self.world is not None:
+            self.world.close()
+            self.world = None

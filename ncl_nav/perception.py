@@ -1,0 +1,74 @@
+"""Perception plug-ins: what turns the robot's RGB + scan into the freespace mask.
+
+One small interface: :meth:`Perception.adapt` once per domain with K labelled support
+frames, then :meth:`Perception.predict` on each observation. Built in: ``oracle`` (the
+ground-truth freespace, an upper bound) and ``none`` (an all-free mask: no perception). The
+NCL family (``ncl``, ``vision``, ``panet``, …) registers here through the same interface.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from envs import semantics as sem
+
+
+@dataclass(frozen=True)
+class SupportFrame:
+    """One labelled frame an operator would provide in a new building."""
+
+    rgb: np.ndarray
+    scan: np.ndarray
+    mask: np.ndarray  # uint8 0/1 freespace
+
+
+class Perception(ABC):
+    """Maps (rgb, scan) to a freespace mask (uint8 0/1, the camera's H×W)."""
+
+    #: True if :meth:`predict` needs the ground-truth labels (only the oracle does).
+    needs_truth: bool = False
+
+    def adapt(self, support: Sequence[SupportFrame]) -> None:
+        """Adapt to a new building from its support frames (default: nothing to learn)."""
+
+    @abstractmethod
+    def predict(self, rgb: np.ndarray, scan: np.ndarray, truth: np.ndarray | None = None) -> np.ndarray:
+        """Freespace mask for one frame; ``truth`` (labels) is passed only if ``needs_truth``."""
+
+
+class OraclePerception(Perception):
+    """Ground-truth freespace: the best any segmenter could do."""
+
+    needs_truth = True
+
+    def predict(self, rgb, scan, truth=None):
+        if truth is None:
+            raise ValueError("oracle perception needs the ground-truth labels (truth=...)")
+        return sem.freespace(truth)
+
+
+class NoPerception(Perception):
+    """No perception: every pixel is called free (the policy must rely on the scan)."""
+
+    def predict(self, rgb, scan, truth=None):
+        return np.ones(rgb.shape[:2], dtype=np.uint8)
+
+
+PERCEPTIONS: dict[str, Callable[[], Perception]] = {
+    "oracle": OraclePerception,
+    "none": NoPerception,
+}
+
+
+def make_perception(name: str | Perception) -> Perception:
+    """A perception plug-in by name (or pass an instance through)."""
+    if isinstance(name, Perception):
+        return name
+    try:
+        return PERCEPTIONS[name]()
+    except KeyError:
+        raise KeyError(f"unknown perception {name!r}; valid: {', '.join(PERCEPTIONS)}") from None

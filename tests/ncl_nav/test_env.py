@@ -1,0 +1,131 @@
+"""NCLIndoorNav-v0: registration, API checks, determinism, errors, episode bookkeeping."""
+
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import ncl_nav  # noqa: F401  (registers the env)
+from ncl_nav.env import NavConfig, make_config
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture
+def env():
+    e = gym.make("NCLIndoorNav-v0", config="fast")
+    yield e
+    e.close()
+
+
+def test_make_without_prior_import():
+    code = "import gymnasium as gym; e = gym.make('ncl_nav:NCLIndoorNav-v0', config='fast'); e.reset(seed=0); print('ok')"
+    res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert res.returncode == 0 and "ok" in res.stdout, res.stderr
+
+
+def test_gymnasium_and_sb3_env_checkers(env):
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    check_env(env.unwrapped)
+    with warnings.catch_warnings():
+        # SB3 warns that a 30x40 mask is below its default CnnPolicy's 36x36 minimum; the
+        # policies of step 4 use their own small mask extractor, so the warning is moot.
+        warnings.filterwarnings("ignore", message="The minimal resolution for an image")
+        sb3_check_env(env.unwrapped)
+
+
+def _rollout(seed, n=25):
+    e = gym.make("NCLIndoorNav-v0", config="fast")
+    obs, info = e.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    out = [(obs, info)]
+    for _ in range(n):
+        step = e.step(rng.uniform(-1, 1, 2).astype(np.float32))
+        out.append(step)
+        if step[2] or step[3]:
+            out.append(e.reset())
+    e.close()
+    return out
+
+
+def _same(a, b):
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (tuple, list)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, np.ndarray):
+        return a.dtype == b.dtype and np.array_equal(a, b)
+    return a == b
+
+
+def test_same_seed_same_everything():
+    assert _same(_rollout(3), _rollout(3))
+    assert not _same(_rollout(3, 2), _rollout(4, 2))
+
+
+def test_observation_contents(env):
+    obs, info = env.reset(seed=1)
+    assert env.observation_space.contains(obs)
+    assert set(np.unique(obs["freespace"])) <= {0, 255} and obs["freespace"].mean() > 0
+    assert 4.0 * 0.99 <= info["distance_to_goal"] <= 15.5 and info["domain"] in ("office", "classroom", "cafeteria", "corridor")
+    assert abs(np.hypot(obs["goal"][1], obs["goal"][2]) - 1) < 1e-5
+
+
+def test_bad_actions_and_clipping(env):
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(3, np.float32))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.array([np.nan, 0.0], np.float32))
+    _, _, _, _, info = env.step(np.array([5.0, -7.0], np.float32))
+    assert info["executed_action"].tolist() == [1.0, -1.0]
+
+
+def test_reset_options_and_bad_arguments(env):
+    _, info = env.reset(seed=0, options={"domain": "lab"})
+    assert info["domain"] == "lab"
+    with pytest.raises(KeyError, match="warehouse"):
+        env.reset(options={"domain": "labb"})
+    with pytest.raises(KeyError, match="domain"):
+        env.reset(options={"room": 1})
+    with pytest.raises(TypeError, match="perceptoin"):
+        make_config("fast", perceptoin="oracle")
+    with pytest.raises(KeyError, match="fast"):
+        make_config("fastest")
+    with pytest.raises(KeyError, match="oracle"):
+        gym.make("NCLIndoorNav-v0", config="fast", perception="ncl")
+    with pytest.raises(ValueError, match="scan_bins"):
+        NavConfig(scan_bins=7)
+
+
+def test_collision_is_reported_with_its_class_and_ends_the_episode(env):
+    env.reset(seed=2)
+    for _ in range(400):
+        obs, reward, terminated, truncated, info = env.step(np.array([1.0, 0.0], np.float32))
+        if terminated:
+            break
+    assert terminated and info["collision"] and info["cost"] == 1.0
+    assert info["collision_class"] in ("wall", "chair_leg", "chair_body", "table_leg", "table_top", "low_obstacle",
+                                       "furniture", "person")
+    assert info["rewards"]["collision"] == 1.0 and reward < 0 and 0.0 <= info["spl"] <= 1.0
+
+
+def test_close_is_idempotent():
+    e = gym.make("NCLIndoorNav-v0", config="fast")
+    e.reset(seed=0)
+    e.close()
+    e.close()
+
+
+def test_render_rgb_array():
+    e = gym.make("NCLIndoorNav-v0", config="fast", render_mode="rgb_array")
+    e.reset(seed=0)
+    frame = e.render()
+    assert frame.shape == (60, 80, 3) and frame.dtype == np.uint8
+    e.close()
