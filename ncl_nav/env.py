@@ -1,9 +1,9 @@
 """``NCLIndoorNav-v0``: point-goal navigation through generated buildings, seen through a
 pluggable perception module.
 
-Work in progress (issue 3): task, observation, rewards, perception plug-ins and
-registration are here; the safety shield, the composite render, the scripted reference
-agent and the env benchmark are not yet.
+Work in progress (issue 3): task, observation, rewards, perception plug-ins, the safety
+shield and registration are here; the composite render, the scripted reference agent and
+the env benchmark are not yet.
 """
 
 from __future__ import annotations
@@ -21,9 +21,11 @@ from envs import semantics as sem
 from envs.building import generate_building
 from envs.domains import Domain, resolve_domains
 from envs.planning import astar, distance_field
+from envs.robot import RobotConfig
 from envs.sensors import CameraConfig, LidarConfig
 from envs.world import Frame, World
 from ncl_nav.perception import Perception, make_perception
+from ncl_nav.shield import Shield, ShieldConfig
 
 
 @dataclass(frozen=True)
@@ -34,6 +36,7 @@ class RewardWeights:
     success: float = 10.0
     collision: float = -10.0
     time: float = -0.01  # per control step
+    shield: float = -0.1  # per step the shield replaced the command
 
 
 @dataclass(frozen=True)
@@ -46,6 +49,9 @@ class NavConfig:
     scan_bins: int = 360  # lidar beams grouped into this many bins (minimum range per bin)
     include_rgb: bool = False
     perception: str = "oracle"
+    shield: str = "mask"  # mask | lidar | none
+    shield_horizon: float = 1.0  # seconds swept
+    shield_margin: float = 0.05  # metres around the footprint
     min_goal_distance: float = 4.0  # geodesic metres
     max_goal_distance: float = 15.0
     success_radius: float = 0.5
@@ -108,8 +114,16 @@ class NCLIndoorNavEnv(gym.Env):
 
     ## Rewards
     ``progress`` (geodesic metres gained), ``success`` (on arrival), ``collision`` (on a
-    contact step), ``time`` (every step), each weighted by ``RewardWeights``; the unweighted
-    terms are in ``info["rewards"]``.
+    contact step), ``time`` (every step), ``shield`` (a step the shield replaced the
+    command), each weighted by ``RewardWeights``; the unweighted terms are in
+    ``info["rewards"]``.
+
+    ## Safety shield
+    ``shield="mask"`` (default) sweeps the footprint along the command for
+    ``shield_horizon`` seconds and rejects it if the sweep meets an obstacle of the mask
+    (or, outside the camera's view, of the lidar); ``"lidar"`` uses the scan only; ``"none"``
+    executes every command. ``info`` reports ``proposed_action``, ``executed_action`` and
+    ``shield_intervened``.
 
     ## Starting State
     A building of one of ``domains`` (new every ``episodes_per_building`` episodes), start
@@ -152,6 +166,8 @@ class NCLIndoorNavEnv(gym.Env):
         if c.include_rgb:
             obs["rgb"] = spaces.Box(0, 255, (self.camera.height, self.camera.width, 3), np.uint8)
         self.observation_space = spaces.Dict(obs)
+        self.shield = Shield(ShieldConfig(c.shield, c.shield_horizon, margin=c.shield_margin), self.camera,
+                             RobotConfig(), self.lidar, c.mask_size)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.world: World | None = None
         self._episodes_here = 0
@@ -205,8 +221,10 @@ class NCLIndoorNavEnv(gym.Env):
         self.world.reset_robot(*self.start, yaw)
         self._distance = self._geodesic()
         self._path_length = 0.0
+        self.shield.reset()
         obs = self._observe()
-        return obs, self._info(False, [], 0.0, np.zeros(2, np.float32), {})
+        zero = np.zeros(2, np.float32)
+        return obs, self._info(False, [], 0.0, zero, zero, False, {})
 
     # -- stepping -----------------------------------------------------------------------------
     def _geodesic(self) -> float:
@@ -224,6 +242,7 @@ class NCLIndoorNavEnv(gym.Env):
         # the downsampling as an obstacle.
         small = cv2.resize(mask.astype(np.uint8) * 255, (w, h), interpolation=cv2.INTER_AREA) > 250
         s = self.world.robot.state()
+        self.shield.observe(small, f.scan, (s.x, s.y, s.yaw))
         bins = f.scan.reshape(self.config.scan_bins, -1).min(axis=1) / self.lidar.max_range
         bearing = math.atan2(self.goal[1] - s.y, self.goal[0] - s.x) - s.yaw
         obs = {
@@ -245,28 +264,33 @@ class NCLIndoorNavEnv(gym.Env):
         a = np.clip(a, -1.0, 1.0)
         rc = self.world.robot.config
         before = self.world.robot.state()
-        touched = self.world.step(float(a[0]) * rc.max_linear, float(a[1]) * rc.max_angular)
+        v, w, intervened = self.shield.filter(float(a[0]) * rc.max_linear, float(a[1]) * rc.max_angular,
+                                              (before.x, before.y, before.yaw), self.goal)
+        executed = np.array([v / rc.max_linear, w / rc.max_angular], np.float32)
+        touched = self.world.step(v, w)
         after = self.world.robot.state()
         self._path_length += math.hypot(after.x - before.x, after.y - before.y)
         distance = self._geodesic()
         progress, self._distance = self._distance - distance, distance
         success = math.hypot(self.goal[0] - after.x, self.goal[1] - after.y) <= self.config.success_radius
         collision = bool(touched)
-        terms = {"progress": progress, "success": float(success), "collision": float(collision), "time": 1.0}
-        w = self.config.reward
-        reward = (w.progress * terms["progress"] + w.success * terms["success"]
-                  + w.collision * terms["collision"] + w.time * terms["time"])
+        terms = {"progress": progress, "success": float(success), "collision": float(collision), "time": 1.0,
+                 "shield": float(intervened)}
+        weights = dataclasses.asdict(self.config.reward)
+        reward = sum(weights[k] * terms[k] for k in terms)
         terminated = success or (collision and self.config.terminate_on_collision)
         obs = self._observe()
-        return obs, float(reward), bool(terminated), False, self._info(success, touched, float(collision),
-                                                                       a.astype(np.float32), terms, terminated)
+        info = self._info(success, touched, float(collision), a.astype(np.float32), executed, intervened, terms,
+                          terminated)
+        return obs, float(reward), bool(terminated), False, info
 
-    def _info(self, success, touched, cost, executed, terms, done=False) -> dict:
+    def _info(self, success, touched, cost, proposed, executed, intervened, terms, done=False) -> dict:
         classes = sorted({self.world.body_class(b, link) for b, link in touched})
         info = {
             "is_success": bool(success), "collision": bool(touched),
             "collision_class": sem.class_name(classes[0]) if classes else None,
-            "cost": cost, "shield_intervened": False, "proposed_action": executed, "executed_action": executed,
+            "cost": cost, "shield_intervened": bool(intervened), "proposed_action": proposed,
+            "executed_action": executed,
             "distance_to_goal": self._distance, "path_length": self._path_length, "domain": self.domain.name,
             "rewards": terms,
         }

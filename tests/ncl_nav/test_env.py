@@ -104,7 +104,8 @@ def test_reset_options_and_bad_arguments(env):
         NavConfig(scan_bins=7)
 
 
-def test_collision_is_reported_with_its_class_and_ends_the_episode(env):
+def test_collision_is_reported_with_its_class_and_ends_the_episode():
+    env = gym.make("NCLIndoorNav-v0", config="fast", shield="none")
     env.reset(seed=2)
     for _ in range(400):
         obs, reward, terminated, truncated, info = env.step(np.array([1.0, 0.0], np.float32))
@@ -114,6 +115,24 @@ def test_collision_is_reported_with_its_class_and_ends_the_episode(env):
     assert info["collision_class"] in ("wall", "chair_leg", "chair_body", "table_leg", "table_top", "low_obstacle",
                                        "furniture", "person")
     assert info["rewards"]["collision"] == 1.0 and reward < 0 and 0.0 <= info["spl"] <= 1.0
+    env.close()
+
+
+def test_shield_replaces_a_command_into_a_wall_and_reports_it():
+    env = gym.make("NCLIndoorNav-v0", config="fast", shield="mask")
+    env.reset(seed=2)
+    seen = False
+    for _ in range(200):
+        *_, terminated, truncated, info = env.step(np.array([1.0, 0.0], np.float32))
+        assert not info["collision"]
+        if info["shield_intervened"]:
+            seen = True
+            assert info["proposed_action"].tolist() == [1.0, 0.0]
+            assert info["executed_action"].tolist() != [1.0, 0.0] and info["rewards"]["shield"] == 1.0
+        if terminated or truncated:
+            break
+    assert seen
+    env.close()
 
 
 def test_close_is_idempotent():
