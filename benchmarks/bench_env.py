@@ -2,6 +2,7 @@
 
     python benchmarks/bench_env.py                    # 160x120, oracle perception, mask shield
     python benchmarks/bench_env.py --soundness 50     # random-policy episodes per shield mode
+    python benchmarks/bench_env.py --soundness 0 --steps 0 --agent-episodes 100   # reference agent
 
 Throughput is measured with a random policy on one env and on a 2-worker async vector env.
 The ratio compares a full env step with the render + lidar time measured in the same run
@@ -84,21 +85,51 @@ def soundness(episodes: int, shield: str, steps: int = 150, **kwargs) -> dict:
     return {"episodes": episodes, "episodes_with_collision": hit, "collision_steps_by_class": classes}
 
 
+def scripted(episodes: int, **kwargs) -> dict:
+    """The A* + pure-pursuit reference agent with the env's perception and shield."""
+    from ncl_nav.agents import ScriptedAgent
+
+    env = gym.make("NCLIndoorNav-v0", **kwargs)
+    agent = ScriptedAgent(env)
+    success = collided = 0
+    spl, by_domain = [], {}
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=2000 + ep)
+        agent.reset()
+        hit = False
+        while True:
+            obs, _, terminated, truncated, info = env.step(agent.act(obs))
+            hit |= info["collision"]
+            if terminated or truncated:
+                break
+        success += info["is_success"]
+        collided += hit
+        spl.append(info.get("spl", 0.0))
+        d = by_domain.setdefault(info["domain"], [0, 0])
+        d[0] += 1
+        d[1] += info["is_success"]
+    env.close()
+    return {"episodes": episodes, "success_rate": success / episodes, "episodes_with_collision": collided,
+            "spl": float(np.mean(spl)), "by_domain": by_domain}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="default")
     ap.add_argument("--steps", type=int, default=600)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--soundness", type=int, default=20, help="episodes per shield mode (0: skip)")
+    ap.add_argument("--agent-episodes", type=int, default=0, help="scripted-agent episodes on all domains (0: skip)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     summary = {"config": args.config}
-    single = single_env(args.steps, config=args.config)
-    print(f"single env ({args.config}, oracle, mask shield): {single['steps_per_s']:.1f} steps/s, "
-          f"step {single['step_ms']:.2f} ms, render+lidar {single['sensor_ms']:.2f} ms, ratio {single['ratio']:.2f}")
-    vec = vector_env(args.steps, args.workers, config=args.config)
-    print(f"async vector env, {args.workers} workers: {vec:.1f} steps/s")
-    summary.update(single=single, vector_steps_per_s=vec)
+    if args.steps:
+        single = single_env(args.steps, config=args.config)
+        print(f"single env ({args.config}, oracle, mask shield): {single['steps_per_s']:.1f} steps/s, step "
+              f"{single['step_ms']:.2f} ms, render+lidar {single['sensor_ms']:.2f} ms, ratio {single['ratio']:.2f}")
+        vec = vector_env(args.steps, args.workers, config=args.config)
+        print(f"async vector env, {args.workers} workers: {vec:.1f} steps/s")
+        summary.update(single=single, vector_steps_per_s=vec)
     if args.soundness:
         summary["soundness"] = {}
         for shield in ("none", "lidar", "mask"):
@@ -106,6 +137,12 @@ def main() -> None:
             summary["soundness"][shield] = r
             print(f"random policy, oracle, shield={shield:<5}: {r['episodes_with_collision']}/{r['episodes']} "
                   f"episodes with a collision {r['collision_steps_by_class']}")
+    if args.agent_episodes:
+        r = scripted(args.agent_episodes, config=args.config, domains="all")
+        summary["scripted_agent"] = r
+        print(f"scripted agent (oracle, mask shield, all domains): success {100 * r['success_rate']:.1f}% "
+              f"({args.agent_episodes} episodes), episodes with a collision {r['episodes_with_collision']}, "
+              f"SPL {r['spl']:.3f}, per domain (episodes, successes) {r['by_domain']}")
     if args.json:
         print(json.dumps(summary, sort_keys=True))
 

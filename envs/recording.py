@@ -73,23 +73,11 @@ def drive(world: World, rng: np.random.Generator, n_frames: int, frame_every: in
                 continue
             failures = 0
         s = world.robot.state()
-        while len(path) > 1 and math.hypot(path[0][0] - s.x, path[0][1] - s.y) < cfg.lookahead:
-            path.pop(0)
-        tx, ty = path[0]
-        dist = math.hypot(tx - s.x, ty - s.y)
-        if len(path) == 1 and dist < 0.3:
+        command = pursue(path, (s.x, s.y, s.yaw), clearance[grid.world_to_cell(s.x, s.y)], cfg)
+        if command is None:
             path = []
             continue
-        err = _angle(math.atan2(ty - s.y, tx - s.x) - s.yaw)
-        if abs(err) > math.radians(cfg.turn_in_place_deg):
-            v, w = 0.0, math.copysign(1.0, err)
-        else:
-            # Slow down in turns and near obstacles: a skid-steer base slides outwards in
-            # fast turns, the way a careful tele-operator would not let it.
-            near = float(np.clip((clearance[grid.world_to_cell(s.x, s.y)] - 0.45) / 0.6, 0.3, 1.0))
-            v = cfg.max_speed * max(0.25, math.cos(err)) ** 2 * min(1.0, dist / 0.8 + 0.3) * near
-            w = float(np.clip(2.0 * v * math.sin(err) / max(dist, 0.2) + 0.8 * err, -1.2, 1.2))
-        touched = world.step(v, w)
+        touched = world.step(*command)
         stats.contacts += len(touched)
         stats.steps += 1
         s2 = world.robot.state()
@@ -104,6 +92,28 @@ def drive(world: World, rng: np.random.Generator, n_frames: int, frame_every: in
         if stats.steps % frame_every == 0:
             stats.frames += 1
             yield world.observe(rng)
+
+
+def pursue(path: list[tuple[float, float]], pose: tuple[float, float, float], clearance: float,
+           cfg: DriveConfig) -> tuple[float, float] | None:
+    """Pure-pursuit (v, ω) along ``path`` (waypoints within the lookahead are popped from it);
+    None once the last waypoint is reached. ``clearance`` (metres to the nearest obstacle)
+    slows the robot down near obstacles."""
+    x, y, yaw = pose
+    while len(path) > 1 and math.hypot(path[0][0] - x, path[0][1] - y) < cfg.lookahead:
+        path.pop(0)
+    tx, ty = path[0]
+    dist = math.hypot(tx - x, ty - y)
+    if len(path) == 1 and dist < 0.3:
+        return None
+    err = _angle(math.atan2(ty - y, tx - x) - yaw)
+    if abs(err) > math.radians(cfg.turn_in_place_deg):
+        return 0.0, math.copysign(1.0, err)
+    # Slow down in turns and near obstacles: a skid-steer base slides outwards in fast
+    # turns, the way a careful tele-operator would not let it.
+    near = float(np.clip((clearance - 0.45) / 0.6, 0.3, 1.0))
+    v = cfg.max_speed * max(0.25, math.cos(err)) ** 2 * min(1.0, dist / 0.8 + 0.3) * near
+    return v, float(np.clip(2.0 * v * math.sin(err) / max(dist, 0.2) + 0.8 * err, -1.2, 1.2))
 
 
 def _remaining(path: list[tuple[float, float]], x: float, y: float) -> float:

@@ -114,3 +114,28 @@ def preview_dataset(root, out, rows: int = 6, height: int = 240) -> dict:
     if not cv2.imwrite(str(out), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR)):
         raise OSError(f"could not write {out}; use a .png path in a writable directory")
     return {"out": str(out), "rows": len(lines), "size": [int(grid.shape[1]), int(grid.shape[0])]}
+
+
+def topdown_map(occupied: np.ndarray, resolution: float, origin, pose, goal, trail=(), size: int = 240,
+                footprint: tuple[float, float] = (0.7, 0.58)) -> np.ndarray:
+    """Top-down view of the floor (obstacles light, floor dark) with the robot's footprint,
+    the goal and the travelled trail, scaled to ``size`` pixels on the longer side."""
+    h, w = occupied.shape
+    scale = size / max(h, w)
+    img = np.full((h, w, 3), 30, dtype=np.uint8)
+    img[occupied] = (170, 170, 170)
+    img = cv2.resize(img, (int(w * scale), int(h * scale)), interpolation=cv2.INTER_NEAREST)
+
+    def px(x, y):  # world -> image (y up)
+        return (int((x - origin[0]) / resolution * scale), int(img.shape[0] - (y - origin[1]) / resolution * scale))
+
+    if len(trail) > 1:
+        cv2.polylines(img, [np.array([px(x, y) for x, y in trail], np.int32)], False, (80, 160, 255), 1, cv2.LINE_AA)
+    cv2.circle(img, px(*goal), max(3, int(0.25 / resolution * scale)), (60, 220, 60), -1, cv2.LINE_AA)
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    hl, hw = footprint[0] / 2, footprint[1] / 2
+    corners = [(x + c * a - s * b, y + s * a + c * b) for a, b in ((hl, hw), (hl, -hw), (-hl, -hw), (-hl, hw))]
+    cv2.fillConvexPoly(img, np.array([px(*p) for p in corners], np.int32), (250, 190, 212), cv2.LINE_AA)
+    cv2.line(img, px(x, y), px(x + c * hl * 1.6, y + s * hl * 1.6), (255, 80, 80), 1, cv2.LINE_AA)
+    return img

@@ -77,6 +77,23 @@ class CameraConfig:
         return T
 
 
+    def project(self, points_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel coordinates (N×2, pixel-index convention) and depth (N) of base-frame points;
+        a point is in front of the camera where depth > 0."""
+        T = np.linalg.inv(self.extrinsics)
+        p = np.c_[points_base, np.ones(len(points_base))] @ T.T
+        z = p[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = (self.intrinsics @ p[:, :3].T).T[:, :2] / z[:, None]
+        return uv, z
+
+    def sees(self, points_base: np.ndarray) -> np.ndarray:
+        """Which base-frame points project inside the image, in front of the camera."""
+        uv, z = self.project(points_base)
+        return ((z > self.near) & (uv[:, 0] >= -0.5) & (uv[:, 0] < self.width - 0.5)
+                & (uv[:, 1] >= -0.5) & (uv[:, 1] < self.height - 0.5))
+
+
 @dataclass(frozen=True)
 class LidarConfig:
     """A planar 1D lidar: beams, plane height, range and noise."""

@@ -1,9 +1,9 @@
 """``NCLIndoorNav-v0``: point-goal navigation through generated buildings, seen through a
 pluggable perception module.
 
-Work in progress (issue 3): task, observation, rewards, perception plug-ins, the safety
-shield and registration are here; the composite render, the scripted reference agent and
-the env benchmark are not yet.
+Issue 3 (in progress): task, observation, rewards, perception plug-ins, the safety shield,
+the composite render and registration are here; the scripted reference agent is in
+``ncl_nav.agents`` and the benchmark in ``benchmarks/bench_env.py``.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from envs import semantics as sem
 from envs.building import generate_building
 from envs.domains import Domain, resolve_domains
 from envs.planning import astar, distance_field
+from envs.render import polar_plot, topdown_map
 from envs.robot import RobotConfig
 from envs.sensors import CameraConfig, LidarConfig
 from envs.world import Frame, World
@@ -222,6 +223,8 @@ class NCLIndoorNavEnv(gym.Env):
         self._distance = self._geodesic()
         self._path_length = 0.0
         self.shield.reset()
+        self._trail: list[tuple[float, float]] = []
+        self._intervened = False
         obs = self._observe()
         zero = np.zeros(2, np.float32)
         return obs, self._info(False, [], 0.0, zero, zero, False, {})
@@ -241,7 +244,9 @@ class NCLIndoorNavEnv(gym.Env):
         # A mask cell is free only if all of its pixels are: a 1-px chair leg must survive
         # the downsampling as an obstacle.
         small = cv2.resize(mask.astype(np.uint8) * 255, (w, h), interpolation=cv2.INTER_AREA) > 250
+        self._mask = small.astype(np.uint8)
         s = self.world.robot.state()
+        self._trail.append((s.x, s.y))
         self.shield.observe(small, f.scan, (s.x, s.y, s.yaw))
         bins = f.scan.reshape(self.config.scan_bins, -1).min(axis=1) / self.lidar.max_range
         bearing = math.atan2(self.goal[1] - s.y, self.goal[0] - s.x) - s.yaw
@@ -267,6 +272,7 @@ class NCLIndoorNavEnv(gym.Env):
         v, w, intervened = self.shield.filter(float(a[0]) * rc.max_linear, float(a[1]) * rc.max_angular,
                                               (before.x, before.y, before.yaw), self.goal)
         executed = np.array([v / rc.max_linear, w / rc.max_angular], np.float32)
+        self._intervened = intervened
         touched = self.world.step(v, w)
         after = self.world.robot.state()
         self._path_length += math.hypot(after.x - before.x, after.y - before.y)
@@ -299,15 +305,46 @@ class NCLIndoorNavEnv(gym.Env):
         return info
 
     def render(self):
-        """Camera view with the perception mask overlaid (green) — the full composite with the
-        shield's swept footprint and a top-down map comes with the shield."""
+        """One composite frame: the camera with the mask overlaid and the footprint the shield
+        swept (green: admitted, red: rejected), the lidar polar plot, and a top-down map with
+        the robot, goal and travelled path."""
         if self.render_mode != "rgb_array" or self._frame is None:
             return None
         f = self._frame
-        mask = self.perception.predict(f.rgb, f.scan, truth=f.labels if self.perception.needs_truth else None)
-        out = f.rgb.astype(np.float32)
-        out[mask > 0] = 0.6 * out[mask > 0] + 0.4 * np.array([60, 180, 75], np.float32)
-        return out.astype(np.uint8)
+        height = 240
+        mask = cv2.resize(self._mask, (f.rgb.shape[1], f.rgb.shape[0]), interpolation=cv2.INTER_NEAREST)
+        cam = f.rgb.astype(np.float32)
+        tint = np.where(mask[..., None] > 0, np.array([60, 180, 75], np.float32), np.array([230, 40, 40], np.float32))
+        cam = (0.65 * cam + 0.35 * tint).astype(np.uint8)
+        scale = height / cam.shape[0]
+        cam = cv2.resize(cam, (int(cam.shape[1] * scale), height), interpolation=cv2.INTER_NEAREST)
+        s = self.world.robot.state()
+        if self.shield.last_sweep is not None:
+            self._draw_sweep(cam, scale, (s.x, s.y, s.yaw))
+        polar = polar_plot(f.scan, f.scan_class, self.lidar.max_range, self.camera.hfov_deg, size=height)
+        grid = self.world.grid
+        top = topdown_map(grid.occupied, grid.resolution, grid.origin, (s.x, s.y, s.yaw), self.goal, self._trail,
+                          size=height, footprint=self.world.robot.config.footprint)
+        top = np.pad(top, ((0, max(0, height - top.shape[0])), (0, 0), (0, 0)))[:height]
+        sep = np.full((height, 4, 3), 255, np.uint8)
+        return np.hstack([cam, sep, polar, sep, top])
+
+    def _draw_sweep(self, img: np.ndarray, scale: float, pose) -> None:
+        """Outline the footprint at each swept pose, projected into the (scaled) camera view."""
+        x, y, yaw = pose
+        c, s = math.cos(yaw), math.sin(yaw)
+        hl, hw = self.shield.half
+        colour = (230, 40, 40) if self._intervened else (60, 220, 60)
+        for px, py, pth in self.shield.last_sweep[::2]:
+            dx, dy = px - x, py - y
+            bx, by, bth = c * dx + s * dy, -s * dx + c * dy, pth - yaw
+            cc, ss = math.cos(bth), math.sin(bth)
+            corners = np.array([[bx + cc * a - ss * b, by + ss * a + cc * b, 0.0]
+                                for a, b in ((hl, hw), (hl, -hw), (-hl, -hw), (-hl, hw))])
+            uv, z = self.camera.project(corners)
+            if (z > self.camera.near).all():
+                pts = np.round((uv + 0.5) * scale - 0.5).astype(np.int32)
+                cv2.polylines(img, [pts], True, colour, 1, cv2.LINE_AA)
 
     def close(self):
         if self.world is not None:

@@ -80,16 +80,6 @@ class Shield:
         pts = (t[:2, None] + s * d[:2]).T
         return pts, hits
 
-    def in_view(self, points: np.ndarray) -> np.ndarray:
-        """Which robot-frame floor points the camera sees."""
-        T = np.linalg.inv(self.camera.extrinsics)
-        p = np.c_[points, np.zeros(len(points)), np.ones(len(points))] @ T.T
-        z = p[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uv = (self.camera.intrinsics @ p[:, :3].T).T
-            u, v = uv[:, 0] / z, uv[:, 1] / z
-        return (z > 0.05) & (u >= -0.5) & (u < self.camera.width - 0.5) & (v >= -0.5) & (v < self.camera.height - 0.5)
-
     def reset(self) -> None:
         """Forget remembered obstacles (a new episode)."""
         self._memory.clear()
@@ -105,7 +95,7 @@ class Shield:
         near = scan < self.lidar.max_range - 1e-3
         pts = np.stack([scan[near] * np.cos(angles[near]), scan[near] * np.sin(angles[near])], axis=1)
         if self.config.mode == "mask":
-            pts = pts[~self.in_view(pts)]  # the mask is trusted where the camera looks
+            pts = pts[~self.camera.sees(np.c_[pts, np.zeros(len(pts))])]  # the mask rules where the camera looks
         self._scan_points = _to_world(pts, pose)
 
     def sweep(self, v: float, omega: float, pose) -> np.ndarray:

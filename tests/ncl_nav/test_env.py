@@ -145,6 +145,50 @@ def test_close_is_idempotent():
 def test_render_rgb_array():
     e = gym.make("NCLIndoorNav-v0", config="fast", render_mode="rgb_array")
     e.reset(seed=0)
+    e.step(np.array([1.0, 0.0], np.float32))
     frame = e.render()
-    assert frame.shape == (60, 80, 3) and frame.dtype == np.uint8
+    assert frame.dtype == np.uint8 and frame.shape[0] == 240 and frame.shape[1] > 3 * 240 and frame.shape[2] == 3
     e.close()
+
+
+def test_scripted_agent_reaches_goals_without_contact():
+    from ncl_nav.agents import ScriptedAgent
+
+    env = gym.make("NCLIndoorNav-v0", config="fast", domains="all")
+    agent = ScriptedAgent(env)
+    for episode in range(3):
+        obs, _ = env.reset(seed=episode)
+        agent.reset()
+        while True:
+            obs, _, terminated, truncated, info = env.step(agent.act(obs))
+            assert not info["collision"]
+            if terminated or truncated:
+                break
+        assert info["is_success"] and info["spl"] > 0.8
+    env.close()
+
+
+def test_memory_stays_flat_over_building_rebuilds():
+    def rss_mb():
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * 4096 / 2**20
+
+    env = gym.make("NCLIndoorNav-v0", config="fast", episodes_per_building=1)  # a new client every reset
+    env.reset(seed=0)
+    for _ in range(10):
+        env.reset()
+    before = rss_mb()
+    for _ in range(30):
+        env.reset()
+    env.close()
+    assert rss_mb() - before < 8.0
+
+
+def test_async_vector_env():
+    envs = gym.make_vec("NCLIndoorNav-v0", num_envs=2, vectorization_mode="async", config="fast")
+    obs, _ = envs.reset(seed=0)
+    assert obs["freespace"].shape == (2, 1, 30, 40)
+    for _ in range(3):
+        obs, reward, terminated, truncated, info = envs.step(envs.action_space.sample())
+    assert reward.shape == (2,)
+    envs.close()
