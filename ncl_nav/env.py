@@ -231,9 +231,17 @@ class NCLIndoorNavEnv(gym.Env):
 
     # -- stepping -----------------------------------------------------------------------------
     def _geodesic(self) -> float:
+        """Geodesic distance to the goal, bilinear between cell centres: a per-cell value
+        would make the progress reward jump in 10 cm steps."""
         s = self.world.robot.state()
         grid = self.world.grid
-        return float(self._field[grid.world_to_cell(s.x, s.y)])
+        fx = (s.x - grid.origin[0]) / grid.resolution - 0.5
+        fy = (s.y - grid.origin[1]) / grid.resolution - 0.5
+        c0 = int(np.clip(math.floor(fx), 0, self._field.shape[1] - 2))
+        r0 = int(np.clip(math.floor(fy), 0, self._field.shape[0] - 2))
+        tx, ty = float(np.clip(fx - c0, 0, 1)), float(np.clip(fy - r0, 0, 1))
+        f = self._field[r0 : r0 + 2, c0 : c0 + 2]
+        return float((1 - ty) * ((1 - tx) * f[0, 0] + tx * f[0, 1]) + ty * ((1 - tx) * f[1, 0] + tx * f[1, 1]))
 
     def _observe(self) -> dict:
         rng = self.np_random

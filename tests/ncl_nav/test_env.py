@@ -192,3 +192,18 @@ def test_async_vector_env():
         obs, reward, terminated, truncated, info = envs.step(envs.action_space.sample())
     assert reward.shape == (2,)
     envs.close()
+
+
+def test_progress_reward_tracks_geodesic_distance():
+    env = gym.make("NCLIndoorNav-v0", config="fast", shield="none")
+    _, info = env.reset(seed=5)
+    start = info["distance_to_goal"]
+    total = 0.0
+    for _ in range(5):
+        _, _, terminated, _, info = env.step(np.array([0.5, 0.0], np.float32))
+        total += info["rewards"]["progress"]
+        assert info["rewards"]["progress"] != 0.0  # smooth, not in 10 cm cell steps
+        if terminated:
+            break
+    assert total == pytest.approx(start - info["distance_to_goal"], abs=1e-9)
+    env.close()
