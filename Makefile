@@ -29,11 +29,12 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_world.py
 
-# The README's preview figure: one drive per domain, one frame each.
+# The README's figures: one drive per domain (one frame each), and one env composite frame.
 figures: $(STAMP)
 	$(BIN)/ncl-nav dataset generate --domains all --samples 1400 --samples-per-shard 200 --seed 1 \
 		--workers 2 --out runs/figures/dataset
 	$(BIN)/ncl-nav dataset preview runs/figures/dataset --rows 7 --out docs/preview.png
+	$(BIN)/ncl-nav env render --domains cafeteria --seed 3 --steps 40 --out docs/render.png
 
 clean:
 	rm -rf runs .pytest_cache

@@ -83,6 +83,33 @@ def _cmd_domains(args: argparse.Namespace) -> None:
     _emit(args, {"command": "domains", "groups": {k: list(v) for k, v in GROUPS.items()}}, lines)
 
 
+def _cmd_env_render(args: argparse.Namespace) -> None:
+    import cv2
+    import gymnasium as gym
+
+    from ncl_nav.agents import ScriptedAgent
+
+    if not args.out.lower().endswith(".png"):
+        raise ValueError(f"--out {args.out} must be a .png file")
+    env = gym.make("NCLIndoorNav-v0", config=args.config, domains=args.domains, perception=args.perception,
+                   shield=args.shield, render_mode="rgb_array")
+    try:
+        obs, info = env.reset(seed=args.seed)
+        agent = ScriptedAgent(env)
+        agent.reset()
+        for _ in range(args.steps):
+            obs, _, terminated, truncated, info = env.step(agent.act(obs))
+            if terminated or truncated:
+                break
+        frame = env.render()
+    finally:
+        env.close()
+    if not cv2.imwrite(args.out, cv2.cvtColor(frame, cv2.COLOR_RGB2BGR)):
+        raise OSError(f"could not write {args.out}")
+    _emit(args, {"command": "env render", "out": args.out, "domain": info["domain"], "size": list(frame.shape)},
+          [f"wrote {args.out} ({info['domain']}, {frame.shape[1]}x{frame.shape[0]})"])
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
 
@@ -123,6 +150,19 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("dir", help="dataset directory")
     _add_common(info)
     info.set_defaults(func=_cmd_dataset_info)
+
+    env = sub.add_parser("env", help="the NCLIndoorNav-v0 environment")
+    env_sub = env.add_subparsers(dest="action", required=True, metavar="ACTION")
+    rd = env_sub.add_parser("render", help="drive the scripted agent and write one composite frame (PNG)")
+    rd.add_argument("--config", default="default", help="preset: default, fast, paper")
+    rd.add_argument("--domains", default="all", help="domain spec (names, groups, files)")
+    rd.add_argument("--perception", default="oracle", help="perception plug-in")
+    rd.add_argument("--shield", default="mask", help="mask, lidar or none")
+    rd.add_argument("--seed", type=int, default=0)
+    rd.add_argument("--steps", type=int, default=40, help="agent steps before the frame")
+    rd.add_argument("--out", default="render.png")
+    _add_common(rd)
+    rd.set_defaults(func=_cmd_env_render)
 
     dom = sub.add_parser("domains", help="list the built-in building domains and groups")
     _add_common(dom)

@@ -25,7 +25,8 @@ from envs.render import polar_plot, topdown_map
 from envs.robot import RobotConfig
 from envs.sensors import CameraConfig, LidarConfig
 from envs.world import Frame, World
-from ncl_nav.perception import Perception, make_perception
+from envs.recording import drive
+from ncl_nav.perception import Perception, SupportFrame, make_perception
 from ncl_nav.shield import Shield, ShieldConfig
 
 
@@ -49,7 +50,7 @@ class NavConfig:
     mask_size: tuple[int, int] = (40, 30)  # observation mask width, height
     scan_bins: int = 360  # lidar beams grouped into this many bins (minimum range per bin)
     include_rgb: bool = False
-    perception: str = "oracle"
+    perception: str | Perception = "oracle"  # a plug-in name or instance
     shield: str = "mask"  # mask | lidar | none
     shield_horizon: float = 1.0  # seconds swept
     shield_margin: float = 0.05  # metres around the footprint
@@ -58,6 +59,7 @@ class NavConfig:
     success_radius: float = 0.5
     terminate_on_collision: bool = True
     episodes_per_building: int = 20  # then a fresh building (and a fresh PyBullet client)
+    support_shots: int = 1  # K labelled frames per domain for perceptions that adapt
     reward: RewardWeights = field(default_factory=RewardWeights)
 
     def __post_init__(self):
@@ -136,6 +138,11 @@ class NCLIndoorNavEnv(gym.Env):
     ``terminate_on_collision``, on any contact with a non-floor body. Truncation is left to
     ``TimeLimit`` (registered with ``max_episode_steps``); the env returns ``truncated=False``.
 
+    ## Perception
+    ``perception`` names a plug-in of ``ncl_nav.perception`` (``oracle``, ``none``; the NCL
+    family arrives with step 3) or is a ``Perception`` instance. A plug-in that adapts gets
+    ``support_shots`` labelled frames of each domain, once, from a separate building.
+
     ## Arguments
     ``gym.make("NCLIndoorNav-v0", config="default" | "fast" | "paper" | NavConfig, **overrides)``
     where overrides are any ``NavConfig`` field (``perception="none"``, ``domains="novel"``).
@@ -174,6 +181,8 @@ class NCLIndoorNavEnv(gym.Env):
         self._episodes_here = 0
         self._next_domain: Domain | None = None
         self._frame: Frame | None = None
+        self._adapted: set[str] = set()
+        self._support_seed = 12345  # support buildings do not depend on the episode seeds
 
     # -- episode set-up -----------------------------------------------------------------------
     def _new_world(self, domain: Domain) -> None:
@@ -182,8 +191,22 @@ class NCLIndoorNavEnv(gym.Env):
         seed = int(self.np_random.integers(2**31))
         self.world = World(generate_building(domain, seed), camera=self.camera, lidar=self.lidar)
         self.domain = domain
+        self._adapt(domain)
         self._free = self.world.grid.free_space(self.world.robot.config.radius + 0.1)
         self._episodes_here = 0
+
+    def _adapt(self, domain: Domain) -> None:
+        """Adapt the perception to ``domain`` once, from ``support_shots`` frames recorded with
+        ground truth in a separate building of that domain — as an operator labels a few
+        frames when the robot arrives somewhere new. Cached per domain."""
+        if not self.perception.needs_support or domain.name in self._adapted:
+            return
+        seed = int(np.random.SeedSequence([self._support_seed, len(self._adapted)]).generate_state(1)[0])
+        with World(generate_building(domain, seed), camera=self.camera, lidar=self.lidar) as support_world:
+            rng = np.random.default_rng(seed)
+            frames = list(drive(support_world, rng, self.config.support_shots * 20))[::20]
+        self.perception.adapt([SupportFrame(f.rgb, f.scan, f.freespace) for f in frames])
+        self._adapted.add(domain.name)
 
     def _sample_task(self) -> None:
         grid, c = self.world.grid, self.config

@@ -31,6 +31,8 @@ class Perception(ABC):
 
     #: True if :meth:`predict` needs the ground-truth labels (only the oracle does).
     needs_truth: bool = False
+    #: True if :meth:`adapt` learns from support frames (the env then renders them).
+    needs_support: bool = False
 
     def adapt(self, support: Sequence[SupportFrame]) -> None:
         """Adapt to a new building from its support frames (default: nothing to learn)."""
@@ -38,6 +40,11 @@ class Perception(ABC):
     @abstractmethod
     def predict(self, rgb: np.ndarray, scan: np.ndarray, truth: np.ndarray | None = None) -> np.ndarray:
         """Freespace mask for one frame; ``truth`` (labels) is passed only if ``needs_truth``."""
+
+    def predict_batch(self, rgb: np.ndarray, scan: np.ndarray, truth: np.ndarray | None = None) -> np.ndarray:
+        """Masks for a batch (N×H×W×3, N×beams); learned plug-ins override this to batch."""
+        return np.stack([self.predict(rgb[i], scan[i], None if truth is None else truth[i])
+                         for i in range(len(rgb))])
 
 
 class OraclePerception(Perception):

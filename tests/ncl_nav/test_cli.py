@@ -72,3 +72,12 @@ def test_preview_and_out_errors(tmp_path, tiny_dataset):
     afile.write_text("x")
     res = _run("dataset", "generate", "--out", str(afile), "--samples", "2")
     assert res.returncode == 2 and "is a file" in res.stderr
+
+
+def test_env_render_writes_a_composite(tmp_path, capsys):
+    out = tmp_path / "frame.png"
+    assert main(["env", "render", "--config", "fast", "--domains", "lab", "--steps", "5", "--out", str(out),
+                 "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["domain"] == "lab" and out.stat().st_size > 1000
+    assert main(["env", "render", "--shield", "bumper", "--out", str(tmp_path / "x.png")]) == 2

@@ -207,3 +207,38 @@ def test_progress_reward_tracks_geodesic_distance():
             break
     assert total == pytest.approx(start - info["distance_to_goal"], abs=1e-9)
     env.close()
+
+
+def test_adapting_perception_gets_support_frames_once_per_domain():
+    from ncl_nav.perception import OraclePerception
+
+    class Recording(OraclePerception):
+        needs_support = True
+
+        def __init__(self):
+            self.calls = []
+
+        def adapt(self, support):
+            self.calls.append([(s.rgb.shape, s.mask.dtype, s.mask.max()) for s in support])
+
+    perception = Recording()
+    env = gym.make("NCLIndoorNav-v0", config="fast", perception=perception, support_shots=2,
+                   episodes_per_building=1, domains="lab")
+    for seed in range(3):
+        env.reset(seed=seed)
+    env.reset(options={"domain": "office"})
+    env.close()
+    assert len(perception.calls) == 2  # lab once, office once
+    assert all(len(c) == 2 and c[0][0] == (60, 80, 3) and c[0][2] == 1 for c in perception.calls)
+
+
+def test_record_video_wrapper(tmp_path):
+    pytest.importorskip("moviepy")  # RecordVideo's own dependency; not part of ncl-nav's
+    from gymnasium.wrappers import RecordVideo
+
+    env = RecordVideo(gym.make("NCLIndoorNav-v0", config="fast", render_mode="rgb_array"), str(tmp_path))
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(env.action_space.sample())
+    env.close()
+    assert list(tmp_path.glob("*.mp4"))
