@@ -119,6 +119,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=600)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--soundness", type=int, default=20, help="episodes per shield mode (0: skip)")
+    ap.add_argument("--shields", default="none,lidar,mask", help="shield modes for the soundness count")
     ap.add_argument("--agent-episodes", type=int, default=0, help="scripted-agent episodes on all domains (0: skip)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
@@ -132,7 +133,7 @@ def main() -> None:
         summary.update(single=single, vector_steps_per_s=vec)
     if args.soundness:
         summary["soundness"] = {}
-        for shield in ("none", "lidar", "mask"):
+        for shield in args.shields.split(","):
             r = soundness(args.soundness, shield, config=args.config)
             summary["soundness"][shield] = r
             print(f"random policy, oracle, shield={shield:<5}: {r['episodes_with_collision']}/{r['episodes']} "

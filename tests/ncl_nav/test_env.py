@@ -242,3 +242,19 @@ def test_record_video_wrapper(tmp_path):
         env.step(env.action_space.sample())
     env.close()
     assert list(tmp_path.glob("*.mp4"))
+
+
+def _fast_env():
+    import ncl_nav  # noqa: F401  (registers the env in the worker process)
+
+    return gym.make("NCLIndoorNav-v0", config="fast")
+
+
+def test_sb3_subproc_vec_env():
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    venv = SubprocVecEnv([_fast_env, _fast_env])
+    obs = venv.reset()
+    obs, reward, done, info = venv.step(np.stack([venv.action_space.sample() for _ in range(2)]))
+    venv.close()
+    assert obs["freespace"].shape == (2, 1, 30, 40) and reward.shape == (2,) and "is_success" in info[0]
