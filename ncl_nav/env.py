@@ -1,8 +1,8 @@
 """``NCLIndoorNav-v0``: point-goal navigation through generated buildings, seen through a
 pluggable perception module.
 
-Issue 3 (in progress): task, observation, rewards, perception plug-ins, the safety shield,
-the composite render and registration are here; the scripted reference agent is in
+Task, observation, rewards, perception plug-ins (``ncl_nav.perception``), the safety shield
+(``ncl_nav.shield``) and the composite render live here; the scripted reference agent is in
 ``ncl_nav.agents`` and the benchmark in ``benchmarks/bench_env.py``.
 """
 
