@@ -106,6 +106,21 @@ class OccupancyGrid:
         return self.cell_to_world(int(rows[i]), int(cols[i]))
 
 
+def nearest_free(free: np.ndarray, cell: tuple[int, int]) -> tuple[int, int]:
+    """``cell`` if it is free, else the nearest free cell (a robot nudged off the free set)."""
+    if free[cell]:
+        return cell
+    rows, cols = np.nonzero(free)
+    k = int(np.argmin((rows - cell[0]) ** 2 + (cols - cell[1]) ** 2))
+    return int(rows[k]), int(cols[k])
+
+
+def clearance_cost(grid: OccupancyGrid, comfortable: float = 1.2, weight: float = 2.0) -> np.ndarray:
+    """Per-cell A* penalty that rises as clearance drops below ``comfortable`` metres, so
+    planned paths keep to the middle of free space."""
+    return weight * np.clip(comfortable - grid.clearance(), 0.0, None)
+
+
 def floor_grid(width: float, depth: float, walls, footprints=(), resolution: float = 0.1,
                oversample: int = 4) -> tuple[OccupancyGrid, OccupancyGrid]:
     """(fine, planning) grids of a building: walls (rectangles with x0, y0, x1, y1) and

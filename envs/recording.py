@@ -15,7 +15,7 @@ from typing import Iterator
 
 import numpy as np
 
-from envs.planning import astar
+from envs.planning import astar, clearance_cost, nearest_free
 from envs.world import Frame, World
 
 
@@ -53,9 +53,8 @@ def drive(world: World, rng: np.random.Generator, n_frames: int, frame_every: in
     stats = stats if stats is not None else DriveStats()
     grid = world.grid
     free = grid.free_space(world.robot.config.radius + cfg.clearance)
-    # Prefer the middle of free space: the A* cost rises as clearance drops.
     clearance = grid.clearance()
-    cost = 2.0 * np.clip(1.2 - clearance, 0.0, None)
+    cost = clearance_cost(grid)
     x, y = grid.sample_free(free, rng)
     world.reset_robot(x, y, float(rng.uniform(-math.pi, math.pi)))
     path: list[tuple[float, float]] = []
@@ -127,11 +126,7 @@ def _plan(world: World, free: np.ndarray, cost: np.ndarray, rng: np.random.Gener
     ``min_goal_distance`` away."""
     grid = world.grid
     s = world.robot.state()
-    start = grid.world_to_cell(s.x, s.y)
-    if not free[start]:  # pushed off the free set: snap to the nearest free cell
-        rows, cols = np.nonzero(free)
-        k = int(np.argmin((rows - start[0]) ** 2 + (cols - start[1]) ** 2))
-        start = (int(rows[k]), int(cols[k]))
+    start = nearest_free(free, grid.world_to_cell(s.x, s.y))
     # Goals at least min_goal_distance away when the free floor allows it; in a small free
     # region, fall back to the farthest of the candidates drawn.
     candidates = [grid.sample_free(free, rng) for _ in range(12)]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.planning import astar
+from envs.planning import astar, clearance_cost, nearest_free
 from envs.recording import DriveConfig, pursue
 
 
@@ -27,13 +27,8 @@ class ScriptedAgent:
         env, grid = self.env, self.env.world.grid
         s = env.world.robot.state()
         free = env._free
-        start = grid.world_to_cell(s.x, s.y)
-        if not free[start]:  # nudged off the free set: start from the nearest free cell
-            rows, cols = np.nonzero(free)
-            k = int(np.argmin((rows - start[0]) ** 2 + (cols - start[1]) ** 2))
-            start = (int(rows[k]), int(cols[k]))
-        cost = 2.0 * np.clip(1.2 - grid.clearance(), 0.0, None)
-        cells = astar(free, start, grid.world_to_cell(*env.goal), cost) or [start]
+        start = nearest_free(free, grid.world_to_cell(s.x, s.y))
+        cells = astar(free, start, grid.world_to_cell(*env.goal), clearance_cost(grid)) or [start]
         self.path = [grid.cell_to_world(r, c) for r, c in cells[1::2]] + [tuple(env.goal)]
         self._best, self._since = np.inf, 0
 

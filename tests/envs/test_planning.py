@@ -34,3 +34,12 @@ def test_astar_finds_the_way_round_a_wall_and_never_cuts_corners():
     assert all(free[c] for c in path) and any(c[1] >= 8 for c in path)
     diag = np.array([[1, 0], [0, 1]], dtype=bool)
     assert astar(diag, (0, 0), (1, 1)) is None  # touching only at a corner is no passage
+
+
+def test_nearest_free_snaps_to_the_closest_free_cell():
+    from envs.planning import nearest_free
+
+    free = np.zeros((5, 5), dtype=bool)
+    free[4, 4] = free[0, 3] = True
+    assert nearest_free(free, (0, 0)) == (0, 3)
+    assert nearest_free(free, (4, 4)) == (4, 4)
