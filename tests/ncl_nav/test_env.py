@@ -245,8 +245,8 @@ def test_record_video_wrapper(tmp_path):
 
 
 def _fast_env():
-    import ncl_nav  # noqa: F401  (registers the env in the worker process)
-
+    # Workers unpickle this function by importing this module, whose top-level
+    # `import ncl_nav` registers the env there too.
     return gym.make("NCLIndoorNav-v0", config="fast")
 
 
