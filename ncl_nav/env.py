@@ -243,20 +243,20 @@ class NCLIndoorNavEnv(gym.Env):
         self._sample_task()
         yaw = float(self.np_random.uniform(-math.pi, math.pi))
         self.world.reset_robot(*self.start, yaw)
-        self._distance = self._geodesic()
+        state = self.world.robot.state()
+        self._distance = self._geodesic(state)
         self._path_length = 0.0
         self.shield.reset()
         self._trail: list[tuple[float, float]] = []
         self._intervened = False
-        obs = self._observe()
+        obs = self._observe(state)
         zero = np.zeros(2, np.float32)
         return obs, self._info(False, [], 0.0, zero, zero, False, {})
 
     # -- stepping -----------------------------------------------------------------------------
-    def _geodesic(self) -> float:
-        """Geodesic distance to the goal, bilinear between cell centres: a per-cell value
-        would make the progress reward jump in 10 cm steps."""
-        s = self.world.robot.state()
+    def _geodesic(self, s) -> float:
+        """Geodesic distance to the goal from robot state ``s``, bilinear between cell centres:
+        a per-cell value would make the progress reward jump in 10 cm steps."""
         grid = self.world.grid
         fx = (s.x - grid.origin[0]) / grid.resolution - 0.5
         fy = (s.y - grid.origin[1]) / grid.resolution - 0.5
@@ -266,7 +266,8 @@ class NCLIndoorNavEnv(gym.Env):
         f = self._field[r0 : r0 + 2, c0 : c0 + 2]
         return float((1 - ty) * ((1 - tx) * f[0, 0] + tx * f[0, 1]) + ty * ((1 - tx) * f[1, 0] + tx * f[1, 1]))
 
-    def _observe(self) -> dict:
+    def _observe(self, s) -> dict:
+        """Observation at robot state ``s`` (read once per step by the caller)."""
         rng = self.np_random
         self._frame = f = self.world.observe(rng)
         truth = f.labels if self.perception.needs_truth else None
@@ -276,7 +277,6 @@ class NCLIndoorNavEnv(gym.Env):
         # the downsampling as an obstacle.
         small = cv2.resize(mask.astype(np.uint8) * 255, (w, h), interpolation=cv2.INTER_AREA) > 250
         self._mask = small.astype(np.uint8)
-        s = self.world.robot.state()
         self._trail.append((s.x, s.y))
         self.shield.observe(small, f.scan, (s.x, s.y, s.yaw))
         bins = f.scan.reshape(self.config.scan_bins, -1).min(axis=1) / self.lidar.max_range
@@ -307,7 +307,7 @@ class NCLIndoorNavEnv(gym.Env):
         touched = self.world.step(v, w)
         after = self.world.robot.state()
         self._path_length += math.hypot(after.x - before.x, after.y - before.y)
-        distance = self._geodesic()
+        distance = self._geodesic(after)
         progress, self._distance = self._distance - distance, distance
         success = math.hypot(self.goal[0] - after.x, self.goal[1] - after.y) <= self.config.success_radius
         collision = bool(touched)
@@ -316,7 +316,7 @@ class NCLIndoorNavEnv(gym.Env):
         weights = dataclasses.asdict(self.config.reward)
         reward = sum(weights[k] * terms[k] for k in terms)
         terminated = success or (collision and self.config.terminate_on_collision)
-        obs = self._observe()
+        obs = self._observe(after)
         info = self._info(success, touched, float(collision), a.astype(np.float32), executed, intervened, terms,
                           terminated)
         return obs, float(reward), bool(terminated), False, info

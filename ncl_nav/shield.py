@@ -61,6 +61,7 @@ class Shield:
         self._ground = self._mask_ground_points(mask_size)
         self._memory: deque[np.ndarray] = deque(maxlen=config.memory_steps)
         self._scan_points = np.zeros((0, 2))
+        self._points = self._scan_points  # memory + scan, world frame
         self.last_sweep: np.ndarray | None = None  # (samples, 3) poses of the last verdict
 
     def _mask_ground_points(self, mask_size) -> tuple[np.ndarray, np.ndarray]:
@@ -84,6 +85,7 @@ class Shield:
         """Forget remembered obstacles (a new episode)."""
         self._memory.clear()
         self._scan_points = np.zeros((0, 2))
+        self._points = self._scan_points
 
     def observe(self, mask: np.ndarray, scan: np.ndarray, pose) -> None:
         """Take in the mask (mask_size, non-zero = free) and the scan seen at ``pose``."""
@@ -97,6 +99,8 @@ class Shield:
         if self.config.mode == "mask":
             pts = pts[~self.camera.sees(np.c_[pts, np.zeros(len(pts))])]  # the mask rules where the camera looks
         self._scan_points = _to_world(pts, pose)
+        # Gathered once per observation: filter() checks up to eight candidates against it.
+        self._points = np.concatenate([*self._memory, self._scan_points])
 
     def sweep(self, v: float, omega: float, pose) -> np.ndarray:
         """Poses (samples × 3, world frame) of the unicycle model over the horizon."""
@@ -114,7 +118,7 @@ class Shield:
         """True if no obstacle point lies in the footprint swept by (v, ω)."""
         if self.config.mode == "none":
             return True
-        points = np.concatenate([*self._memory, self._scan_points]) if self._memory else self._scan_points
+        points = self._points
         if len(points) == 0:
             return True
         poses = self.sweep(v, omega, pose)
