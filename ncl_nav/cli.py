@@ -69,7 +69,14 @@ def _cmd_dataset_info(args: argparse.Namespace) -> None:
     lines = [f"{args.dir}: {m['total_samples']} samples, {len(m['shards'])} shards, domains {', '.join(cfg['domains'])}, "
              f"{cfg['resolution'][0]}x{cfg['resolution'][1]}, seed {cfg['seed']}, generator {cfg['generator_version']}"]
     for name, d in m["stats"]["per_domain"].items():
-        lines.append(f"  {name:<10} {d['samples']:>7} samples  freespace {d['freespace_fraction']:.3f}")
+        lines.append(f"  {name:<10} {d['samples']:>7} samples  {d['buildings']:>3} buildings  "
+                     f"freespace {d['freespace_fraction']:.3f}  chair-leg px {100 * d['chair_leg_pixel_fraction']:.3f}%  "
+                     f"{d['distance_m'] / 1000:.2f} km driven  contacts {d['contacts']}")
+    widths = m["stats"]["chair_leg_widths"]
+    total = max(sum(widths), 1)
+    shares = "  ".join(f"{i + 1}{'+' if i == len(widths) - 1 else ''}px {100 * w / total:.1f}%"
+                       for i, w in enumerate(widths) if w)
+    lines.append(f"  chair-leg run widths over {sum(widths)} runs: {shares}")
     _emit(args, {"command": "dataset info", "dir": args.dir, "samples": m["total_samples"], "stats": m["stats"]}, lines)
 
 
