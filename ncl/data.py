@@ -87,3 +87,62 @@ class FrameDataset(Dataset):
             "domain": self.shards[k]["domain"],
             "shard": int(self.shards[k]["index"]),
         }
+
+
+def mirror_scan(scan: np.ndarray | torch.Tensor):
+    """The scan of the mirrored scene: beam ``i`` (angle 2πi/N, CCW from forward) becomes beam
+    ``-i mod N``, so a horizontally flipped image stays registered with its scan.
+
+    (The authors' code flips the image but not the scan, which teaches the depth module a
+    registration that is wrong half the time.)
+    """
+    n = scan.shape[-1]
+    idx = (-np.arange(n)) % n
+    if isinstance(scan, torch.Tensor):
+        return scan[..., torch.from_numpy(idx).to(scan.device)]
+    return scan[..., idx]
+
+
+def flip_frame(rgb, scan, *masks):
+    """Horizontal flip of an image ([.., H, W, 3] numpy or [.., 3, H, W] tensor), its masks
+    ([.., H, W]) and its scan, consistently."""
+    if isinstance(rgb, torch.Tensor):
+        return (rgb.flip(-1), mirror_scan(scan), *[m.flip(-1) for m in masks])
+    return (rgb[..., ::-1, :].copy(), mirror_scan(scan), *[m[..., ::-1].copy() for m in masks])
+
+
+class FrameArrays:
+    """All frames of a dataset (or some of its domains) in memory as uint8/float arrays,
+    grouped by building — what episodic training and evaluation sample from.
+
+    ``rgb`` [N, H, W, 3] uint8, ``scan`` [N, beams] float32, ``mask`` [N, H, W] uint8,
+    ``labels`` [N, H, W] uint8 (if ``labels``), ``building`` [N] shard index, ``domain`` [N] names.
+    """
+
+    def __init__(self, root: str | Path, domains: Iterable[str] | str | None = None, labels: bool = True):
+        ds = FrameDataset(root, domains=domains)
+        self.root, self.manifest = ds.root, ds.manifest
+        names = ("rgb", "scan", "freespace") + (("labels",) if labels else ())
+        parts = {n: [] for n in names}
+        building, domain = [], []
+        for s in ds.shards:
+            arrays, _ = read_shard(self.root / s["file"], names)
+            for n in names:
+                parts[n].append(arrays[n])
+            building += [s["index"]] * s["count"]
+            domain += [s["domain"]] * s["count"]
+        self.rgb = np.concatenate(parts["rgb"])
+        self.scan = np.concatenate(parts["scan"]).astype(np.float32)
+        self.mask = np.concatenate(parts["freespace"]).astype(np.uint8)
+        self.labels = np.concatenate(parts["labels"]).astype(np.uint8) if labels else None
+        self.building = np.asarray(building)
+        self.domain = np.asarray(domain)
+        self.buildings = {int(b): np.flatnonzero(self.building == b) for b in np.unique(self.building)}
+
+    def __len__(self) -> int:
+        return len(self.rgb)
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        """(width, height) of the images."""
+        return int(self.rgb.shape[2]), int(self.rgb.shape[1])

@@ -171,6 +171,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(rd)
     rd.set_defaults(func=_cmd_env_render)
 
+    from ncl_nav.fss_cli import add_parser as add_fss
+
+    add_fss(sub)
+
     dom = sub.add_parser("domains", help="list the built-in building domains and groups")
     _add_common(dom)
     dom.set_defaults(func=_cmd_domains)

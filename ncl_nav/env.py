@@ -139,8 +139,8 @@ class NCLIndoorNavEnv(gym.Env):
     ``TimeLimit`` (registered with ``max_episode_steps``); the env returns ``truncated=False``.
 
     ## Perception
-    ``perception`` names a plug-in of ``ncl_nav.perception`` (``oracle``, ``none``; the NCL
-    family arrives with step 3) or is a ``Perception`` instance. A plug-in that adapts gets
+    ``perception`` names a plug-in of ``ncl_nav.perception`` (``oracle``, ``none``, ``ncl``,
+    ``vision``, ``panet``) or is a ``Perception`` instance. A plug-in that adapts gets
     ``support_shots`` labelled frames of each domain, once, from a separate building.
 
     ## Arguments
@@ -199,13 +199,16 @@ class NCLIndoorNavEnv(gym.Env):
         """Adapt the perception to ``domain`` once, from ``support_shots`` frames recorded with
         ground truth in a separate building of that domain — as an operator labels a few
         frames when the robot arrives somewhere new. Cached per domain."""
-        if not self.perception.needs_support or domain.name in self._adapted:
+        if not self.perception.needs_support:
+            return
+        if domain.name in self._adapted:
+            self.perception.select(domain.name)
             return
         seed = int(np.random.SeedSequence([self._support_seed, len(self._adapted)]).generate_state(1)[0])
         with World(generate_building(domain, seed), camera=self.camera, lidar=self.lidar) as support_world:
             rng = np.random.default_rng(seed)
             frames = list(drive(support_world, rng, self.config.support_shots * 20))[::20]
-        self.perception.adapt([SupportFrame(f.rgb, f.scan, f.freespace) for f in frames])
+        self.perception.adapt([SupportFrame(f.rgb, f.scan, f.freespace) for f in frames], key=domain.name)
         self._adapted.add(domain.name)
 
     def _sample_task(self) -> None:

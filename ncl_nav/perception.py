@@ -34,8 +34,15 @@ class Perception(ABC):
     #: True if :meth:`adapt` learns from support frames (the env then renders them).
     needs_support: bool = False
 
-    def adapt(self, support: Sequence[SupportFrame]) -> None:
-        """Adapt to a new building from its support frames (default: nothing to learn)."""
+    def adapt(self, support: Sequence[SupportFrame], key: str | None = None) -> None:
+        """Adapt to a new building from its support frames (default: nothing to learn).
+
+        ``key`` (the env passes the domain name) lets a plug-in keep one adaptation per
+        domain and return to it with :meth:`select`.
+        """
+
+    def select(self, key: str) -> None:
+        """Switch back to the adaptation made under ``key`` (default: nothing to switch)."""
 
     @abstractmethod
     def predict(self, rgb: np.ndarray, scan: np.ndarray, truth: np.ndarray | None = None) -> np.ndarray:
@@ -65,9 +72,21 @@ class NoPerception(Perception):
         return np.ones(rgb.shape[:2], dtype=np.uint8)
 
 
+def _learned(method: str) -> Callable[[], Perception]:
+    def make() -> Perception:
+        from ncl_nav.learned import LearnedPerception  # torch is imported only when used
+
+        return LearnedPerception(method)
+    return make
+
+
 PERCEPTIONS: dict[str, Callable[[], Perception]] = {
     "oracle": OraclePerception,
     "none": NoPerception,
+    # Few-shot segmenters with shipped weights (ncl/weights/): adapt once per domain.
+    "ncl": _learned("ncl"),
+    "vision": _learned("vision"),
+    "panet": _learned("panet"),
 }
 
 

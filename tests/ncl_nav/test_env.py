@@ -216,10 +216,14 @@ def test_adapting_perception_gets_support_frames_once_per_domain():
         needs_support = True
 
         def __init__(self):
-            self.calls = []
+            self.calls, self.keys, self.selected = [], [], []
 
-        def adapt(self, support):
+        def adapt(self, support, key=None):
             self.calls.append([(s.rgb.shape, s.mask.dtype, s.mask.max()) for s in support])
+            self.keys.append(key)
+
+        def select(self, key):
+            self.selected.append(key)
 
     perception = Recording()
     env = gym.make("NCLIndoorNav-v0", config="fast", perception=perception, support_shots=2,
@@ -227,8 +231,11 @@ def test_adapting_perception_gets_support_frames_once_per_domain():
     for seed in range(3):
         env.reset(seed=seed)
     env.reset(options={"domain": "office"})
+    env.reset(options={"domain": "lab"})
     env.close()
     assert len(perception.calls) == 2  # lab once, office once
+    assert perception.keys == ["lab", "office"]
+    assert perception.selected[-1] == "lab"  # back in a lab building: the lab adaptation again
     assert all(len(c) == 2 and c[0][0] == (60, 80, 3) and c[0][2] == 1 for c in perception.calls)
 
 

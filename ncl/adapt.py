@@ -1,0 +1,129 @@
+"""Few-shot adaptation to a new building, exactly as the paper's protocol (Section IV-B).
+
+Given K labelled support frames, the method's trainable modules (NCL: depth module +
+decoder) are trained for ``epochs`` epochs with cross-entropy, AdamW (lr 6e-5, weight decay
+0.01) and WarmUpPolyLR (power 0.9, 5 warm-up epochs); the RGB backbone and the fusion stay
+frozen. Each epoch predicts every support frame from the prototypes of all K support
+frames. The result, :class:`Adapted`, holds the adapted copy of the model and the support
+prototypes, so predicting a query costs one encoder pass and the head.
+
+The frozen RGB backbone's support features are computed once, which is most of why
+120 epochs take about a second on a CPU.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ncl.models import FewShotSegmenter
+
+
+@dataclass(frozen=True)
+class AdaptConfig:
+    """Adaptation hyper-parameters (defaults: the paper's)."""
+
+    epochs: int = field(default=120, metadata={"min": 0})
+    lr: float = field(default=6e-5, metadata={"min": 0.0})
+    weight_decay: float = field(default=0.01, metadata={"min": 0.0})
+    warmup_epochs: int = field(default=5, metadata={"min": 0})
+    power: float = field(default=0.9, metadata={"min": 0.0})
+    seed: int = 0
+
+
+class WarmUpPolyLR(torch.optim.lr_scheduler.LambdaLR):
+    """Linear warm-up to the base lr over ``warmup`` steps, then polynomial decay to 0 at ``total``.
+
+    Step ``t`` (0-based) has factor (t+1)/warmup while t < warmup, else
+    (1 − (t − warmup)/(total − warmup))^power — DFormer's schedule, stepped once per epoch here.
+    """
+
+    def __init__(self, optimizer, total: int, warmup: int = 5, power: float = 0.9):
+        if total <= 0 or not 0 <= warmup <= total:
+            raise ValueError(f"WarmUpPolyLR needs 0 <= warmup ({warmup}) <= total ({total}) and total > 0")
+        self.total, self.warmup, self.power = total, warmup, power
+        super().__init__(optimizer, self.factor)
+
+    def factor(self, t: int) -> float:
+        if t < self.warmup:
+            return (t + 1) / self.warmup
+        return max(0.0, 1.0 - (t - self.warmup) / max(1, self.total - self.warmup)) ** self.power
+
+
+def to_tensors(rgb: np.ndarray, scan: np.ndarray, mask: np.ndarray | None = None):
+    """uint8 [N, H, W, 3] images, [N, beams] scans, [N, H, W] masks → model tensors."""
+    r = torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2).float().div_(255.0)
+    s = torch.from_numpy(np.asarray(scan, dtype=np.float32))
+    m = None if mask is None else torch.from_numpy(np.asarray(mask, dtype=np.int64))
+    return r, s, m
+
+
+class Adapted:
+    """A model adapted to one building: ``predict`` gives freespace probabilities or masks."""
+
+    def __init__(self, model: FewShotSegmenter, s_feat: torch.Tensor, s_mask: torch.Tensor, seconds: float,
+                 losses: list[float]):
+        self.model = model.eval()
+        with torch.no_grad():
+            self.pos, self.neg = model.prototypes(s_feat.unsqueeze(0), s_mask.unsqueeze(0))
+        self.seconds, self.losses = seconds, losses
+
+    @torch.no_grad()
+    def logits(self, rgb: torch.Tensor, scan: torch.Tensor) -> torch.Tensor:
+        q = self.model.features(rgb, scan)
+        n = q.shape[0]
+        return self.model.head(q, self.pos.expand(n, -1, -1), self.neg.expand(n, -1, -1))
+
+    def predict(self, rgb: np.ndarray, scan: np.ndarray, batch: int = 64) -> np.ndarray:
+        """uint8 0/1 freespace masks [N, H, W] for uint8 images [N, H, W, 3] and scans [N, beams]."""
+        out = []
+        for i in range(0, len(rgb), batch):
+            r, s, _ = to_tensors(rgb[i:i + batch], scan[i:i + batch])
+            lo = self.logits(r, s)
+            out.append((lo[:, 1] > lo[:, 0]).to(torch.uint8).numpy())  # argmax over 2, ~50× faster on CPU
+        return np.concatenate(out) if out else np.zeros((0,) + rgb.shape[1:3], np.uint8)
+
+
+def adapt(model: FewShotSegmenter, rgb: np.ndarray, scan: np.ndarray, mask: np.ndarray,
+          config: AdaptConfig = AdaptConfig()) -> Adapted:
+    """Adapt a copy of ``model`` to K support frames (uint8 [K, H, W, 3], [K, beams], [K, H, W])."""
+    if len(rgb) == 0:
+        raise ValueError("adaptation needs at least one support frame")
+    if not (len(rgb) == len(scan) == len(mask)):
+        raise ValueError(f"support sizes differ: {len(rgb)} images, {len(scan)} scans, {len(mask)} masks")
+    r, s, m = to_tensors(rgb, scan, mask)
+    model.check_inputs(r, s)
+    if tuple(m.shape[1:]) != tuple(r.shape[2:]):
+        raise ValueError(f"support masks {list(m.shape)} do not match images {list(r.shape)}")
+    torch.manual_seed(config.seed)
+    start = time.perf_counter()
+    net = copy.deepcopy(model)
+    net.requires_grad_(False)
+    params = [p for mod in net.trainable_modules() for p in mod.parameters()]
+    for p in params:
+        p.requires_grad_(True)
+    with torch.no_grad():
+        rgb_feat = net.rgb_features(r)  # frozen: computed once
+    losses: list[float] = []
+    if params and config.epochs > 0:
+        opt = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay, foreach=True)
+        sched = WarmUpPolyLR(opt, config.epochs, min(config.warmup_epochs, config.epochs), config.power)
+        net.train()
+        for _ in range(config.epochs):
+            feat = net.fuse(rgb_feat, s)
+            loss, _ = net.episode_loss(feat.unsqueeze(0), m.unsqueeze(0), feat, m)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            losses.append(float(loss.detach()))
+            if not math.isfinite(losses[-1]):
+                raise FloatingPointError(f"adaptation loss became {losses[-1]} at epoch {len(losses)}")
+    with torch.no_grad():
+        feat = net.fuse(rgb_feat, s)
+    return Adapted(net, feat, m, time.perf_counter() - start, losses)

@@ -1,0 +1,122 @@
+"""RGB–depth fusion modules (Eq. 3): ``Fusion(rgb_feat, depth_feat) → feat``, all C×h×w.
+
+The paper plugs in existing fusion frameworks; this module defines the interface and a
+CPU-sized CMX-style implementation (Zhang et al., CMX, T-ITS 2023):
+
+1. **Feature rectification (FRM)** — each modality is corrected by the other along channels
+   (an MLP on pooled statistics of both) and space (a 1×1-conv map of both).
+2. **Feature fusion (FFM)** — cross-attention between the modalities with CMX's efficient
+   global-context form (softmaxed keys × values gives a per-head context matrix, which the
+   other modality's queries read: linear in the number of pixels), then a channel embedding
+   (1×1 conv + depth-wise 3×3 conv, residual) that merges both streams into one feature.
+
+Register new fusion modules in :data:`FUSIONS` (step 5 adds a DFormer-style one).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class Fusion(nn.Module):
+    """Interface: ``forward(rgb, depth)`` with both [B, C, h, w] → fused [B, C, h, w]."""
+
+    def __init__(self, channels: int):
+        super().__init__()
+        self.channels = channels
+
+    def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:  # pragma: no cover
+        raise NotImplementedError
+
+
+class Rectify(nn.Module):
+    """CMX feature rectification: channel- and spatial-wise cross-modal correction."""
+
+    def __init__(self, channels: int, reduction: int = 2, lam: float = 0.5):
+        super().__init__()
+        c = channels
+        self.lam = lam
+        self.channel = nn.Sequential(nn.Linear(4 * c, c // reduction), nn.GELU(), nn.Linear(c // reduction, 2 * c))
+        self.spatial = nn.Sequential(nn.Conv2d(2 * c, c // reduction, 1), nn.GELU(), nn.Conv2d(c // reduction, 2, 1))
+
+    def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        b, c = rgb.shape[:2]
+        stats = torch.cat([rgb.mean((2, 3)), rgb.amax((2, 3)), depth.mean((2, 3)), depth.amax((2, 3))], 1)
+        cw = torch.sigmoid(self.channel(stats)).view(b, 2, c, 1, 1)
+        sw = torch.sigmoid(self.spatial(torch.cat([rgb, depth], 1))).unsqueeze(2)  # [B, 2, 1, h, w]
+        rgb_out = rgb + self.lam * (cw[:, 1] + sw[:, 1]) * depth
+        depth_out = depth + self.lam * (cw[:, 0] + sw[:, 0]) * rgb
+        return rgb_out, depth_out
+
+
+class CrossContext(nn.Module):
+    """CMX's efficient cross-attention: queries of one modality read the other's global context."""
+
+    def __init__(self, channels: int, heads: int):
+        super().__init__()
+        if channels % heads:
+            raise ValueError(f"fusion channels {channels} are not divisible by heads {heads}")
+        self.heads = heads
+        self.split_a = nn.Linear(channels, 2 * channels)  # → residual u, interactive x
+        self.split_b = nn.Linear(channels, 2 * channels)
+        self.kv_a, self.kv_b = nn.Linear(channels, 2 * channels), nn.Linear(channels, 2 * channels)
+        self.merge_a, self.merge_b = nn.Linear(2 * channels, channels), nn.Linear(2 * channels, channels)
+
+    def _context(self, x: torch.Tensor, kv: nn.Linear) -> torch.Tensor:
+        b, n, c = x.shape
+        k, v = kv(x).view(b, n, 2, self.heads, c // self.heads).permute(2, 0, 3, 1, 4)  # [B, h, n, d] each
+        return k.softmax(dim=2).transpose(-1, -2) @ v  # [B, h, d, d]: global context per head
+
+    def _read(self, x: torch.Tensor, ctx: torch.Tensor) -> torch.Tensor:
+        b, n, c = x.shape
+        q = x.view(b, n, self.heads, c // self.heads).transpose(1, 2).softmax(dim=-1)
+        return (q @ ctx).transpose(1, 2).reshape(b, n, c)
+
+    def forward(self, a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        ua, xa = self.split_a(a).chunk(2, -1)
+        ub, xb = self.split_b(b).chunk(2, -1)
+        ctx_a, ctx_b = self._context(xa, self.kv_a), self._context(xb, self.kv_b)
+        a_out = a + self.merge_a(torch.cat([ua, self._read(xa, ctx_b)], -1))
+        b_out = b + self.merge_b(torch.cat([ub, self._read(xb, ctx_a)], -1))
+        return a_out, b_out
+
+
+class CMXFusion(Fusion):
+    """CMX-style fusion: rectification, cross-context attention, channel embedding."""
+
+    def __init__(self, channels: int, heads: int = 4):
+        super().__init__(channels)
+        c = channels
+        self.rectify = Rectify(c)
+        self.norm_a, self.norm_b = nn.LayerNorm(c), nn.LayerNorm(c)
+        self.cross = CrossContext(c, heads)
+        self.embed = nn.Conv2d(2 * c, c, 1)
+        self.dw = nn.Conv2d(c, c, 3, padding=1, groups=c)
+        self.norm = nn.GroupNorm(4, c)
+
+    def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+        if rgb.shape != depth.shape:
+            raise ValueError(f"fusion needs matching RGB and depth features, got {list(rgb.shape)} and {list(depth.shape)}")
+        b, c, h, w = rgb.shape
+        rgb, depth = self.rectify(rgb, depth)
+        ta = self.norm_a(rgb.flatten(2).transpose(1, 2))
+        tb = self.norm_b(depth.flatten(2).transpose(1, 2))
+        ta, tb = self.cross(ta, tb)
+        x = torch.cat([ta, tb], -1).transpose(1, 2).reshape(b, 2 * c, h, w)
+        x = self.embed(x)
+        return self.norm(x + self.dw(F.gelu(x)))
+
+
+FUSIONS: dict[str, Callable[..., Fusion]] = {"cmx": CMXFusion}
+
+
+def make_fusion(name: str, channels: int) -> Fusion:
+    """A fusion module by name; unknown names list the valid ones."""
+    try:
+        return FUSIONS[name](channels)
+    except KeyError:
+        raise KeyError(f"unknown fusion {name!r}; valid: {', '.join(FUSIONS)}") from None

@@ -1,0 +1,225 @@
+"""The few-shot segmenter and the registry of methods built from it.
+
+:class:`FewShotSegmenter` wires the pieces of the paper's Fig. 2: RGB backbone and depth
+module → fusion → mask-pooled positive/negative prototypes → cosine maps q+ and q− → light
+decoder. Every method of the comparison is the same class with a different
+:class:`ModelConfig` and a different set of modules trained during adaptation
+(:data:`METHODS`), so they share backbone, data path and evaluation:
+
+* ``ncl`` — the paper's method: lidar branch, local (RoIAlign-style) prototypes, both
+  branches (p2p + n2p), decoder; adaptation trains the depth module and the decoder.
+* ``vision`` — NCL without the lidar branch (the RGB feature goes straight to the
+  prototypes); adaptation trains the decoder.
+* ``panet`` — PANet (Wang et al., ICCV 2019) on the same RGB-D encoder: global-average
+  prototypes, logits = 20 × cosine, no decoder, prototype alignment (PAR) loss; adaptation
+  trains the depth module (its only module outside the frozen backbone + fusion).
+
+Step 5 registers CWT, BAM and the ablations here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from envs.config import from_dict, to_dict
+from ncl.decoder import LightDecoder
+from ncl.encoders import DepthAttention, RGBBackbone
+from ncl.fusion import FUSIONS, make_fusion
+from ncl.prototypes import POOLS, cell_fraction, cosine_maps, mask_pool, num_prototypes
+
+HEADS = ("decoder", "cosine")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of one method. ``width``×``height`` is the input image size (multiple of 4)."""
+
+    method: str = "ncl"
+    width: int = field(default=160, metadata={"min": 16})
+    height: int = field(default=120, metadata={"min": 16})
+    num_beams: int = field(default=360, metadata={"min": 8})
+    max_range: float = field(default=5.0, metadata={"min": 0.1})
+    channels: int = field(default=32, metadata={"min": 8})
+    depth_dim: int = field(default=32, metadata={"min": 8})
+    row_dim: int = field(default=16, metadata={"min": 4})
+    heads: int = field(default=4, metadata={"min": 1})
+    lidar: bool = True
+    horizontal: bool = True  # stage-1 attention (−H ablation when False)
+    vertical: bool = True  # stage-2 attention (−W ablation when False)
+    fusion: str = field(default="cmx", metadata={"choices": tuple(FUSIONS)})
+    pool: str = field(default="local", metadata={"choices": POOLS})
+    grid: int = field(default=3, metadata={"min": 1, "max": 8})
+    negative: bool = True  # the n2p branch (False = the paper's "p2p only")
+    head: str = field(default="decoder", metadata={"choices": HEADS})
+    scale: float = 20.0  # cosine temperature of the ``cosine`` head (PANet's 20)
+    par_weight: float = field(default=0.0, metadata={"min": 0.0})  # PANet's alignment loss
+    decoder_hidden: int = field(default=32, metadata={"min": 4})
+
+    def __post_init__(self):
+        if self.width % 4 or self.height % 4:
+            raise ValueError(f"image size {self.width}x{self.height} must be a multiple of 4 in both axes")
+        if self.fusion not in FUSIONS:
+            raise ValueError(f"unknown fusion {self.fusion!r}; valid: {', '.join(FUSIONS)}")
+        if self.head not in HEADS:
+            raise ValueError(f"unknown head {self.head!r}; valid: {', '.join(HEADS)}")
+        num_prototypes(self.pool, self.grid)
+
+    @property
+    def feature_size(self) -> tuple[int, int]:
+        """(rows, cols) of the feature grid: the image at 1/4."""
+        return self.height // 4, self.width // 4
+
+    def to_dict(self) -> dict:
+        return to_dict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ModelConfig":
+        return from_dict(cls, data)
+
+
+@dataclass(frozen=True)
+class Method:
+    """A registered method: its config overrides and the modules adaptation trains."""
+
+    name: str
+    description: str
+    overrides: dict
+    trainable: tuple[str, ...]
+
+    def config(self, **changes) -> ModelConfig:
+        return ModelConfig(**{**dataclasses.asdict(ModelConfig()), **self.overrides, **changes, "method": self.name})
+
+
+METHODS: dict[str, Method] = {}
+
+
+def register(method: Method) -> Method:
+    """Add a method to :data:`METHODS` (step 5's baselines and ablations use this)."""
+    METHODS[method.name] = method
+    return method
+
+
+register(Method("ncl", "NCL: RGB + lidar two-stage attention, local prototypes, p2p + n2p, decoder",
+                {}, ("depth", "decoder")))
+register(Method("vision", "NCL without the lidar branch (vision only)", {"lidar": False}, ("decoder",)))
+register(Method("panet", "PANet: GAP prototypes, 20×cosine, PAR loss, same RGB-D encoder",
+                {"pool": "gap", "head": "cosine", "par_weight": 1.0, "negative": True}, ("depth",)))
+
+
+def get_method(name: str) -> Method:
+    """A method by name; unknown names list the valid ones."""
+    try:
+        return METHODS[name]
+    except KeyError:
+        raise KeyError(f"unknown method {name!r}; valid: {', '.join(METHODS)}") from None
+
+
+class FewShotSegmenter(nn.Module):
+    """Support (rgb, scan, mask) × K + query (rgb, scan) → query freespace logits.
+
+    Shapes: rgb [N, 3, H, W] in [0, 1], scan [N, beams] metres, masks [.., H, W] with
+    1 = freespace. Logits are [B, 2, H, W] (channel 1 = freespace).
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = c = config
+        rows, cols = c.feature_size
+        self.rgb = RGBBackbone(c.channels)
+        self.depth = (DepthAttention(c.num_beams, rows, cols, c.channels, c.depth_dim, c.row_dim, c.heads,
+                                     c.max_range, c.horizontal, c.vertical) if c.lidar else None)
+        self.fusion = make_fusion(c.fusion, c.channels) if c.lidar else None
+        p = num_prototypes(c.pool, c.grid) * (2 if c.negative else 1)
+        self.decoder = LightDecoder(p, c.decoder_hidden) if c.head == "decoder" else None
+
+    # -- encoding ---------------------------------------------------------------------
+    def check_inputs(self, rgb: torch.Tensor, scan: torch.Tensor | None) -> None:
+        c = self.config
+        if rgb.dim() != 4 or tuple(rgb.shape[1:]) != (3, c.height, c.width):
+            raise ValueError(f"rgb must be [N, 3, {c.height}, {c.width}] for this model "
+                             f"({c.width}x{c.height}), got {list(rgb.shape)}")
+        if scan is not None and (scan.dim() != 2 or scan.shape[1] != c.num_beams):
+            raise ValueError(f"scan must be [N, {c.num_beams}] (one range per beam), got {list(scan.shape)}")
+        if scan is not None and scan.shape[0] != rgb.shape[0]:
+            raise ValueError(f"rgb batch {rgb.shape[0]} and scan batch {scan.shape[0]} differ")
+
+    def rgb_features(self, rgb: torch.Tensor) -> torch.Tensor:
+        return self.rgb(rgb)
+
+    def fuse(self, rgb_feat: torch.Tensor, scan: torch.Tensor) -> torch.Tensor:
+        """Fused feature from cached RGB features (the RGB backbone is frozen in adaptation)."""
+        if self.depth is None:
+            return rgb_feat
+        return self.fusion(rgb_feat, self.depth(scan))
+
+    def features(self, rgb: torch.Tensor, scan: torch.Tensor) -> torch.Tensor:
+        self.check_inputs(rgb, scan)
+        return self.fuse(self.rgb_features(rgb), scan)
+
+    # -- prototypes and head ----------------------------------------------------------
+    def prototypes(self, feat: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Positive and negative prototypes [B, P, C] from support features [B, K, C, h, w] and
+        full-resolution masks [B, K, H, W]."""
+        frac = cell_fraction(mask, feat.shape[-2:])
+        c = self.config
+        return mask_pool(feat, frac, c.pool, c.grid), mask_pool(feat, 1.0 - frac, c.pool, c.grid)
+
+    def head(self, query: torch.Tensor, pos: torch.Tensor, neg: torch.Tensor) -> torch.Tensor:
+        """Query logits [B, 2, H, W] from query features and prototypes."""
+        c = self.config
+        size = (c.height, c.width)
+        if self.decoder is None:  # PANet: nearest prototype by scaled cosine
+            maps = torch.cat([cosine_maps(query, neg[:, :1]), cosine_maps(query, pos[:, :1])], 1) * c.scale
+            return F.interpolate(maps, size=size, mode="bilinear", align_corners=False)
+        maps = [cosine_maps(query, pos)] + ([cosine_maps(query, neg)] if c.negative else [])
+        return self.decoder(torch.cat(maps, 1), size)
+
+    def forward(self, s_rgb, s_scan, s_mask, q_rgb, q_scan) -> torch.Tensor:
+        """Episodes: s_* [B, K, ...], q_* [B, ...] → query logits [B, 2, H, W]."""
+        b, k = s_rgb.shape[:2]
+        s_feat = self.features(s_rgb.flatten(0, 1), s_scan.flatten(0, 1)).unflatten(0, (b, k))
+        q_feat = self.features(q_rgb, q_scan)
+        return self.head(q_feat, *self.prototypes(s_feat, s_mask))
+
+    def episode_loss(self, s_feat, s_mask, q_feat, q_mask) -> tuple[torch.Tensor, torch.Tensor]:
+        """Cross-entropy on the query (+ PANet's PAR term: the query's predicted mask must
+        segment the support back). Returns (loss, query logits).
+
+        s_feat [B or 1, K, C, h, w], s_mask [B or 1, K, H, W], q_feat [B, C, h, w], q_mask [B, H, W];
+        a support batch of 1 is shared by all B queries.
+        """
+        pos, neg = self.prototypes(s_feat, s_mask)
+        b = q_feat.shape[0]
+        if s_feat.shape[0] == 1 and b > 1:  # one support set shared by all queries (adaptation)
+            pos, neg = pos.expand(b, -1, -1), neg.expand(b, -1, -1)
+            s_feat, s_mask = s_feat.expand(b, *s_feat.shape[1:]), s_mask.expand(b, *s_mask.shape[1:])
+        logits = self.head(q_feat, pos, neg)
+        loss = F.cross_entropy(logits, q_mask)
+        if self.config.par_weight > 0:
+            pred = logits.argmax(1).unsqueeze(1).float()  # hard mask, as PANet
+            qpos, qneg = self.prototypes(q_feat.unsqueeze(1), pred)
+            k = s_feat.shape[1]
+            back = self.head(s_feat.flatten(0, 1), qpos.repeat_interleave(k, 0), qneg.repeat_interleave(k, 0))
+            loss = loss + self.config.par_weight * F.cross_entropy(back, s_mask.flatten(0, 1))
+        return loss, logits
+
+    # -- parameter split --------------------------------------------------------------
+    def trainable_modules(self) -> list[nn.Module]:
+        """The modules few-shot adaptation trains (the method's registered split)."""
+        mods = [getattr(self, n) for n in get_method(self.config.method).trainable]
+        return [m for m in mods if m is not None]
+
+    def parameter_counts(self) -> tuple[int, int]:
+        """(trainable during adaptation, total), as the paper's Table I."""
+        trainable = sum(p.numel() for m in self.trainable_modules() for p in m.parameters())
+        return trainable, sum(p.numel() for p in self.parameters())
+
+
+def build_model(method: str, **changes) -> FewShotSegmenter:
+    """A freshly initialised model of a registered method (config fields may be overridden)."""
+    return FewShotSegmenter(get_method(method).config(**changes))

@@ -1,0 +1,93 @@
+"""Mask pooling into prototypes, and cosine maps against a query feature (Eq. 4/5).
+
+``mask_pool`` turns support features and a soft support mask (the share of each feature
+cell that belongs to the polarity) into prototypes. ``pool="local"`` is the paper's mask
+pooling adapted from RoIAlign: the mask's bounding box is split into an S×S grid and each
+bin gives a masked-average prototype, which keeps where in the support a floor or obstacle
+appearance occurs; a global masked average (GAP, as PANet) is always prototype 0.
+``pool="gap"`` keeps only that one.
+
+Empty masks are normal (a support frame may show no obstacle at all): a bin without mask
+pixels falls back to the global prototype, and a polarity with no pixels anywhere gives a
+zero prototype whose cosine map is exactly 0 — never NaN.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+EPS = 1e-6
+POOLS = ("local", "gap")
+
+
+def num_prototypes(pool: str, grid: int) -> int:
+    """Prototypes per polarity: 1 global + grid² local for ``local``, 1 for ``gap``."""
+    if pool not in POOLS:
+        raise ValueError(f"unknown pool {pool!r}; valid: {', '.join(POOLS)}")
+    return 1 + grid * grid if pool == "local" else 1
+
+
+def cell_fraction(mask: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """Share of each feature cell covered by a full-resolution 0/1 mask: [..., H, W] → [..., h, w]."""
+    lead = mask.shape[:-2]
+    m = mask.reshape(-1, 1, *mask.shape[-2:]).float()
+    return F.adaptive_avg_pool2d(m, size).reshape(*lead, *size)
+
+
+def _sums(feat: torch.Tensor, weight: torch.Tensor, pool: str, grid: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Weighted feature sums [P, C] and masses [P] of one support frame ([C, h, w], [h, w])."""
+    total = weight.sum()
+    sums = [(feat * weight).sum((1, 2))]
+    mass = [total]
+    if pool == "local":
+        nz = (weight > 0).nonzero()
+        if len(nz) == 0:
+            sums.append(feat.new_zeros(grid * grid, feat.shape[0]))
+            mass.append(weight.new_zeros(grid * grid))
+        else:
+            (y0, x0), (y1, x1) = nz.min(0).values.tolist(), (nz.max(0).values + 1).tolist()
+            f, w = feat[:, y0:y1, x0:x1], weight[y0:y1, x0:x1]
+            # Bin averages scaled by the crop's bin area give bin sums (adaptive pooling
+            # bins may overlap when the box is smaller than the grid; that is fine).
+            area = (y1 - y0) * (x1 - x0) / (grid * grid)
+            fs = F.adaptive_avg_pool2d((f * w).unsqueeze(0), grid)[0] * area
+            ms = F.adaptive_avg_pool2d(w[None, None], grid)[0, 0] * area
+            sums.append(fs.flatten(1).t())
+            mass.append(ms.flatten())
+    return torch.cat([sums[0][None], *sums[1:]]), torch.cat([mass[0][None], *mass[1:]])
+
+
+def mask_pool(feat: torch.Tensor, weight: torch.Tensor, pool: str = "local", grid: int = 3) -> torch.Tensor:
+    """Prototypes [B, P, C] from K shots: ``feat`` [B, K, C, h, w], ``weight`` [B, K, h, w] in [0, 1].
+
+    Sums and masses are pooled over the K shots before dividing, so a 5-shot prototype is the
+    masked average over all five frames, not an average of averages.
+    """
+    num_prototypes(pool, grid)
+    if feat.dim() != 5 or weight.shape != feat.shape[:2] + feat.shape[3:]:
+        raise ValueError(f"mask_pool needs feat [B, K, C, h, w] and weight [B, K, h, w]; "
+                         f"got {list(feat.shape)} and {list(weight.shape)}")
+    out = []
+    for b in range(feat.shape[0]):
+        parts = [_sums(feat[b, k], weight[b, k], pool, grid) for k in range(feat.shape[1])]
+        s = torch.stack([p[0] for p in parts]).sum(0)
+        m = torch.stack([p[1] for p in parts]).sum(0)
+        protos = s / m.clamp(min=EPS)[:, None]
+        # Empty bins fall back to the global prototype (itself zero if the polarity is absent).
+        empty = (m <= EPS)[:, None]
+        protos = torch.where(empty, protos[:1].expand_as(protos), protos)
+        out.append(protos)
+    return torch.stack(out)
+
+
+def cosine_maps(query: torch.Tensor, protos: torch.Tensor) -> torch.Tensor:
+    """Cosine similarity of every query pixel to every prototype: [B, C, h, w] × [B, P, C] → [B, P, h, w].
+
+    A zero prototype gives a zero map (``F.normalize`` guards the division).
+    """
+    if query.shape[0] != protos.shape[0] or query.shape[1] != protos.shape[2]:
+        raise ValueError(f"query {list(query.shape)} and prototypes {list(protos.shape)} disagree in batch or channels")
+    q = F.normalize(query, dim=1, eps=EPS)
+    p = F.normalize(protos, dim=2, eps=EPS)
+    return torch.einsum("bchw,bpc->bphw", q, p)

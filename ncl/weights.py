@@ -1,0 +1,82 @@
+"""Saving and loading model weights: safetensors (no pickle) + a provenance JSON beside them.
+
+A weights file carries its own architecture: the :class:`~ncl.models.ModelConfig` is stored
+as JSON in the safetensors metadata, so ``load("ncl/weights/ncl.safetensors")`` rebuilds the
+exact model. The provenance file (``<name>.json``) records the command, seed, data, date and
+figures that produced the weights. Shipped weights live in ``ncl/weights/`` and are found
+by method name (``load("ncl")``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from safetensors import safe_open
+
+from ncl.models import FewShotSegmenter, ModelConfig
+
+SHIPPED = Path(__file__).parent / "weights"
+
+
+def shipped_path(method: str) -> Path:
+    """Where the shipped weights of ``method`` live."""
+    return SHIPPED / f"{method}.safetensors"
+
+
+def save(model: FewShotSegmenter, path: str | Path, provenance: dict | None = None) -> Path:
+    """Write ``path`` (.safetensors) and, if given, ``provenance`` as ``path`` with .json."""
+    path = Path(path)
+    if path.suffix != ".safetensors":
+        raise ValueError(f"weights path {path} must end in .safetensors")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().contiguous().clone() for k, v in model.state_dict().items()}
+    save_file(tensors, str(path), metadata={"config": json.dumps(model.config.to_dict()), "format": "ncl-nav/1"})
+    if provenance is not None:
+        path.with_suffix(".json").write_text(json.dumps(provenance, indent=2) + "\n")
+    return path
+
+
+def resolve(name_or_path: str | Path) -> Path:
+    """A method name with shipped weights, or a path to a .safetensors file."""
+    p = Path(name_or_path)
+    if p.suffix == ".safetensors" or p.exists():
+        if not p.is_file():
+            raise FileNotFoundError(f"weights file {p} does not exist")
+        return p
+    shipped = shipped_path(str(name_or_path))
+    if shipped.is_file():
+        return shipped
+    have = sorted(q.stem for q in SHIPPED.glob("*.safetensors"))
+    raise FileNotFoundError(f"no weights named {str(name_or_path)!r}; shipped: {', '.join(have) or 'none'}, "
+                            "or pass a path to a .safetensors file")
+
+
+def load(name_or_path: str | Path) -> FewShotSegmenter:
+    """The model stored in a weights file (or the shipped weights of a method), in eval mode."""
+    path = resolve(name_or_path)
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ValueError(f"{path} is not a valid safetensors weights file ({exc})") from None
+    if "config" not in meta:
+        raise ValueError(f"{path} has no model config in its metadata; it was not written by ncl.weights.save")
+    model = FewShotSegmenter(ModelConfig.from_dict(json.loads(meta["config"])))
+    try:
+        missing, unexpected = model.load_state_dict(tensors, strict=False)
+    except RuntimeError as exc:  # tensor shapes disagree with the stored config
+        raise ValueError(f"{path} does not match its config: {str(exc).splitlines()[-1].strip()}") from None
+    if missing or unexpected:
+        raise ValueError(f"{path} does not match its config: missing {missing[:3]}, unexpected {unexpected[:3]}")
+    return model.eval()
+
+
+def provenance(name_or_path: str | Path) -> dict:
+    """The provenance record beside a weights file ({} if there is none)."""
+    p = resolve(name_or_path).with_suffix(".json")
+    return json.loads(p.read_text()) if p.is_file() else {}

@@ -1,0 +1,58 @@
+"""The adaptation schedule, and a tiny adaptation that measurably improves IoU."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from ncl.adapt import AdaptConfig, WarmUpPolyLR, adapt
+from ncl.metrics import SegMetrics
+from ncl.models import build_model
+
+from ncl_helpers import TINY, easy_frames
+
+
+def test_warmup_poly_lr_values():
+    opt = torch.optim.AdamW([torch.nn.Parameter(torch.zeros(1))], lr=6e-5)
+    sched = WarmUpPolyLR(opt, total=120, warmup=5, power=0.9)
+    lrs = []
+    for _ in range(120):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert lrs[0] == pytest.approx(6e-5 / 5)
+    assert lrs[4] == pytest.approx(6e-5)  # end of warm-up: the base lr
+    assert lrs[5] == pytest.approx(6e-5)  # poly starts at factor 1
+    assert lrs[62] == pytest.approx(6e-5 * (1 - 57 / 115) ** 0.9)
+    assert lrs[-1] == pytest.approx(6e-5 * (1 - 114 / 115) ** 0.9)
+    assert all(b <= a for a, b in zip(lrs[5:], lrs[6:]))
+
+
+def test_warmup_poly_lr_rejects_bad_lengths():
+    opt = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
+    with pytest.raises(ValueError, match="warmup"):
+        WarmUpPolyLR(opt, total=3, warmup=5)
+
+
+def test_paper_defaults():
+    c = AdaptConfig()
+    assert (c.epochs, c.lr, c.weight_decay, c.warmup_epochs, c.power) == (120, 6e-5, 0.01, 5, 0.9)
+
+
+@pytest.mark.parametrize("method", ["ncl", "vision"])
+def test_tiny_adaptation_improves_iou_on_an_easy_episode(method):
+    torch.manual_seed(0)
+    model = build_model(method, **TINY)
+    s_rgb, s_scan, s_mask = easy_frames(2, seed=1)
+    q_rgb, q_scan, q_mask = easy_frames(16, seed=2)
+
+    def miou(epochs):
+        a = adapt(model, s_rgb, s_scan, s_mask, AdaptConfig(epochs=epochs, lr=2e-2, warmup_epochs=2))
+        m = SegMetrics()
+        m.update(a.predict(q_rgb, q_scan), q_mask)
+        return m.result()["miou"], a
+
+    before, _ = miou(0)
+    after, adapted = miou(60)
+    assert adapted.losses[-1] < adapted.losses[0]
+    assert after > before + 5, (before, after)
