@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test setup bench figures clean
+.PHONY: demo test setup bench figures weights fss clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -28,6 +28,17 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_world.py
+	$(BIN)/python benchmarks/bench_fss.py
+
+# The shipped few-shot weights (ncl/weights/), each with its provenance JSON. About 25 min
+# per RGB-D method on 2 cores (run two at a time with --threads 1), 5 min for vision.
+weights: $(STAMP)
+	for m in ncl panet vision; do $(BIN)/ncl-nav fss pretrain --method $$m --steps 4000 --batch 8 --seed 0; done
+
+# The README's few-shot table (novel buildings, 1/5-shot, 5 seeds) and qualitative figure.
+fss: $(STAMP)
+	$(BIN)/ncl-nav fss eval --methods ncl,vision,panet --shots 1,5 --seeds 5 --domains novel --out runs/fss
+	$(BIN)/ncl-nav fss figure --methods vision,ncl --out docs/fss_qualitative.png
 
 # The README's figures: one drive per domain (one frame each), and one env composite frame.
 figures: $(STAMP)

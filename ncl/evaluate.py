@@ -20,7 +20,7 @@ import numpy as np
 from ncl.adapt import AdaptConfig, adapt
 from ncl.data import FrameArrays
 from ncl.metrics import SegMetrics
-from ncl.models import FewShotSegmenter
+from ncl.models import METHODS, FewShotSegmenter, get_method
 
 METRICS = ("freespace_iou", "obstacle_iou", "miou", "chair_leg_recall", "small_component_recall", "boundary_iou")
 
@@ -110,11 +110,20 @@ def evaluate(models: Mapping[str, FewShotSegmenter], data: FrameArrays, config: 
             row["adapt_seconds"] = float(np.mean(timing[name][k]["adapt"]))
             row["infer_ms"] = float(np.median(timing[name][k]["infer"]))
             row["trainable_params"], row["total_params"] = trainable, total
+            row["fusion"] = _fusion_label(name) if name in METHODS else model.config.fusion.upper()
             row["queries"] = int(sum(r["frames"] for r in rows))
             row["per_seed_miou"] = [r["miou"] for r in rows]
             results[name][k] = row
     return {"results": results, "episodes_per_seed": len(sample_episodes(data, config, 0)),
             "queries_per_episode": config.queries, "seeds": config.seeds, "shots": list(config.shots)}
+
+
+def _fusion_label(method: str) -> str:
+    try:
+        cfg = get_method(method).config()
+    except KeyError:
+        return "?"
+    return cfg.fusion.upper() if cfg.lidar else "none (RGB only)"
 
 
 def _pm(row: dict, key: str) -> str:
@@ -126,10 +135,11 @@ def _params(n: int) -> str:
     return f"{n / 1e6:.2f}M" if n >= 1e5 else f"{n / 1e3:.1f}K"
 
 
-def markdown(report: dict, fusion: Mapping[str, str] | None = None) -> str:
+def markdown(report: dict) -> str:
     """The paper's Table I layout (freespace / obstacle / mIoU per shot, params), then the
-    thin-obstacle metrics and timings."""
-    res, shots = report["results"], report["shots"]
+    thin-obstacle metrics and timings. Accepts a report read back from its JSON too."""
+    shots = report["shots"]
+    res = {name: {k: per[k] if k in per else per[str(k)] for k in shots} for name, per in report["results"].items()}
     head = "| Fusion | Method | " + " | ".join(f"{k}-shot Freespace | {k}-shot Obstacles | {k}-shot mIoU"
                                               for k in shots) + " | Trainable / Total Params |"
     lines = [head, "|" + "---|" * (3 + 3 * len(shots))]
@@ -137,7 +147,7 @@ def markdown(report: dict, fusion: Mapping[str, str] | None = None) -> str:
         any_row = per[shots[0]]
         cells = [f"{_pm(per[k], 'freespace_iou')} | {_pm(per[k], 'obstacle_iou')} | **{_pm(per[k], 'miou')}**"
                  for k in shots]
-        fus = (fusion or {}).get(name, "CMX")
+        fus = any_row.get("fusion") or _fusion_label(name)
         lines.append(f"| {fus} | {name} | " + " | ".join(cells) +
                      f" | {_params(any_row['trainable_params'])} / {_params(any_row['total_params'])} |")
     lines += ["", "| Method | Shots | Chair-leg recall | Small-component recall | Boundary IoU | "

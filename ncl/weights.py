@@ -12,10 +12,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import torch
-from safetensors import SafetensorError
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
-from safetensors import safe_open
 
 from ncl.models import FewShotSegmenter, ModelConfig
 
@@ -43,7 +41,7 @@ def save(model: FewShotSegmenter, path: str | Path, provenance: dict | None = No
 def resolve(name_or_path: str | Path) -> Path:
     """A method name with shipped weights, or a path to a .safetensors file."""
     p = Path(name_or_path)
-    if p.suffix == ".safetensors" or p.exists():
+    if p.suffix == ".safetensors" or p.is_file():  # (a bare "ncl" must not match the ncl/ package dir)
         if not p.is_file():
             raise FileNotFoundError(f"weights file {p} does not exist")
         return p

@@ -46,9 +46,13 @@ def data_record(root: Path) -> dict:
     """What a provenance record says about a dataset: its generation config and size."""
     manifest = json.loads((Path(root) / "manifest.json").read_text())
     cfg = manifest["config"]
+    w, h = cfg.get("resolution", (160, 120))
+    regenerate = (f"ncl-nav dataset generate --domains {','.join(cfg['domains'])} --samples {manifest['total_samples']} "
+                  f"--samples-per-shard {cfg['samples_per_shard']} --seed {cfg['seed']} --resolution {w}x{h} "
+                  f"--out {root}")
     return {"path": str(root), "domains": cfg.get("domains"), "samples": manifest["total_samples"],
             "seed": cfg.get("seed"), "samples_per_shard": cfg.get("samples_per_shard"),
-            "resolution": cfg.get("resolution"), "shards": len(manifest["shards"])}
+            "resolution": cfg.get("resolution"), "shards": len(manifest["shards"]), "regenerate": regenerate}
 
 
 def cmd_pretrain(args: argparse.Namespace) -> None:
@@ -129,6 +133,7 @@ def _split(text: str, kind: type = str) -> list:
 def cmd_eval(args: argparse.Namespace) -> None:
     import torch
 
+    from envs.config import to_dict
     from ncl.adapt import AdaptConfig
     from ncl.data import FrameArrays
     from ncl.evaluate import EvalConfig, evaluate, markdown
@@ -153,11 +158,12 @@ def cmd_eval(args: argparse.Namespace) -> None:
     data = FrameArrays(root, domains=names)
     config = EvalConfig(shots=tuple(shots), seeds=args.seeds, episodes_per_domain=args.episodes,
                         queries=args.queries, seed=args.seed,
-                        adapt=AdaptConfig(epochs=args.epochs, lr=args.lr))
+                        adapt=AdaptConfig(epochs=args.epochs, lr=args.lr, weight_decay=args.weight_decay,
+                                          warmup_epochs=args.warmup_epochs, power=args.power))
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     report = evaluate(models, data, config, log=log)
     report["data"] = data_record(root)
-    report["adapt"] = {"epochs": args.epochs, "lr": args.lr}
+    report["adapt"] = to_dict(config.adapt)
     table = markdown(report)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -166,6 +172,49 @@ def cmd_eval(args: argparse.Namespace) -> None:
     from ncl_nav.cli import _emit
 
     _emit(args, {"command": "fss eval", **report}, [table, f"\nwrote {out / 'fss_eval.md'} and fss_eval.json"])
+
+
+def cmd_figure(args: argparse.Namespace) -> None:
+    import torch
+
+    from ncl.data import FrameArrays
+    from ncl.qualitative import qualitative_figure
+    from ncl.weights import load
+
+    torch.set_num_threads(args.threads)
+    root, names = (Path(args.data), None) if args.data else eval_data(args.domains, args.quiet)
+    models = {m: load(Path(args.weights) / f"{m}.safetensors" if args.weights else m) for m in _split(args.methods)}
+    result = qualitative_figure(models, FrameArrays(root, domains=names), args.out, rows=args.rows, seed=args.seed)
+    from ncl_nav.cli import _emit
+
+    _emit(args, {"command": "fss figure", **result}, [f"wrote {args.out} ({len(result['frames'])} frames)"])
+
+
+def cmd_table(args: argparse.Namespace) -> None:
+    from ncl.evaluate import markdown
+
+    path = Path(args.report)
+    try:
+        report = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"cannot read the eval report {path}: {exc}") from None
+    if "results" not in report or "shots" not in report:
+        raise ValueError(f"{path} is not an `ncl-nav fss eval` report (no results/shots)")
+    print(markdown(report))
+
+
+def _add_eval_inputs(p: argparse.ArgumentParser, methods: str) -> None:
+    """The options ``fss eval`` and ``fss figure`` share: which models, which data."""
+    from ncl_nav.cli import _add_common
+
+    p.add_argument("--methods", default=methods, help="comma-separated methods")
+    p.add_argument("--domains", default="novel", help="query domains: names, groups or domain files")
+    p.add_argument("--data", default=None, help="dataset directory (default: the standard novel set, "
+                   "generated if missing)")
+    p.add_argument("--weights", default=None, help="directory of <method>.safetensors (default: shipped)")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    _add_common(p)
 
 
 def add_parser(sub) -> None:
@@ -191,21 +240,28 @@ def add_parser(sub) -> None:
     pt.set_defaults(func=cmd_pretrain)
 
     ev = fss_sub.add_parser("eval", help="few-shot protocol on novel buildings → paper-layout table + JSON")
-    ev.add_argument("--methods", default="ncl,vision,panet", help="comma-separated methods")
+    _add_eval_inputs(ev, "ncl,vision,panet")
     ev.add_argument("--shots", default="1,5", help="comma-separated support sizes")
     ev.add_argument("--seeds", type=int, default=5, help="independent episode samplings")
-    ev.add_argument("--domains", default="novel", help="query domains: names, groups or domain files")
-    ev.add_argument("--data", default=None, help="dataset directory (default: the standard novel set, "
-                    "generated if missing)")
-    ev.add_argument("--weights", default=None, help="directory of <method>.safetensors (default: shipped)")
     ev.add_argument("--episodes", type=int, default=2, help="episodes (buildings) per domain and seed")
     ev.add_argument("--queries", type=int, default=40, help="query frames per episode")
     ev.add_argument("--epochs", type=int, default=120, help="adaptation epochs (paper: 120)")
     ev.add_argument("--lr", type=float, default=6e-5, help="adaptation AdamW lr (paper: 6e-5)")
+    ev.add_argument("--weight-decay", type=float, default=0.01, help="adaptation AdamW weight decay (paper: 0.01)")
+    ev.add_argument("--warmup-epochs", type=int, default=5, help="WarmUpPolyLR warm-up epochs (paper: 5)")
+    ev.add_argument("--power", type=float, default=0.9, help="WarmUpPolyLR power (paper: 0.9)")
     ev.add_argument("--seed", type=int, default=0, help="episode-sampling base seed")
-    ev.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     ev.add_argument("--out", default="runs/fss", help="directory for fss_eval.md and fss_eval.json")
-    ev.add_argument("--quiet", action="store_true", help="no progress log")
-    _add_common(ev)
     ev.set_defaults(func=cmd_eval)
+
+    tb = fss_sub.add_parser("table", help="print the Markdown tables of a saved fss_eval.json")
+    tb.add_argument("report", help="fss_eval.json written by fss eval")
+    tb.set_defaults(func=cmd_table)
+
+    fg = fss_sub.add_parser("figure", help="qualitative PNG: RGB | scan | predictions | ground truth")
+    _add_eval_inputs(fg, "vision,ncl")
+    fg.add_argument("--rows", type=int, default=4, help="frames (rows)")
+    fg.add_argument("--seed", type=int, default=0, help="support-frame choice")
+    fg.add_argument("--out", default="docs/fss_qualitative.png", help="output PNG")
+    fg.set_defaults(func=cmd_figure)
 

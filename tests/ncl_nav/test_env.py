@@ -98,8 +98,8 @@ def test_reset_options_and_bad_arguments(env):
         make_config("fast", perceptoin="oracle")
     with pytest.raises(KeyError, match="fast"):
         make_config("fastest")
-    with pytest.raises(KeyError, match="oracle"):
-        gym.make("NCLIndoorNav-v0", config="fast", perception="ncl")
+    with pytest.raises(KeyError, match="oracle, none, ncl, vision, panet"):
+        gym.make("NCLIndoorNav-v0", config="fast", perception="nlc")
     with pytest.raises(ValueError, match="scan_bins"):
         NavConfig(scan_bins=7)
 

@@ -59,3 +59,12 @@ def test_env_runs_with_a_learned_perception(tiny_weights):
         obs, *_ = env.step(env.action_space.sample())
     assert env.observation_space.contains(obs)
     env.close()
+
+
+def test_shipped_plugin_by_name_in_the_env():
+    env = gym.make("NCLIndoorNav-v0", config="fast", perception="vision", domains="lobby")
+    obs, _ = env.reset(seed=1)
+    obs, *_ = env.step(np.zeros(2, np.float32))
+    free = obs["freespace"]
+    assert 0.05 < (free > 0).mean() < 0.95  # a real segmentation, neither all free nor all blocked
+    env.close()

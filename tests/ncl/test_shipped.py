@@ -1,0 +1,57 @@
+"""The shipped weights: small safetensors with provenance, and a stated mIoU on a fixed set.
+
+The fixed set is one novel building (lab, seed 99, 40 frames at 160×120) generated here;
+each method is adapted 1-shot with the paper's protocol on its first frame and predicts the
+other 39. The floors are the mIoUs measured when the weights were shipped
+(`python -m pytest tests/ncl/test_shipped.py -s` prints them) minus a 3-point margin for
+numerical differences across machines.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from envs.dataset import DatasetConfig, generate
+from ncl.adapt import AdaptConfig, adapt
+from ncl.data import FrameArrays
+from ncl.metrics import SegMetrics
+from ncl.weights import load, provenance, shipped_path
+
+# measured 2026-12-12 with the shipped weights (printed by this test with -s)
+STATED_MIOU = {"ncl": 98.21, "vision": 91.22, "panet": 97.61}
+FIXED = DatasetConfig(domains="lab", samples=40, resolution=(160, 120), seed=99, samples_per_shard=40)
+
+
+@pytest.fixture(scope="module")
+def fixed_set(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fixed") / "lab"
+    generate(FIXED, out, workers=1)
+    return FrameArrays(out)
+
+
+@pytest.mark.parametrize("method", sorted(STATED_MIOU))
+def test_shipped_weights_are_small_safetensors_with_provenance(method):
+    path = shipped_path(method)
+    assert path.is_file(), f"shipped weights for {method} are missing: run `ncl-nav fss pretrain --method {method}`"
+    assert path.stat().st_size < 5e6
+    prov = provenance(method)
+    for key in ("command", "pretrain", "data", "date", "figures", "params"):
+        assert key in prov, f"{method} provenance lacks {key}"
+    assert prov["pretrain"]["method"] == method and "seed" in prov["pretrain"]
+    assert json.dumps(prov)  # plain JSON
+    model = load(method)
+    assert model.config.method == method and (model.config.width, model.config.height) == (160, 120)
+
+
+@pytest.mark.parametrize("method", sorted(STATED_MIOU))
+def test_shipped_weights_reach_the_stated_miou(method, fixed_set):
+    model = load(method)
+    d = fixed_set
+    adapted = adapt(model, d.rgb[:1], d.scan[:1], d.mask[:1], AdaptConfig())
+    m = SegMetrics()
+    m.update(adapted.predict(d.rgb[1:], d.scan[1:]), d.mask[1:], d.labels[1:])
+    r = m.result()
+    print(f"{method}: fixed-set 1-shot mIoU {r['miou']:.2f}, chair-leg recall {r['chair_leg_recall']:.1f}")
+    assert r["miou"] >= STATED_MIOU[method] - 3.0
