@@ -22,6 +22,7 @@ demo: $(STAMP)
 		--seed 0 --workers 2 --out runs/demo/dataset
 	$(BIN)/ncl-nav dataset preview runs/demo/dataset --out runs/demo/preview.png
 	@echo "preview written to runs/demo/preview.png"
+	$(BIN)/ncl-nav fss eval --methods ncl,vision,panet --shots 1 --seeds 1 --out runs/demo/fss
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -128,7 +128,9 @@ def _fusion_label(method: str) -> str:
 
 def _pm(row: dict, key: str) -> str:
     v, s = row.get(key), row.get(key + "_std")
-    return "–" if v is None else f"{v:.2f} ± {s:.2f}"
+    if v is None:
+        return "–"
+    return f"{v:.2f}" if len(row.get("per_seed_miou", [])) < 2 else f"{v:.2f} ± {s:.2f}"  # no spread from one seed
 
 
 def _params(n: int) -> str:
