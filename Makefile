@@ -34,7 +34,7 @@ bench: $(STAMP)
 # The shipped few-shot weights (ncl/weights/), each with its provenance JSON. About 25 min
 # per RGB-D method on 2 cores (run two at a time with --threads 1), 5 min for vision.
 weights: $(STAMP)
-	for m in ncl panet vision; do $(BIN)/ncl-nav fss pretrain --method $$m --steps 4000 --batch 8 --seed 0; done
+	for m in ncl panet vision; do $(BIN)/ncl-nav fss pretrain --method $$m --steps 4000 --batch 8 --seed 0 --out ncl/weights; done
 
 # The README's few-shot table (novel buildings, 1/5-shot, 5 seeds) and qualitative figure.
 fss: $(STAMP)

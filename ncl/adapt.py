@@ -14,6 +14,7 @@ The frozen RGB backbone's support features are computed once, which is most of w
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -33,14 +34,26 @@ class AdaptConfig:
     weight_decay: float = field(default=0.01, metadata={"min": 0.0})
     warmup_epochs: int = field(default=5, metadata={"min": 0})
     power: float = field(default=0.9, metadata={"min": 0.0})
-    seed: int = 0
+
+    def __post_init__(self):
+        check_bounds(self)
+
+
+def check_bounds(obj) -> None:
+    """Enforce the ``min``/``max`` metadata of a config dataclass built directly in Python
+    (``envs.config.from_dict`` enforces it for documents): a bad value names its field."""
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        lo, hi = f.metadata.get("min"), f.metadata.get("max")
+        if isinstance(v, (int, float)) and ((lo is not None and v < lo) or (hi is not None and v > hi)):
+            raise ValueError(f"{f.name} = {v!r} is out of range [{lo}, {hi}]")
 
 
 class WarmUpPolyLR(torch.optim.lr_scheduler.LambdaLR):
-    """Linear warm-up to the base lr over ``warmup`` steps, then polynomial decay to 0 at ``total``.
+    """DFormer's WarmUpPolyLR: linear warm-up over ``warmup`` steps, then polynomial decay.
 
-    Step ``t`` (0-based) has factor (t+1)/warmup while t < warmup, else
-    (1 − (t − warmup)/(total − warmup))^power — DFormer's schedule, stepped once per epoch here.
+    Step ``t`` (0-based) has factor t/warmup while t < warmup, else (1 − t/total)^power —
+    the decay is measured over the whole run, as in DFormer/CMX. Stepped once per epoch here.
     """
 
     def __init__(self, optimizer, total: int, warmup: int = 5, power: float = 0.9):
@@ -51,8 +64,8 @@ class WarmUpPolyLR(torch.optim.lr_scheduler.LambdaLR):
 
     def factor(self, t: int) -> float:
         if t < self.warmup:
-            return (t + 1) / self.warmup
-        return max(0.0, 1.0 - (t - self.warmup) / max(1, self.total - self.warmup)) ** self.power
+            return t / self.warmup
+        return max(0.0, 1.0 - t / self.total) ** self.power
 
 
 def to_tensors(rgb: np.ndarray, scan: np.ndarray, mask: np.ndarray | None = None):
@@ -100,7 +113,6 @@ def adapt(model: FewShotSegmenter, rgb: np.ndarray, scan: np.ndarray, mask: np.n
     model.check_inputs(r, s)
     if tuple(m.shape[1:]) != tuple(r.shape[2:]):
         raise ValueError(f"support masks {list(m.shape)} do not match images {list(r.shape)}")
-    torch.manual_seed(config.seed)
     start = time.perf_counter()
     net = copy.deepcopy(model)
     net.requires_grad_(False)
@@ -123,7 +135,8 @@ def adapt(model: FewShotSegmenter, rgb: np.ndarray, scan: np.ndarray, mask: np.n
             sched.step()
             losses.append(float(loss.detach()))
             if not math.isfinite(losses[-1]):
-                raise FloatingPointError(f"adaptation loss became {losses[-1]} at epoch {len(losses)}")
+                raise ValueError(f"adaptation loss became {losses[-1]} at epoch {len(losses)}; "
+                                 f"lr {config.lr} is too high for this model")
     with torch.no_grad():
         feat = net.fuse(rgb_feat, s)
     return Adapted(net, feat, m, time.perf_counter() - start, losses)

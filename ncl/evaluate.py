@@ -17,10 +17,10 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from ncl.adapt import AdaptConfig, adapt
+from ncl.adapt import AdaptConfig, adapt, check_bounds
 from ncl.data import FrameArrays
 from ncl.metrics import SegMetrics
-from ncl.models import METHODS, FewShotSegmenter, get_method
+from ncl.models import FewShotSegmenter, get_method
 
 METRICS = ("freespace_iou", "obstacle_iou", "miou", "chair_leg_recall", "small_component_recall", "boundary_iou")
 
@@ -37,7 +37,13 @@ class EvalConfig:
     batch: int = field(default=64, metadata={"min": 1})
     small_area: int = field(default=60, metadata={"min": 1})
     band: int = field(default=2, metadata={"min": 1})
+    min_gap: int = field(default=10, metadata={"min": 0})  # frames (1 s) between any support frame and a query
     adapt: AdaptConfig = AdaptConfig()
+
+    def __post_init__(self):
+        check_bounds(self)
+        if not self.shots or min(self.shots) < 1:
+            raise ValueError(f"shots {self.shots} must be positive integers, e.g. (1, 5)")
 
 
 @dataclass(frozen=True)
@@ -62,8 +68,17 @@ def sample_episodes(data: FrameArrays, config: EvalConfig, seed: int) -> list[Ep
             raise ValueError(f"no {domain} building has more than {k} frames; cannot form a {k}-shot episode")
         chosen = rng.choice(buildings, size=min(config.episodes_per_domain, len(buildings)), replace=False)
         for b in chosen:
-            frames = rng.permutation(data.buildings[int(b)])
-            episodes.append(Episode(domain, int(b), frames[:k], frames[k:k + config.queries]))
+            drive = data.buildings[int(b)]  # one continuous 10 Hz drive, in order
+            pos = rng.permutation(len(drive))
+            support = pos[:k]
+            # Frames a fraction of a second from a support frame are near-copies of it; the
+            # paper's queries come from a separate pool, so keep them ``min_gap`` frames away.
+            far = np.abs(np.arange(len(drive))[:, None] - support[None, :]).min(1) > config.min_gap
+            rest = [p for p in pos[k:] if far[p]]
+            if not rest:
+                raise ValueError(f"{domain} building {b} has no frame more than {config.min_gap} frames from its "
+                                 f"support; lower min_gap or use longer drives")
+            episodes.append(Episode(domain, int(b), drive[support], drive[np.asarray(rest[:config.queries])]))
     return episodes
 
 
@@ -72,6 +87,8 @@ def evaluate(models: Mapping[str, FewShotSegmenter], data: FrameArrays, config: 
     """Run the protocol for every model and shot count. Returns ``{"results": {method: {shot: row}}, ...}``
     where a row has mean/std of every metric over seeds, adaptation seconds and inference ms."""
     for name, m in models.items():
+        if m.config.method != name.split("@")[0]:
+            raise ValueError(f"the weights given for {name!r} hold a {m.config.method!r} model")
         if (m.config.width, m.config.height) != data.resolution:
             raise ValueError(f"model {name} expects {m.config.width}x{m.config.height} images, the data has "
                              f"{data.resolution[0]}x{data.resolution[1]}; generate data at the model's resolution")
@@ -106,11 +123,12 @@ def evaluate(models: Mapping[str, FewShotSegmenter], data: FrameArrays, config: 
             for metric in METRICS:
                 vals = np.array([r[metric] for r in rows], float)
                 row[metric] = float(np.nanmean(vals)) if not np.all(np.isnan(vals)) else None
-                row[metric + "_std"] = float(np.nanstd(vals)) if not np.all(np.isnan(vals)) else None
+                ok = vals[~np.isnan(vals)]
+                row[metric + "_std"] = float(ok.std(ddof=1)) if len(ok) > 1 else None  # sample std over seeds
             row["adapt_seconds"] = float(np.mean(timing[name][k]["adapt"]))
             row["infer_ms"] = float(np.median(timing[name][k]["infer"]))
             row["trainable_params"], row["total_params"] = trainable, total
-            row["fusion"] = _fusion_label(name) if name in METHODS else model.config.fusion.upper()
+            row["fusion"] = model.config.fusion.upper() if model.config.lidar else "none (RGB only)"
             row["queries"] = int(sum(r["frames"] for r in rows))
             row["per_seed_miou"] = [r["miou"] for r in rows]
             results[name][k] = row
@@ -130,7 +148,7 @@ def _pm(row: dict, key: str) -> str:
     v, s = row.get(key), row.get(key + "_std")
     if v is None:
         return "–"
-    return f"{v:.2f}" if len(row.get("per_seed_miou", [])) < 2 else f"{v:.2f} ± {s:.2f}"  # no spread from one seed
+    return f"{v:.2f}" if s is None or len(row.get("per_seed_miou", [])) < 2 else f"{v:.2f} ± {s:.2f}"
 
 
 def _params(n: int) -> str:

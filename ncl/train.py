@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from ncl.adapt import WarmUpPolyLR
+from ncl.adapt import WarmUpPolyLR, check_bounds
 from ncl.data import FrameArrays, flip_frame
 from ncl.models import FewShotSegmenter, build_model
 
@@ -40,6 +40,9 @@ class PretrainConfig:
     jitter: float = field(default=0.25, metadata={"min": 0.0, "max": 1.0})
     seed: int = 0
     log_every: int = field(default=100, metadata={"min": 1})
+
+    def __post_init__(self):
+        check_bounds(self)
 
 
 class EpisodeSampler:

@@ -62,17 +62,17 @@ def cmd_pretrain(args: argparse.Namespace) -> None:
     from ncl.data import FrameArrays
     from ncl.models import get_method
     from ncl.train import PretrainConfig, pretrain
-    from ncl.weights import save, shipped_path
+    from ncl.weights import save
 
     get_method(args.method)
+    config = PretrainConfig(method=args.method, steps=args.steps, batch=args.batch, shots=args.shots, lr=args.lr,
+                            seed=args.seed)  # bad values fail here, before any data is generated
     torch.set_num_threads(args.threads)
     root = Path(args.data) if args.data else standard_data("base", args.quiet)
     data = FrameArrays(root, domains=args.domains, labels=False)
-    config = PretrainConfig(method=args.method, steps=args.steps, batch=args.batch, shots=args.shots, lr=args.lr,
-                            seed=args.seed)
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     model, figures = pretrain(data, config, log=log)
-    out = Path(args.out) if args.out else shipped_path(args.method)
+    out = Path(args.out) if args.out else Path("runs/fss/weights") / f"{args.method}.safetensors"
     if out.suffix != ".safetensors":
         out = out / f"{args.method}.safetensors"
     trainable, total = model.parameter_counts()
@@ -96,22 +96,31 @@ def cmd_pretrain(args: argparse.Namespace) -> None:
                  "trainable": trainable, "total": total}, lines)
 
 
-def eval_data(domains: str, quiet: bool = False) -> tuple[Path, list[str]]:
-    """The dataset for ``--domains`` (names, groups, domain files) and the domain names in it:
-    the standard novel set when it covers them, else one generated for exactly these domains."""
+def eval_data(domains: str | None, data: str | None = None, quiet: bool = False) -> tuple[Path, list[str] | None]:
+    """The dataset and domain names for ``--data``/``--domains``.
+
+    With ``--data``: that directory, restricted to ``--domains`` if given (else all it holds).
+    Without: the standard novel set when the domains *are* the built-in novel ones, else a set
+    generated for exactly these domains, cached under a key of their full definitions (an
+    edited domain file gets fresh frames).
+    """
     import hashlib
 
+    from envs.config import to_dict
     from envs.domains import resolve_domains
 
-    names = [d.name for d in resolve_domains(domains)]
-    novel = [d.name for d in resolve_domains("novel")]
-    if set(names) <= set(novel):
+    if data:
+        return Path(data), (None if domains is None else [d.name for d in resolve_domains(domains)])
+    resolved = resolve_domains(domains or "novel")
+    names = [d.name for d in resolved]
+    builtin = {d.name: to_dict(d) for d in resolve_domains("novel")}
+    if all(builtin.get(d.name) == to_dict(d) for d in resolved):
         return standard_data("novel", quiet), names
     from tqdm import tqdm
 
     from envs.dataset import DatasetConfig, generate
 
-    key = hashlib.sha1(domains.encode()).hexdigest()[:8]
+    key = hashlib.sha1(json.dumps([to_dict(d) for d in resolved], sort_keys=True).encode()).hexdigest()[:10]
     out = Path(f"runs/fss/eval-{key}")
     if not (out / "manifest.json").is_file():
         spec = STANDARD_DATA["novel"]
@@ -121,6 +130,21 @@ def eval_data(domains: str, quiet: bool = False) -> tuple[Path, list[str]]:
         with tqdm(total=config.samples, unit="sample", desc="eval data", disable=quiet, file=sys.stderr) as bar:
             generate(config, out, workers=2, progress=bar.update)
     return out, names
+
+
+def load_models(methods: list[str], weights: str | None) -> dict:
+    """Each method's model: shipped weights, or ``<weights>/<method>.safetensors``."""
+    from ncl.models import get_method
+    from ncl.weights import load
+
+    models = {}
+    for m in methods:
+        get_method(m)
+        model = load(Path(weights) / f"{m}.safetensors" if weights else m)
+        if model.config.method != m:
+            raise ValueError(f"the weights given for {m!r} hold a {model.config.method!r} model")
+        models[m] = model
+    return models
 
 
 def _split(text: str, kind: type = str) -> list:
@@ -137,29 +161,18 @@ def cmd_eval(args: argparse.Namespace) -> None:
     from ncl.adapt import AdaptConfig
     from ncl.data import FrameArrays
     from ncl.evaluate import EvalConfig, evaluate, markdown
-    from ncl.models import get_method
-    from ncl.weights import load
 
-    methods = _split(args.methods)
-    for m in methods:
-        get_method(m)
     shots = _split(args.shots, int)
     if not shots or min(shots) < 1:
         raise ValueError(f"--shots {args.shots!r} must list positive integers, e.g. 1,5")
-    torch.set_num_threads(args.threads)
-    if args.data:
-        root, names = Path(args.data), None
-    else:
-        root, names = eval_data(args.domains, args.quiet)
-    models = {}
-    for m in methods:
-        src = Path(args.weights) / f"{m}.safetensors" if args.weights else m
-        models[m] = load(src)
-    data = FrameArrays(root, domains=names)
+    adapt_config = AdaptConfig(epochs=args.epochs, lr=args.lr, weight_decay=args.weight_decay,
+                               warmup_epochs=args.warmup_epochs, power=args.power)
     config = EvalConfig(shots=tuple(shots), seeds=args.seeds, episodes_per_domain=args.episodes,
-                        queries=args.queries, seed=args.seed,
-                        adapt=AdaptConfig(epochs=args.epochs, lr=args.lr, weight_decay=args.weight_decay,
-                                          warmup_epochs=args.warmup_epochs, power=args.power))
+                        queries=args.queries, seed=args.seed, min_gap=args.min_gap, adapt=adapt_config)
+    torch.set_num_threads(args.threads)
+    models = load_models(_split(args.methods), args.weights)
+    root, names = eval_data(args.domains, args.data, args.quiet)
+    data = FrameArrays(root, domains=names)
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     report = evaluate(models, data, config, log=log)
     report["data"] = data_record(root)
@@ -179,11 +192,12 @@ def cmd_figure(args: argparse.Namespace) -> None:
 
     from ncl.data import FrameArrays
     from ncl.qualitative import qualitative_figure
-    from ncl.weights import load
 
+    if args.rows < 1:
+        raise ValueError(f"--rows {args.rows} must be at least 1")
     torch.set_num_threads(args.threads)
-    root, names = (Path(args.data), None) if args.data else eval_data(args.domains, args.quiet)
-    models = {m: load(Path(args.weights) / f"{m}.safetensors" if args.weights else m) for m in _split(args.methods)}
+    models = load_models(_split(args.methods), args.weights)
+    root, names = eval_data(args.domains, args.data, args.quiet)
     result = qualitative_figure(models, FrameArrays(root, domains=names), args.out, rows=args.rows, seed=args.seed)
     from ncl_nav.cli import _emit
 
@@ -198,7 +212,8 @@ def cmd_table(args: argparse.Namespace) -> None:
         report = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"cannot read the eval report {path}: {exc}") from None
-    if "results" not in report or "shots" not in report:
+    if not isinstance(report, dict) or not isinstance(report.get("results"), dict) \
+            or not isinstance(report.get("shots"), list):
         raise ValueError(f"{path} is not an `ncl-nav fss eval` report (no results/shots)")
     print(markdown(report))
 
@@ -208,7 +223,8 @@ def _add_eval_inputs(p: argparse.ArgumentParser, methods: str) -> None:
     from ncl_nav.cli import _add_common
 
     p.add_argument("--methods", default=methods, help="comma-separated methods")
-    p.add_argument("--domains", default="novel", help="query domains: names, groups or domain files")
+    p.add_argument("--domains", default=None, help="query domains: names, groups or domain files "
+                   "(default: novel; with --data, all the data holds)")
     p.add_argument("--data", default=None, help="dataset directory (default: the standard novel set, "
                    "generated if missing)")
     p.add_argument("--weights", default=None, help="directory of <method>.safetensors (default: shipped)")
@@ -234,7 +250,8 @@ def add_parser(sub) -> None:
     pt.add_argument("--lr", type=float, default=1e-3, help="AdamW learning rate")
     pt.add_argument("--seed", type=int, default=0)
     pt.add_argument("--threads", type=int, default=2, help="torch CPU threads")
-    pt.add_argument("--out", default=None, help="weights file or directory (default: the shipped ncl/weights/)")
+    pt.add_argument("--out", default=None, help="weights file or directory (default: runs/fss/weights/; "
+                    "`--out ncl/weights` replaces the shipped ones)")
     pt.add_argument("--quiet", action="store_true", help="no progress log")
     _add_common(pt)
     pt.set_defaults(func=cmd_pretrain)
@@ -245,6 +262,7 @@ def add_parser(sub) -> None:
     ev.add_argument("--seeds", type=int, default=5, help="independent episode samplings")
     ev.add_argument("--episodes", type=int, default=2, help="episodes (buildings) per domain and seed")
     ev.add_argument("--queries", type=int, default=40, help="query frames per episode")
+    ev.add_argument("--min-gap", type=int, default=10, help="frames (at 10 Hz) between a support frame and any query")
     ev.add_argument("--epochs", type=int, default=120, help="adaptation epochs (paper: 120)")
     ev.add_argument("--lr", type=float, default=6e-5, help="adaptation AdamW lr (paper: 6e-5)")
     ev.add_argument("--weight-decay", type=float, default=0.01, help="adaptation AdamW weight decay (paper: 0.01)")

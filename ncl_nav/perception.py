@@ -38,7 +38,9 @@ class Perception(ABC):
         """Adapt to a new building from its support frames (default: nothing to learn).
 
         ``key`` (the env passes the domain name) lets a plug-in keep one adaptation per
-        domain and return to it with :meth:`select`.
+        domain and return to it with :meth:`select`. Plug-ins written as ``adapt(self, support)``
+        still work: the env passes ``key`` only to methods that accept it. An instance holds
+        the adaptation of the domain last selected, so give each env its own instance.
         """
 
     def select(self, key: str) -> None:
@@ -94,7 +96,6 @@ def make_perception(name: str | Perception) -> Perception:
     """A perception plug-in by name (or pass an instance through)."""
     if isinstance(name, Perception):
         return name
-    try:
-        return PERCEPTIONS[name]()
-    except KeyError:
-        raise KeyError(f"unknown perception {name!r}; valid: {', '.join(PERCEPTIONS)}") from None
+    if name not in PERCEPTIONS:
+        raise KeyError(f"unknown perception {name!r}; valid: {', '.join(PERCEPTIONS)}")
+    return PERCEPTIONS[name]()  # constructed outside the lookup: its own errors stay its own

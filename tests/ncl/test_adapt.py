@@ -13,6 +13,7 @@ from ncl_helpers import TINY, easy_frames
 
 
 def test_warmup_poly_lr_values():
+    """DFormer's schedule by hand: lr·t/5 for t < 5, then lr·(1 - t/120)^0.9."""
     opt = torch.optim.AdamW([torch.nn.Parameter(torch.zeros(1))], lr=6e-5)
     sched = WarmUpPolyLR(opt, total=120, warmup=5, power=0.9)
     lrs = []
@@ -20,11 +21,11 @@ def test_warmup_poly_lr_values():
         lrs.append(opt.param_groups[0]["lr"])
         opt.step()
         sched.step()
-    assert lrs[0] == pytest.approx(6e-5 / 5)
-    assert lrs[4] == pytest.approx(6e-5)  # end of warm-up: the base lr
-    assert lrs[5] == pytest.approx(6e-5)  # poly starts at factor 1
-    assert lrs[62] == pytest.approx(6e-5 * (1 - 57 / 115) ** 0.9)
-    assert lrs[-1] == pytest.approx(6e-5 * (1 - 114 / 115) ** 0.9)
+    assert lrs[0] == 0.0
+    assert lrs[2] == pytest.approx(6e-5 * 2 / 5)
+    assert lrs[5] == pytest.approx(6e-5 * (115 / 120) ** 0.9)  # = 0.9625 × lr, not 1.0
+    assert lrs[60] == pytest.approx(6e-5 * 0.5 ** 0.9)
+    assert lrs[-1] == pytest.approx(6e-5 * (1 / 120) ** 0.9)
     assert all(b <= a for a, b in zip(lrs[5:], lrs[6:]))
 
 
@@ -34,9 +35,29 @@ def test_warmup_poly_lr_rejects_bad_lengths():
         WarmUpPolyLR(opt, total=3, warmup=5)
 
 
-def test_paper_defaults():
+def test_paper_defaults_and_bounds():
     c = AdaptConfig()
     assert (c.epochs, c.lr, c.weight_decay, c.warmup_epochs, c.power) == (120, 6e-5, 0.01, 5, 0.9)
+    with pytest.raises(ValueError, match="epochs = -3"):
+        AdaptConfig(epochs=-3)
+
+
+def test_diverging_adaptation_is_a_clear_error():
+    torch.manual_seed(0)
+    model = build_model("ncl", **TINY)
+    rgb, scan, mask = easy_frames(1)
+    with pytest.raises(ValueError, match="too high"):
+        adapt(model, rgb, scan, mask, AdaptConfig(epochs=30, lr=1e12, warmup_epochs=0))
+
+
+def test_adaptation_leaves_the_global_torch_rng_alone():
+    model = build_model("vision", **TINY)
+    rgb, scan, mask = easy_frames(1)
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    adapt(model, rgb, scan, mask, AdaptConfig(epochs=2))
+    assert torch.equal(torch.rand(3), expected)
 
 
 @pytest.mark.parametrize("method", ["ncl", "vision"])

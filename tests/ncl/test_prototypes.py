@@ -55,6 +55,15 @@ def test_shots_pool_sums_not_averages():
     assert p[0, 0, 0].item() == pytest.approx((4 * 1 + 3) / 5)
 
 
+def test_local_bins_are_laid_over_the_box_not_the_whole_map():
+    f = _two_region_feature()
+    w = torch.zeros(1, 1, 4, 4)
+    w[..., :, :3] = 1.0  # box = columns 0-2: left bins see (1,0), right bins straddle the border
+    p = mask_pool(f, w, pool="local", grid=2)
+    # adaptive 2-bin split of 3 columns: bins [0,2) and [1,3)
+    assert torch.allclose(p[0, 1:], torch.tensor([[1.0, 0.0], [0.5, 0.5], [1.0, 0.0], [0.5, 0.5]]))
+
+
 def test_empty_polarity_gives_zero_prototypes_and_no_nan():
     f = _two_region_feature()
     w = torch.zeros(1, 1, 4, 4)

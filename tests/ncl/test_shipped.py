@@ -9,8 +9,6 @@ numerical differences across machines.
 
 from __future__ import annotations
 
-import json
-
 import pytest
 
 from envs.dataset import DatasetConfig, generate
@@ -40,7 +38,7 @@ def test_shipped_weights_are_small_safetensors_with_provenance(method):
     for key in ("command", "pretrain", "data", "date", "figures", "params"):
         assert key in prov, f"{method} provenance lacks {key}"
     assert prov["pretrain"]["method"] == method and "seed" in prov["pretrain"]
-    assert json.dumps(prov)  # plain JSON
+    assert prov["params"]["total"] == load(method).parameter_counts()[1]
     model = load(method)
     assert model.config.method == method and (model.config.width, model.config.height) == (160, 120)
 

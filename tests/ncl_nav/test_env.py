@@ -235,7 +235,8 @@ def test_adapting_perception_gets_support_frames_once_per_domain():
     env.close()
     assert len(perception.calls) == 2  # lab once, office once
     assert perception.keys == ["lab", "office"]
-    assert perception.selected[-1] == "lab"  # back in a lab building: the lab adaptation again
+    # seeds 1 and 2 reuse the lab adaptation; after office, the final lab reset selects it again
+    assert perception.selected == ["lab", "lab", "lab"]
     assert all(len(c) == 2 and c[0][0] == (60, 80, 3) and c[0][2] == 1 for c in perception.calls)
 
 

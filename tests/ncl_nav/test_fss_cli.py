@@ -26,7 +26,7 @@ def test_pretrain_then_eval(tiny_dataset, tmp_path, capsys):
         assert prov["data"]["samples"] == 60 and prov["pretrain"]["steps"] == 3 and prov["params"]["total"] == s["total"]
     out = tmp_path / "eval"
     rc = main(["fss", "eval", "--methods", "ncl,panet", "--shots", "1,2", "--seeds", "2", "--data", str(root),
-               "--weights", str(wdir), "--episodes", "1", "--queries", "4", "--epochs", "2", "--threads", "1",
+               "--weights", str(wdir), "--episodes", "1", "--queries", "4", "--epochs", "2", "--threads", "1", "--min-gap", "2",
                "--out", str(out), "--quiet", "--json"])
     assert rc == 0
     report = _last_json(capsys)
@@ -46,6 +46,11 @@ def test_pretrain_then_eval(tiny_dataset, tmp_path, capsys):
     (["fss", "eval", "--shots", "one"], "comma-separated"),
     (["fss", "pretrain", "--method", "cwtt"], "valid: "),
     (["fss", "eval", "--weights", "/nonexistent", "--data", "/nonexistent"], "does not exist"),
+    (["fss", "eval", "--queries", "0"], "queries = 0"),
+    (["fss", "eval", "--epochs", "-3"], "epochs = -3"),
+    (["fss", "pretrain", "--batch", "0", "--data", "/nonexistent"], "batch = 0"),
+    (["fss", "figure", "--rows", "0"], "--rows 0"),
+    (["fss", "table", "/nonexistent.json"], "cannot read"),
 ])
 def test_bad_arguments_exit_2(args, message, capsys):
     assert main(args) == 2
