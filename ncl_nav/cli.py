@@ -117,6 +117,28 @@ def _cmd_env_render(args: argparse.Namespace) -> None:
           [f"wrote {args.out} ({info['domain']}, {frame.shape[1]}x{frame.shape[0]})"])
 
 
+def _cmd_train(args: argparse.Namespace) -> None:
+    from envs.domains import resolve_domains
+    from ncl_nav.perception import PERCEPTIONS
+    from ncl_nav.ppo import TrainConfig, train
+
+    if args.perception not in PERCEPTIONS:
+        raise KeyError(f"unknown perception {args.perception!r}; valid: {', '.join(PERCEPTIONS)}")
+    if args.shield not in ("mask", "lidar", "none"):
+        raise ValueError(f"unknown shield {args.shield!r}; valid: mask, lidar, none")
+    resolve_domains(args.domains)
+    config = TrainConfig(perception=args.perception, shield=args.shield, env_config=args.config,
+                         domains=args.domains, timesteps=args.timesteps, n_envs=args.n_envs, seed=args.seed,
+                         eval_every=args.eval_every)
+    t0 = time.perf_counter()
+    train(config, args.out, progress_bar=not args.no_progress, verbose=0 if args.json else 1)
+    wall = time.perf_counter() - t0
+    _emit(args, {"command": "train", "out": args.out, "seconds": wall, "timesteps": args.timesteps,
+                 "steps_per_second": args.timesteps / wall},
+          [f"trained {args.timesteps} steps in {wall:.0f} s ({args.timesteps / wall:.0f} steps/s); "
+           f"policy at {args.out}/policy.safetensors"])
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
 
@@ -171,6 +193,20 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(rd)
     rd.set_defaults(func=_cmd_env_render)
 
+    tr = sub.add_parser("train", help="train a PPO agent (Stable-Baselines3) with a perception in the loop")
+    tr.add_argument("--perception", default="oracle", help="perception plug-in (oracle, ncl, vision, panet, none)")
+    tr.add_argument("--shield", default="mask", help="mask, lidar or none")
+    tr.add_argument("--timesteps", type=int, default=300_000)
+    tr.add_argument("--n-envs", type=int, default=2, help="SubprocVecEnv workers")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--config", default="fast", help="env preset: default, fast, paper")
+    tr.add_argument("--domains", default="base", help="training domains")
+    tr.add_argument("--eval-every", type=int, default=50_000, help="timesteps between evaluations")
+    tr.add_argument("--out", required=True, help="run folder")
+    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_common(tr)
+    tr.set_defaults(func=_cmd_train)
+
     from ncl_nav.fss_cli import add_parser as add_fss
 
     add_fss(sub)
@@ -188,7 +224,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     func: Callable[[argparse.Namespace], None] = args.func
     try:
         func(args)
-    except (ConfigError, ValueError, KeyError, OSError, RuntimeError) as exc:
+    except (ConfigError, ValueError, KeyError, OSError, RuntimeError, ArithmeticError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
         print(f"ncl-nav: error: {msg}", file=sys.stderr)
         return 2

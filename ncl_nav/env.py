@@ -9,6 +9,7 @@ Task, observation, rewards, perception plug-ins (``ncl_nav.perception``), the sa
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from dataclasses import dataclass, field
 
@@ -20,7 +21,7 @@ from gymnasium import spaces
 from envs import semantics as sem
 from envs.building import generate_building
 from envs.domains import Domain, resolve_domains
-from envs.planning import astar, distance_field
+from envs.planning import astar, distance_field, floor_grid
 from envs.render import polar_plot, topdown_map
 from envs.robot import RobotConfig
 from envs.sensors import CameraConfig, LidarConfig
@@ -60,6 +61,7 @@ class NavConfig:
     terminate_on_collision: bool = True
     episodes_per_building: int = 20  # then a fresh building (and a fresh PyBullet client)
     support_shots: int = 1  # K labelled frames per domain for perceptions that adapt
+    waypoint_lookahead: float = 1.5  # metres along the walls-only shortest path
     reward: RewardWeights = field(default_factory=RewardWeights)
 
     def __post_init__(self):
@@ -112,8 +114,13 @@ class NCLIndoorNavEnv(gym.Env):
     | ``freespace`` | ``Box(0, 255, (1, h, w), uint8)`` | perception mask at ``mask_size`` (255 = free) |
     | ``scan`` | ``Box(0, 1, (scan_bins,), float32)`` | lidar range / 5 m, minimum per bin |
     | ``goal`` | ``Box([0, -1, -1], [100, 1, 1], float32)`` | geodesic distance (m), cos and sin of the bearing |
+    | ``waypoint`` | ``Box([0, -1, -1], [2, 1, 1], float32)`` | distance (m), cos and sin of the bearing of a point ``waypoint_lookahead`` m ahead on the shortest path through the *walls-only* floor plan |
     | ``velocity`` | ``Box([-1, -1.5], [1, 1.5], float32)`` | current (v, ω) |
     | ``rgb`` (``include_rgb``) | ``Box(0, 255, (H, W, 3), uint8)`` | the camera image |
+
+    The waypoint plays the global planner of a navigation stack: it knows the building's
+    walls (a floor plan) but no furniture, so chairs, tables and boxes on the way must be
+    seen by perception and avoided by the policy — the part this benchmark measures.
 
     ## Rewards
     ``progress`` (geodesic metres gained), ``success`` (on arrival), ``collision`` (on a
@@ -169,6 +176,7 @@ class NCLIndoorNavEnv(gym.Env):
             "freespace": spaces.Box(0, 255, (1, h, w), np.uint8),
             "scan": spaces.Box(0.0, 1.0, (c.scan_bins,), np.float32),
             "goal": spaces.Box(np.array([0, -1, -1], np.float32), np.array([100, 1, 1], np.float32)),
+            "waypoint": spaces.Box(np.array([0, -1, -1], np.float32), np.array([2, 1, 1], np.float32)),
             "velocity": spaces.Box(np.array([-1.0, -1.5], np.float32), np.array([1.0, 1.5], np.float32)),
         }
         if c.include_rgb:
@@ -193,6 +201,10 @@ class NCLIndoorNavEnv(gym.Env):
         self.domain = domain
         self._adapt(domain)
         self._free = self.world.grid.free_space(self.world.robot.config.radius + 0.1)
+        plan = self.world.building.plan
+        _, walls = floor_grid(plan.width, plan.depth, plan.walls, resolution=self.world.grid.resolution)
+        # The walls-only plan's free space, shaped like the world's grid (same origin and size).
+        self._wall_free = walls.free_space(self.world.robot.config.radius + 0.1) | self._free
         self._episodes_here = 0
 
     def _adapt(self, domain: Domain) -> None:
@@ -208,7 +220,11 @@ class NCLIndoorNavEnv(gym.Env):
         with World(generate_building(domain, seed), camera=self.camera, lidar=self.lidar) as support_world:
             rng = np.random.default_rng(seed)
             frames = list(drive(support_world, rng, self.config.support_shots * 20))[::20]
-        self.perception.adapt([SupportFrame(f.rgb, f.scan, f.freespace) for f in frames], key=domain.name)
+        support = [SupportFrame(f.rgb, f.scan, f.freespace) for f in frames]
+        if "key" in inspect.signature(self.perception.adapt).parameters:
+            self.perception.adapt(support, key=domain.name)
+        else:  # a plug-in written before per-domain keys
+            self.perception.adapt(support)
         self._adapted.add(domain.name)
 
     def _sample_task(self) -> None:
@@ -225,6 +241,7 @@ class NCLIndoorNavEnv(gym.Env):
             if c.min_goal_distance <= length <= c.max_goal_distance:
                 self.start, self.goal, self.shortest = start, goal, length
                 self._field = distance_field(self._free, grid.world_to_cell(*goal), grid.resolution)
+                self._wall_field = distance_field(self._wall_free, grid.world_to_cell(*goal), grid.resolution)
                 return
         raise RuntimeError(f"no start/goal pair {c.min_goal_distance}-{c.max_goal_distance} m apart in "
                            f"{self.domain.name}/{self.world.building.seed}; lower min_goal_distance")
@@ -269,6 +286,28 @@ class NCLIndoorNavEnv(gym.Env):
         f = self._field[r0 : r0 + 2, c0 : c0 + 2]
         return float((1 - ty) * ((1 - tx) * f[0, 0] + tx * f[0, 1]) + ty * ((1 - tx) * f[1, 0] + tx * f[1, 1]))
 
+    def _waypoint(self, s) -> tuple[float, float]:
+        """The point ``waypoint_lookahead`` metres down the walls-only geodesic field from the
+        robot (steepest descent over 8-neighbours), or the goal if that is closer."""
+        grid, field_ = self.world.grid, self._wall_field
+        r, c = grid.world_to_cell(s.x, s.y)
+        steps = int(round(self.config.waypoint_lookahead / grid.resolution))
+        h, w = field_.shape
+        for _ in range(steps):
+            best, nxt = field_[r, c], None
+            for dr in (-1, 0, 1):
+                for dc in (-1, 0, 1):
+                    rr, cc = r + dr, c + dc
+                    if (dr or dc) and 0 <= rr < h and 0 <= cc < w and field_[rr, cc] < best:
+                        best, nxt = field_[rr, cc], (rr, cc)
+            if nxt is None:
+                break
+            r, c = nxt
+        if field_[r, c] <= 0.5 * grid.resolution or math.hypot(self.goal[0] - s.x, self.goal[1] - s.y) < \
+                self.config.waypoint_lookahead:
+            return self.goal
+        return (grid.origin[0] + (c + 0.5) * grid.resolution, grid.origin[1] + (r + 0.5) * grid.resolution)
+
     def _observe(self, s) -> dict:
         """Observation at robot state ``s`` (read once per step by the caller)."""
         rng = self.np_random
@@ -284,10 +323,14 @@ class NCLIndoorNavEnv(gym.Env):
         self.shield.observe(small, f.scan, (s.x, s.y, s.yaw))
         bins = f.scan.reshape(self.config.scan_bins, -1).min(axis=1) / self.lidar.max_range
         bearing = math.atan2(self.goal[1] - s.y, self.goal[0] - s.x) - s.yaw
+        wx, wy = self._waypoint(s)
+        wd = math.hypot(wx - s.x, wy - s.y)
+        wb = math.atan2(wy - s.y, wx - s.x) - s.yaw
         obs = {
             "freespace": small[None].astype(np.uint8) * 255,
             "scan": np.clip(bins, 0.0, 1.0).astype(np.float32),
             "goal": np.array([min(self._distance, 100.0), math.cos(bearing), math.sin(bearing)], np.float32),
+            "waypoint": np.array([min(wd, 2.0), math.cos(wb), math.sin(wb)], np.float32),
             "velocity": np.clip(np.array([s.v, s.omega], np.float32), [-1.0, -1.5], [1.0, 1.5]).astype(np.float32),
         }
         if self.config.include_rgb:
@@ -329,6 +372,7 @@ class NCLIndoorNavEnv(gym.Env):
         info = {
             "is_success": bool(success), "collision": bool(touched),
             "collision_class": sem.class_name(classes[0]) if classes else None,
+            "collision_classes": [sem.class_name(c) for c in classes],
             "cost": cost, "shield_intervened": bool(intervened), "proposed_action": proposed,
             "executed_action": executed,
             "distance_to_goal": self._distance, "path_length": self._path_length, "domain": self.domain.name,
