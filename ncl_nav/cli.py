@@ -207,6 +207,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(tr)
     tr.set_defaults(func=_cmd_train)
 
+    from ncl_nav.nav_cli import add_parsers as add_nav
+
+    add_nav(sub, _add_common)
+
     from ncl_nav.fss_cli import add_parser as add_fss
 
     add_fss(sub)
