@@ -31,6 +31,10 @@ from ncl_nav.perception import Perception, SupportFrame, make_perception
 from ncl_nav.shield import Shield, ShieldConfig
 
 
+#: Object kinds a building's map does not know (they move between mapping and driving).
+MOVABLE = frozenset({"chair", "stool", "low_obstacle", "person"})
+
+
 @dataclass(frozen=True)
 class RewardWeights:
     """Weights of the named reward terms (each term is reported in ``info["rewards"]``)."""
@@ -114,13 +118,14 @@ class NCLIndoorNavEnv(gym.Env):
     | ``freespace`` | ``Box(0, 255, (1, h, w), uint8)`` | perception mask at ``mask_size`` (255 = free) |
     | ``scan`` | ``Box(0, 1, (scan_bins,), float32)`` | lidar range / 5 m, minimum per bin |
     | ``goal`` | ``Box([0, -1, -1], [100, 1, 1], float32)`` | geodesic distance (m), cos and sin of the bearing |
-    | ``waypoint`` | ``Box([0, -1, -1], [2, 1, 1], float32)`` | distance (m), cos and sin of the bearing of a point ``waypoint_lookahead`` m ahead on the shortest path through the *walls-only* floor plan |
+    | ``waypoint`` | ``Box([0, -1, -1], [2, 1, 1], float32)`` | distance (m), cos and sin of the bearing of a point ``waypoint_lookahead`` m ahead on the shortest path through the building's *map* (walls and heavy furniture, no movable objects) |
     | ``velocity`` | ``Box([-1, -1.5], [1, 1.5], float32)`` | current (v, ω) |
     | ``rgb`` (``include_rgb``) | ``Box(0, 255, (H, W, 3), uint8)`` | the camera image |
 
-    The waypoint plays the global planner of a navigation stack: it knows the building's
-    walls (a floor plan) but no furniture, so chairs, tables and boxes on the way must be
-    seen by perception and avoided by the policy — the part this benchmark measures.
+    The waypoint plays the global planner of a navigation stack: it knows the building's map
+    — walls, tables, cabinets, shelves — but not what moves (``MOVABLE``: chairs, stools,
+    boxes, people), so those must be seen by perception and avoided by the policy: the part
+    this benchmark measures, chair legs above all.
 
     ## Rewards
     ``progress`` (geodesic metres gained), ``success`` (on arrival), ``collision`` (on a
@@ -201,10 +206,11 @@ class NCLIndoorNavEnv(gym.Env):
         self.domain = domain
         self._adapt(domain)
         self._free = self.world.grid.free_space(self.world.robot.config.radius + 0.1)
-        plan = self.world.building.plan
-        _, walls = floor_grid(plan.width, plan.depth, plan.walls, resolution=self.world.grid.resolution)
-        # The walls-only plan's free space, shaped like the world's grid (same origin and size).
-        self._wall_free = walls.free_space(self.world.robot.config.radius + 0.1) | self._free
+        b = self.world.building
+        mapped = [o.footprint_corners() for o in b.objects if o.kind not in MOVABLE]
+        _, known = floor_grid(b.plan.width, b.plan.depth, b.plan.walls, mapped, resolution=self.world.grid.resolution)
+        # The map's free space (walls + heavy furniture), shaped like the world's grid.
+        self._wall_free = known.free_space(self.world.robot.config.radius + 0.1) | self._free
         self._episodes_here = 0
 
     def _adapt(self, domain: Domain) -> None:

@@ -83,10 +83,12 @@ def episode_plan(domains: Sequence[str], episodes: int, seed: int) -> list[tuple
 
 
 def run_episodes(env, act: Callable[[dict], np.ndarray], plan: Sequence[tuple[int, str]],
-                 progress: Callable[[int], None] | None = None) -> list[dict]:
-    """Drive ``act`` (raw observation → action) through the planned episodes of one env."""
+                 progress: Callable[[int], None] | None = None,
+                 on_step: Callable[[int], None] | None = None) -> list[dict]:
+    """Drive ``act`` (raw observation → action) through the planned episodes of one env;
+    ``on_step(episode_index)`` runs after every step (e.g. to grab ``env.render()``)."""
     records = []
-    for s, domain in plan:
+    for index, (s, domain) in enumerate(plan):
         obs, info = env.reset(seed=s, options={"domain": domain})
         base = env.unwrapped
         shortest = base.shortest
@@ -96,6 +98,8 @@ def run_episodes(env, act: Callable[[dict], np.ndarray], plan: Sequence[tuple[in
             steps += 1
             interventions += int(info["shield_intervened"])
             classes.update(info.get("collision_classes", []))
+            if on_step:
+                on_step(index)
             if terminated or truncated:
                 break
         records.append({

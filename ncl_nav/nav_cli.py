@@ -83,6 +83,17 @@ def cmd_safety(args: argparse.Namespace) -> None:
                              f"({report['seconds']:.0f} s)"])
 
 
+def cmd_demo(args: argparse.Namespace) -> None:
+    from ncl_nav.cli import _emit
+    from ncl_nav.demo import report_lines, run_demo
+
+    if args.episodes < 1:
+        raise ValueError(f"--episodes {args.episodes} must be at least 1")
+    result = run_demo(args.out, args.episodes, args.seed, args.domains, policy=args.policy, max_steps=args.max_steps)
+    _emit(args, {"command": "demo", "seconds": result["seconds"], "video": result["video"],
+                 "summaries": {p: r["summary"] for p, r in result["results"].items()}}, report_lines(result))
+
+
 def add_parsers(sub, add_common) -> None:
     """``evaluate`` and ``benchmark safety`` on the top-level subparsers."""
     ev = sub.add_parser("evaluate", help="success, SPL and collision rates of a policy with one perception + shield")
@@ -97,6 +108,16 @@ def add_parsers(sub, add_common) -> None:
     ev.add_argument("--out", default=None, help="write the summary and per-episode records as JSON")
     add_common(ev)
     ev.set_defaults(func=cmd_evaluate)
+
+    dm = sub.add_parser("demo", help="shipped policy + NCL vs vision-only on novel buildings, video + PNG")
+    dm.add_argument("--episodes", type=int, default=4, help="episodes per perception")
+    dm.add_argument("--seed", type=int, default=100)
+    dm.add_argument("--domains", default="novel")
+    dm.add_argument("--policy", default=None, help="policy (default: shipped)")
+    dm.add_argument("--max-steps", type=int, default=500)
+    dm.add_argument("--out", default="runs/demo")
+    add_common(dm)
+    dm.set_defaults(func=cmd_demo)
 
     bm = sub.add_parser("benchmark", help="benchmarks over many configurations")
     bm_sub = bm.add_subparsers(dest="action", required=True, metavar="ACTION")
