@@ -133,6 +133,12 @@ def _cmd_train(args: argparse.Namespace) -> None:
     t0 = time.perf_counter()
     train(config, args.out, progress_bar=not args.no_progress, verbose=0 if args.json else 1)
     wall = time.perf_counter() - t0
+    from pathlib import Path
+
+    from ncl_nav.ppo import provenance
+
+    record = provenance(args.out, "ncl-nav " + " ".join(sys.argv[1:]), wall)
+    (Path(args.out) / "provenance.json").write_text(json.dumps(record, indent=2) + "\n")
     _emit(args, {"command": "train", "out": args.out, "seconds": wall, "timesteps": args.timesteps,
                  "steps_per_second": args.timesteps / wall},
           [f"trained {args.timesteps} steps in {wall:.0f} s ({args.timesteps / wall:.0f} steps/s); "

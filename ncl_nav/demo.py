@@ -13,7 +13,6 @@ import time
 from pathlib import Path
 
 import cv2
-import numpy as np
 
 
 def run_demo(out: str | Path = "runs/demo", episodes: int = 4, seed: int = 100, domains: str = "novel",

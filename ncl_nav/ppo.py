@@ -146,6 +146,26 @@ def train(config: TrainConfig, out: str | Path, progress_bar: bool = True, verbo
     return model
 
 
+def provenance(run: str | Path, command: str, seconds: float | None = None) -> dict:
+    """The provenance record of a run folder: config, command, date, machine, training seconds
+    and the evaluation callback's curve (``eval/evaluations.npz``)."""
+    import datetime
+    import platform
+
+    run = Path(run)
+    record = {"command": command, "config": json.loads((run / "config.json").read_text()),
+              "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+              "machine": f"{platform.machine()}, torch {torch.__version__}", "seconds": seconds}
+    ev = run / "eval" / "evaluations.npz"
+    if ev.is_file():
+        d = np.load(ev)
+        curve = [{"timesteps": int(t), "mean_reward": float(np.mean(r)),
+                  "success_rate": float(np.mean(s)) if "successes" in d else None}
+                 for t, r, s in zip(d["timesteps"], d["results"], d["successes"] if "successes" in d else d["results"])]
+        record["eval_curve"] = curve
+    return record
+
+
 def export(model, venv, path: str | Path, config: TrainConfig, extra: dict | None = None) -> Path:
     """Write the policy weights and observation statistics as safetensors (no pickle)."""
     from safetensors.torch import save_file

@@ -100,3 +100,13 @@ def test_missing_and_corrupt_policies_are_clear_errors(tmp_path):
     assert res.returncode == 2 and "not a valid policy file" in res.stderr
     res = _cli("evaluate", "--perception", "ncll", "--episodes", "1")
     assert res.returncode == 2 and "valid:" in res.stderr
+
+
+def test_demo_at_toy_scale(tiny_policy, tmp_path):
+    from ncl_nav.demo import report_lines, run_demo
+
+    result = run_demo(tmp_path, episodes=1, domains="lab", policy=str(tiny_policy), max_steps=8,
+                      perceptions=("vision", "oracle"))
+    assert set(result["results"]) == {"vision", "oracle"} and result["frames"] == 8
+    assert (tmp_path / "episode.mp4").stat().st_size > 1000 and (tmp_path / "episode.png").is_file()
+    assert "chair-leg collisions" in report_lines(result)[0]
