@@ -329,7 +329,9 @@ class NCLIndoorNavEnv(gym.Env):
         self.shield.observe(small, f.scan, (s.x, s.y, s.yaw))
         bins = f.scan.reshape(self.config.scan_bins, -1).min(axis=1) / self.lidar.max_range
         bearing = math.atan2(self.goal[1] - s.y, self.goal[0] - s.x) - s.yaw
-        wx, wy = self._waypoint(s)
+        # The shield's fallback heads for the waypoint, not the goal: towards the goal may be
+        # through a wall, and a robot the shield keeps turning towards a wall never gets out.
+        self._waypoint_xy = wx, wy = self._waypoint(s)
         wd = math.hypot(wx - s.x, wy - s.y)
         wb = math.atan2(wy - s.y, wx - s.x) - s.yaw
         obs = {
@@ -353,7 +355,7 @@ class NCLIndoorNavEnv(gym.Env):
         rc = self.world.robot.config
         before = self.world.robot.state()
         v, w, intervened = self.shield.filter(float(a[0]) * rc.max_linear, float(a[1]) * rc.max_angular,
-                                              (before.x, before.y, before.yaw), self.goal)
+                                              (before.x, before.y, before.yaw), self._waypoint_xy)
         executed = np.array([v / rc.max_linear, w / rc.max_angular], np.float32)
         self._intervened = intervened
         touched = self.world.step(v, w)
