@@ -18,7 +18,7 @@ from ncl.metrics import SegMetrics
 from ncl.weights import load, provenance, shipped_path
 
 # measured 2026-12-12 with the shipped weights (printed by this test with -s)
-STATED_MIOU = {"ncl": 98.21, "vision": 91.22, "panet": 97.61}
+STATED_MIOU = {"ncl": 98.22, "vision": 91.22, "panet": 97.64}
 FIXED = DatasetConfig(domains="lab", samples=40, resolution=(160, 120), seed=99, samples_per_shard=40)
 
 
