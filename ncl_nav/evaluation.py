@@ -128,6 +128,7 @@ def summarise(records: Sequence[dict]) -> dict:
     lo, hi = poisson_score(k, dist / 100.0)
     s_m, s_lo, s_hi = mean_interval([r["spl"] for r in records])
     i_m, i_lo, i_hi = mean_interval([r["interventions"] for r in records])
+    s_lo, s_hi, i_lo = max(0.0, s_lo), min(1.0, s_hi), max(0.0, i_lo)  # the t interval, clipped to the range
     steps = sum(r["steps"] for r in records)
     return {
         "episodes": n, "success": prop("success"), "collision": prop("collision"),
