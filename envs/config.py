@@ -49,6 +49,15 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
+def check_bounds(obj: Any) -> None:
+    """Enforce the ``min``/``max`` field metadata of a dataclass built directly in Python
+    (:func:`from_dict` enforces it for documents); a bad value names its field."""
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            _check_bounds(v, f.name, f.metadata)
+
+
 def _check_bounds(value: float, path: str, meta: typing.Mapping) -> None:
     lo, hi = meta.get("min"), meta.get("max")
     if (lo is not None and value < lo) or (hi is not None and value > hi):

@@ -14,7 +14,6 @@ The frozen RGB backbone's support features are computed once, which is most of w
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -22,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from envs.config import check_bounds
 from ncl.models import FewShotSegmenter
 
 
@@ -37,16 +37,6 @@ class AdaptConfig:
 
     def __post_init__(self):
         check_bounds(self)
-
-
-def check_bounds(obj) -> None:
-    """Enforce the ``min``/``max`` metadata of a config dataclass built directly in Python
-    (``envs.config.from_dict`` enforces it for documents): a bad value names its field."""
-    for f in dataclasses.fields(obj):
-        v = getattr(obj, f.name)
-        lo, hi = f.metadata.get("min"), f.metadata.get("max")
-        if isinstance(v, (int, float)) and ((lo is not None and v < lo) or (hi is not None and v > hi)):
-            raise ValueError(f"{f.name} = {v!r} is out of range [{lo}, {hi}]")
 
 
 class WarmUpPolyLR(torch.optim.lr_scheduler.LambdaLR):

@@ -17,7 +17,8 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from ncl.adapt import AdaptConfig, adapt, check_bounds
+from envs.config import check_bounds
+from ncl.adapt import AdaptConfig, adapt
 from ncl.data import FrameArrays
 from ncl.metrics import SegMetrics
 from ncl.models import FewShotSegmenter, get_method

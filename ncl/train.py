@@ -20,7 +20,8 @@ from typing import Callable
 import numpy as np
 import torch
 
-from ncl.adapt import WarmUpPolyLR, check_bounds
+from envs.config import check_bounds
+from ncl.adapt import WarmUpPolyLR
 from ncl.data import FrameArrays, flip_frame
 from ncl.models import FewShotSegmenter, build_model
 

@@ -30,16 +30,20 @@ def standard_data(kind: str, quiet: bool = False) -> Path:
     out = Path(spec["out"])
     if (out / "manifest.json").is_file():
         return out
+    print(f"generating the standard {kind} dataset in {out} (once; --data DIR uses another)", file=sys.stderr)
+    _generate(spec["domains"], spec["samples"], spec["seed"], spec["samples_per_shard"], out, f"{kind} data", quiet)
+    return out
+
+
+def _generate(domains: str, samples: int, seed: int, per_shard: int, out: Path, desc: str, quiet: bool) -> None:
+    """Generate a dataset with a progress bar (both on-demand datasets go through here)."""
     from tqdm import tqdm
 
     from envs.dataset import DatasetConfig, generate
 
-    print(f"generating the standard {kind} dataset in {out} (once; --data DIR uses another)", file=sys.stderr)
-    config = DatasetConfig(domains=spec["domains"], samples=spec["samples"], seed=spec["seed"],
-                           samples_per_shard=spec["samples_per_shard"])
-    with tqdm(total=config.samples, unit="sample", desc=f"{kind} data", disable=quiet, file=sys.stderr) as bar:
+    config = DatasetConfig(domains=domains, samples=samples, seed=seed, samples_per_shard=per_shard)
+    with tqdm(total=config.samples, unit="sample", desc=desc, disable=quiet, file=sys.stderr) as bar:
         generate(config, out, workers=2, progress=bar.update)
-    return out
 
 
 def data_record(root: Path) -> dict:
@@ -116,19 +120,12 @@ def eval_data(domains: str | None, data: str | None = None, quiet: bool = False)
     builtin = {d.name: to_dict(d) for d in resolve_domains("novel")}
     if all(builtin.get(d.name) == to_dict(d) for d in resolved):
         return standard_data("novel", quiet), names
-    from tqdm import tqdm
-
-    from envs.dataset import DatasetConfig, generate
-
     key = hashlib.sha1(json.dumps([to_dict(d) for d in resolved], sort_keys=True).encode()).hexdigest()[:10]
     out = Path(f"runs/fss/eval-{key}")
     if not (out / "manifest.json").is_file():
         spec = STANDARD_DATA["novel"]
-        config = DatasetConfig(domains=domains, samples=1000 * len(names), seed=spec["seed"],
-                               samples_per_shard=spec["samples_per_shard"])
         print(f"generating evaluation data for {', '.join(names)} in {out}", file=sys.stderr)
-        with tqdm(total=config.samples, unit="sample", desc="eval data", disable=quiet, file=sys.stderr) as bar:
-            generate(config, out, workers=2, progress=bar.update)
+        _generate(domains, 1000 * len(names), spec["seed"], spec["samples_per_shard"], out, "eval data", quiet)
     return out, names
 
 
