@@ -4,8 +4,10 @@
     python benchmarks/bench_ppo.py --perceptions oracle,ncl --timesteps 4096
 
 Each perception trains a fresh PPO agent for ``--timesteps`` steps (fast preset, mask
-shield, no evaluation callback) and reports env steps per second including PPO's updates,
-then the ratio to oracle perception measured in the same run. Goal from issue 5: NCL in the
+shield, no evaluation callback) and reports env steps per second including PPO's updates —
+over the whole run (worker start-up, the segmenter's first adaptations) and in steady state
+(from the end of the first rollout on) — then the ratio to oracle perception measured in
+the same run, in steady state. Goal from issue 5: NCL in the
 loop ≥ 70 % of oracle's throughput.
 """
 
@@ -16,7 +18,24 @@ import json
 import tempfile
 import time
 
+from stable_baselines3.common.callbacks import BaseCallback
+
 from ncl_nav.ppo import TrainConfig, train
+
+
+class SteadyClock(BaseCallback):
+    """Time and step count at the end of the first rollout and at the end of training."""
+
+    def __init__(self):
+        super().__init__()
+        self.first = None
+
+    def _on_rollout_end(self) -> None:
+        if self.first is None:
+            self.first = (time.perf_counter(), self.num_timesteps)
+
+    def _on_step(self) -> bool:
+        return True
 
 
 def main() -> None:
@@ -30,17 +49,20 @@ def main() -> None:
         config = TrainConfig(perception=p, timesteps=args.timesteps, n_envs=args.n_envs, eval_every=10**9,
                              checkpoint_every=10**9)
         with tempfile.TemporaryDirectory() as out:
+            clock = SteadyClock()
             t0 = time.perf_counter()
-            model = train(config, out, progress_bar=False, verbose=0)
-            wall = time.perf_counter() - t0
-        rows.append({"perception": p, "timesteps": model.num_timesteps, "seconds": wall,
-                     "steps_per_second": model.num_timesteps / wall})
-    base = next((r["steps_per_second"] for r in rows if r["perception"] == "oracle"), None)
-    print(f"{'perception':<10} {'steps/s':>8} {'ratio to oracle':>16}")
+            model = train(config, out, progress_bar=False, verbose=0, callbacks=[clock])
+            t1 = time.perf_counter()
+        first_t, first_n = clock.first
+        rows.append({"perception": p, "timesteps": model.num_timesteps, "seconds": t1 - t0,
+                     "steps_per_second": model.num_timesteps / (t1 - t0),
+                     "steady_steps_per_second": (model.num_timesteps - first_n) / (t1 - first_t)})
+    base = next((r["steady_steps_per_second"] for r in rows if r["perception"] == "oracle"), None)
+    print(f"{'perception':<10} {'steps/s (all)':>14} {'steps/s (steady)':>17} {'ratio to oracle':>16}")
     for r in rows:
-        r["ratio_to_oracle"] = r["steps_per_second"] / base if base else None
+        r["ratio_to_oracle"] = r["steady_steps_per_second"] / base if base else None
         ratio = f"{r['ratio_to_oracle']:.2f}" if base else "–"
-        print(f"{r['perception']:<10} {r['steps_per_second']:>8.1f} {ratio:>16}")
+        print(f"{r['perception']:<10} {r['steps_per_second']:>14.1f} {r['steady_steps_per_second']:>17.1f} {ratio:>16}")
     print(json.dumps({"n_envs": args.n_envs, "timesteps": args.timesteps, "rows": rows}))
 
 

@@ -42,8 +42,8 @@ class ScriptedAgent:
             self._since += 1
             if self._since > self.config.stuck_steps:
                 self.reset()
-        if not self.path:
-            self.reset()
+        if not self.path or (len(self.path) > 1 and np.hypot(self.path[0][0] - s.x, self.path[0][1] - s.y) > 1.0):
+            self.reset()  # no plan, or pushed off it (DAgger labels states another policy drove to)
         clearance = float(env.world.grid.clearance()[env.world.grid.world_to_cell(s.x, s.y)])
         command = pursue(self.path, (s.x, s.y, s.yaw), clearance, self.config)
         v, w = command if command is not None else (0.0, 0.0)

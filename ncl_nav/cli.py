@@ -129,7 +129,9 @@ def _cmd_train(args: argparse.Namespace) -> None:
     resolve_domains(args.domains)
     config = TrainConfig(perception=args.perception, shield=args.shield, env_config=args.config,
                          domains=args.domains, timesteps=args.timesteps, n_envs=args.n_envs, seed=args.seed,
-                         eval_every=args.eval_every)
+                         eval_every=args.eval_every, learning_rate=args.learning_rate, target_kl=args.target_kl,
+                         bc_episodes=args.bc_episodes, dagger_rounds=args.dagger_rounds,
+                         dagger_episodes=args.dagger_episodes)
     t0 = time.perf_counter()
     train(config, args.out, progress_bar=not args.no_progress, verbose=0 if args.json else 1)
     wall = time.perf_counter() - t0
@@ -208,6 +210,12 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--config", default="fast", help="env preset: default, fast, paper")
     tr.add_argument("--domains", default="base", help="training domains")
     tr.add_argument("--eval-every", type=int, default=50_000, help="timesteps between evaluations")
+    tr.add_argument("--learning-rate", type=float, default=3e-4, help="PPO's Adam learning rate")
+    tr.add_argument("--target-kl", type=float, default=None, help="stop an update early past this KL")
+    tr.add_argument("--bc-episodes", type=int, default=0,
+                    help="DAgger warm start from the scripted expert: expert episodes (0: PPO from scratch)")
+    tr.add_argument("--dagger-rounds", type=int, default=2, help="DAgger rounds after the expert's")
+    tr.add_argument("--dagger-episodes", type=int, default=60, help="episodes per DAgger round")
     tr.add_argument("--out", required=True, help="run folder")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_common(tr)

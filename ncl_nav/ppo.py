@@ -37,18 +37,27 @@ class TrainConfig:
     timesteps: int = field(default=300_000, metadata={"min": 1})
     n_envs: int = field(default=2, metadata={"min": 1})
     seed: int = 0
-    n_steps: int = 512
-    batch_size: int = 256
-    n_epochs: int = 10
-    learning_rate: float = 3e-4
+    n_steps: int = field(default=512, metadata={"min": 1})
+    batch_size: int = field(default=256, metadata={"min": 1})
+    n_epochs: int = field(default=10, metadata={"min": 1})
+    learning_rate: float = field(default=3e-4, metadata={"min": 0.0})
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_range: float = 0.2
     ent_coef: float = 0.0
-    eval_every: int = 50_000
-    eval_episodes: int = 10
-    checkpoint_every: int = 100_000
-    torch_threads: int = 1
+    eval_every: int = field(default=50_000, metadata={"min": 1})
+    eval_episodes: int = field(default=10, metadata={"min": 1})
+    checkpoint_every: int = field(default=100_000, metadata={"min": 1})
+    torch_threads: int = field(default=1, metadata={"min": 1})
+    target_kl: float | None = None  # stop an update's epochs early past this KL (SB3)
+    bc_episodes: int = field(default=0, metadata={"min": 0})  # DAgger warm start (ncl_nav.imitation); 0: none
+    dagger_rounds: int = field(default=2, metadata={"min": 0})
+    dagger_episodes: int = field(default=60, metadata={"min": 1})
+
+    def __post_init__(self):
+        from envs.config import check_bounds
+
+        check_bounds(self)
 
 
 class NavExtractor(nn.Module):
@@ -94,6 +103,18 @@ def _sb3_extractor():
     return SB3NavExtractor
 
 
+POLICY_KWARGS = {"net_arch": [128, 128]}
+
+
+def make_policy(observation_space: spaces.Dict, action_space: spaces.Box):
+    """An untrained ``MultiInputActorCriticPolicy`` with :class:`NavExtractor` — the
+    architecture PPO trains and :class:`Policy` loads."""
+    from stable_baselines3.common.policies import MultiInputActorCriticPolicy
+
+    return MultiInputActorCriticPolicy(observation_space, action_space, lambda _: 0.0,
+                                       features_extractor_class=_sb3_extractor(), **POLICY_KWARGS)
+
+
 def make_env_fn(config: TrainConfig, rank: int, domains: str | None = None, seed_offset: int = 0):
     """A picklable env factory for (Subproc|Dummy)VecEnv, with SB3's Monitor recording success."""
     def make():
@@ -109,8 +130,10 @@ def make_env_fn(config: TrainConfig, rank: int, domains: str | None = None, seed
     return make
 
 
-def train(config: TrainConfig, out: str | Path, progress_bar: bool = True, verbose: int = 1):
-    """Train a PPO agent; writes the run folder ``out``. Returns the SB3 model."""
+def train(config: TrainConfig, out: str | Path, progress_bar: bool = True, verbose: int = 1,
+          callbacks: list | None = None):
+    """Train a PPO agent; writes the run folder ``out``. Returns the SB3 model. ``callbacks``
+    (SB3 callbacks) run beside the evaluation and checkpoint ones."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
@@ -128,10 +151,19 @@ def train(config: TrainConfig, out: str | Path, progress_bar: bool = True, verbo
     model = PPO("MultiInputPolicy", venv, n_steps=config.n_steps, batch_size=config.batch_size,
                 n_epochs=config.n_epochs, learning_rate=config.learning_rate, gamma=config.gamma,
                 gae_lambda=config.gae_lambda, clip_range=config.clip_range, ent_coef=config.ent_coef,
-                policy_kwargs={"features_extractor_class": _sb3_extractor(), "net_arch": [128, 128]},
+                target_kl=config.target_kl, policy_kwargs=POLICY_KWARGS | {"features_extractor_class": _sb3_extractor()},
                 tensorboard_log=str(out / "tb"), seed=config.seed, verbose=verbose)
+    if config.bc_episodes:
+        from ncl_nav.imitation import ImitationConfig, warm_start
+
+        imitation = ImitationConfig(episodes=config.bc_episodes, rounds=config.dagger_rounds,
+                                    round_episodes=config.dagger_episodes)
+        history = warm_start(model, venv, {"config": config.env_config, "perception": config.perception,
+                                           "shield": config.shield, "domains": config.domains},
+                             imitation, config.seed, workers=config.n_envs, log=print if verbose else lambda *_: None)
+        (out / "imitation.json").write_text(json.dumps(history, indent=2) + "\n")
     per_env = max(1, config.n_envs)
-    callbacks = [
+    callbacks = list(callbacks or []) + [
         EvalCallback(eval_env, n_eval_episodes=config.eval_episodes, eval_freq=max(1, config.eval_every // per_env),
                      best_model_save_path=None, log_path=str(out / "eval"), deterministic=True, verbose=verbose),
         CheckpointCallback(max(1, config.checkpoint_every // per_env), str(out / "checkpoints"),
@@ -207,11 +239,7 @@ class Policy:
         self.policy = None
 
     def _build(self, observation_space: spaces.Dict, action_space: spaces.Box) -> None:
-        from stable_baselines3.common.policies import MultiInputActorCriticPolicy
-
-        self.policy = MultiInputActorCriticPolicy(
-            observation_space, action_space, lambda _: 0.0,
-            features_extractor_class=_sb3_extractor(), net_arch=[128, 128])
+        self.policy = make_policy(observation_space, action_space)
         try:
             self.policy.load_state_dict(self._state)
         except RuntimeError as exc:
