@@ -17,6 +17,11 @@ the camera calibration:
 
 ``horizontal=False`` / ``vertical=False`` replace a stage by its attention-free counterpart
 (per-beam MLP + a learned linear beam→column map; per-row MLP), the paper's −H/−W ablations.
+With *both* off (−H −W) the module is the paper's baseline of Table III, which has no
+learned registration at all: the scan is warped to the image width by the camera's
+horizontal field of view (:func:`warp_scan_to_columns`), duplicated down the rows, and
+projected per pixel to the feature channels. That is the one path that uses the camera
+calibration (``hfov_deg``, and optionally an assumed lidar ``yaw_offset_deg``).
 """
 
 from __future__ import annotations
@@ -26,6 +31,76 @@ import math
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+# envs.sensors.CameraConfig().hfov_deg, repeated here so the model does not import the simulator
+# (tests/ncl/test_depth_ablation.py checks the two agree).
+DEFAULT_HFOV_DEG = 80.0
+
+
+def nominal_beam_angles(num_beams: int) -> torch.Tensor:
+    """Beam ``i`` at ``2π i / num_beams`` rad, counter-clockwise from forward (envs.sensors)."""
+    return torch.arange(num_beams, dtype=torch.float64) * (2 * math.pi / num_beams)
+
+
+def column_weights(width: int, hfov_deg: float, beam_angles: torch.Tensor | int,
+                   yaw_offset_deg: float = 0.0) -> torch.Tensor:
+    """The [width, beams] averaging matrix of the FOV warp (each row sums to 1).
+
+    Geometry of ``envs.sensors.CameraConfig.intrinsics``: focal ``f = (width/2)/tan(hfov/2)``,
+    centre ``cx = (width-1)/2`` (pixel-index coordinates), x to the right; a beam is
+    counter-clockwise (to the left) positive, so a beam at bearing ``φ`` (``|φ| < 90°``)
+    lands at ``u = cx - f·tan φ`` and belongs to column ``floor(u + 0.5)`` if that lies in
+    ``[0, width)`` (both columns if ``u`` is on their shared edge). A column averages the
+    beams it holds; a column holding none (more columns than beams in the FOV) takes the beam
+    nearest in angle to its centre bearing ``-atan((j - cx)/f)``. The feature grid at 1/4
+    resolution gets the same bearings as the image columns it covers, so ``width`` can be
+    either.
+
+    ``beam_angles`` are radians (a tensor, array or sequence; an int means that many nominal
+    beams); ``yaw_offset_deg`` is an assumed lidar mount yaw, added to every beam's angle as
+    ``envs.sensors.Lidar`` does. The warp ignores the camera pitch and the lidar–camera
+    translation (parallax): it is the crude, calibration-only registration that the attention
+    stages are compared against.
+    """
+    if width < 1:
+        raise ValueError(f"width = {width} must be at least 1")
+    if not 0.0 < hfov_deg < 180.0:
+        raise ValueError(f"hfov_deg = {hfov_deg} must lie in (0, 180)")
+    angles = nominal_beam_angles(beam_angles) if isinstance(beam_angles, int) else \
+        torch.as_tensor(beam_angles, dtype=torch.float64).flatten()
+    if angles.numel() == 0:
+        raise ValueError("need at least one beam")
+    phi = angles + math.radians(yaw_offset_deg)
+    phi = torch.atan2(phi.sin(), phi.cos())  # wrap to (-π, π]
+    f = (width / 2) / math.tan(math.radians(hfov_deg) / 2)
+    cx = (width - 1) / 2
+    weights = torch.zeros(width, angles.numel(), dtype=torch.float64)
+    ahead = phi.cos() > 1e-9  # behind the camera plane a beam has no image column
+    u = cx - f * torch.tan(torch.where(ahead, phi, torch.zeros_like(phi)))
+    col = torch.floor(u + 0.5).long()
+    # A beam exactly on a column edge (beam 0 on the centre edge of an even width) counts for
+    # both columns, so mirroring the scan mirrors the warp (flip augmentation, ncl.data).
+    on_edge = (u + 0.5 - col).abs() < 1e-9
+    for c in (col, torch.where(on_edge, col - 1, col)):
+        inside = ahead & (c >= 0) & (c < width)
+        beams = torch.nonzero(inside).flatten()
+        weights[c[beams], beams] = 1.0
+    centre = -torch.atan((torch.arange(width, dtype=torch.float64) - cx) / f)  # [width]
+    gap = torch.atan2((phi[None] - centre[:, None]).sin(), (phi[None] - centre[:, None]).cos()).abs()
+    empty = weights.sum(1) == 0
+    weights[empty, gap[empty].argmin(1)] = 1.0
+    return (weights / weights.sum(1, keepdim=True)).float()
+
+
+def warp_scan_to_columns(scan: torch.Tensor, width: int, hfov_deg: float = DEFAULT_HFOV_DEG,
+                         beam_angles: torch.Tensor | None = None, yaw_offset_deg: float = 0.0) -> torch.Tensor:
+    """The scan warped to the image width: [..., beams] ranges → [..., width] (see
+    :func:`column_weights`); ``beam_angles`` defaults to the nominal ``2π i / beams``."""
+    angles = scan.shape[-1] if beam_angles is None else beam_angles
+    w = column_weights(width, hfov_deg, angles, yaw_offset_deg).to(scan.device, scan.dtype)
+    if w.shape[1] != scan.shape[-1]:
+        raise ValueError(f"scan has {scan.shape[-1]} beams but {w.shape[1]} beam angles were given")
+    return scan @ w.T
 
 
 class RGBBackbone(nn.Module):
@@ -91,16 +166,33 @@ class DepthAttention(nn.Module):
 
     ``max_range`` normalises ranges; each beam token is (r/max, 1/r clipped, cos θ, sin θ) —
     the range *and* the beam's angle, as the paper's depth vector encodes both.
+
+    ``horizontal=False, vertical=False`` builds the −H −W baseline instead (module docstring):
+    ``hfov_deg`` and ``yaw_offset_deg`` are used there only. Its per-pixel projection is a
+    two-layer 1×1-conv MLP on (r/max, 1/r clipped) rather than one linear layer: with a single
+    linear map every depth channel would be an affine function of the range, whereas the
+    paper's baseline feeds its pseudo-depth map to the fusion framework's own depth stem. It
+    still mixes nothing across pixels, columns or beams.
     """
 
     def __init__(self, num_beams: int, rows: int, cols: int, channels: int = 32, dim: int = 32,
                  row_dim: int = 16, heads: int = 4, max_range: float = 5.0,
-                 horizontal: bool = True, vertical: bool = True):
+                 horizontal: bool = True, vertical: bool = True,
+                 hfov_deg: float = DEFAULT_HFOV_DEG, yaw_offset_deg: float = 0.0):
         super().__init__()
         self.num_beams, self.rows, self.cols, self.max_range = num_beams, rows, cols, max_range
         self.horizontal, self.vertical = horizontal, vertical
+        self.row_dim = row_dim
         angles = torch.arange(num_beams) * (2 * math.pi / num_beams)
         self.register_buffer("angle_feat", torch.stack([angles.cos(), angles.sin()], -1), persistent=False)
+        self.warped = not (horizontal or vertical)
+        if self.warped:  # −H −W: fixed FOV warp, row duplication, per-pixel projection; nothing else
+            self.hfov_deg, self.yaw_offset_deg = float(hfov_deg), float(yaw_offset_deg)
+            # not persistent: it is geometry, not a weight, and state dicts stay as they were
+            self.register_buffer("warp", column_weights(cols, hfov_deg, num_beams, yaw_offset_deg), persistent=False)
+            self.lift = nn.Conv2d(2, dim, 1)
+            self.proj = nn.Conv2d(dim, channels, 1)
+            return
         self.embed = nn.Linear(4, dim)
         # Stage 1: self-attention over beams, then column queries attend over beams.
         self.beam_block = Block(dim, heads, attend=horizontal)
@@ -115,18 +207,28 @@ class DepthAttention(nn.Module):
         self.row_embed = nn.Parameter(torch.randn(rows, row_dim) * 0.02)
         self.row_block = Block(row_dim, max(1, heads // 2), attend=vertical)
         self.proj = nn.Conv2d(row_dim, channels, 1)
-        self.row_dim = row_dim
+
+    def _check(self, scan: torch.Tensor) -> None:
+        if scan.dim() != 2 or scan.shape[1] != self.num_beams:
+            raise ValueError(f"scan must be [batch, {self.num_beams}] (one range per beam), got {list(scan.shape)}")
+
+    def range_features(self, ranges: torch.Tensor) -> torch.Tensor:
+        """[..., n] ranges → [..., n, 2]: normalised range and clipped inverse range."""
+        r = ranges.clamp(min=0.05) / self.max_range
+        return torch.stack([r, (0.05 / self.max_range / r).clamp(max=1.0)], -1)
 
     def tokens(self, scan: torch.Tensor) -> torch.Tensor:
         """Beam tokens [B, beams, 4]: normalised range, inverse range, angle cos/sin."""
-        if scan.dim() != 2 or scan.shape[1] != self.num_beams:
-            raise ValueError(f"scan must be [batch, {self.num_beams}] (one range per beam), got {list(scan.shape)}")
-        r = scan.clamp(min=0.05) / self.max_range
-        feats = torch.stack([r, (0.05 / self.max_range / r).clamp(max=1.0)], -1)
-        return torch.cat([feats, self.angle_feat.expand(scan.shape[0], -1, -1)], -1)
+        self._check(scan)
+        return torch.cat([self.range_features(scan), self.angle_feat.expand(scan.shape[0], -1, -1)], -1)
 
     def columns(self, scan: torch.Tensor) -> torch.Tensor:
-        """Stage 1: per-column features [B, cols, dim] (the horizontal attention h_d1)."""
+        """Stage 1: per-column features [B, cols, dim] (the horizontal attention h_d1); in the
+        −H −W baseline the FOV-warped range features [B, cols, 2] instead."""
+        if self.warped:
+            self._check(scan)
+            # warp the ranges themselves (the paper warps "the depth vector"), then featurise
+            return self.range_features(scan @ self.warp.T)
         x = self.beam_block(self.embed(self.tokens(scan)))
         if self.horizontal:
             q = self.col_query.expand(x.shape[0], -1, -1)
@@ -136,6 +238,9 @@ class DepthAttention(nn.Module):
     def forward(self, scan: torch.Tensor) -> torch.Tensor:
         cols = self.columns(scan)
         b = cols.shape[0]
+        if self.warped:  # duplicate each column down the rows, then project every pixel alike
+            x = cols.transpose(1, 2)[:, :, None, :].expand(b, 2, self.rows, self.cols)
+            return self.proj(F.gelu(self.lift(x)))
         # reshape(h_d1): [B, cols, dim] → [B·cols, rows, row_dim], row embedding marks the height.
         x = self.to_rows(cols).view(b * self.cols, self.rows, self.row_dim) + self.row_embed
         x = self.row_block(x)  # Eq. 2 + residual/LN/MLP

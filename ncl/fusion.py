@@ -10,7 +10,20 @@ CPU-sized CMX-style implementation (Zhang et al., CMX, T-ITS 2023):
    other modality's queries read: linear in the number of pixels), then a channel embedding
    (1×1 conv + depth-wise 3×3 conv, residual) that merges both streams into one feature.
 
-Register new fusion modules in :data:`FUSIONS` (step 5 adds a DFormer-style one).
+and a CPU-sized DFormer-style block (Yin et al., DFormer, ICLR 2024), :class:`DFormerFusion`:
+
+1. **Local enhancement attention** — the depth stream alone produces a spatial attention map
+   (1×1 projection → large-kernel depth-wise conv), which multiplies a value projection of
+   the RGB stream: depth decides *where* RGB evidence counts (depth-guided modulation).
+2. **Global awareness attention** — full-resolution RGB queries attend to keys/values of both
+   modalities average-pooled to a small fixed grid (7×7), so global context costs
+   O(pixels × 49) instead of O(pixels²).
+3. Both results update the RGB stream (projection + residual, then an MLP); the depth stream
+   keeps its own residual update; the two streams are merged into one feature exactly as in
+   CMX's channel embedding, so both fusions end in the same kind of layer.
+
+Register new fusion modules in :data:`FUSIONS`; every entry takes ``(channels)`` and maps
+``(rgb, depth)``, both [B, C, h, w], to [B, C, h, w] (``C`` divisible by 4 for the GroupNorm).
 """
 
 from __future__ import annotations
@@ -111,7 +124,82 @@ class CMXFusion(Fusion):
         return self.norm(x + self.dw(F.gelu(x)))
 
 
-FUSIONS: dict[str, Callable[..., Fusion]] = {"cmx": CMXFusion}
+class DFormerFusion(Fusion):
+    """DFormer-style RGB-D block: depth-gated local attention + pooled global attention.
+
+    DFormer interleaves such blocks inside a pretrained RGB-D encoder; here, as in the paper's
+    use of it, one block fuses the already-encoded RGB and depth features of Eq. 3. Both
+    streams keep ``C`` channels (our depth module already outputs ``C``; DFormer's thinner depth
+    branch is a cost saving this tiny model does not need).
+
+    Parameter count at ``C = 32``: about 19k, like :class:`CMXFusion`
+    (``tests/ncl/test_fusion.py`` prints and bounds both).
+    """
+
+    def __init__(self, channels: int, heads: int = 4, kernel: int = 7, pool: int = 7, mlp_ratio: int = 2):
+        super().__init__(channels)
+        c = channels
+        if c % heads:
+            raise ValueError(f"fusion channels {c} are not divisible by heads {heads}")
+        if kernel % 2 == 0:
+            raise ValueError(f"kernel {kernel} must be odd so the depth attention map stays aligned with the pixels")
+        self.heads, self.pool = heads, pool
+        self.norm_rgb, self.norm_depth = nn.LayerNorm(c), nn.LayerNorm(c)
+        # Local: the attention map comes from depth only, through a large depth-wise kernel, so a
+        # range discontinuity (an obstacle edge) can re-weight RGB over a neighbourhood at the
+        # cost of k² weights per channel rather than a dense k×k conv.
+        self.depth_in = nn.Linear(c, c)
+        self.depth_dw = nn.Conv2d(c, c, kernel, padding=kernel // 2, groups=c)
+        self.depth_gate = nn.Linear(c, c)
+        self.value = nn.Linear(c, c)
+        # Global: RGB queries, keys/values from both modalities after pooling, so depth also
+        # shapes what each RGB pixel gathers from the whole image.
+        self.query = nn.Linear(c, c)
+        self.kv = nn.Linear(2 * c, 2 * c)
+        self.proj = nn.Linear(2 * c, c)
+        self.depth_out = nn.Linear(c, c)
+        self.norm_mlp = nn.LayerNorm(c)
+        self.mlp = nn.Sequential(nn.Linear(c, mlp_ratio * c), nn.GELU(), nn.Linear(mlp_ratio * c, c))
+        # Merge of the two streams: the same channel embedding as CMX's FFM.
+        self.embed = nn.Conv2d(2 * c, c, 1)
+        self.dw = nn.Conv2d(c, c, 3, padding=1, groups=c)
+        self.norm = nn.GroupNorm(4, c)
+
+    def _heads(self, x: torch.Tensor) -> torch.Tensor:
+        b, n, c = x.shape
+        return x.view(b, n, self.heads, c // self.heads).transpose(1, 2)
+
+    def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+        if rgb.shape != depth.shape:
+            raise ValueError(f"fusion needs matching RGB and depth features, "
+                             f"got {list(rgb.shape)} and {list(depth.shape)}")
+        b, c, h, w = rgb.shape
+        x = rgb.flatten(2).transpose(1, 2)  # tokens [B, n, C]
+        d = depth.flatten(2).transpose(1, 2)
+        xn, dn = self.norm_rgb(x), self.norm_depth(d)
+
+        # Local enhancement: depth → large-kernel depth-wise attention map ⊙ RGB values.
+        e = self.depth_in(dn).transpose(1, 2).reshape(b, c, h, w)
+        e = F.gelu(self.depth_dw(e)).flatten(2).transpose(1, 2)
+        local = self.depth_gate(e) * self.value(xn)
+
+        # Global awareness: full-resolution RGB queries over pooled RGB+depth keys/values.
+        both = torch.cat([xn, dn], -1).transpose(1, 2).reshape(b, 2 * c, h, w)
+        pooled = F.adaptive_avg_pool2d(both, (min(self.pool, h), min(self.pool, w))).flatten(2).transpose(1, 2)
+        k, v = self.kv(pooled).chunk(2, -1)
+        glob = F.scaled_dot_product_attention(self._heads(self.query(xn)), self._heads(k), self._heads(v))
+        glob = glob.transpose(1, 2).reshape(b, h * w, c)
+
+        x = x + self.proj(torch.cat([local, glob], -1))
+        x = x + self.mlp(self.norm_mlp(x))
+        d = d + self.depth_out(e)  # the depth stream keeps its own (local) update
+
+        y = torch.cat([x, d], -1).transpose(1, 2).reshape(b, 2 * c, h, w)
+        y = self.embed(y)
+        return self.norm(y + self.dw(F.gelu(y)))
+
+
+FUSIONS: dict[str, Callable[..., Fusion]] = {"cmx": CMXFusion, "dformer": DFormerFusion}
 
 
 def make_fusion(name: str, channels: int) -> Fusion:

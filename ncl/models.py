@@ -13,8 +13,15 @@ decoder. Every method of the comparison is the same class with a different
 * ``panet`` — PANet (Wang et al., ICCV 2019) on the same RGB-D encoder: global-average
   prototypes, logits = 20 × cosine, no decoder, prototype alignment (PAR) loss; adaptation
   trains the depth module (its only module outside the frozen backbone + fusion).
+* ``cwt`` — CWT (Lu et al., ICCV 2021) on the same RGB-D encoder: a per-episode linear
+  classifier fitted on the support, adapted to each query by the classifier weight
+  transformer; adaptation trains the transformer (:mod:`ncl.baselines`).
+* ``bam`` — BAM (Lang et al., CVPR 2022) on the same RGB-D encoder: meta learner (query
+  feature, prototypes, prior masks), base learner (supervised freespace/obstacle head,
+  frozen after pretraining) and the Gram-distance ensemble; adaptation trains the meta
+  learner and the ensemble (:mod:`ncl.baselines`).
 
-Step 5 registers CWT, BAM and the ablations here.
+Step 5 registers the ablations here too.
 """
 
 from __future__ import annotations
@@ -27,12 +34,14 @@ import torch.nn.functional as F
 from torch import nn
 
 from envs.config import from_dict, to_dict
+from ncl.baselines import (BAMEnsemble, BAMMetaLearner, BaseLearner, ClassifierWeightTransformer, bam_forward,
+                           cwt_logits, fit_classifier, pack_support)
 from ncl.decoder import LightDecoder
 from ncl.encoders import DepthAttention, RGBBackbone
 from ncl.fusion import FUSIONS, make_fusion
 from ncl.prototypes import POOLS, cell_fraction, cosine_maps, mask_pool, num_prototypes
 
-HEADS = ("decoder", "cosine")
+HEADS = ("decoder", "cosine", "cwt", "bam")  # cwt/bam: the baselines of ncl.baselines
 
 
 @dataclass(frozen=True)
@@ -58,7 +67,9 @@ class ModelConfig:
     head: str = field(default="decoder", metadata={"choices": HEADS})
     scale: float = 20.0  # cosine temperature of the ``cosine`` head (PANet's 20)
     par_weight: float = field(default=0.0, metadata={"min": 0.0})  # PANet's alignment loss
-    decoder_hidden: int = field(default=32, metadata={"min": 4})
+    decoder_hidden: int = field(default=32, metadata={"min": 4})  # also the width of BAM's learners
+    inner_steps: int = field(default=10, metadata={"min": 0})  # CWT: support-classifier steps per episode
+    inner_lr: float = field(default=1.0, metadata={"min": 0.0, "max": 4.0})  # CWT: normalised step, < 4 is stable
 
     def __post_init__(self):
         if self.width % 4 or self.height % 4:
@@ -109,6 +120,12 @@ register(Method("ncl", "NCL: RGB + lidar two-stage attention, local prototypes, 
 register(Method("vision", "NCL without the lidar branch (vision only)", {"lidar": False}, ("decoder",)))
 register(Method("panet", "PANet: GAP prototypes, 20×cosine, PAR loss, same RGB-D encoder",
                 {"pool": "gap", "head": "cosine", "par_weight": 1.0, "negative": True}, ("depth",)))
+# The baselines keep the shared RGB-D encoder (lidar + fusion) so the comparison isolates the
+# few-shot head; "pool": "gap" because both use one masked-average prototype per class.
+register(Method("cwt", "CWT: support-fitted linear classifier + classifier weight transformer, same RGB-D encoder",
+                {"head": "cwt", "pool": "gap"}, ("transformer",)))
+register(Method("bam", "BAM: meta learner + supervised base learner + Gram-distance ensemble, same RGB-D encoder",
+                {"head": "bam", "pool": "gap"}, ("meta", "ensemble")))
 
 
 def get_method(name: str) -> Method:
@@ -136,6 +153,13 @@ class FewShotSegmenter(nn.Module):
         self.fusion = make_fusion(c.fusion, c.channels) if c.lidar else None
         p = num_prototypes(c.pool, c.grid) * (2 if c.negative else 1)
         self.decoder = LightDecoder(p, c.decoder_hidden) if c.head == "decoder" else None
+        # Baseline heads exist only for their method, so the other methods' state dicts (and
+        # shipped weights) are unchanged.
+        self.transformer = ClassifierWeightTransformer(c.channels) if c.head == "cwt" else None
+        bam = c.head == "bam"
+        self.meta = BAMMetaLearner(c.channels, c.decoder_hidden) if bam else None
+        self.base = BaseLearner(c.channels, c.decoder_hidden) if bam else None
+        self.ensemble = BAMEnsemble() if bam else None
 
     # -- encoding ---------------------------------------------------------------------
     def check_inputs(self, rgb: torch.Tensor, scan: torch.Tensor | None) -> None:
@@ -164,15 +188,28 @@ class FewShotSegmenter(nn.Module):
     # -- prototypes and head ----------------------------------------------------------
     def prototypes(self, feat: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Positive and negative prototypes [B, P, C] from support features [B, K, C, h, w] and
-        full-resolution masks [B, K, H, W]."""
+        full-resolution masks [B, K, H, W].
+
+        For the baselines, the (freespace, obstacle) support summary their head reads: CWT's
+        support-fitted classifier weights [B, 1, C + 1] (:func:`ncl.baselines.fit_classifier`),
+        BAM's packed prototypes + support cells [B, 1 + K·h·w, C + 1]
+        (:func:`ncl.baselines.pack_support`)."""
         frac = cell_fraction(mask, feat.shape[-2:])
         c = self.config
+        if c.head == "cwt":
+            return fit_classifier(feat, frac, c.inner_steps, c.inner_lr)
+        if c.head == "bam":
+            return pack_support(feat, frac)
         return mask_pool(feat, frac, c.pool, c.grid), mask_pool(feat, 1.0 - frac, c.pool, c.grid)
 
     def head(self, query: torch.Tensor, pos: torch.Tensor, neg: torch.Tensor) -> torch.Tensor:
         """Query logits [B, 2, H, W] from query features and prototypes."""
         c = self.config
         size = (c.height, c.width)
+        if c.head in ("cwt", "bam"):
+            lo = (cwt_logits(self.transformer, query, pos, neg) if c.head == "cwt"
+                  else bam_forward(self.meta, self.base, self.ensemble, query, pos, neg)[0])
+            return F.interpolate(lo, size=size, mode="bilinear", align_corners=False)
         if self.decoder is None:  # PANet: nearest prototype by scaled cosine
             maps = torch.cat([cosine_maps(query, neg[:, :1]), cosine_maps(query, pos[:, :1])], 1) * c.scale
             return F.interpolate(maps, size=size, mode="bilinear", align_corners=False)
@@ -188,7 +225,7 @@ class FewShotSegmenter(nn.Module):
 
     def episode_loss(self, s_feat, s_mask, q_feat, q_mask) -> tuple[torch.Tensor, torch.Tensor]:
         """Cross-entropy on the query (+ PANet's PAR term: the query's predicted mask must
-        segment the support back). Returns (loss, query logits).
+        segment the support back; + BAM's meta and base terms). Returns (loss, query logits).
 
         s_feat [B or 1, K, C, h, w], s_mask [B or 1, K, H, W], q_feat [B, C, h, w], q_mask [B, H, W];
         a support batch of 1 is shared by all B queries.
@@ -198,8 +235,11 @@ class FewShotSegmenter(nn.Module):
         if s_feat.shape[0] == 1 and b > 1:  # one support set shared by all queries (adaptation)
             pos, neg = pos.expand(b, -1, -1), neg.expand(b, -1, -1)
             s_feat, s_mask = s_feat.expand(b, *s_feat.shape[1:]), s_mask.expand(b, *s_mask.shape[1:])
-        logits = self.head(q_feat, pos, neg)
-        loss = F.cross_entropy(logits, q_mask)
+        if self.config.head == "bam":
+            loss, logits = self._bam_loss(q_feat, pos, neg, q_mask)
+        else:
+            logits = self.head(q_feat, pos, neg)
+            loss = F.cross_entropy(logits, q_mask)
         if self.config.par_weight > 0:
             pred = logits.argmax(1).unsqueeze(1).float()  # hard mask, as PANet
             qpos, qneg = self.prototypes(q_feat.unsqueeze(1), pred)
@@ -207,6 +247,20 @@ class FewShotSegmenter(nn.Module):
             back = self.head(s_feat.flatten(0, 1), qpos.repeat_interleave(k, 0), qneg.repeat_interleave(k, 0))
             loss = loss + self.config.par_weight * F.cross_entropy(back, s_mask.flatten(0, 1))
         return loss, logits
+
+    def _bam_loss(self, q_feat, pos, neg, q_mask) -> tuple[torch.Tensor, torch.Tensor]:
+        """BAM's losses: the final (ensembled) prediction, the meta learner's own prediction (BAM's
+        auxiliary term, weight 1) and — while the base learner is being trained, i.e. in
+        pretraining, where its parameters require grad — its supervised cross-entropy. BAM
+        trains the base learner in a first stage and freezes it; here both stages run in one
+        pretraining, and adaptation (base frozen) drops the term, which would be a constant."""
+        size = (self.config.height, self.config.width)
+        final, meta, base = (F.interpolate(x, size=size, mode="bilinear", align_corners=False)
+                             for x in bam_forward(self.meta, self.base, self.ensemble, q_feat, pos, neg))
+        loss = F.cross_entropy(final, q_mask) + F.cross_entropy(meta, q_mask)
+        if any(p.requires_grad for p in self.base.parameters()):
+            loss = loss + F.cross_entropy(base, q_mask)
+        return loss, final
 
     # -- parameter split --------------------------------------------------------------
     def trainable_modules(self) -> list[nn.Module]:
