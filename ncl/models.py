@@ -21,7 +21,29 @@ decoder. Every method of the comparison is the same class with a different
   frozen after pretraining) and the Gram-distance ensemble; adaptation trains the meta
   learner and the ensemble (:mod:`ncl.baselines`).
 
-Step 5 registers the ablations here too.
+The paper's ablations are registered here too (Tables III and IV of the paper and two of our own):
+
+* ``ncl_-h-w``, ``ncl_-h+w``, ``ncl_+h-w`` — the depth module with stage 1 (horizontal: beams →
+  image columns) and/or stage 2 (vertical: down each column) attention removed
+  (``ModelConfig.horizontal``/``vertical``); ``-h-w`` is the paper's baseline, the scan warped
+  to the image columns by the camera FOV and duplicated down the rows
+  (:class:`ncl.encoders.DepthAttention`). ``ncl`` itself is ``+h+w``. The letters follow the
+  caption of the paper's Table III, "H and W represent horizontal and vertical attention
+  blocks respectively" (its text reads them as height and width attention instead, i.e. the
+  other way round).
+* ``ncl_p2p`` — NCL without the negative (n2p) prototypes: Table IV's "+p2p −n2p".
+* ``ncl_gap`` — NCL with one global-average prototype per polarity instead of the local
+  (RoIAlign-style) grid.
+* ``vision_p2p`` — vision-only without n2p: column 3 of the paper's Fig. 5 (no depth module,
+  no NCL).
+
+**Fusion variants.** Every method with a lidar branch exists on every fusion of
+:data:`ncl.fusion.FUSIONS` as ``<method>@<fusion>``, e.g. ``ncl@dformer`` or
+``ncl_p2p@dformer`` (:func:`get_method` parses the suffix; nothing is registered per
+fusion). The suffix only overrides ``ModelConfig.fusion``: the model's ``config.method`` stays
+the base name, so the trainable split and the state dict layout are the base method's, and
+:func:`variant_name` recovers the canonical name from a config (a method on its own default
+fusion has no suffix: ``ncl@cmx`` is ``ncl``).
 """
 
 from __future__ import annotations
@@ -102,15 +124,23 @@ class Method:
     overrides: dict
     trainable: tuple[str, ...]
 
+    @property
+    def base(self) -> str:
+        """The registered name without a ``@fusion`` suffix (what ``ModelConfig.method`` holds)."""
+        return self.name.partition("@")[0]
+
     def config(self, **changes) -> ModelConfig:
-        return ModelConfig(**{**dataclasses.asdict(ModelConfig()), **self.overrides, **changes, "method": self.name})
+        return ModelConfig(**{**dataclasses.asdict(ModelConfig()), **self.overrides, **changes, "method": self.base})
 
 
 METHODS: dict[str, Method] = {}
 
 
 def register(method: Method) -> Method:
-    """Add a method to :data:`METHODS` (step 5's baselines and ablations use this)."""
+    """Add a method to :data:`METHODS` (the baselines and ablations use this)."""
+    if not method.name or any(ch in method.name for ch in "@,/ "):
+        raise ValueError(f"method name {method.name!r} must be non-empty without '@', ',', '/' or spaces "
+                         "('@' introduces a fusion variant)")
     METHODS[method.name] = method
     return method
 
@@ -127,13 +157,64 @@ register(Method("cwt", "CWT: support-fitted linear classifier + classifier weigh
 register(Method("bam", "BAM: meta learner + supervised base learner + Gram-distance ensemble, same RGB-D encoder",
                 {"head": "bam", "pool": "gap"}, ("meta", "ensemble")))
 
+# -- ablations (paper Tables III and IV, Fig. 5; pooling is ours). Same trainable split as ncl.
+register(Method("ncl_-h-w", "NCL, depth module without both attention stages: the scan warped to the image "
+                "columns by the camera FOV, duplicated down the rows (paper Table III baseline)",
+                {"horizontal": False, "vertical": False}, ("depth", "decoder")))
+register(Method("ncl_-h+w", "NCL, depth module without the horizontal (beam → column) attention "
+                "(a learned linear beam → column map instead)", {"horizontal": False}, ("depth", "decoder")))
+register(Method("ncl_+h-w", "NCL, depth module without the vertical (row) attention (per-row MLP instead)",
+                {"vertical": False}, ("depth", "decoder")))
+register(Method("ncl_p2p", "NCL without the negative (n2p) prototypes: positive prototype matching only "
+                "(paper Table IV, +p2p -n2p)", {"negative": False}, ("depth", "decoder")))
+register(Method("ncl_gap", "NCL with one global-average prototype per polarity instead of local mask pooling",
+                {"pool": "gap"}, ("depth", "decoder")))
+register(Method("vision_p2p", "vision only and without n2p: no depth module, no NCL (paper Fig. 5, column 3)",
+                {"lidar": False, "negative": False}, ("decoder",)))
+
 
 def get_method(name: str) -> Method:
-    """A method by name; unknown names list the valid ones."""
+    """A method by name; unknown names list the valid ones.
+
+    ``<method>@<fusion>`` is ``<method>`` on another fusion module (module docstring); the
+    method must have a lidar branch, since without one there is nothing to fuse.
+    """
+    base, at, fusion = name.partition("@")
     try:
-        return METHODS[name]
+        method = METHODS[base]
     except KeyError:
-        raise KeyError(f"unknown method {name!r}; valid: {', '.join(METHODS)}") from None
+        raise KeyError(f"unknown method {base!r}; valid: {', '.join(METHODS)} "
+                       f"(each with lidar also as <method>@<fusion>, fusions: {', '.join(FUSIONS)})") from None
+    if not at:
+        return method
+    if fusion not in FUSIONS:
+        raise KeyError(f"unknown fusion {fusion!r} in method {name!r}; valid: {', '.join(FUSIONS)}")
+    if not method.config().lidar:
+        raise KeyError(f"method {base!r} has no lidar branch, so no fusion to choose: use {base!r} without @{fusion}")
+    return dataclasses.replace(method, name=name, description=f"{method.description}; {fusion} fusion",
+                               overrides={**method.overrides, "fusion": fusion})
+
+
+def canonical_name(name: str) -> str:
+    """``name`` with a redundant ``@fusion`` suffix dropped (``ncl@cmx`` → ``ncl``); checks it too."""
+    return variant_name(get_method(name).config())
+
+
+def variant_name(config: ModelConfig) -> str:
+    """The method name a config is an instance of: ``config.method``, plus ``@<fusion>`` when the
+    fusion differs from that method's own (and the model has a fusion at all)."""
+    own = get_method(config.method).config()
+    if not config.lidar or config.fusion == own.fusion:
+        return config.method
+    return f"{config.method}@{config.fusion}"
+
+
+def with_fusion(name: str, fusion: str | None) -> str:
+    """``name`` on ``fusion`` (canonical), or unchanged if the method has no lidar or ``fusion`` is None."""
+    method = get_method(name)
+    if fusion is None or not method.config().lidar:
+        return canonical_name(name)
+    return canonical_name(f"{method.base}@{fusion}")
 
 
 class FewShotSegmenter(nn.Module):
