@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test setup bench figures weights fss clean
+.PHONY: demo test setup bench figures weights fss policy clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -31,6 +31,15 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_world.py
 	$(BIN)/python benchmarks/bench_fss.py
+	$(BIN)/python benchmarks/bench_ppo.py
+
+# The shipped policy (about 37 min on 2 cores): DAgger warm start + PPO, oracle masks, mask shield.
+policy: $(STAMP)
+	$(BIN)/ncl-nav train --perception oracle --shield mask --timesteps 150000 --n-envs 2 --seed 0 \
+		--bc-episodes 200 --dagger-rounds 3 --dagger-episodes 80 --learning-rate 1e-4 --target-kl 0.02 \
+		--eval-every 25000 --out runs/ppo/oracle-mask-dagger
+	cp runs/ppo/oracle-mask-dagger/policy.safetensors ncl_nav/policies/oracle-mask.safetensors
+	cp runs/ppo/oracle-mask-dagger/provenance.json ncl_nav/policies/oracle-mask.json
 
 # The shipped few-shot weights (ncl/weights/), each with its provenance JSON. About 25 min
 # per RGB-D method on 2 cores (run two at a time with --threads 1), 5 min for vision.

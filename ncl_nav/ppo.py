@@ -188,6 +188,9 @@ def provenance(run: str | Path, command: str, seconds: float | None = None) -> d
     record = {"command": command, "config": json.loads((run / "config.json").read_text()),
               "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
               "machine": f"{platform.machine()}, torch {torch.__version__}", "seconds": seconds}
+    imitation = run / "imitation.json"
+    if imitation.is_file():  # the DAgger warm start's rounds (expert: ncl_nav.agents.ScriptedAgent)
+        record["imitation"] = json.loads(imitation.read_text())
     ev = run / "eval" / "evaluations.npz"
     if ev.is_file():
         d = np.load(ev)
@@ -195,6 +198,8 @@ def provenance(run: str | Path, command: str, seconds: float | None = None) -> d
                   "success_rate": float(np.mean(s)) if "successes" in d else None}
                  for t, r, s in zip(d["timesteps"], d["results"], d["successes"] if "successes" in d else d["results"])]
         record["eval_curve"] = curve
+        record["eval_curve_note"] = (f"EvalCallback: {record['config']['eval_episodes']} deterministic episodes on "
+                                     f"{record['config']['domains']}-domain buildings (env seeds offset 10000)")
     return record
 
 

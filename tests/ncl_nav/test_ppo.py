@@ -110,3 +110,14 @@ def test_demo_at_toy_scale(tiny_policy, tmp_path):
     assert set(result["results"]) == {"vision", "oracle"} and result["frames"] == 8
     assert (tmp_path / "episode.mp4").stat().st_size > 1000 and (tmp_path / "episode.png").is_file()
     assert "chair-leg collisions" in report_lines(result)[0]
+
+
+def test_shipped_policy_reaches_goals_with_oracle_masks():
+    """The shipped policy, on novel buildings it never saw, with oracle masks and the shield.
+    README reports 100-episode figures; four episodes keep the test quick and can still fail."""
+    from ncl_nav.experiments import SHIPPED_POLICY, evaluate_policy
+
+    record = json.loads(SHIPPED_POLICY.with_suffix(".json").read_text())
+    assert record["command"].startswith("ncl-nav train") and record["seconds"] > 0
+    result = evaluate_policy(None, "oracle", "mask", episodes=4, domains="novel", seed=1000)
+    assert result["summary"]["success"]["count"] >= 3, result["episodes"]
