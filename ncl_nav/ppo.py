@@ -8,6 +8,7 @@ and checkpoint callbacks, TensorBoard logs and SB3's progress bar come with it. 
 holds ``config.json``, SB3's ``model.zip`` + ``vecnormalize.pkl`` (to resume training), and
 ``policy.safetensors`` — the pickle-free export that ``ncl-nav evaluate`` and the shipped
 policy use (policy weights + observation normalisation + config in the metadata).
+With ``bc_episodes > 0`` the policy starts from a DAgger warm start (``ncl_nav.imitation``).
 """
 
 from __future__ import annotations
