@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ncl_nav.ppo import VECTOR_KEYS
+from ncl_nav.ppo import VECTOR_KEYS, normalise
 
 
 @dataclass(frozen=True)
@@ -87,16 +87,6 @@ def _rollout(job: tuple) -> list[dict]:
     finally:
         env.close()
     return episodes
-
-
-def normalise(obs: dict, rms: dict | None, clip: float = 10.0, eps: float = 1e-8) -> dict:
-    """``VecNormalize``'s transform of the vector keys (identity without statistics)."""
-    if not rms:
-        return obs
-    out = dict(obs)
-    for k, (mean, var) in rms.items():
-        out[k] = np.clip((np.asarray(obs[k]) - mean) / np.sqrt(var + eps), -clip, clip).astype(np.float32)
-    return out
 
 
 def collect(env_kwargs: dict, seeds: list[int], student=None, rms=None, beta: float = 1.0,

@@ -107,6 +107,17 @@ def _sb3_extractor():
 POLICY_KWARGS = {"net_arch": [128, 128]}
 
 
+def normalise(obs: dict, rms: dict | None, clip: float = 10.0, eps: float = 1e-8) -> dict:
+    """``VecNormalize``'s transform of the keys in ``rms`` (name → (mean, var)); the other
+    keys (the mask image) pass through. Identity without statistics."""
+    if not rms:
+        return obs
+    out = dict(obs)
+    for k, (mean, var) in rms.items():
+        out[k] = np.clip((np.asarray(obs[k]) - mean) / np.sqrt(var + eps), -clip, clip).astype(np.float32)
+    return out
+
+
 def make_policy(observation_space: spaces.Dict, action_space: spaces.Box):
     """An untrained ``MultiInputActorCriticPolicy`` with :class:`NavExtractor` — the
     architecture PPO trains and :class:`Policy` loads."""
@@ -254,10 +265,8 @@ class Policy:
         self.policy.eval()
 
     def normalise(self, obs: dict) -> dict:
-        out = dict(obs)
-        for k, (mean, var) in self.rms.items():
-            out[k] = np.clip((obs[k] - mean) / np.sqrt(var + self.eps), -self.clip, self.clip).astype(np.float32)
-        return out
+        """The observation as the policy saw it in training (VecNormalize's statistics)."""
+        return normalise(obs, self.rms, self.clip, self.eps)
 
     def act(self, obs: dict, observation_space: spaces.Dict, action_space: spaces.Box,
             deterministic: bool = True) -> np.ndarray:
