@@ -58,6 +58,19 @@ def pick_frames(data: FrameArrays, rows: int) -> list[tuple[int, int, str]]:
     return picked
 
 
+def _panel_geometry(data: FrameArrays, height: int):
+    """(lidar max range, camera hfov, panel size, nearest-neighbour upscaler) of a figure
+    whose image panels are ``height`` pixels tall."""
+    max_range = float(data.manifest["config"]["lidar"]["max_range"])
+    hfov = float(data.manifest["config"]["camera"]["hfov_deg"])
+    size = (int(round(data.rgb.shape[2] * height / data.rgb.shape[1])), height)
+
+    def up(img):
+        return cv2.resize(img, size, interpolation=cv2.INTER_NEAREST)
+
+    return max_range, hfov, size, up
+
+
 def _support_frame(data: FrameArrays, rng: np.random.Generator, building: int, query: int) -> int:
     return int(rng.choice([i for i in data.buildings[building] if i != query]))
 
@@ -67,13 +80,7 @@ def qualitative_figure(models: Mapping[str, FewShotSegmenter], data: FrameArrays
     """Write the PNG; returns which frames were drawn and each method's chair-leg recall on them."""
     rng = np.random.default_rng(seed)
     picked = pick_frames(data, rows)
-    max_range = float(data.manifest["config"]["lidar"]["max_range"])
-    hfov = float(data.manifest["config"]["camera"]["hfov_deg"])
-    scale = height / data.rgb.shape[1]
-    size = (int(round(data.rgb.shape[2] * scale)), height)
-
-    def up(img):
-        return cv2.resize(img, size, interpolation=cv2.INTER_NEAREST)
+    max_range, hfov, size, up = _panel_geometry(data, height)
 
     grid, record = [], []
     for b, q, domain in picked:
@@ -160,13 +167,7 @@ def fig5_figure(no_depth: FewShotSegmenter, depth_only: FewShotSegmenter, full: 
             raise ValueError(f"the {label!r} model expects {model.config.width}x{model.config.height} images, "
                              f"the data has {data.resolution[0]}x{data.resolution[1]}")
     rng = np.random.default_rng(seed)
-    max_range = float(data.manifest["config"]["lidar"]["max_range"])
-    hfov = float(data.manifest["config"]["camera"]["hfov_deg"])
-    scale = height / data.rgb.shape[1]
-    size = (int(round(data.rgb.shape[2] * scale)), height)
-
-    def up(img):
-        return cv2.resize(img, size, interpolation=cv2.INTER_NEAREST)
+    max_range, hfov, size, up = _panel_geometry(data, height)
 
     grid, record = [], []
     for b, q, domain in pick_frames(data, rows):

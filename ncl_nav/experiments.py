@@ -20,7 +20,7 @@ from typing import Mapping, Sequence
 import cv2
 import numpy as np
 
-from ncl_nav.evaluation import episode_plan, run_episodes, summarise
+from ncl_nav.evaluation import episode_plan, run_episodes, summarise, wilson
 
 SHIPPED_POLICY = Path(__file__).parent / "policies" / "oracle-mask.safetensors"
 PERCEPTIONS = ("ncl", "vision", "panet", "oracle")
@@ -108,8 +108,6 @@ PLOT_CLASSES = (("any contact", None, (90, 90, 220)), ("chair leg", ("chair_leg"
 
 def class_rates(run: dict) -> list[tuple[str, float, float, float]]:
     """(label, rate %, Wilson low, high) of episodes with a collision, overall and by class."""
-    from ncl_nav.evaluation import wilson
-
     eps = run["episodes"]
     named = {c for _, classes, _ in PLOT_CLASSES if classes for c in classes}
     out = []
