@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test setup bench figures weights fss tables policy clean
+.PHONY: demo test lint setup bench figures weights fss tables policy clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -25,11 +25,16 @@ demo: $(STAMP)
 	$(BIN)/ncl-nav fss eval --methods ncl,vision,panet --shots 1 --seeds 1 --out runs/demo/fss
 	$(BIN)/ncl-nav demo --episodes 3 --out runs/demo
 
+# Lint (ruff), the import contract (import-linter, pyproject.toml), then the tests.
 test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_world.py
+	$(BIN)/python benchmarks/bench_textures.py
 	$(BIN)/python benchmarks/bench_fss.py
 	$(BIN)/python benchmarks/bench_ppo.py
 
@@ -49,15 +54,15 @@ weights: $(STAMP)
 # The README's few-shot table (novel buildings, 1/5-shot, 5 seeds) and qualitative figure.
 fss: $(STAMP)
 	$(BIN)/ncl-nav fss eval --methods ncl,vision,panet --shots 1,5 --seeds 5 --domains novel --out runs/fss
-	$(BIN)/ncl-nav fss figure --methods vision,ncl --out docs/fss_qualitative.png
+	$(BIN)/ncl-nav fss figure --methods vision,ncl --out docs/results/fss_qualitative.png
 
-# The README's paper tables (docs/tables/): Table II's CMX rows on the shipped 4000-step weights,
+# The paper tables (docs/results/): Table II's CMX rows on the shipped 4000-step weights,
 # then every table on DFormer with all its methods pretrained for 1500 steps (the 2-core budget of
 # one session; pretrained on demand into runs/fss/w1500, about 8 min each). About 2.5 h in all.
 tables: $(STAMP)
-	$(BIN)/ncl-nav fss tables --table main --fusion cmx --threads 1 --out docs/tables/cmx
+	$(BIN)/ncl-nav fss tables --table main --fusion cmx --threads 1 --out docs/results/cmx
 	$(BIN)/ncl-nav fss tables --table all --fusion dformer --steps 1500 --weights-dir runs/fss/w1500 \
-		--threads 1 --figure docs/fss_fig5.png --out docs/tables/dformer
+		--threads 1 --figure docs/results/fss_fig5.png --out docs/results/dformer
 
 # The README's figures: one drive per domain (one frame each), and one env composite frame.
 figures: $(STAMP)

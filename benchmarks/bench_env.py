@@ -51,8 +51,12 @@ def single_env(steps: int, **kwargs) -> dict:
     finally:
         World.observe = original
     env.close()
-    return {"steps_per_s": steps / wall, "step_ms": 1e3 * wall / steps, "sensor_ms": 1e3 * sensor / steps,
-            "ratio": wall / sensor}
+    return {
+        "steps_per_s": steps / wall,
+        "step_ms": 1e3 * wall / steps,
+        "sensor_ms": 1e3 * sensor / steps,
+        "ratio": wall / sensor,
+    }
 
 
 def vector_env(steps: int, workers: int, **kwargs) -> float:
@@ -87,7 +91,7 @@ def soundness(episodes: int, shield: str, steps: int = 150, **kwargs) -> dict:
 
 def scripted(episodes: int, **kwargs) -> dict:
     """The A* + pure-pursuit reference agent with the env's perception and shield."""
-    from ncl_nav.agents import ScriptedAgent
+    from ncl_nav.nav.agents import ScriptedAgent
 
     env = gym.make("NCLIndoorNav-v0", **kwargs)
     agent = ScriptedAgent(env)
@@ -109,8 +113,13 @@ def scripted(episodes: int, **kwargs) -> dict:
         d[0] += 1
         d[1] += info["is_success"]
     env.close()
-    return {"episodes": episodes, "success_rate": success / episodes, "episodes_with_collision": collided,
-            "spl": float(np.mean(spl)), "by_domain": by_domain}
+    return {
+        "episodes": episodes,
+        "success_rate": success / episodes,
+        "episodes_with_collision": collided,
+        "spl": float(np.mean(spl)),
+        "by_domain": by_domain,
+    }
 
 
 def main() -> None:
@@ -126,8 +135,10 @@ def main() -> None:
     summary = {"config": args.config}
     if args.steps:
         single = single_env(args.steps, config=args.config)
-        print(f"single env ({args.config}, oracle, mask shield): {single['steps_per_s']:.1f} steps/s, step "
-              f"{single['step_ms']:.2f} ms, render+lidar {single['sensor_ms']:.2f} ms, ratio {single['ratio']:.2f}")
+        print(
+            f"single env ({args.config}, oracle, mask shield): {single['steps_per_s']:.1f} steps/s, step "
+            f"{single['step_ms']:.2f} ms, render+lidar {single['sensor_ms']:.2f} ms, ratio {single['ratio']:.2f}"
+        )
         vec = vector_env(args.steps, args.workers, config=args.config)
         print(f"async vector env, {args.workers} workers: {vec:.1f} steps/s")
         summary.update(single=single, vector_steps_per_s=vec)
@@ -136,14 +147,18 @@ def main() -> None:
         for shield in args.shields.split(","):
             r = soundness(args.soundness, shield, config=args.config)
             summary["soundness"][shield] = r
-            print(f"random policy, oracle, shield={shield:<5}: {r['episodes_with_collision']}/{r['episodes']} "
-                  f"episodes with a collision {r['collision_steps_by_class']}")
+            print(
+                f"random policy, oracle, shield={shield:<5}: {r['episodes_with_collision']}/{r['episodes']} "
+                f"episodes with a collision {r['collision_steps_by_class']}"
+            )
     if args.agent_episodes:
         r = scripted(args.agent_episodes, config=args.config, domains="all")
         summary["scripted_agent"] = r
-        print(f"scripted agent (oracle, mask shield, all domains): success {100 * r['success_rate']:.1f}% "
-              f"({args.agent_episodes} episodes), episodes with a collision {r['episodes_with_collision']}, "
-              f"SPL {r['spl']:.3f}, per domain (episodes, successes) {r['by_domain']}")
+        print(
+            f"scripted agent (oracle, mask shield, all domains): success {100 * r['success_rate']:.1f}% "
+            f"({args.agent_episodes} episodes), episodes with a collision {r['episodes_with_collision']}, "
+            f"SPL {r['spl']:.3f}, per domain (episodes, successes) {r['by_domain']}"
+        )
     if args.json:
         print(json.dumps(summary, sort_keys=True))
 

@@ -22,7 +22,7 @@ import torch
 from ncl.adapt import AdaptConfig, adapt
 from ncl.data import FrameArrays
 from ncl.weights import load
-from ncl_nav.fss_cli import standard_data
+from ncl_nav.experiments.fss import standard_data
 
 
 def bench(method: str, data: FrameArrays, repeats: int, batch: int) -> dict:
@@ -32,7 +32,7 @@ def bench(method: str, data: FrameArrays, repeats: int, batch: int) -> dict:
     for k in (1, 5):
         times = []
         for r in range(repeats):
-            s = idx[r * 5:r * 5 + k]
+            s = idx[r * 5 : r * 5 + k]
             times.append(adapt(model, data.rgb[s], data.scan[s], data.mask[s], AdaptConfig()).seconds)
         row[f"adapt_{k}shot_s"] = float(np.median(times))
     adapted = adapt(model, data.rgb[idx[:1]], data.scan[idx[:1]], data.mask[idx[:1]], AdaptConfig(epochs=0))
@@ -45,7 +45,7 @@ def bench(method: str, data: FrameArrays, repeats: int, batch: int) -> dict:
         t.append((time.perf_counter() - t0) * 1000 / len(q))
     row["infer_batch_ms"] = float(np.median(t))
     t = []
-    for i in q[:repeats * 4]:
+    for i in q[: repeats * 4]:
         t0 = time.perf_counter()
         adapted.predict(data.rgb[[i]], data.scan[[i]])
         t.append((time.perf_counter() - t0) * 1000)
@@ -63,12 +63,16 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     data = FrameArrays(standard_data("novel"), labels=False)
     rows = [bench(m, data, args.repeats, args.batch) for m in args.methods.split(",")]
-    print(f"{'method':<8} {'trainable/total':>16} {'adapt 1-shot s':>15} {'adapt 5-shot s':>15} "
-          f"{'infer ms/frame (batch ' + str(args.batch) + ')':>28} {'infer ms (single)':>18}")
+    print(
+        f"{'method':<8} {'trainable/total':>16} {'adapt 1-shot s':>15} {'adapt 5-shot s':>15} "
+        f"{'infer ms/frame (batch ' + str(args.batch) + ')':>28} {'infer ms (single)':>18}"
+    )
     for r in rows:
         p = f"{r['params'][0]}/{r['params'][1]}"
-        print(f"{r['method']:<8} {p:>16} {r['adapt_1shot_s']:>15.2f} {r['adapt_5shot_s']:>15.2f} "
-              f"{r['infer_batch_ms']:>28.2f} {r['infer_single_ms']:>18.2f}")
+        print(
+            f"{r['method']:<8} {p:>16} {r['adapt_1shot_s']:>15.2f} {r['adapt_5shot_s']:>15.2f} "
+            f"{r['infer_batch_ms']:>28.2f} {r['infer_single_ms']:>18.2f}"
+        )
     print(json.dumps({"threads": args.threads, "rows": rows}))
 
 

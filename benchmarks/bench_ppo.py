@@ -20,7 +20,8 @@ import time
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from ncl_nav.ppo import TrainConfig, train
+from ncl_nav.rl.config import TrainConfig
+from ncl_nav.rl.ppo import train
 
 
 class SteadyClock(BaseCallback):
@@ -46,17 +47,24 @@ def main() -> None:
     args = ap.parse_args()
     rows = []
     for p in args.perceptions.split(","):
-        config = TrainConfig(perception=p, timesteps=args.timesteps, n_envs=args.n_envs, eval_every=10**9,
-                             checkpoint_every=10**9)
+        config = TrainConfig(
+            perception=p, timesteps=args.timesteps, n_envs=args.n_envs, eval_every=10**9, checkpoint_every=10**9
+        )
         with tempfile.TemporaryDirectory() as out:
             clock = SteadyClock()
             t0 = time.perf_counter()
             model = train(config, out, progress_bar=False, verbose=0, callbacks=[clock])
             t1 = time.perf_counter()
         first_t, first_n = clock.first
-        rows.append({"perception": p, "timesteps": model.num_timesteps, "seconds": t1 - t0,
-                     "steps_per_second": model.num_timesteps / (t1 - t0),
-                     "steady_steps_per_second": (model.num_timesteps - first_n) / (t1 - first_t)})
+        rows.append(
+            {
+                "perception": p,
+                "timesteps": model.num_timesteps,
+                "seconds": t1 - t0,
+                "steps_per_second": model.num_timesteps / (t1 - t0),
+                "steady_steps_per_second": (model.num_timesteps - first_n) / (t1 - first_t),
+            }
+        )
     base = next((r["steady_steps_per_second"] for r in rows if r["perception"] == "oracle"), None)
     print(f"{'perception':<10} {'steps/s (all)':>14} {'steps/s (steady)':>17} {'ratio to oracle':>16}")
     for r in rows:

@@ -22,7 +22,7 @@ from envs.building import generate_building
 from envs.dataset import DatasetConfig, generate, parse_resolution
 from envs.domains import resolve_domains
 from envs.recording import drive
-from envs.sensors import CameraConfig
+from envs.specs import CameraConfig
 from envs.world import World
 
 PAPER_PAIRS = 91_951
@@ -54,8 +54,14 @@ def stage_costs(domain, resolution, frames: int, seed: int = 0) -> dict:
     bodies = p.getNumBodies(physicsClientId=world.client)
     world.close()
     n = len(poses)
-    return {"domain": domain.name, "build_s": build_s, "bodies": bodies, "render_ms": 1e3 * render / n,
-            "lidar_ms": 1e3 * lidar / n, "physics_ms": 1e3 * physics / frames}
+    return {
+        "domain": domain.name,
+        "build_s": build_s,
+        "bodies": bodies,
+        "render_ms": 1e3 * render / n,
+        "lidar_ms": 1e3 * lidar / n,
+        "physics_ms": 1e3 * physics / frames,
+    }
 
 
 def main() -> None:
@@ -73,8 +79,10 @@ def main() -> None:
     print(f"stage costs at {args.resolution}, one core, ms per frame (physics = one 10 Hz control step = 24 x 240 Hz):")
     print(f"{'domain':<10} {'bodies':>6} {'build s':>8} {'render':>7} {'lidar':>6} {'physics':>8}")
     for r in rows:
-        print(f"{r['domain']:<10} {r['bodies']:>6} {r['build_s']:>8.2f} {r['render_ms']:>7.2f} {r['lidar_ms']:>6.2f} "
-              f"{r['physics_ms']:>8.2f}")
+        print(
+            f"{r['domain']:<10} {r['bodies']:>6} {r['build_s']:>8.2f} {r['render_ms']:>7.2f} {r['lidar_ms']:>6.2f} "
+            f"{r['physics_ms']:>8.2f}"
+        )
     mean = {k: float(np.mean([r[k] for r in rows])) for k in ("render_ms", "lidar_ms", "physics_ms")}
     print(f"{'mean':<10} {'':>6} {'':>8} {mean['render_ms']:>7.2f} {mean['lidar_ms']:>6.2f} {mean['physics_ms']:>8.2f}")
     summary = {"resolution": args.resolution, "stages": rows, "mean": mean}
@@ -89,10 +97,19 @@ def main() -> None:
             shutil.rmtree(out, ignore_errors=True)
         rate = args.samples / wall
         projected = PAPER_PAIRS / rate
-        print(f"generation: {args.samples} samples, {args.workers} workers, {wall:.1f} s -> {rate:.1f} samples/s; "
-              f"projected for {PAPER_PAIRS:,} pairs: {projected / 60:.1f} min")
-        summary.update({"samples": args.samples, "workers": args.workers, "wall_s": wall,
-                        "samples_per_s": rate, "projected_paper_min": projected / 60})
+        print(
+            f"generation: {args.samples} samples, {args.workers} workers, {wall:.1f} s -> {rate:.1f} samples/s; "
+            f"projected for {PAPER_PAIRS:,} pairs: {projected / 60:.1f} min"
+        )
+        summary.update(
+            {
+                "samples": args.samples,
+                "workers": args.workers,
+                "wall_s": wall,
+                "samples_per_s": rate,
+                "projected_paper_min": projected / 60,
+            }
+        )
     if args.json:
         print(json.dumps(summary, sort_keys=True))
 

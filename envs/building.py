@@ -20,7 +20,6 @@ from envs.planning import OccupancyGrid, floor_grid
 from envs.sensors import Lighting
 from envs.textures import MATERIALS, floor_texture, wall_texture
 
-
 LIGHT_ZONE = 5.0  # metres
 
 
@@ -37,8 +36,9 @@ class FloorSurface:
 
     def texture(self):
         """The seamless texture tile for this surface (deterministic from its seed)."""
-        return floor_texture(self.material, self.rgb, np.random.default_rng(self.texture_seed),
-                             contrast=self.contrast, scale=self.scale)
+        return floor_texture(
+            self.material, self.rgb, np.random.default_rng(self.texture_seed), contrast=self.contrast, scale=self.scale
+        )
 
 
 @dataclass
@@ -84,8 +84,9 @@ def _draw_floor(domain: Domain, rect: Rect, rng: np.random.Generator) -> FloorSu
     w = np.array([f.materials[m] for m in names], dtype=float)
     material = names[int(rng.choice(len(names), p=w / w.sum()))]
     rgb = jitter_rgb(f.colors[_pick(rng, f.colors)], f.color_jitter, rng)
-    return FloorSurface(rect, material, rgb, float(rng.uniform(*f.contrast)), float(rng.uniform(*f.scale)),
-                        int(rng.integers(2**31)))
+    return FloorSurface(
+        rect, material, rgb, float(rng.uniform(*f.contrast)), float(rng.uniform(*f.scale)), int(rng.integers(2**31))
+    )
 
 
 def _draw_lights(domain: Domain, plan: FloorPlan, rng: np.random.Generator):
@@ -138,23 +139,52 @@ def generate_building(domain: Domain, seed: int) -> Building:
     yaw_off = math.radians(float(rng.uniform(*lm.yaw_offset_deg)))
     r = float(rng.uniform(0, lm.offset_m))
     a = float(rng.uniform(-math.pi, math.pi))
-    return Building(domain, int(seed), plan, floors, wall_rgb, ceiling, room_lights, hall_light, objects, grid,
-                    yaw_off, (r * math.cos(a), r * math.sin(a)), floor_mean, int(rng.integers(1, 2**31)))
+    return Building(
+        domain,
+        int(seed),
+        plan,
+        floors,
+        wall_rgb,
+        ceiling,
+        room_lights,
+        hall_light,
+        objects,
+        grid,
+        yaw_off,
+        (r * math.cos(a), r * math.sin(a)),
+        floor_mean,
+        int(rng.integers(1, 2**31)),
+    )
 
 
-def single_room(domain: Domain, width: float = 6.0, depth: float = 6.0,
-                objects: list[ObjectSpec] | None = None, seed: int = 0) -> Building:
+def single_room(
+    domain: Domain, width: float = 6.0, depth: float = 6.0, objects: list[ObjectSpec] | None = None, seed: int = 0
+) -> Building:
     """A walled empty room with hand-placed ``objects``: for tests and examples.
 
     Uses the domain's most likely floor material, its first colour and neutral, shadow-free light.
     """
-    plan = FloorPlan(width, depth, 2.5, style="rooms", rooms=[Room(Rect(0, 0, width, depth))],
-                     walls=outer_walls(width, depth))
+    plan = FloorPlan(
+        width, depth, 2.5, style="rooms", rooms=[Room(Rect(0, 0, width, depth))], walls=outer_walls(width, depth)
+    )
     t = WALL_THICKNESS / 2
     material = max(domain.floor.materials, key=domain.floor.materials.get)
     floor = FloorSurface(Rect(-t, -t, width + t, depth + t), material, domain.floor.colors[0], 1.0, 1.0, seed)
     light = Lighting()
     objects = list(objects or [])
     _, grid = floor_grid(width, depth, plan.walls, [o.footprint_corners() for o in objects])
-    return Building(domain, seed, plan, [floor], domain.walls.colors[0], (220, 220, 220), {}, light,
-                    objects, grid, 0.0, (0.0, 0.0), tuple(float(c) for c in floor.texture().mean_rgb))
+    return Building(
+        domain,
+        seed,
+        plan,
+        [floor],
+        domain.walls.colors[0],
+        (220, 220, 220),
+        {},
+        light,
+        objects,
+        grid,
+        0.0,
+        (0.0, 0.0),
+        tuple(float(c) for c in floor.texture().mean_rgb),
+    )

@@ -9,13 +9,23 @@ metadata: ``min``/``max`` bounds, ``choices`` and ``keys`` (allowed keys of a di
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import typing
 from typing import Any
 
 
-class ConfigError(ValueError):
-    """A config document has an unknown key or a bad value; the message names the field."""
+class ConfigError(ValueError, KeyError):
+    """Bad user input — an unknown key or name, a value out of range, an unreadable input file —
+    with a one-line message naming the value and the valid choices.
+
+    The project's one error type for what a user typed or wrote: the CLI prints it as one line
+    (exit 2), while any other exception is a bug and keeps its traceback. It is a ``ValueError``
+    (a bad value) and a ``KeyError`` (an unknown name), so callers may catch either.
+    """
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if len(self.args) == 1 else super(KeyError, self).__str__()
 
 
 def from_dict(cls: type, data: Any, path: str = "") -> Any:
@@ -50,18 +60,43 @@ def to_dict(obj: Any) -> Any:
 
 
 def check_bounds(obj: Any) -> None:
-    """Enforce the ``min``/``max`` field metadata of a dataclass built directly in Python
-    (:func:`from_dict` enforces it for documents); a bad value names its field."""
+    """Enforce the ``min``/``max`` and ``choices`` field metadata of a dataclass built directly in
+    Python (:func:`from_dict` enforces them for documents); a bad value names its field.
+
+    The one validation mechanism of the project's configs: rules live in the field metadata,
+    and a violation is a :class:`ConfigError`. ``choices`` may be a zero-argument callable
+    (a registry's current names).
+    """
+    hints = _hints(type(obj))
     for f in dataclasses.fields(obj):
         v = getattr(obj, f.name)
+        if hints.get(f.name) is int and (isinstance(v, bool) or not isinstance(v, int)):
+            raise ConfigError(f"{f.name} = {v!r} must be an integer")
         if isinstance(v, (int, float)) and not isinstance(v, bool):
             _check_bounds(v, f.name, f.metadata)
+        elif isinstance(v, str) and f.metadata.get("choices"):
+            choices = f.metadata["choices"]
+            choices = tuple(choices()) if callable(choices) else choices
+            if v not in choices:
+                raise ConfigError(f"{f.name} = {v!r} is not one of: {', '.join(map(str, choices))}")
+
+
+@functools.cache
+def _hints(cls: type) -> dict:
+    return typing.get_type_hints(cls)
 
 
 def _check_bounds(value: float, path: str, meta: typing.Mapping) -> None:
     lo, hi = meta.get("min"), meta.get("max")
     if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise ConfigError(f"{path} = {value!r} is out of range [{lo}, {hi}]")
+        bound = (
+            f"in [{lo}, {hi}]"
+            if lo is not None and hi is not None
+            else f"at least {lo}"
+            if lo is not None
+            else f"at most {hi}"
+        )
+        raise ConfigError(f"{path} = {value!r} must be {bound}")
 
 
 def _convert(tp: Any, value: Any, path: str, meta: typing.Mapping) -> Any:
@@ -87,6 +122,7 @@ def _convert(tp: Any, value: Any, path: str, meta: typing.Mapping) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"{path} = {value!r} must be a string")
         choices = meta.get("choices")
+        choices = tuple(choices()) if callable(choices) else choices
         if choices and value not in choices:
             raise ConfigError(f"{path} = {value!r} is not one of: {', '.join(choices)}")
         return value

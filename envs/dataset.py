@@ -13,18 +13,19 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing as mp
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from envs import semantics as sem
 from envs.building import generate_building
+from envs.config import ConfigError, check_bounds
 from envs.domains import Domain, resolve_domains
 from envs.recording import DriveConfig, DriveStats, drive
-from envs.sensors import CameraConfig, LidarConfig
 from envs.shards import MANIFEST, load_manifest, read_meta, shard_name, write_json_atomic, write_shard
+from envs.specs import CameraConfig, LidarConfig
 from envs.world import World
 
 GENERATOR_VERSION = "1.0"
@@ -35,24 +36,25 @@ LEG_WIDTH_BINS = 12  # histogram of chair-leg run widths: 1..11 px, then >= 12
 class DatasetConfig:
     """What to generate. ``domains`` is any domain spec (names, groups, files)."""
 
-    domains: str = "office,lab"
-    samples: int = 1000
-    resolution: tuple[int, int] = (160, 120)  # width, height
-    seed: int = 0
-    samples_per_shard: int = 500
-    frame_every: int = 1  # record every n-th control step (10 Hz control)
+    domains: str = field(
+        default="office,lab",
+        metadata={"help": "built-in names, groups (base, novel, all) or .toml/.json domain files, comma-separated"},
+    )
+    samples: int = field(default=1000, metadata={"min": 1, "help": "total frames (split evenly over domains)"})
+    resolution: tuple[int, int] = field(
+        default=(160, 120), metadata={"help": "camera WIDTHxHEIGHT (160x120; 640x480 as the paper)"}
+    )
+    seed: int = field(default=0, metadata={"min": 0, "help": "dataset seed"})
+    samples_per_shard: int = field(default=500, metadata={"min": 1, "help": "frames per shard (one building each)"})
+    frame_every: int = field(default=1, metadata={"min": 1, "help": "record every n-th 10 Hz control step"})
     lidar: LidarConfig = field(default_factory=LidarConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
 
     def __post_init__(self):
-        for name, low in (("samples", 1), ("samples_per_shard", 1), ("frame_every", 1), ("seed", 0)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                kind = "a positive" if low else "a non-negative"
-                raise ValueError(f"{name} = {value!r} must be {kind} integer")
+        check_bounds(self)
         w, h = self.resolution
         if not (isinstance(w, int) and isinstance(h, int)) or w < 8 or h < 8:
-            raise ValueError(f"resolution = {self.resolution!r} must be two integers of at least 8 (width, height)")
+            raise ConfigError(f"resolution = {self.resolution!r} must be two integers of at least 8 (width, height)")
 
     @property
     def camera(self) -> CameraConfig:
@@ -74,7 +76,7 @@ def parse_resolution(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise ValueError(f"resolution {text!r} must look like 160x120 (width x height)") from None
+        raise ConfigError(f"resolution {text!r} must look like 160x120 (width x height)") from None
     return w, h
 
 
@@ -124,12 +126,19 @@ def _generate_shard(job: tuple[DatasetConfig, Domain, ShardPlan, str]) -> dict:
     arrays = {k: np.stack(v) for k, v in frames.items()}
     arrays["freespace"] = sem.freespace(arrays["labels"])
     meta = {
-        "index": plan.index, "domain": domain.name,
-        "building": plan.building, "building_seed": building_seed, "drive_seed": drive_seed,
-        "count": plan.count, "rooms": len(building.plan.rooms), "objects": len(building.objects),
+        "index": plan.index,
+        "domain": domain.name,
+        "building": plan.building,
+        "building_seed": building_seed,
+        "drive_seed": drive_seed,
+        "count": plan.count,
+        "rooms": len(building.plan.rooms),
+        "objects": len(building.objects),
         "lidar_yaw_offset_deg": math.degrees(building.lidar_yaw_offset),
         "lidar_offset_xy": list(building.lidar_offset_xy),
-        "distance_m": stats.distance, "contacts": stats.contacts, "control_steps": stats.steps,
+        "distance_m": stats.distance,
+        "contacts": stats.contacts,
+        "control_steps": stats.steps,
         "freespace_fraction": float(arrays["freespace"].mean()),
         "chair_leg_pixel_fraction": float((arrays["labels"] == sem.CHAIR_LEG).mean()),
         "chair_leg_widths": chair_leg_widths(arrays["labels"]).tolist(),
@@ -146,10 +155,17 @@ def _config_record(config: DatasetConfig, domains: list[Domain]) -> dict:
         "domains": [d.name for d in domains],
         # The spec without its file path: the same domain read via another path is the same data.
         "domain_specs": [{k: v for k, v in d.to_dict().items() if k != "source"} for d in domains],
-        "samples": config.samples, "resolution": list(config.resolution), "seed": config.seed,
-        "samples_per_shard": config.samples_per_shard, "frame_every": config.frame_every,
-        "camera": {**asdict(cam), "intrinsics": cam.intrinsics.tolist(),
-                   "extrinsics_base_from_camera": cam.extrinsics.tolist(), "vfov_deg": cam.vfov_deg},
+        "samples": config.samples,
+        "resolution": list(config.resolution),
+        "seed": config.seed,
+        "samples_per_shard": config.samples_per_shard,
+        "frame_every": config.frame_every,
+        "camera": {
+            **asdict(cam),
+            "intrinsics": cam.intrinsics.tolist(),
+            "extrinsics_base_from_camera": cam.extrinsics.tolist(),
+            "vfov_deg": cam.vfov_deg,
+        },
         "lidar": {**asdict(config.lidar), "beam_angle_convention": "beam i at 2*pi*i/num_beams CCW from forward"},
         "drive": asdict(config.drive),
         "classes": [{"id": c.id, "name": c.name} for c in sem.CLASSES],
@@ -163,15 +179,21 @@ def _summarise(metas: list[dict], domains: list[Domain]) -> dict:
         n = sum(m["count"] for m in ms)
         widths = np.sum([m["chair_leg_widths"] for m in ms], axis=0) if ms else np.zeros(LEG_WIDTH_BINS)
         per_domain[d.name] = {
-            "samples": n, "buildings": len(ms),
+            "samples": n,
+            "buildings": len(ms),
             "freespace_fraction": sum(m["freespace_fraction"] * m["count"] for m in ms) / max(n, 1),
             "chair_leg_pixel_fraction": sum(m["chair_leg_pixel_fraction"] * m["count"] for m in ms) / max(n, 1),
             "chair_leg_widths": [int(v) for v in widths],
-            "contacts": sum(m["contacts"] for m in ms), "distance_m": sum(m["distance_m"] for m in ms),
+            "contacts": sum(m["contacts"] for m in ms),
+            "distance_m": sum(m["distance_m"] for m in ms),
         }
     widths = np.sum([v["chair_leg_widths"] for v in per_domain.values()], axis=0)
-    return {"per_domain": per_domain, "chair_leg_widths": [int(v) for v in widths],
-            "chair_leg_width_median_px": _hist_median(widths), "contacts": sum(m["contacts"] for m in metas)}
+    return {
+        "per_domain": per_domain,
+        "chair_leg_widths": [int(v) for v in widths],
+        "chair_leg_width_median_px": _hist_median(widths),
+        "contacts": sum(m["contacts"] for m in metas),
+    }
 
 
 def _hist_median(hist: np.ndarray) -> float | None:
@@ -181,18 +203,19 @@ def _hist_median(hist: np.ndarray) -> float | None:
     return float(np.searchsorted(np.cumsum(hist), total / 2) + 1)
 
 
-def generate(config: DatasetConfig, out: str | Path, workers: int = 1,
-             progress: Callable[[int], None] | None = None) -> dict:
+def generate(
+    config: DatasetConfig, out: str | Path, workers: int = 1, progress: Callable[[int], None] | None = None
+) -> dict:
     """Generate (or resume) the dataset in ``out``; returns the manifest.
 
     ``progress`` is called with the number of samples of each shard as it completes.
     """
     if not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers = {workers!r} must be a positive integer")
+        raise ConfigError(f"workers = {workers!r} must be a positive integer")
     domains = resolve_domains(config.domains)
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} is a file; give a directory for the dataset")
+        raise ConfigError(f"--out {out} is a file; give a directory for the dataset")
     out.mkdir(parents=True, exist_ok=True)
     record = json.loads(json.dumps(_config_record(config, domains)))  # as it reads back from disk
     manifest_path = out / MANIFEST
@@ -200,8 +223,10 @@ def generate(config: DatasetConfig, out: str | Path, workers: int = 1,
         previous = json.loads(manifest_path.read_text())
         changed = [k for k in record if previous.get("config", {}).get(k) != record[k]]
         if changed:
-            raise ValueError(f"{out} already holds a dataset generated with different settings ({', '.join(changed)}); "
-                             "choose a new --out directory or delete the old one")
+            raise ConfigError(
+                f"{out} already holds a dataset generated with different settings ({', '.join(changed)}); "
+                "choose a new --out directory or delete the old one"
+            )
     else:
         write_json_atomic(manifest_path, {"status": "incomplete", "config": record})
     for stale in out.glob(".shard-*.tmp"):  # left by a killed run; never a complete shard
@@ -226,9 +251,13 @@ def generate(config: DatasetConfig, out: str | Path, workers: int = 1,
                     progress(meta["count"])
     metas = [done[p.index] for p in plans]
     manifest = {
-        "status": "complete", "config": record, "domain_sources": [d.source for d in domains],
-        "shards": [{"file": shard_name(m["index"]), **{k: v for k, v in m.items() if k not in ("class_pixels",)}}
-                   for m in metas],
+        "status": "complete",
+        "config": record,
+        "domain_sources": [d.source for d in domains],
+        "shards": [
+            {"file": shard_name(m["index"]), **{k: v for k, v in m.items() if k not in ("class_pixels",)}}
+            for m in metas
+        ],
         "total_samples": sum(m["count"] for m in metas),
         "stats": _summarise(metas, domains),
     }

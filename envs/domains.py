@@ -13,11 +13,11 @@ start from a built-in with ``extends = "office"`` and override only some keys.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 from pathlib import Path
-from typing import Iterable, Sequence
 
 from envs.config import ConfigError, from_dict, to_dict
 from envs.textures import MATERIALS
@@ -36,7 +36,15 @@ GROUPS: dict[str, tuple[str, ...]] = {
 }
 
 FURNITURE_KINDS: tuple[str, ...] = (
-    "desk_set", "dining_set", "chair", "stool", "table", "low_obstacle", "cabinet", "shelf", "person",
+    "desk_set",
+    "dining_set",
+    "chair",
+    "stool",
+    "table",
+    "low_obstacle",
+    "cabinet",
+    "shelf",
+    "person",
 )
 LAYOUT_STYLES: tuple[str, ...] = ("rooms", "corridor", "hall")
 
@@ -63,12 +71,19 @@ class LayoutSpec:
 
     def __post_init__(self):
         if self.door_width[0] > self.room_size[0] - 0.7:
-            raise ConfigError(f"layout.door_width = {list(self.door_width)} does not fit layout.room_size = "
-                              f"{list(self.room_size)}: doors need room_size[0] - 0.7 m or less")
-        if self.style == "corridor" and self.corridor_width[1] > min(self.width[0], self.depth[0]) - 2 * self.room_size[0]:
-            raise ConfigError(f"layout.corridor_width = {list(self.corridor_width)} leaves no room for side rooms "
-                              f"(layout.room_size = {list(self.room_size)}) in a building as small as "
-                              f"{self.width[0]} x {self.depth[0]} m")
+            raise ConfigError(
+                f"layout.door_width = {list(self.door_width)} does not fit layout.room_size = "
+                f"{list(self.room_size)}: doors need room_size[0] - 0.7 m or less"
+            )
+        if (
+            self.style == "corridor"
+            and self.corridor_width[1] > min(self.width[0], self.depth[0]) - 2 * self.room_size[0]
+        ):
+            raise ConfigError(
+                f"layout.corridor_width = {list(self.corridor_width)} leaves no room for side rooms "
+                f"(layout.room_size = {list(self.room_size)}) in a building as small as "
+                f"{self.width[0]} x {self.depth[0]} m"
+            )
 
 
 @dataclass(frozen=True)
@@ -184,7 +199,7 @@ def _read_document(path: Path) -> dict:
     raise ConfigError(f"{path}: domain files must end in .toml or .json")
 
 
-@lru_cache(maxsize=None)
+@cache
 def _builtin_document(name: str) -> dict:
     text = resources.files("envs").joinpath("domains", f"{name}.toml").read_text()
     return tomllib.loads(text)
@@ -200,8 +215,9 @@ def domain_from_dict(data: dict, source: str = "dict") -> Domain:
     parent = data.pop("extends", None)
     if parent is not None:
         if parent not in GROUPS["all"]:
-            raise ConfigError(f"{source}: extends = {parent!r} is not a built-in domain; "
-                              f"valid: {', '.join(GROUPS['all'])}")
+            raise ConfigError(
+                f"{source}: extends = {parent!r} is not a built-in domain; valid: {', '.join(GROUPS['all'])}"
+            )
         data = _merge(_builtin_document(parent), data)
     try:
         return from_dict(Domain, {**data, "source": source})
@@ -209,11 +225,11 @@ def domain_from_dict(data: dict, source: str = "dict") -> Domain:
         raise ConfigError(f"{source}: {exc}") from None
 
 
-@lru_cache(maxsize=None)
+@cache
 def builtin_domain(name: str) -> Domain:
     """The built-in domain ``name``; unknown names raise ``KeyError`` listing the valid ones."""
     if name not in GROUPS["all"]:
-        raise KeyError(
+        raise ConfigError(
             f"unknown domain {name!r}; built-in domains: {', '.join(GROUPS['all'])}; "
             f"groups: {', '.join(GROUPS)}; or pass a .toml/.json domain file"
         )
@@ -253,11 +269,13 @@ def resolve_domains(spec: str | Domain | Iterable[str | Domain]) -> list[Domain]
     for d in out:
         if d.name in by_name:
             if by_name[d.name].source != d.source:
-                raise ConfigError(f"two domains are named {d.name!r} ({by_name[d.name].source} and {d.source}); "
-                                  "give each a unique name")
+                raise ConfigError(
+                    f"two domains are named {d.name!r} ({by_name[d.name].source} and {d.source}); "
+                    "give each a unique name"
+                )
             continue
         by_name[d.name] = d
         unique.append(d)
     if not unique:
-        raise ValueError(f"no domains in {spec!r}; choose from {', '.join(GROUPS['all'])} or {', '.join(GROUPS)}")
+        raise ConfigError(f"no domains in {spec!r}; choose from {', '.join(GROUPS['all'])} or {', '.join(GROUPS)}")
     return unique

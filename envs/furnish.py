@@ -3,8 +3,9 @@
 Pure geometry on top of :mod:`envs.objects` — no simulator. Groups (a desk with its chair,
 a dining table with chairs around it) are composed here. Objects keep a walking gap from
 each other, stay clear of doorways, and are only placed where they cut no reachable floor
-off from the rest, so buildings remain navigable; cabinets and shelves stand against walls. Leg colours sometimes copy the floor's (``leg_match_floor``): the
-paper's hard case of chair legs that vanish against the floor.
+off from the rest, so buildings remain navigable; cabinets and shelves stand against walls.
+Leg colours sometimes copy the floor's (``leg_match_floor``): the paper's hard case of chair
+legs that vanish against the floor.
 """
 
 from __future__ import annotations
@@ -118,7 +119,9 @@ class _Placer:
     def __init__(self, plan: FloorPlan, rng: np.random.Generator):
         self.plan, self.rng = plan, rng
         self.placed: list[Rect] = []
-        self.doors = [Rect(x - DOOR_KEEPOUT, y - DOOR_KEEPOUT, x + DOOR_KEEPOUT, y + DOOR_KEEPOUT) for x, y in plan.doors]
+        self.doors = [
+            Rect(x - DOOR_KEEPOUT, y - DOOR_KEEPOUT, x + DOOR_KEEPOUT, y + DOOR_KEEPOUT) for x, y in plan.doors
+        ]
         self.fine, self.grid = floor_grid(plan.width, plan.depth, plan.walls, oversample=OVERSAMPLE)
         self.reach = self.grid.free_space(PASSAGE_RADIUS)
 
@@ -130,8 +133,11 @@ class _Placer:
         # Pillars and partition walls inside the room count as obstacles too; an object
         # standing against a wall (wall_gap 0) may come within 1 cm of it.
         wall_margin = 0.01 if wall_gap == 0.0 else 0.05
-        return not (_overlaps(box, self.placed, group_gap) or _overlaps(box, self.doors, 0.0)
-                    or _overlaps(box, self.plan.walls, wall_margin))
+        return not (
+            _overlaps(box, self.placed, group_gap)
+            or _overlaps(box, self.doors, 0.0)
+            or _overlaps(box, self.plan.walls, wall_margin)
+        )
 
     def keeps_floor_connected(self, group: list[obj.ObjectSpec]) -> bool:
         """Accept ``group`` only if no reachable floor becomes unreachable (a few cells of
@@ -147,8 +153,9 @@ class _Placer:
         self.fine, self.grid, self.reach = fine, grid, reach
         return True
 
-    def accept(self, group: list[obj.ObjectSpec], box: Rect, room: Rect, wall_gap: float,
-               group_gap: float = GROUP_GAP) -> bool:
+    def accept(
+        self, group: list[obj.ObjectSpec], box: Rect, room: Rect, wall_gap: float, group_gap: float = GROUP_GAP
+    ) -> bool:
         """Place ``group`` (bounding box ``box``) if it fits and keeps the floor connected."""
         if self.fits(box, room, wall_gap, group_gap) and self.keeps_floor_connected(group):
             self.placed.append(box)
@@ -167,8 +174,12 @@ class _Placer:
                 # Back of the cabinet touches the wall: the object's -y face faces the wall.
                 t = 0.06 + hy + 0.02
                 u = float(self.rng.uniform(0.1, 0.9))
-                x, y = [(r.x0 + u * r.width, r.y0 + t), (r.x1 - t, r.y0 + u * r.depth),
-                        (r.x0 + u * r.width, r.y1 - t), (r.x0 + t, r.y0 + u * r.depth)][side]
+                x, y = [
+                    (r.x0 + u * r.width, r.y0 + t),
+                    (r.x1 - t, r.y0 + u * r.depth),
+                    (r.x0 + u * r.width, r.y1 - t),
+                    (r.x0 + t, r.y0 + u * r.depth),
+                ][side]
                 wall_gap = 0.0
             else:
                 x, y = float(self.rng.uniform(r.x0, r.x1)), float(self.rng.uniform(r.y0, r.y1))
@@ -197,8 +208,9 @@ def _rows(room: Room, rng: np.random.Generator, pal: _Palette, placer: _Placer) 
     return out
 
 
-def furnish(plan: FloorPlan, domain: Domain, floor_rgb,
-            rng: np.random.Generator) -> tuple[list[obj.ObjectSpec], OccupancyGrid]:
+def furnish(
+    plan: FloorPlan, domain: Domain, floor_rgb, rng: np.random.Generator
+) -> tuple[list[obj.ObjectSpec], OccupancyGrid]:
     """Draw and place all furniture of a building; returns the objects and the planning grid
     (walls and footprints, see :func:`envs.planning.floor_grid`)."""
     f = domain.furniture

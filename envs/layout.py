@@ -49,7 +49,7 @@ class Rect:
     def center(self) -> tuple[float, float]:
         return (0.5 * (self.x0 + self.x1), 0.5 * (self.y0 + self.y1))
 
-    def shrink(self, m: float) -> "Rect":
+    def shrink(self, m: float) -> Rect:
         return Rect(self.x0 + m, self.y0 + m, self.x1 - m, self.y1 - m)
 
 
@@ -120,8 +120,12 @@ def generate_plan(spec: LayoutSpec, rng: np.random.Generator) -> FloorPlan:
 def outer_walls(width: float, depth: float) -> list[Rect]:
     """The four exterior walls of a ``width`` × ``depth`` building, centred on its outline."""
     t = WALL_THICKNESS / 2
-    return [Rect(-t, -t, width + t, t), Rect(-t, depth - t, width + t, depth + t),
-            Rect(-t, -t, t, depth + t), Rect(width - t, -t, width + t, depth + t)]
+    return [
+        Rect(-t, -t, width + t, t),
+        Rect(-t, depth - t, width + t, depth + t),
+        Rect(-t, -t, t, depth + t),
+        Rect(width - t, -t, width + t, depth + t),
+    ]
 
 
 def _split_range(lo: float, hi: float, min_size: float, rng: np.random.Generator) -> float | None:
@@ -214,10 +218,16 @@ def _plan_hall(outer: Rect, spec, rng, segments, rooms) -> None:
         rooms.append(Room(outer, "hall"))
         return
     if along_x:
-        hall, band = Rect(outer.x0, outer.y0, outer.x1, outer.y1 - strip), Rect(outer.x0, outer.y1 - strip, outer.x1, outer.y1)
+        hall, band = (
+            Rect(outer.x0, outer.y0, outer.x1, outer.y1 - strip),
+            Rect(outer.x0, outer.y1 - strip, outer.x1, outer.y1),
+        )
         seg_axis, seg_c, a, b = 0, outer.y1 - strip, outer.x0, outer.x1
     else:
-        hall, band = Rect(outer.x0, outer.y0, outer.x1 - strip, outer.y1), Rect(outer.x1 - strip, outer.y0, outer.x1, outer.y1)
+        hall, band = (
+            Rect(outer.x0, outer.y0, outer.x1 - strip, outer.y1),
+            Rect(outer.x1 - strip, outer.y0, outer.x1, outer.y1),
+        )
         seg_axis, seg_c, a, b = 1, outer.x1 - strip, outer.y0, outer.y1
     rooms.append(Room(hall, "hall"))
     first = len(rooms)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+
 import numpy as np
 import pybullet as p
 
@@ -52,8 +53,10 @@ class ObjectSpec:
     @property
     def height(self) -> float:
         """Top of the highest part above the floor."""
-        return max(pt.pos[2] + (pt.size[2] if pt.shape == "box" else pt.size[1] / 2 if pt.shape == "cylinder" else pt.size[0])
-                   for pt in self.parts)
+        return max(
+            pt.pos[2] + (pt.size[2] if pt.shape == "box" else pt.size[1] / 2 if pt.shape == "cylinder" else pt.size[0])
+            for pt in self.parts
+        )
 
 
 def jitter_rgb(rgb, amount: float, rng: np.random.Generator) -> tuple[float, float, float]:
@@ -77,7 +80,9 @@ def chair(rng: np.random.Generator, leg_rgb: RGB, body_rgb: RGB, leg_radius: tup
     for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
         parts.append(Part("cylinder", (r, leg_len), (sx * inset, sy * inset, leg_len / 2), leg_rgb, sem.CHAIR_LEG))
     back_h = _u(rng, 0.35, 0.45)
-    parts.append(Part("box", (0.015, half, back_h / 2), (-half + 0.015, 0, seat_h + back_h / 2), body_rgb, sem.CHAIR_BODY))
+    parts.append(
+        Part("box", (0.015, half, back_h / 2), (-half + 0.015, 0, seat_h + back_h / 2), body_rgb, sem.CHAIR_BODY)
+    )
     return ObjectSpec("chair", parts, (half, half))
 
 
@@ -91,7 +96,11 @@ def stool(rng: np.random.Generator, leg_rgb: RGB, body_rgb: RGB, leg_radius: tup
     leg_len = seat_h - 0.04
     for k in range(n):
         a = 2 * math.pi * k / n
-        parts.append(Part("cylinder", (r, leg_len), (ring * math.cos(a), ring * math.sin(a), leg_len / 2), leg_rgb, sem.CHAIR_LEG))
+        parts.append(
+            Part(
+                "cylinder", (r, leg_len), (ring * math.cos(a), ring * math.sin(a), leg_len / 2), leg_rgb, sem.CHAIR_LEG
+            )
+        )
     return ObjectSpec("stool", parts, (seat_r, seat_r))
 
 
@@ -106,8 +115,11 @@ def table(rng: np.random.Generator, leg_rgb: RGB, top_rgb: RGB, size: tuple[floa
     parts = [Part("box", (hx, hy, thick / 2), (0, 0, top_h - thick / 2), top_rgb, sem.TABLE_TOP)]
     for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
         pos = (sx * (hx - inset), sy * (hy - inset), leg_len / 2)
-        leg = Part("cylinder", (r, leg_len), pos, leg_rgb, sem.TABLE_LEG) if round_legs else \
-            Part("box", (r, r, leg_len / 2), pos, leg_rgb, sem.TABLE_LEG)
+        leg = (
+            Part("cylinder", (r, leg_len), pos, leg_rgb, sem.TABLE_LEG)
+            if round_legs
+            else Part("box", (r, r, leg_len / 2), pos, leg_rgb, sem.TABLE_LEG)
+        )
         parts.append(leg)
     return ObjectSpec("table", parts, (hx, hy))
 
@@ -124,16 +136,22 @@ def low_obstacle(rng: np.random.Generator, rgb: RGB) -> ObjectSpec:
 def cabinet(rng: np.random.Generator, rgb: RGB) -> ObjectSpec:
     """A closed cabinet 0.9–2.0 m tall, to stand against a wall."""
     hx, hy, h = _u(rng, 0.2, 0.6), _u(rng, 0.2, 0.3), _u(rng, 0.9, 2.0)
-    return ObjectSpec("cabinet", [Part("box", (hx, hy, h / 2), (0, 0, h / 2), rgb, sem.FURNITURE)], (hx, hy),
-                      tags={"against_wall": True})
+    return ObjectSpec(
+        "cabinet",
+        [Part("box", (hx, hy, h / 2), (0, 0, h / 2), rgb, sem.FURNITURE)],
+        (hx, hy),
+        tags={"against_wall": True},
+    )
 
 
 def shelf(rng: np.random.Generator, rgb: RGB) -> ObjectSpec:
     """An open shelving unit: four posts and 4–5 boards, 1.8–2.2 m tall."""
     hx, hy, h = _u(rng, 0.45, 1.0), _u(rng, 0.2, 0.3), _u(rng, 1.8, 2.2)
     post = 0.02
-    parts = [Part("box", (post, post, h / 2), (sx * (hx - post), sy * (hy - post), h / 2), rgb, sem.FURNITURE)
-             for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1))]
+    parts = [
+        Part("box", (post, post, h / 2), (sx * (hx - post), sy * (hy - post), h / 2), rgb, sem.FURNITURE)
+        for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1))
+    ]
     n = int(rng.integers(4, 6))
     for k in range(n):
         z = 0.08 + k * (h - 0.1) / (n - 1)
@@ -199,4 +217,3 @@ def spawn(client: int, spec: ObjectSpec) -> tuple[int, list[int]]:
         physicsClientId=client,
     )
     return body, [pt.cls for pt in spec.parts]
-

@@ -1,9 +1,10 @@
-"""Occupancy grid of a building floor and an A* planner on it.
+"""Occupancy grid of a building floor, an A* planner and geodesic distance fields on it.
 
-Used to drive collision-free recording trajectories (like the paper's tele-operated runs)
-and, later, for geodesic start/goal distances and the scripted reference agent. The grid
-marks walls and the full footprint of every furniture object as occupied; it is inflated
-by the robot's radius so that planning a point path is planning the robot.
+Used to drive collision-free recording trajectories (like the paper's tele-operated runs),
+for the navigation task's geodesic start/goal distances, progress and waypoint, and by the
+scripted reference agent. The grid marks walls and the full footprint of every furniture
+object as occupied; it is inflated by the robot's radius so that planning a point path is
+planning the robot. Everything here is pure numpy/OpenCV.
 """
 
 from __future__ import annotations
@@ -16,8 +17,16 @@ import cv2
 import numpy as np
 
 _SQRT2 = math.sqrt(2.0)
-_NEIGHBOURS = ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
-               (1, 1, _SQRT2), (1, -1, _SQRT2), (-1, 1, _SQRT2), (-1, -1, _SQRT2))
+_NEIGHBOURS = (
+    (1, 0, 1.0),
+    (-1, 0, 1.0),
+    (0, 1, 1.0),
+    (0, -1, 1.0),
+    (1, 1, _SQRT2),
+    (1, -1, _SQRT2),
+    (-1, 1, _SQRT2),
+    (-1, -1, _SQRT2),
+)
 
 
 @dataclass
@@ -30,7 +39,7 @@ class OccupancyGrid:
     clearance_map: np.ndarray | None = None  # precise clearance, set by :meth:`coarsen`
 
     @classmethod
-    def empty(cls, width: float, depth: float, resolution: float = 0.1, margin: float = 0.5) -> "OccupancyGrid":
+    def empty(cls, width: float, depth: float, resolution: float = 0.1, margin: float = 0.5) -> OccupancyGrid:
         """An all-free grid covering [-margin, width+margin] × [-margin, depth+margin]."""
         nx = int(math.ceil((width + 2 * margin) / resolution))
         ny = int(math.ceil((depth + 2 * margin) / resolution))
@@ -68,7 +77,7 @@ class OccupancyGrid:
         free = (~self.occupied).astype(np.uint8)
         return cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * self.resolution
 
-    def coarsen(self, factor: int) -> "OccupancyGrid":
+    def coarsen(self, factor: int) -> OccupancyGrid:
         """A grid ``factor`` times coarser for fast planning that keeps this grid's precision.
 
         A coarse cell is occupied if any fine cell in it is, and its clearance is the minimum
@@ -121,8 +130,9 @@ def clearance_cost(grid: OccupancyGrid, comfortable: float = 1.2, weight: float 
     return weight * np.clip(comfortable - grid.clearance(), 0.0, None)
 
 
-def floor_grid(width: float, depth: float, walls, footprints=(), resolution: float = 0.1,
-               oversample: int = 4) -> tuple[OccupancyGrid, OccupancyGrid]:
+def floor_grid(
+    width: float, depth: float, walls, footprints=(), resolution: float = 0.1, oversample: int = 4
+) -> tuple[OccupancyGrid, OccupancyGrid]:
     """(fine, planning) grids of a building: walls (rectangles with x0, y0, x1, y1) and
     object footprints (N×2 corner arrays) rasterised ``oversample`` times finer than the
     planning grid, which keeps the fine grid's clearance (see :meth:`OccupancyGrid.coarsen`).
@@ -137,8 +147,9 @@ def floor_grid(width: float, depth: float, walls, footprints=(), resolution: flo
     return fine, fine.coarsen(oversample)
 
 
-def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
-          cost: np.ndarray | None = None) -> list[tuple[int, int]] | None:
+def astar(
+    free: np.ndarray, start: tuple[int, int], goal: tuple[int, int], cost: np.ndarray | None = None
+) -> list[tuple[int, int]] | None:
     """8-connected A* over ``free`` cells from ``start`` to ``goal`` (row, col).
 
     ``cost`` adds a per-cell penalty (e.g. for low clearance) on top of path length.
@@ -219,11 +230,52 @@ def distance_field(free: np.ndarray, goal: tuple[int, int], resolution: float) -
     field = dist.reshape(h, w)
     reached = np.isfinite(field)
     # Nearest reached cell for every other cell (labels index the zero pixels of the input).
-    gap, labels = cv2.distanceTransformWithLabels((~reached).astype(np.uint8), cv2.DIST_L2, 5,
-                                                  labelType=cv2.DIST_LABEL_PIXEL)
+    gap, labels = cv2.distanceTransformWithLabels(
+        (~reached).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
+    )
     rows, cols = np.nonzero(reached)
     order = np.zeros(labels.max() + 1, dtype=np.int64)
     zero_pixels = np.nonzero((~reached).astype(np.uint8) == 0)
     order[labels[zero_pixels]] = np.arange(zero_pixels[0].size)
     nearest = field[zero_pixels][order[labels]]
     return np.where(reached, field, nearest + gap) * resolution
+
+
+def map_free_space(width: float, depth: float, walls, footprints, resolution: float, radius: float) -> np.ndarray:
+    """Cells where a disc of ``radius`` fits on the floor of a building *map*: walls and the given
+    object footprints only (see :func:`floor_grid`), shaped like the building's planning grid.
+
+    A navigation stack's global planner knows such a map, not the objects that move."""
+    _, known = floor_grid(width, depth, walls, footprints, resolution=resolution)
+    return known.free_space(radius)
+
+
+def field_at(field: np.ndarray, grid: OccupancyGrid, x: float, y: float) -> float:
+    """Value of a per-cell ``field`` (e.g. :func:`distance_field`) at world point (x, y),
+    bilinear between cell centres: a per-cell value would jump in whole cells."""
+    fx = (x - grid.origin[0]) / grid.resolution - 0.5
+    fy = (y - grid.origin[1]) / grid.resolution - 0.5
+    c0 = int(np.clip(math.floor(fx), 0, field.shape[1] - 2))
+    r0 = int(np.clip(math.floor(fy), 0, field.shape[0] - 2))
+    tx, ty = float(np.clip(fx - c0, 0, 1)), float(np.clip(fy - r0, 0, 1))
+    f = field[r0 : r0 + 2, c0 : c0 + 2]
+    return float((1 - ty) * ((1 - tx) * f[0, 0] + tx * f[0, 1]) + ty * ((1 - tx) * f[1, 0] + tx * f[1, 1]))
+
+
+def descend(field: np.ndarray, cell: tuple[int, int], steps: int) -> tuple[int, int]:
+    """The cell reached from ``cell`` after up to ``steps`` steepest-descent moves over the
+    8-neighbours of ``field`` (e.g. down a :func:`distance_field` towards its goal); it stops
+    early at a local minimum."""
+    r, c = cell
+    h, w = field.shape
+    for _ in range(steps):
+        best, nxt = field[r, c], None
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                rr, cc = r + dr, c + dc
+                if (dr or dc) and 0 <= rr < h and 0 <= cc < w and field[rr, cc] < best:
+                    best, nxt = field[rr, cc], (rr, cc)
+        if nxt is None:
+            break
+        r, c = nxt
+    return r, c

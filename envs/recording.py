@@ -10,8 +10,8 @@ they should stay at zero and the dataset manifest reports them.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Iterator
 
 import numpy as np
 
@@ -46,8 +46,14 @@ def _angle(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
-def drive(world: World, rng: np.random.Generator, n_frames: int, frame_every: int = 1,
-          config: DriveConfig | None = None, stats: DriveStats | None = None) -> Iterator[Frame]:
+def drive(
+    world: World,
+    rng: np.random.Generator,
+    n_frames: int,
+    frame_every: int = 1,
+    config: DriveConfig | None = None,
+    stats: DriveStats | None = None,
+) -> Iterator[Frame]:
     """Yield ``n_frames`` frames from a collision-free drive through ``world``'s building."""
     cfg = config or DriveConfig()
     stats = stats if stats is not None else DriveStats()
@@ -67,8 +73,10 @@ def drive(world: World, rng: np.random.Generator, n_frames: int, frame_every: in
             if not path:
                 failures += 1
                 if failures > 20:
-                    raise RuntimeError(f"no reachable goal in building {world.building.domain.name}"
-                                       f"/{world.building.seed}: the free floor is too small")
+                    raise RuntimeError(
+                        f"no reachable goal in building {world.building.domain.name}"
+                        f"/{world.building.seed}: the free floor is too small"
+                    )
                 continue
             failures = 0
         s = world.robot.state()
@@ -93,8 +101,9 @@ def drive(world: World, rng: np.random.Generator, n_frames: int, frame_every: in
             yield world.observe(rng)
 
 
-def pursue(path: list[tuple[float, float]], pose: tuple[float, float, float], clearance: float,
-           cfg: DriveConfig) -> tuple[float, float] | None:
+def pursue(
+    path: list[tuple[float, float]], pose: tuple[float, float, float], clearance: float, cfg: DriveConfig
+) -> tuple[float, float] | None:
     """Pure-pursuit (v, ω) along ``path`` (waypoints within the lookahead are popped from it);
     None once the last waypoint is reached. ``clearance`` (metres to the nearest obstacle)
     slows the robot down near obstacles."""
@@ -120,8 +129,9 @@ def _remaining(path: list[tuple[float, float]], x: float, y: float) -> float:
     return d + sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(path[:-1], path[1:]))
 
 
-def _plan(world: World, free: np.ndarray, cost: np.ndarray, rng: np.random.Generator,
-          cfg: DriveConfig) -> list[tuple[float, float]]:
+def _plan(
+    world: World, free: np.ndarray, cost: np.ndarray, rng: np.random.Generator, cfg: DriveConfig
+) -> list[tuple[float, float]]:
     """An A* path (every other cell) from the robot to a random goal, preferably at least
     ``min_goal_distance`` away."""
     grid = world.grid

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from envs import semantics as sem
+from envs.config import ConfigError
 
 
 def label_overlay(rgb: np.ndarray, labels: np.ndarray, alpha: float = 0.55) -> np.ndarray:
@@ -24,8 +25,14 @@ def label_overlay(rgb: np.ndarray, labels: np.ndarray, alpha: float = 0.55) -> n
     return out.astype(np.uint8)
 
 
-def polar_plot(scan: np.ndarray, scan_class: np.ndarray | None, max_range: float, hfov_deg: float,
-               size: int = 240, background: int = 24) -> np.ndarray:
+def polar_plot(
+    scan: np.ndarray,
+    scan_class: np.ndarray | None,
+    max_range: float,
+    hfov_deg: float,
+    size: int = 240,
+    background: int = 24,
+) -> np.ndarray:
     """Top-down plot of a scan (robot at the centre, forward = up) with the camera FOV wedge."""
     img = np.full((size, size, 3), background, dtype=np.uint8)
     c = size // 2
@@ -56,8 +63,16 @@ def caption(img: np.ndarray, text: str) -> np.ndarray:
     return img
 
 
-def preview_row(rgb: np.ndarray, labels: np.ndarray, scan: np.ndarray, scan_class: np.ndarray,
-                max_range: float, hfov_deg: float, height: int = 240, title: str = "") -> np.ndarray:
+def preview_row(
+    rgb: np.ndarray,
+    labels: np.ndarray,
+    scan: np.ndarray,
+    scan_class: np.ndarray,
+    max_range: float,
+    hfov_deg: float,
+    height: int = 240,
+    title: str = "",
+) -> np.ndarray:
     """RGB | label overlay | lidar polar plot, each ``height`` pixels tall."""
     scale = height / rgb.shape[0]
     size = (int(round(rgb.shape[1] * scale)), height)
@@ -83,10 +98,10 @@ def preview_dataset(root, out, rows: int = 6, height: int = 240) -> dict:
     from envs.shards import load_manifest, read_shard
 
     if rows < 1:
-        raise ValueError(f"rows = {rows} must be at least 1")
+        raise ConfigError(f"rows = {rows} must be at least 1")
     out = Path(out)
     if out.suffix.lower() != ".png":
-        raise ValueError(f"--out {out} must be a .png file")
+        raise ConfigError(f"--out {out} must be a .png file")
     root = Path(root)
     manifest = load_manifest(root)
     cfg = manifest["config"]
@@ -107,8 +122,18 @@ def preview_dataset(root, out, rows: int = 6, height: int = 240) -> dict:
         for rank in ranks:
             i = order[min(rank, len(order) - 1)]
             title = f"{meta['domain']} b{meta['building']} #{i}"
-            lines.append(preview_row(arrays["rgb"][i], arrays["labels"][i], arrays["scan"][i], arrays["scan_class"][i],
-                                     cfg["lidar"]["max_range"], cfg["camera"]["hfov_deg"], height, title))
+            lines.append(
+                preview_row(
+                    arrays["rgb"][i],
+                    arrays["labels"][i],
+                    arrays["scan"][i],
+                    arrays["scan_class"][i],
+                    cfg["lidar"]["max_range"],
+                    cfg["camera"]["hfov_deg"],
+                    height,
+                    title,
+                )
+            )
     grid = np.vstack([np.vstack([ln, np.full((4, ln.shape[1], 3), 255, np.uint8)]) for ln in lines])
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR)):
@@ -116,8 +141,16 @@ def preview_dataset(root, out, rows: int = 6, height: int = 240) -> dict:
     return {"out": str(out), "rows": len(lines), "size": [int(grid.shape[1]), int(grid.shape[0])]}
 
 
-def topdown_map(occupied: np.ndarray, resolution: float, origin, pose, goal, trail=(), size: int = 240,
-                footprint: tuple[float, float] = (0.7, 0.58)) -> np.ndarray:
+def topdown_map(
+    occupied: np.ndarray,
+    resolution: float,
+    origin,
+    pose,
+    goal,
+    trail=(),
+    size: int = 240,
+    footprint: tuple[float, float] = (0.7, 0.58),
+) -> np.ndarray:
     """Top-down view of the floor (obstacles light, floor dark) with the robot's footprint,
     the goal and the travelled trail, scaled to ``size`` pixels on the longer side."""
     h, w = occupied.shape

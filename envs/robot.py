@@ -19,42 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
-
-@dataclass(frozen=True)
-class RobotConfig:
-    """Geometry, dynamics and limits of the robot. Lengths in metres."""
-
-    chassis_size: tuple[float, float, float] = (0.62, 0.40, 0.22)  # length, width, height
-    chassis_clearance: float = 0.08  # ground to chassis bottom
-    wheel_radius: float = 0.12
-    wheel_width: float = 0.08
-    wheel_base: float = 0.46  # front-rear axle distance
-    track: float = 0.50  # left-right wheel centre distance
-    chassis_mass: float = 45.0
-    wheel_mass: float = 2.0
-    wheel_friction: float = 1.0
-    max_wheel_torque: float = 40.0
-    icr_factor: float = 1.0  # effective track / geometric track (skid-steer slip)
-    lateral_friction_scale: float = 0.3  # anisotropic: rubber slides more along the axle
-    kp_linear: float = 0.5
-    ki_linear: float = 4.0
-    kp_angular: float = 1.0
-    ki_angular: float = 1.0
-    max_wheel_speed: float = 25.0  # rad/s
-    max_linear: float = 1.0  # m/s
-    max_angular: float = 1.5  # rad/s
-    mast_height: float = 0.55  # top of the camera mast above the ground
-
-    @property
-    def footprint(self) -> tuple[float, float]:
-        """(length, width) of the outer footprint, wheels included."""
-        return (max(self.chassis_size[0], self.wheel_base + 2 * self.wheel_radius), self.track + self.wheel_width)
-
-    @property
-    def radius(self) -> float:
-        """Radius of the disc that covers the footprint."""
-        length, width = self.footprint
-        return 0.5 * math.hypot(length, width)
+from envs.specs import RobotConfig
 
 
 @dataclass
@@ -79,8 +44,9 @@ def configure_physics(client: int, physics_hz: int = 240) -> None:
 class Robot:
     """The robot body in one PyBullet client. Every call passes ``physicsClientId``."""
 
-    def __init__(self, client: int, config: RobotConfig | None = None,
-                 pose: tuple[float, float, float] = (0.0, 0.0, 0.0)):
+    def __init__(
+        self, client: int, config: RobotConfig | None = None, pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ):
         self.client = client
         self.config = config or RobotConfig()
         self.body = self._build(pose)
@@ -93,15 +59,22 @@ class Robot:
         lx, ly, lz = c.chassis_size
         chassis_z = c.chassis_clearance + lz / 2
         base_col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[lx / 2, ly / 2, lz / 2], physicsClientId=cid)
-        base_vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[lx / 2, ly / 2, lz / 2],
-                                       rgbaColor=[0.85, 0.45, 0.1, 1], physicsClientId=cid)
+        base_vis = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=[lx / 2, ly / 2, lz / 2], rgbaColor=[0.85, 0.45, 0.1, 1], physicsClientId=cid
+        )
         wheel_col = p.createCollisionShape(p.GEOM_SPHERE, radius=c.wheel_radius, physicsClientId=cid)
-        wheel_vis = p.createVisualShape(p.GEOM_CYLINDER, radius=c.wheel_radius, length=c.wheel_width,
-                                        rgbaColor=[0.1, 0.1, 0.1, 1], physicsClientId=cid)
+        wheel_vis = p.createVisualShape(
+            p.GEOM_CYLINDER,
+            radius=c.wheel_radius,
+            length=c.wheel_width,
+            rgbaColor=[0.1, 0.1, 0.1, 1],
+            physicsClientId=cid,
+        )
         mast_h = c.mast_height - (c.chassis_clearance + lz)
         mast_col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.04, 0.06, mast_h / 2], physicsClientId=cid)
-        mast_vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.04, 0.06, mast_h / 2],
-                                       rgbaColor=[0.2, 0.2, 0.2, 1], physicsClientId=cid)
+        mast_vis = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=[0.04, 0.06, mast_h / 2], rgbaColor=[0.2, 0.2, 0.2, 1], physicsClientId=cid
+        )
         wx, wy = c.wheel_base / 2, c.track / 2
         wz = c.wheel_radius - chassis_z  # wheel centres relative to the chassis centre
         wheel_pos = [[wx, wy, wz], [-wx, wy, wz], [wx, -wy, wz], [-wx, -wy, wz]]
@@ -127,9 +100,15 @@ class Robot:
             physicsClientId=cid,
         )
         for j in range(n):
-            p.changeDynamics(body, j, lateralFriction=c.wheel_friction, rollingFriction=0.0,
-                             spinningFriction=0.0, anisotropicFriction=[1.0, 1.0, c.lateral_friction_scale],
-                             physicsClientId=cid)
+            p.changeDynamics(
+                body,
+                j,
+                lateralFriction=c.wheel_friction,
+                rollingFriction=0.0,
+                spinningFriction=0.0,
+                anisotropicFriction=[1.0, 1.0, c.lateral_friction_scale],
+                physicsClientId=cid,
+            )
             p.setJointMotorControl2(body, j, p.VELOCITY_CONTROL, targetVelocity=0, force=0, physicsClientId=cid)
         return body
 
@@ -137,8 +116,9 @@ class Robot:
         """Teleport to (x, y, yaw) at rest."""
         c = self.config
         z = c.chassis_clearance + c.chassis_size[2] / 2 + 0.002
-        p.resetBasePositionAndOrientation(self.body, [x, y, z], p.getQuaternionFromEuler([0, 0, yaw]),
-                                          physicsClientId=self.client)
+        p.resetBasePositionAndOrientation(
+            self.body, [x, y, z], p.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=self.client
+        )
         p.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
         for j in self.wheel_joints:
             p.resetJointState(self.body, j, 0.0, 0.0, physicsClientId=self.client)
@@ -187,9 +167,14 @@ class Robot:
         wl, wr = float(np.clip(wl, -limit, limit)), float(np.clip(wr, -limit, limit))
         # The wheel cylinders' axis points along body -y after the rotation, so a positive
         # joint speed rolls the wheel backwards; negate to drive forwards.
-        p.setJointMotorControlArray(self.body, self.wheel_joints, p.VELOCITY_CONTROL,
-                                    targetVelocities=[-wl, -wl, -wr, -wr], forces=[c.max_wheel_torque] * 4,
-                                    physicsClientId=self.client)
+        p.setJointMotorControlArray(
+            self.body,
+            self.wheel_joints,
+            p.VELOCITY_CONTROL,
+            targetVelocities=[-wl, -wl, -wr, -wr],
+            forces=[c.max_wheel_torque] * 4,
+            physicsClientId=self.client,
+        )
 
     def state(self) -> RobotState:
         """Current planar pose and body-frame (v, ω)."""

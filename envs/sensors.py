@@ -20,6 +20,7 @@ import numpy as np
 import pybullet as p
 
 from envs import semantics as sem
+from envs.specs import CameraConfig, LidarConfig
 
 
 @dataclass(frozen=True)
@@ -32,94 +33,6 @@ class Lighting:
     diffuse: float = 0.5
     specular: float = 0.05
     shadows: bool = False
-
-
-@dataclass(frozen=True)
-class CameraConfig:
-    """Front RGB camera: resolution, field of view and mount on the robot."""
-
-    width: int = 160
-    height: int = 120
-    hfov_deg: float = 80.0
-    mount_xyz: tuple[float, float, float] = (0.30, 0.0, 0.52)  # in the base frame
-    pitch_deg: float = 20.0  # downwards, so the floor ahead fills the lower image
-    near: float = 0.05
-    far: float = 15.0
-    noise_std: float = 2.0  # sensor noise in 8-bit levels
-
-    def __post_init__(self):
-        if self.width < 8 or self.height < 8:
-            raise ValueError(f"camera resolution {self.width}x{self.height} is too small; use at least 8x8")
-        if not 20.0 <= self.hfov_deg <= 150.0:
-            raise ValueError(f"hfov_deg = {self.hfov_deg} must lie in [20, 150]")
-
-    @property
-    def vfov_deg(self) -> float:
-        """Vertical field of view implied by the horizontal one and the aspect ratio."""
-        return math.degrees(2 * math.atan(math.tan(math.radians(self.hfov_deg) / 2) * self.height / self.width))
-
-    @property
-    def intrinsics(self) -> np.ndarray:
-        """3×3 pinhole matrix K (square pixels)."""
-        f = (self.width / 2) / math.tan(math.radians(self.hfov_deg) / 2)
-        return np.array([[f, 0, (self.width - 1) / 2], [0, f, (self.height - 1) / 2], [0, 0, 1]])
-
-    @property
-    def extrinsics(self) -> np.ndarray:
-        """4×4 transform from camera (OpenCV) coordinates to the robot base frame."""
-        t = math.radians(self.pitch_deg)
-        forward = np.array([math.cos(t), 0.0, -math.sin(t)])
-        down = np.array([-math.sin(t), 0.0, -math.cos(t)])
-        right = np.array([0.0, -1.0, 0.0])
-        T = np.eye(4)
-        T[:3, :3] = np.stack([right, down, forward], axis=1)
-        T[:3, 3] = self.mount_xyz
-        return T
-
-
-    def project(self, points_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pixel coordinates (N×2, pixel-index convention) and depth (N) of base-frame points;
-        a point is in front of the camera where depth > 0."""
-        T = np.linalg.inv(self.extrinsics)
-        p = np.c_[points_base, np.ones(len(points_base))] @ T.T
-        z = p[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uv = (self.intrinsics @ p[:, :3].T).T[:, :2] / z[:, None]
-        return uv, z
-
-    def sees(self, points_base: np.ndarray) -> np.ndarray:
-        """Which base-frame points project inside the image, in front of the camera."""
-        uv, z = self.project(points_base)
-        return ((z > self.near) & (uv[:, 0] >= -0.5) & (uv[:, 0] < self.width - 0.5)
-                & (uv[:, 1] >= -0.5) & (uv[:, 1] < self.height - 0.5))
-
-
-@dataclass(frozen=True)
-class LidarConfig:
-    """A planar 1D lidar: beams, plane height, range and noise."""
-
-    num_beams: int = 360
-    height: float = 0.35  # above low boxes (≤ 0.20 m), below chair seats and table tops
-    min_range: float = 0.05
-    max_range: float = 5.0
-    noise_std: float = 0.01
-    dropout: float = 0.005
-    mount_xy: tuple[float, float] = (0.0, 0.0)
-
-    def __post_init__(self):
-        if self.num_beams < 4:
-            raise ValueError(f"num_beams = {self.num_beams} must be at least 4")
-        if not 0 < self.min_range < self.max_range:
-            raise ValueError(f"need 0 < min_range < max_range, got {self.min_range}, {self.max_range}")
-        if not 0.0 <= self.dropout < 1.0:
-            raise ValueError(f"dropout = {self.dropout} must lie in [0, 1)")
-        if not 0.0 <= self.noise_std <= 1.0:
-            raise ValueError(f"noise_std = {self.noise_std} must lie in [0, 1] metres")
-
-    @property
-    def angles(self) -> np.ndarray:
-        """Nominal beam angles (radians, CCW from forward)."""
-        return np.arange(self.num_beams) * (2 * math.pi / self.num_beams)
 
 
 class Camera:
@@ -140,9 +53,14 @@ class Camera:
         eye = R @ self._eye_b + np.array([x, y, 0.0])
         return p.computeViewMatrix(eye.tolist(), (eye + R @ self._fwd_b).tolist(), (R @ self._up_b).tolist())
 
-    def render(self, pose: tuple[float, float, float], light: Lighting, label_lut: np.ndarray,
-               ceiling_rgb: tuple[int, int, int] = (200, 200, 200),
-               rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def render(
+        self,
+        pose: tuple[float, float, float],
+        light: Lighting,
+        label_lut: np.ndarray,
+        ceiling_rgb: tuple[int, int, int] = (200, 200, 200),
+        rng: np.random.Generator | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Render (rgb uint8 H×W×3, labels uint8 H×W) from the robot at ``pose``.
 
         ``label_lut[body, link + 1]`` maps the segmentation buffer to class ids. Pixels that
@@ -152,12 +70,20 @@ class Camera:
         """
         c = self.config
         _, _, rgba, _, seg = p.getCameraImage(
-            c.width, c.height, self.view_matrix(*pose), self._proj,
-            renderer=p.ER_TINY_RENDERER, shadow=int(light.shadows),
-            lightDirection=list(light.direction), lightColor=list(light.color),
-            lightAmbientCoeff=light.ambient, lightDiffuseCoeff=light.diffuse,
+            c.width,
+            c.height,
+            self.view_matrix(*pose),
+            self._proj,
+            renderer=p.ER_TINY_RENDERER,
+            shadow=int(light.shadows),
+            lightDirection=list(light.direction),
+            lightColor=list(light.color),
+            lightAmbientCoeff=light.ambient,
+            lightDiffuseCoeff=light.diffuse,
             lightSpecularCoeff=light.specular,
-            flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX, physicsClientId=self.client)
+            flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
+            physicsClientId=self.client,
+        )
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(c.height, c.width, 4)[:, :, :3].copy()
         labels = decode_segmentation(np.asarray(seg).reshape(c.height, c.width), label_lut)
         # A vertical gradient on the ceiling: lit near the lamps, darker towards the walls.
@@ -190,8 +116,9 @@ def decode_segmentation(seg: np.ndarray, label_lut: np.ndarray) -> np.ndarray:
     return labels
 
 
-def footprint_exit_distance(angles: np.ndarray, origin: tuple[float, float],
-                            half_length: float, half_width: float) -> np.ndarray:
+def footprint_exit_distance(
+    angles: np.ndarray, origin: tuple[float, float], half_length: float, half_width: float
+) -> np.ndarray:
     """Distance along each beam from ``origin`` to the edge of the robot's footprint box.
 
     Rays start just beyond it so the lidar never sees its own chassis or mast.
@@ -206,8 +133,9 @@ def footprint_exit_distance(angles: np.ndarray, origin: tuple[float, float],
 class Lidar:
     """Casts ``num_beams`` rays in one horizontal plane with ``rayTestBatch``."""
 
-    def __init__(self, client: int, config: LidarConfig | None = None,
-                 footprint_half: tuple[float, float] = (0.35, 0.30)):
+    def __init__(
+        self, client: int, config: LidarConfig | None = None, footprint_half: tuple[float, float] = (0.35, 0.30)
+    ):
         self.client = client
         self.config = config or LidarConfig()
         self.footprint_half = footprint_half
@@ -227,8 +155,9 @@ class Lidar:
         start = footprint_exit_distance(self._angles_b, tuple(self._origin_b), *self.footprint_half) + 0.01
         self._start = np.maximum(start, c.min_range)
 
-    def scan(self, pose: tuple[float, float, float], label_lut: np.ndarray,
-             rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def scan(
+        self, pose: tuple[float, float, float], label_lut: np.ndarray, rng: np.random.Generator | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(ranges float32 [num_beams], hit classes uint8 [num_beams]) from the robot at ``pose``."""
         c = self.config
         x, y, yaw = pose
@@ -241,8 +170,9 @@ class Lidar:
         starts = origin + d * self._start[:, None]
         ends = origin + d * c.max_range
         z = np.full((c.num_beams, 1), c.height)
-        hits = p.rayTestBatch(np.hstack([starts, z]).tolist(), np.hstack([ends, z]).tolist(),
-                              numThreads=1, physicsClientId=self.client)
+        hits = p.rayTestBatch(
+            np.hstack([starts, z]).tolist(), np.hstack([ends, z]).tolist(), numThreads=1, physicsClientId=self.client
+        )
         body = np.array([h[0] for h in hits])
         link = np.array([h[1] for h in hits])
         frac = np.array([h[2] for h in hits])

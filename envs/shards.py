@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from envs.config import ConfigError
+
 ARRAYS: tuple[str, ...] = ("rgb", "scan", "scan_class", "labels", "freespace", "pose")
 MANIFEST = "manifest.json"
 _EPOCH = (1980, 1, 1, 0, 0, 0)  # the zip format's earliest date: no wall clock in the bytes
@@ -41,8 +43,12 @@ def write_shard(path: str | Path, arrays: dict[str, np.ndarray], meta: dict[str,
                 for name in ARRAYS:
                     buf = io.BytesIO()
                     np.lib.format.write_array(buf, np.ascontiguousarray(arrays[name]), allow_pickle=False)
-                    zf.writestr(zipfile.ZipInfo(f"{name}.npy", _EPOCH), buf.getvalue(),
-                                compress_type=zipfile.ZIP_DEFLATED, compresslevel=6)
+                    zf.writestr(
+                        zipfile.ZipInfo(f"{name}.npy", _EPOCH),
+                        buf.getvalue(),
+                        compress_type=zipfile.ZIP_DEFLATED,
+                        compresslevel=6,
+                    )
                 zf.writestr(zipfile.ZipInfo("meta.json", _EPOCH), json.dumps(meta, sort_keys=True, indent=1))
             fh.flush()
             os.fsync(fh.fileno())
@@ -63,7 +69,7 @@ def read_shard(path: str | Path, arrays: tuple[str, ...] = ARRAYS) -> tuple[dict
             meta = json.loads(zf.read("meta.json"))
             out = {a: np.load(io.BytesIO(zf.read(f"{a}.npy")), allow_pickle=False) for a in arrays}
     except (zipfile.BadZipFile, KeyError, ValueError) as exc:
-        raise ValueError(f"{path} is not a valid ncl-nav shard ({exc}); regenerate it") from None
+        raise ConfigError(f"{path} is not a valid ncl-nav shard ({exc}); regenerate it") from None
     return out, meta
 
 
@@ -88,5 +94,5 @@ def load_manifest(root: str | Path) -> dict:
         raise FileNotFoundError(f"no dataset in {root}: {MANIFEST} is missing (run `ncl-nav dataset generate`)")
     manifest = json.loads(path.read_text())
     if manifest.get("status") != "complete":
-        raise ValueError(f"dataset in {root} is incomplete; rerun the same `ncl-nav dataset generate` to resume")
+        raise ConfigError(f"dataset in {root} is incomplete; rerun the same `ncl-nav dataset generate` to resume")
     return manifest

@@ -186,8 +186,9 @@ def _terrazzo(rng, size, base, accent, contrast, scale):
 
 
 def _vinyl(rng, size, base, accent, contrast, scale):
-    lum = 1 + contrast * (0.025 * _noise(rng, size, size * 0.1) + 0.012 * _noise(rng, size, size * 0.02)
-                          + 0.006 * _noise(rng, size, 0.6))
+    lum = 1 + contrast * (
+        0.025 * _noise(rng, size, size * 0.1) + 0.012 * _noise(rng, size, size * 0.02) + 0.006 * _noise(rng, size, 0.6)
+    )
     img = base * lum[..., None]
     if rng.random() < 0.6:
         # Sheet vinyl comes in ~2 m rolls, so at most one welded seam per repeat, mid-tile.
@@ -214,8 +215,14 @@ def _concrete(rng, size, base, accent, contrast, scale):
     return _lerp(img, accent, (min(contrast, 1.0) * crack)[..., None]), 2.5 * scale
 
 
-_BUILDERS = {"carpet": _carpet, "tiles": _tiles, "wood": _wood,
-             "terrazzo": _terrazzo, "vinyl": _vinyl, "concrete": _concrete}
+_BUILDERS = {
+    "carpet": _carpet,
+    "tiles": _tiles,
+    "wood": _wood,
+    "terrazzo": _terrazzo,
+    "vinyl": _vinyl,
+    "concrete": _concrete,
+}
 
 
 def _finish(img: np.ndarray, metres: float) -> FloorTexture:
@@ -224,9 +231,16 @@ def _finish(img: np.ndarray, metres: float) -> FloorTexture:
     return FloorTexture(image=image, metres=float(metres), mean_rgb=tuple(float(v) for v in mean))
 
 
-def floor_texture(material: str, base_rgb: Sequence[float], rng: np.random.Generator, *,
-                  size: int = 256, contrast: float = 1.0, scale: float = 1.0,
-                  accent_rgb: Sequence[float] | None = None) -> FloorTexture:
+def floor_texture(
+    material: str,
+    base_rgb: Sequence[float],
+    rng: np.random.Generator,
+    *,
+    size: int = 256,
+    contrast: float = 1.0,
+    scale: float = 1.0,
+    accent_rgb: Sequence[float] | None = None,
+) -> FloorTexture:
     """Generate a seamless floor texture of one of `MATERIALS`.
 
     `base_rgb` is the main colour and `accent_rgb` the secondary one (grout, chips, flecks,
@@ -248,8 +262,9 @@ def floor_texture(material: str, base_rgb: Sequence[float], rng: np.random.Gener
     return _finish(img, metres)
 
 
-def wall_texture(base_rgb: Sequence[float], rng: np.random.Generator, *,
-                 size: int = 64, contrast: float = 1.0) -> FloorTexture:
+def wall_texture(
+    base_rgb: Sequence[float], rng: np.random.Generator, *, size: int = 64, contrast: float = 1.0
+) -> FloorTexture:
     """Subtle painted-wall texture (nearly flat paint with faint low-frequency variation); repeat ~1 m."""
     base = _check_rgb(base_rgb, "base_rgb")
     size = _check_size(size)

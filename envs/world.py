@@ -19,9 +19,9 @@ import pybullet as p
 from envs import semantics as sem
 from envs.building import Building
 from envs.objects import spawn
-from envs.robot import Robot, RobotConfig, configure_physics
-from envs.sensors import Camera, CameraConfig, Lidar, LidarConfig
-
+from envs.robot import Robot, configure_physics
+from envs.sensors import Camera, Lidar
+from envs.specs import CameraConfig, LidarConfig, RobotConfig
 
 _SHAPE_ARRAY_MAX = 16
 
@@ -45,8 +45,15 @@ class Frame:
 class World:
     """One building, one robot, one camera and one lidar in a private PyBullet client."""
 
-    def __init__(self, building: Building, camera: CameraConfig | None = None, lidar: LidarConfig | None = None,
-                 robot: RobotConfig | None = None, physics_hz: int = 240, control_hz: int = 10):
+    def __init__(
+        self,
+        building: Building,
+        camera: CameraConfig | None = None,
+        lidar: LidarConfig | None = None,
+        robot: RobotConfig | None = None,
+        physics_hz: int = 240,
+        control_hz: int = 10,
+    ):
         if physics_hz % control_hz:
             raise ValueError(f"physics_hz ({physics_hz}) must be a multiple of control_hz ({control_hz})")
         self.building = building
@@ -81,8 +88,14 @@ class World:
         r = surface.rect
         verts = [[r.x0, r.y0, z], [r.x1, r.y0, z], [r.x1, r.y1, z], [r.x0, r.y1, z]]
         uvs = [[x / tex.metres, y / tex.metres] for x, y, _ in verts]
-        vis = p.createVisualShape(p.GEOM_MESH, vertices=verts, indices=[0, 1, 2, 0, 2, 3], uvs=uvs,
-                                  normals=[[0, 0, 1]] * 4, physicsClientId=self.client)
+        vis = p.createVisualShape(
+            p.GEOM_MESH,
+            vertices=verts,
+            indices=[0, 1, 2, 0, 2, 3],
+            uvs=uvs,
+            normals=[[0, 0, 1]] * 4,
+            physicsClientId=self.client,
+        )
         return vis, self._load_texture(tex.image)
 
     def _load_texture(self, image: np.ndarray) -> int:
@@ -126,11 +139,17 @@ class World:
             halves = [[w.width / 2, w.depth / 2, h / 2] for w in chunk]
             centres = [[*w.center, h / 2] for w in chunk]
             n = len(chunk)
-            col = p.createCollisionShapeArray([p.GEOM_BOX] * n, halfExtents=halves, collisionFramePositions=centres,
-                                              physicsClientId=self.client)
-            vis = p.createVisualShapeArray([p.GEOM_BOX] * n, halfExtents=halves, visualFramePositions=centres,
-                                           visualFrameOrientations=[[0, 0, 0, 1]] * n, rgbaColors=[rgba] * n,
-                                           physicsClientId=self.client)
+            col = p.createCollisionShapeArray(
+                [p.GEOM_BOX] * n, halfExtents=halves, collisionFramePositions=centres, physicsClientId=self.client
+            )
+            vis = p.createVisualShapeArray(
+                [p.GEOM_BOX] * n,
+                halfExtents=halves,
+                visualFramePositions=centres,
+                visualFrameOrientations=[[0, 0, 0, 1]] * n,
+                rgbaColors=[rgba] * n,
+                physicsClientId=self.client,
+            )
             body = p.createMultiBody(0, col, vis, physicsClientId=self.client)
             if tex_id is not None:
                 self._texture(body, tex_id)
@@ -202,7 +221,7 @@ class World:
             p.disconnect(self.client)
             self._closed = True
 
-    def __enter__(self) -> "World":
+    def __enter__(self) -> World:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -3,9 +3,11 @@
 Given K labelled support frames, the method's trainable modules (NCL: depth module +
 decoder) are trained for ``epochs`` epochs with cross-entropy, AdamW (lr 6e-5, weight decay
 0.01) and WarmUpPolyLR (power 0.9, 5 warm-up epochs); the RGB backbone and the fusion stay
-frozen. Each epoch predicts every support frame from the prototypes of all K support
-frames. The result, :class:`Adapted`, holds the adapted copy of the model and the support
-prototypes, so predicting a query costs one encoder pass and the head.
+frozen. Each epoch predicts every support frame from the head's summary of all K support
+frames (:meth:`ncl.heads.FewShotHead.adaptation_loss`; BAM's leaves each frame out). The
+result, :class:`Adapted`, holds the adapted copy of the model and its head's summary of the
+support set (:meth:`ncl.heads.FewShotHead.summarise`), so predicting a query costs one
+encoder pass and the head.
 
 The frozen RGB backbone's support features are computed once, which is most of why
 120 epochs take about a second on a CPU.
@@ -22,6 +24,7 @@ import numpy as np
 import torch
 
 from envs.config import check_bounds
+from ncl.heads import Support
 from ncl.models import FewShotSegmenter
 
 
@@ -67,33 +70,38 @@ def to_tensors(rgb: np.ndarray, scan: np.ndarray, mask: np.ndarray | None = None
 
 
 class Adapted:
-    """A model adapted to one building: ``predict`` gives freespace probabilities or masks."""
+    """A model adapted to one building: ``predict`` gives freespace masks, ``logits`` the raw logits.
 
-    def __init__(self, model: FewShotSegmenter, s_feat: torch.Tensor, s_mask: torch.Tensor, seconds: float,
-                 losses: list[float]):
+    ``support`` is the head's summary of the K support frames (one support set), shared by
+    every query batch.
+    """
+
+    def __init__(
+        self, model: FewShotSegmenter, s_feat: torch.Tensor, s_mask: torch.Tensor, seconds: float, losses: list[float]
+    ):
         self.model = model.eval()
         with torch.no_grad():
-            self.pos, self.neg = model.prototypes(s_feat.unsqueeze(0), s_mask.unsqueeze(0))
+            self.support: Support = model.head.summarise(s_feat.unsqueeze(0), s_mask.unsqueeze(0))
         self.seconds, self.losses = seconds, losses
 
     @torch.no_grad()
     def logits(self, rgb: torch.Tensor, scan: torch.Tensor) -> torch.Tensor:
         q = self.model.features(rgb, scan)
-        n = q.shape[0]
-        return self.model.head(q, self.pos.expand(n, -1, -1), self.neg.expand(n, -1, -1))
+        return self.model.head.logits(q, self.support.expand(q.shape[0]))
 
     def predict(self, rgb: np.ndarray, scan: np.ndarray, batch: int = 64) -> np.ndarray:
         """uint8 0/1 freespace masks [N, H, W] for uint8 images [N, H, W, 3] and scans [N, beams]."""
         out = []
         for i in range(0, len(rgb), batch):
-            r, s, _ = to_tensors(rgb[i:i + batch], scan[i:i + batch])
+            r, s, _ = to_tensors(rgb[i : i + batch], scan[i : i + batch])
             lo = self.logits(r, s)
             out.append((lo[:, 1] > lo[:, 0]).to(torch.uint8).numpy())  # argmax over 2, ~50× faster on CPU
         return np.concatenate(out) if out else np.zeros((0,) + rgb.shape[1:3], np.uint8)
 
 
-def adapt(model: FewShotSegmenter, rgb: np.ndarray, scan: np.ndarray, mask: np.ndarray,
-          config: AdaptConfig = AdaptConfig()) -> Adapted:
+def adapt(
+    model: FewShotSegmenter, rgb: np.ndarray, scan: np.ndarray, mask: np.ndarray, config: AdaptConfig = AdaptConfig()
+) -> Adapted:
     """Adapt a copy of ``model`` to K support frames (uint8 [K, H, W, 3], [K, beams], [K, H, W])."""
     if len(rgb) == 0:
         raise ValueError("adaptation needs at least one support frame")
@@ -127,8 +135,10 @@ def adapt(model: FewShotSegmenter, rgb: np.ndarray, scan: np.ndarray, mask: np.n
             sched.step()
             losses.append(float(loss.detach()))
             if not math.isfinite(losses[-1]):
-                raise ValueError(f"adaptation loss became {losses[-1]} at epoch {len(losses)}; "
-                                 f"lr {config.lr} is too high for this model")
+                raise ValueError(
+                    f"adaptation loss became {losses[-1]} at epoch {len(losses)}; "
+                    f"lr {config.lr} is too high for this model"
+                )
     with torch.no_grad():
         feat = net.fuse(rgb_feat, s)
     return Adapted(net, feat, m, time.perf_counter() - start, losses)

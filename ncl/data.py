@@ -9,13 +9,14 @@ cache, or all at once with ``preload=True`` for small sets.
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from envs.config import ConfigError
 from envs.shards import load_manifest, read_shard
 
 _ARRAYS = ("rgb", "scan", "labels", "freespace")
@@ -32,8 +33,14 @@ class FrameDataset(Dataset):
     select frames; an unknown name or index is an error listing what the dataset holds.
     """
 
-    def __init__(self, root: str | Path, domains: Iterable[str] | str | None = None,
-                 shards: Iterable[int] | None = None, preload: bool = False, cache_shards: int = 4):
+    def __init__(
+        self,
+        root: str | Path,
+        domains: Iterable[str] | str | None = None,
+        shards: Iterable[int] | None = None,
+        preload: bool = False,
+        cache_shards: int = 4,
+    ):
         self.root = Path(root)
         self.manifest = load_manifest(self.root)
         all_shards = self.manifest["shards"]
@@ -42,13 +49,15 @@ class FrameDataset(Dataset):
         wanted = set(domains) if domains is not None else None
         available = sorted({s["domain"] for s in all_shards})
         if wanted is not None and not wanted <= set(available):
-            raise KeyError(f"domains {sorted(wanted - set(available))} are not in {root}; it holds {', '.join(available)}")
+            raise ConfigError(
+                f"domains {sorted(wanted - set(available))} are not in {root}; it holds {', '.join(available)}"
+            )
         self.shards = [s for s in all_shards if wanted is None or s["domain"] in wanted]
         if shards is not None:
             keep = set(shards)
             unknown = keep - {s["index"] for s in all_shards}
             if unknown:
-                raise KeyError(f"shards {sorted(unknown)} are not in {root}; it holds 0..{len(all_shards) - 1}")
+                raise ConfigError(f"shards {sorted(unknown)} are not in {root}; it holds 0..{len(all_shards) - 1}")
             self.shards = [s for s in self.shards if s["index"] in keep]
         self.index = [(k, i) for k, s in enumerate(self.shards) for i in range(s["count"])]
         self._cache: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()

@@ -48,8 +48,9 @@ def nominal_beam_angles(num_beams: int) -> torch.Tensor:
     return torch.arange(num_beams, dtype=torch.float64) * (2 * math.pi / num_beams)
 
 
-def column_weights(width: int, hfov_deg: float, beam_angles: torch.Tensor | int,
-                   yaw_offset_deg: float = 0.0) -> torch.Tensor:
+def column_weights(
+    width: int, hfov_deg: float, beam_angles: torch.Tensor | int, yaw_offset_deg: float = 0.0
+) -> torch.Tensor:
     """The [width, beams] averaging matrix of the FOV warp (each row sums to 1).
 
     Geometry of ``envs.sensors.CameraConfig.intrinsics``: focal ``f = (width/2)/tan(hfov/2)``,
@@ -72,8 +73,11 @@ def column_weights(width: int, hfov_deg: float, beam_angles: torch.Tensor | int,
         raise ValueError(f"width = {width} must be at least 1")
     if not 0.0 < hfov_deg < 180.0:
         raise ValueError(f"hfov_deg = {hfov_deg} must lie in (0, 180)")
-    angles = nominal_beam_angles(beam_angles) if isinstance(beam_angles, int) else \
-        torch.as_tensor(beam_angles, dtype=torch.float64).flatten()
+    angles = (
+        nominal_beam_angles(beam_angles)
+        if isinstance(beam_angles, int)
+        else torch.as_tensor(beam_angles, dtype=torch.float64).flatten()
+    )
     if angles.numel() == 0:
         raise ValueError("need at least one beam")
     phi = angles + math.radians(yaw_offset_deg)
@@ -98,8 +102,13 @@ def column_weights(width: int, hfov_deg: float, beam_angles: torch.Tensor | int,
     return (weights / weights.sum(1, keepdim=True)).float()
 
 
-def warp_scan_to_columns(scan: torch.Tensor, width: int, hfov_deg: float = DEFAULT_HFOV_DEG,
-                         beam_angles: torch.Tensor | None = None, yaw_offset_deg: float = 0.0) -> torch.Tensor:
+def warp_scan_to_columns(
+    scan: torch.Tensor,
+    width: int,
+    hfov_deg: float = DEFAULT_HFOV_DEG,
+    beam_angles: torch.Tensor | None = None,
+    yaw_offset_deg: float = 0.0,
+) -> torch.Tensor:
     """The scan warped to the image width: [..., beams] ranges → [..., width] (see
     :func:`column_weights`); ``beam_angles`` defaults to the nominal ``2π i / beams``."""
     angles = scan.shape[-1] if beam_angles is None else beam_angles
@@ -119,8 +128,12 @@ class RGBBackbone(nn.Module):
     def __init__(self, channels: int = 32, hidden: int = 16):
         super().__init__()
         self.net = nn.Sequential(
-            nn.Conv2d(3, hidden, 3, stride=2, padding=1), nn.GroupNorm(4, hidden), nn.GELU(),
-            nn.Conv2d(hidden, channels, 3, stride=2, padding=1), nn.GroupNorm(4, channels), nn.GELU(),
+            nn.Conv2d(3, hidden, 3, stride=2, padding=1),
+            nn.GroupNorm(4, hidden),
+            nn.GELU(),
+            nn.Conv2d(hidden, channels, 3, stride=2, padding=1),
+            nn.GroupNorm(4, channels),
+            nn.GELU(),
         )
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
@@ -181,10 +194,21 @@ class DepthAttention(nn.Module):
     still mixes nothing across pixels, columns or beams.
     """
 
-    def __init__(self, num_beams: int, rows: int, cols: int, channels: int = 32, dim: int = 32,
-                 row_dim: int = 16, heads: int = 4, max_range: float = 5.0,
-                 horizontal: bool = True, vertical: bool = True,
-                 hfov_deg: float = DEFAULT_HFOV_DEG, yaw_offset_deg: float = 0.0):
+    def __init__(
+        self,
+        num_beams: int,
+        rows: int,
+        cols: int,
+        channels: int = 32,
+        dim: int = 32,
+        row_dim: int = 16,
+        heads: int = 4,
+        max_range: float = 5.0,
+        horizontal: bool = True,
+        vertical: bool = True,
+        hfov_deg: float = DEFAULT_HFOV_DEG,
+        yaw_offset_deg: float = 0.0,
+    ):
         super().__init__()
         self.num_beams, self.rows, self.cols, self.max_range = num_beams, rows, cols, max_range
         self.horizontal, self.vertical = horizontal, vertical

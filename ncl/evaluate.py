@@ -25,12 +25,12 @@ Two settings beyond the paper's protocol (both off by default):
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Callable, Mapping
 
 import numpy as np
 
-from envs.config import check_bounds
+from envs.config import ConfigError, check_bounds
 from ncl.adapt import AdaptConfig, adapt
 from ncl.data import FrameArrays
 from ncl.metrics import SegMetrics
@@ -67,13 +67,13 @@ class EvalConfig:
     def __post_init__(self):
         check_bounds(self)
         if not self.shots or min(self.shots) < 1:
-            raise ValueError(f"shots {self.shots} must be positive integers, e.g. (1, 5)")
+            raise ConfigError(f"shots {self.shots} must be positive integers, e.g. (1, 5)")
         if self.support not in SUPPORTS:
-            raise ValueError(f"support = {self.support!r}; valid: {', '.join(SUPPORTS)}")
+            raise ConfigError(f"support = {self.support!r}; valid: {', '.join(SUPPORTS)}")
         if self.yaw_frames not in YAW_FRAMES:
-            raise ValueError(f"yaw_frames = {self.yaw_frames!r}; valid: {', '.join(YAW_FRAMES)}")
+            raise ConfigError(f"yaw_frames = {self.yaw_frames!r}; valid: {', '.join(YAW_FRAMES)}")
         if self.support_draw and self.support_draw < max(self.shots):
-            raise ValueError(f"support_draw = {self.support_draw} is below the largest shot count {max(self.shots)}")
+            raise ConfigError(f"support_draw = {self.support_draw} is below the largest shot count {max(self.shots)}")
 
     @property
     def draw(self) -> int:
@@ -111,16 +111,24 @@ class Episode:
     support_domain: str | None = None
 
 
-def _cross_support(data: FrameArrays, config: EvalConfig, rng: np.random.Generator, domain: str,
-                   building: int, k: int) -> tuple[int, str, np.ndarray]:
+def _cross_support(
+    data: FrameArrays, config: EvalConfig, rng: np.random.Generator, domain: str, building: int, k: int
+) -> tuple[int, str, np.ndarray]:
     """(building, domain, frames) of a ``cross``/``cross-domain`` support for a query building."""
     same_domain = config.support == "cross"
-    pool = sorted(int(b) for b in data.buildings if int(b) != building and len(data.buildings[int(b)]) >= k
-                  and (data.domain[data.buildings[int(b)][0]] == domain) == same_domain)
+    pool = sorted(
+        int(b)
+        for b in data.buildings
+        if int(b) != building
+        and len(data.buildings[int(b)]) >= k
+        and (data.domain[data.buildings[int(b)][0]] == domain) == same_domain
+    )
     if not pool:
         where = f"another {domain} building" if same_domain else f"a building outside {domain}"
-        raise ValueError(f"support={config.support!r} needs {where} with at least {k} frames; the data has none"
-                         + (" (use more buildings per domain)" if same_domain else " (evaluate on several domains)"))
+        raise ConfigError(
+            f"support={config.support!r} needs {where} with at least {k} frames; the data has none"
+            + (" (use more buildings per domain)" if same_domain else " (evaluate on several domains)")
+        )
     b = int(rng.choice(pool))
     drive = data.buildings[b]
     return b, str(data.domain[drive[0]]), drive[rng.permutation(len(drive))[:k]]
@@ -136,10 +144,9 @@ def sample_episodes(data: FrameArrays, config: EvalConfig, seed: int) -> list[Ep
     k = config.draw
     episodes = []
     for domain in sorted(set(data.domain.tolist())):
-        buildings = sorted({int(b) for b in data.building[data.domain == domain]
-                            if len(data.buildings[int(b)]) > k})
+        buildings = sorted({int(b) for b in data.building[data.domain == domain] if len(data.buildings[int(b)]) > k})
         if not buildings:
-            raise ValueError(f"no {domain} building has more than {k} frames; cannot form a {k}-shot episode")
+            raise ConfigError(f"no {domain} building has more than {k} frames; cannot form a {k}-shot episode")
         chosen = rng.choice(buildings, size=min(config.episodes_per_domain, len(buildings)), replace=False)
         for b in chosen:
             drive = data.buildings[int(b)]  # one continuous 10 Hz drive, in order
@@ -150,9 +157,11 @@ def sample_episodes(data: FrameArrays, config: EvalConfig, seed: int) -> list[Ep
             far = np.abs(np.arange(len(drive))[:, None] - support[None, :]).min(1) > config.min_gap
             rest = [p for p in pos[k:] if far[p]]
             if not rest:
-                raise ValueError(f"{domain} building {b} has no frame more than {config.min_gap} frames from its "
-                                 f"support; lower min_gap or use longer drives")
-            queries = drive[np.asarray(rest[:config.queries])]
+                raise ConfigError(
+                    f"{domain} building {b} has no frame more than {config.min_gap} frames from its "
+                    f"support; lower min_gap or use longer drives"
+                )
+            queries = drive[np.asarray(rest[: config.queries])]
             if config.support == "same":
                 episodes.append(Episode(domain, int(b), drive[support], queries, int(b), domain))
             else:
@@ -161,8 +170,12 @@ def sample_episodes(data: FrameArrays, config: EvalConfig, seed: int) -> list[Ep
     return episodes
 
 
-def evaluate(models: Mapping[str, FewShotSegmenter], data: FrameArrays, config: EvalConfig = EvalConfig(),
-             log: Callable[[str], None] = lambda s: None) -> dict:
+def evaluate(
+    models: Mapping[str, FewShotSegmenter],
+    data: FrameArrays,
+    config: EvalConfig = EvalConfig(),
+    log: Callable[[str], None] = lambda s: None,
+) -> dict:
     """Run the protocol for every model and shot count. Returns ``{"results": {method: {shot: row}}, ...}``
     where a row has mean/std of every metric over seeds, adaptation seconds and inference ms."""
     for name, m in models.items():
@@ -171,10 +184,12 @@ def evaluate(models: Mapping[str, FewShotSegmenter], data: FrameArrays, config: 
         except KeyError:  # a free-form label "<method>@<tag>": only the method part is checked
             expected = variant_name(m.config) if name.split("@")[0] == m.config.method else name
         if variant_name(m.config) != expected:
-            raise ValueError(f"the weights given for {name!r} hold a {variant_name(m.config)!r} model")
+            raise ConfigError(f"the weights given for {name!r} hold a {variant_name(m.config)!r} model")
         if (m.config.width, m.config.height) != data.resolution:
-            raise ValueError(f"model {name} expects {m.config.width}x{m.config.height} images, the data has "
-                             f"{data.resolution[0]}x{data.resolution[1]}; generate data at the model's resolution")
+            raise ConfigError(
+                f"model {name} expects {m.config.width}x{m.config.height} images, the data has "
+                f"{data.resolution[0]}x{data.resolution[1]}; generate data at the model's resolution"
+            )
     if data.labels is None:
         raise ValueError("evaluation needs labels (FrameArrays(..., labels=True))")
     yaw = config.yaw_offset_deg
@@ -196,8 +211,10 @@ def evaluate(models: Mapping[str, FewShotSegmenter], data: FrameArrays, config: 
                     acc.update(pred, data.mask[ep.queries], data.labels[ep.queries])
                 res = acc.result()
                 per_seed[name][k].append(res)
-                log(f"seed {seed} {name} {k}-shot: mIoU {res['miou']:.2f} free {res['freespace_iou']:.2f} "
-                    f"obst {res['obstacle_iou']:.2f} chair-leg recall {res['chair_leg_recall']:.1f}")
+                log(
+                    f"seed {seed} {name} {k}-shot: mIoU {res['miou']:.2f} free {res['freespace_iou']:.2f} "
+                    f"obst {res['obstacle_iou']:.2f} chair-leg recall {res['chair_leg_recall']:.1f}"
+                )
     results: dict = {}
     for name, model in models.items():
         trainable, total = model.parameter_counts()
@@ -218,12 +235,26 @@ def evaluate(models: Mapping[str, FewShotSegmenter], data: FrameArrays, config: 
             row["per_seed_miou"] = [r["miou"] for r in rows]
             results[name][k] = row
     first = sample_episodes(data, config, 0)
-    return {"results": results, "episodes_per_seed": len(first),
-            "queries_per_episode": config.queries, "seeds": config.seeds, "shots": list(config.shots),
-            "support": config.support, "yaw_offset_deg": yaw, "yaw_shift_beams": yaw_shift(data.scan.shape[1], yaw),
-            "yaw_frames": config.yaw_frames,
-            "episodes_seed0": [{"domain": e.domain, "building": e.building, "support_domain": e.support_domain,
-                                "support_building": e.support_building} for e in first]}
+    return {
+        "results": results,
+        "episodes_per_seed": len(first),
+        "queries_per_episode": config.queries,
+        "seeds": config.seeds,
+        "shots": list(config.shots),
+        "support": config.support,
+        "yaw_offset_deg": yaw,
+        "yaw_shift_beams": yaw_shift(data.scan.shape[1], yaw),
+        "yaw_frames": config.yaw_frames,
+        "episodes_seed0": [
+            {
+                "domain": e.domain,
+                "building": e.building,
+                "support_domain": e.support_domain,
+                "support_building": e.support_building,
+            }
+            for e in first
+        ],
+    }
 
 
 def _fusion_text(cfg) -> str:
@@ -253,37 +284,52 @@ def markdown(report: dict) -> str:
     thin-obstacle metrics and timings. Accepts a report read back from its JSON too."""
     shots = report["shots"]
     res = {name: {k: per[k] if k in per else per[str(k)] for k in shots} for name, per in report["results"].items()}
-    head = "| Fusion | Method | " + " | ".join(f"{k}-shot Freespace | {k}-shot Obstacles | {k}-shot mIoU"
-                                              for k in shots) + " | Trainable / Total Params |"
+    head = (
+        "| Fusion | Method | "
+        + " | ".join(f"{k}-shot Freespace | {k}-shot Obstacles | {k}-shot mIoU" for k in shots)
+        + " | Trainable / Total Params |"
+    )
     lines = [head, "|" + "---|" * (3 + 3 * len(shots))]
     for name, per in res.items():
         any_row = per[shots[0]]
-        cells = [f"{_pm(per[k], 'freespace_iou')} | {_pm(per[k], 'obstacle_iou')} | **{_pm(per[k], 'miou')}**"
-                 for k in shots]
+        cells = [
+            f"{_pm(per[k], 'freespace_iou')} | {_pm(per[k], 'obstacle_iou')} | **{_pm(per[k], 'miou')}**" for k in shots
+        ]
         fus = any_row.get("fusion") or _fusion_label(name)
-        lines.append(f"| {fus} | {name} | " + " | ".join(cells) +
-                     f" | {_params(any_row['trainable_params'])} / {_params(any_row['total_params'])} |")
+        lines.append(
+            f"| {fus} | {name} | "
+            + " | ".join(cells)
+            + f" | {_params(any_row['trainable_params'])} / {_params(any_row['total_params'])} |"
+        )
     setting = []
     if report.get("support", "same") != "same":
         setting.append(f"support: {SUPPORT_LABELS[report['support']]}")
     if report.get("yaw_offset_deg"):
-        setting.append(f"lidar yaw offset {report['yaw_offset_deg']:g}° on "
-                       f"{'support and query' if report.get('yaw_frames', 'all') == 'all' else 'query'} scans")
+        setting.append(
+            f"lidar yaw offset {report['yaw_offset_deg']:g}° on "
+            f"{'support and query' if report.get('yaw_frames', 'all') == 'all' else 'query'} scans"
+        )
     if setting:
         lines += ["", "Setting: " + "; ".join(setting) + "."]
-    lines += ["", "| Method | Shots | Chair-leg recall | Small-component recall | Boundary IoU | "
-              "Adaptation (s) | Inference (ms/frame) |", "|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "| Method | Shots | Chair-leg recall | Small-component recall | Boundary IoU | "
+        "Adaptation (s) | Inference (ms/frame) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for name, per in res.items():
         for k in shots:
             r = per[k]
-            lines.append(f"| {name} | {k} | {_pm(r, 'chair_leg_recall')} | {_pm(r, 'small_component_recall')} | "
-                         f"{_pm(r, 'boundary_iou')} | {r['adapt_seconds']:.2f} | {r['infer_ms']:.2f} |")
+            lines.append(
+                f"| {name} | {k} | {_pm(r, 'chair_leg_recall')} | {_pm(r, 'small_component_recall')} | "
+                f"{_pm(r, 'boundary_iou')} | {r['adapt_seconds']:.2f} | {r['infer_ms']:.2f} |"
+            )
     return "\n".join(lines)
 
 
 # -- the paper's tables ------------------------------------------------------------------------
 
-#: The paper's numbers, from /work/shared/paper/ncl-paper.tex: ``tab:mm_quan`` (Table II, the main
+#: The paper's numbers, from its LaTeX source (shared/paper/ncl-paper.tex): ``tab:mm_quan`` (Table II, the main
 #: comparison on CMX and DFormer backbones, 1- and 5-shot), ``tab:ablation_depth`` (Table III, depth
 #: module, DFormer, 1-shot; its +H +W row is NCL of Table II) and ``tab:ablation_n2p`` (Table IV,
 #: negative branch, DFormer, 1-shot; its +p2p +n2p row is NCL of Table II). Keys are our method names
@@ -323,33 +369,69 @@ class TableSpec:
     note: str = ""
 
 
-TABLES: dict[str, TableSpec] = {t.name: t for t in (
-    TableSpec("main", "Few-shot methods on two fusion backbones", "Table II, tab:mm_quan",
-              (("panet", "PANet"), ("cwt", "CWT"), ("bam", "BAM"), ("ncl", "NCL (ours)")), (1, 5)),
-    TableSpec("depth", "Two-stage attention depth module", "Table III, tab:ablation_depth",
-              (("ncl_-h-w", "-H -W"), ("ncl_-h+w", "-H +W"), ("ncl_+h-w", "+H -W"), ("ncl", "+H +W")),
-              note="H = horizontal (beams → image columns) and W = vertical (down each column) attention, as the "
-                   "paper's caption defines them; -H -W warps the scan to the columns by the camera FOV."),
-    TableSpec("contrastive", "Negative contrastive branch", "Table IV, tab:ablation_n2p",
-              (("ncl_p2p", "+p2p -n2p"), ("ncl", "+p2p +n2p"))),
-    TableSpec("pooling", "Prototype pooling", "",
-              (("ncl_gap", "GAP (1 prototype per polarity)"), ("ncl", "local 3x3 grid + GAP")),
-              note="The paper credits part of PANet's deficit to global average pooling (Sec. IV, Quantitative "
-                   "Results) but has no table on it; the paper numbers beside the NCL row are Table II's."),
-    TableSpec("misregistration", "Lidar yaw misregistration at test time", "",
-              (("ncl", "+H +W: NCL (learned registration)"), ("ncl_+h-w", "+H -W (learned registration)"),
-               ("ncl_-h+w", "-H +W (calibrated FOV warp)"), ("ncl_-h-w", "-H -W (calibrated FOV warp)"),
-               ("vision", "vision only (no lidar)")), kind="yaw",
-              note="+H variants learn the beam → column registration; -H variants warp the scan by the calibrated "
-                   "mount (FOV, zero yaw); vision ignores the scan (a reference line)."),
-    TableSpec("cross", "Support from another building", "",
-              (("panet", "PANet"), ("cwt", "CWT"), ("bam", "BAM"), ("ncl", "NCL (ours)"),
-               ("vision", "vision only")), kind="support",
-              note="Query buildings and query frames are the same in every column; only the support differs."),
-)}
+TABLES: dict[str, TableSpec] = {
+    t.name: t
+    for t in (
+        TableSpec(
+            "main",
+            "Few-shot methods on two fusion backbones",
+            "Table II, tab:mm_quan",
+            (("panet", "PANet"), ("cwt", "CWT"), ("bam", "BAM"), ("ncl", "NCL (ours)")),
+            (1, 5),
+        ),
+        TableSpec(
+            "depth",
+            "Two-stage attention depth module",
+            "Table III, tab:ablation_depth",
+            (("ncl_-h-w", "-H -W"), ("ncl_-h+w", "-H +W"), ("ncl_+h-w", "+H -W"), ("ncl", "+H +W")),
+            note="H = horizontal (beams → image columns) and W = vertical (down each column) attention, as the "
+            "paper's caption defines them; -H -W warps the scan to the columns by the camera FOV.",
+        ),
+        TableSpec(
+            "contrastive",
+            "Negative contrastive branch",
+            "Table IV, tab:ablation_n2p",
+            (("ncl_p2p", "+p2p -n2p"), ("ncl", "+p2p +n2p")),
+        ),
+        TableSpec(
+            "pooling",
+            "Prototype pooling",
+            "",
+            (("ncl_gap", "GAP (1 prototype per polarity)"), ("ncl", "local 3x3 grid + GAP")),
+            note="The paper credits part of PANet's deficit to global average pooling (Sec. IV, Quantitative "
+            "Results) but has no table on it; the paper numbers beside the NCL row are Table II's.",
+        ),
+        TableSpec(
+            "misregistration",
+            "Lidar yaw misregistration at test time",
+            "",
+            (
+                ("ncl", "+H +W: NCL (learned registration)"),
+                ("ncl_+h-w", "+H -W (learned registration)"),
+                ("ncl_-h+w", "-H +W (calibrated FOV warp)"),
+                ("ncl_-h-w", "-H -W (calibrated FOV warp)"),
+                ("vision", "vision only (no lidar)"),
+            ),
+            kind="yaw",
+            note="+H variants learn the beam → column registration; -H variants warp the scan by the calibrated "
+            "mount (FOV, zero yaw); vision ignores the scan (a reference line).",
+        ),
+        TableSpec(
+            "cross",
+            "Support from another building",
+            "",
+            (("panet", "PANet"), ("cwt", "CWT"), ("bam", "BAM"), ("ncl", "NCL (ours)"), ("vision", "vision only")),
+            kind="support",
+            note="Query buildings and query frames are the same in every column; only the support differs.",
+        ),
+    )
+}
 
-SUPPORT_LABELS = {"same": "same building (paper)", "cross": "other building, same domain",
-                  "cross-domain": "other domain"}
+SUPPORT_LABELS = {
+    "same": "same building (paper)",
+    "cross": "other building, same domain",
+    "cross-domain": "other domain",
+}
 
 
 def paper_row(name: str, table: str) -> dict | None:
@@ -383,44 +465,70 @@ def table_markdown(report: dict) -> str:
     lines = [f"### {spec['title']} ({ref})", ""] + ([spec["note"], ""] if spec.get("note") else [])
     rows = report["rows"]
     if spec["kind"] == "plain":
-        head = "| Fusion | Method | Setting | " + " | ".join(
-            f"ours {k}-shot Freespace | ours {k}-shot Obstacles | ours {k}-shot mIoU" for k in shots) + \
-            " | ours Trainable / Total | " + " | ".join(f"paper {k}-shot F / O / mIoU" for k in shots) + \
-            " | paper Trainable / Total |"
+        head = (
+            "| Fusion | Method | Setting | "
+            + " | ".join(f"ours {k}-shot Freespace | ours {k}-shot Obstacles | ours {k}-shot mIoU" for k in shots)
+            + " | ours Trainable / Total | "
+            + " | ".join(f"paper {k}-shot F / O / mIoU" for k in shots)
+            + " | paper Trainable / Total |"
+        )
         lines += [head, "|" + "---|" * (4 + 4 * len(shots) + 1)]
         for r in rows:
             res = r["results"]["same"]
             first = res[str(shots[0])]
-            cells = [f"{_pm(res[str(k)], 'freespace_iou')} | {_pm(res[str(k)], 'obstacle_iou')} | "
-                     f"**{_pm(res[str(k)], 'miou')}**" for k in shots]
+            cells = [
+                f"{_pm(res[str(k)], 'freespace_iou')} | {_pm(res[str(k)], 'obstacle_iou')} | "
+                f"**{_pm(res[str(k)], 'miou')}**"
+                for k in shots
+            ]
             paper = r["paper"]
             pcells = [_paper_cell(paper, k) for k in shots]
             pparams = (paper["numbers"].get("params") if paper and paper["same_backbone"] else None) or "–"
-            lines.append(f"| {first['fusion']} | {r['method']} | {r['label']} | " + " | ".join(cells) +
-                         f" | {_params(first['trainable_params'])} / {_params(first['total_params'])} | " +
-                         " | ".join(pcells) + f" | {pparams} |")
+            lines.append(
+                f"| {first['fusion']} | {r['method']} | {r['label']} | "
+                + " | ".join(cells)
+                + f" | {_params(first['trainable_params'])} / {_params(first['total_params'])} | "
+                + " | ".join(pcells)
+                + f" | {pparams} |"
+            )
     else:
         cols = list(report["settings"])
         label = (lambda c: f"{c:g}°") if spec["kind"] == "yaw" else (lambda c: SUPPORT_LABELS[c])
-        lines += ["| Fusion | Method | Setting | " + " | ".join(f"ours 1-shot mIoU, {label(c)}" for c in cols)
-                  + " | ours Trainable / Total |", "|" + "---|" * (4 + len(cols))]
+        lines += [
+            "| Fusion | Method | Setting | "
+            + " | ".join(f"ours 1-shot mIoU, {label(c)}" for c in cols)
+            + " | ours Trainable / Total |",
+            "|" + "---|" * (4 + len(cols)),
+        ]
         for r in rows:
             first = r["results"][str(cols[0])]["1"]
             cells = [f"**{_pm(r['results'][str(c)]['1'], 'miou')}**" for c in cols]
-            lines.append(f"| {first['fusion']} | {r['method']} | {r['label']} | " + " | ".join(cells) +
-                         f" | {_params(first['trainable_params'])} / {_params(first['total_params'])} |")
+            lines.append(
+                f"| {first['fusion']} | {r['method']} | {r['label']} | "
+                + " | ".join(cells)
+                + f" | {_params(first['trainable_params'])} / {_params(first['total_params'])} |"
+            )
     p = report["protocol"]
-    lines += ["", f"Ours: {p['data']}; seeds {p['seeds']} × episodes {p['episodes_per_seed']} × queries "
-              f"{p['queries_per_episode']}, adaptation {p['epochs']} epochs; pretraining "
-              f"{p['pretrain_steps']} steps × {p['pretrain_batch']} episodes. ± is the sample std over seeds."]
+    lines += [
+        "",
+        f"Ours: {p['data']}; seeds {p['seeds']} × episodes {p['episodes_per_seed']} × queries "
+        f"{p['queries_per_episode']}, adaptation {p['epochs']} epochs; pretraining "
+        f"{p['pretrain_steps']} steps × {p['pretrain_batch']} episodes. ± is the sample std over seeds.",
+    ]
     if p.get("eval_seconds") is not None:  # reports written before timings were recorded lack it
-        lines.append(f"Evaluation wall time {p['eval_seconds']:.0f} s on {p.get('threads', '?')} torch thread(s) "
-                     f"({p.get('machine', 'machine not recorded')}); rows shared with an earlier table reuse its "
-                     "results and cost nothing here.")
+        lines.append(
+            f"Evaluation wall time {p['eval_seconds']:.0f} s on {p.get('threads', '?')} torch thread(s) "
+            f"({p.get('machine', 'machine not recorded')}); rows shared with an earlier table reuse its "
+            "results and cost nothing here."
+        )
     if spec["kind"] == "yaw":
-        lines.append(f"A yaw offset turns the {'support and query' if p['yaw_frames'] == 'all' else 'query'} scans "
-                     "(rotated by the offset in beams, as a misregistered mount records them).")
+        lines.append(
+            f"A yaw offset turns the {'support and query' if p['yaw_frames'] == 'all' else 'query'} scans "
+            "(rotated by the offset in beams, as a misregistered mount records them)."
+        )
     if spec["paper"]:
-        lines.append("Paper: real buildings, ImageNet/NYUDepthv2-pretrained backbones of millions of parameters; "
-                     "ours: simulated buildings, tiny CPU models. Compare orderings and gaps, not values.")
+        lines.append(
+            "Paper: real buildings, ImageNet/NYUDepthv2-pretrained backbones of millions of parameters; "
+            "ours: simulated buildings, tiny CPU models. Compare orderings and gaps, not values."
+        )
     return "\n".join(lines)

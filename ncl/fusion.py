@@ -30,7 +30,7 @@ Register new fusion modules in :data:`FUSIONS`; every entry takes ``(channels)``
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 import torch.nn.functional as F
@@ -115,7 +115,9 @@ class CMXFusion(Fusion):
 
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
         if rgb.shape != depth.shape:
-            raise ValueError(f"fusion needs matching RGB and depth features, got {list(rgb.shape)} and {list(depth.shape)}")
+            raise ValueError(
+                f"fusion needs matching RGB and depth features, got {list(rgb.shape)} and {list(depth.shape)}"
+            )
         b, c, h, w = rgb.shape
         rgb, depth = self.rectify(rgb, depth)
         ta = self.norm_a(rgb.flatten(2).transpose(1, 2))
@@ -174,8 +176,9 @@ class DFormerFusion(Fusion):
 
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
         if rgb.shape != depth.shape:
-            raise ValueError(f"fusion needs matching RGB and depth features, "
-                             f"got {list(rgb.shape)} and {list(depth.shape)}")
+            raise ValueError(
+                f"fusion needs matching RGB and depth features, got {list(rgb.shape)} and {list(depth.shape)}"
+            )
         b, c, h, w = rgb.shape
         x = rgb.flatten(2).transpose(1, 2)  # tokens [B, n, C]
         d = depth.flatten(2).transpose(1, 2)

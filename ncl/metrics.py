@@ -89,9 +89,13 @@ class SegMetrics:
         biou = [self.b_inter[k] / self.b_union[k] if self.b_union[k] else np.nan for k in (0, 1)]
         nan = float("nan")
         return {
-            "freespace_iou": 100 * iou[1], "obstacle_iou": 100 * iou[0], "miou": 50 * (iou[0] + iou[1]),
+            "freespace_iou": 100 * iou[1],
+            "obstacle_iou": 100 * iou[0],
+            "miou": 50 * (iou[0] + iou[1]),
             "chair_leg_recall": 100 * self.leg_hit / self.leg_pixels if self.leg_pixels else nan,
             "small_component_recall": 100 * self.components_hit / self.components if self.components else nan,
             "boundary_iou": 100 * float(np.nanmean(biou)) if not np.all(np.isnan(biou)) else nan,
-            "frames": self.frames, "chair_leg_pixels": self.leg_pixels, "small_components": self.components,
+            "frames": self.frames,
+            "chair_leg_pixels": self.leg_pixels,
+            "small_components": self.components,
         }

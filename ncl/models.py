@@ -1,25 +1,29 @@
 """The few-shot segmenter and the registry of methods built from it.
 
-:class:`FewShotSegmenter` wires the pieces of the paper's Fig. 2: RGB backbone and depth
-module → fusion → mask-pooled positive/negative prototypes → cosine maps q+ and q− → light
-decoder. Every method of the comparison is the same class with a different
-:class:`ModelConfig` and a different set of modules trained during adaptation
-(:data:`METHODS`), so they share backbone, data path and evaluation:
+:class:`FewShotSegmenter` is an encoder and a few-shot head. The encoder (:class:`RGBDEncoder`) is
+the left half of the paper's Fig. 2: RGB backbone and depth module → fusion. The head
+(:mod:`ncl.heads`) summarises the support set and predicts the query; NCL's is the right half:
+mask-pooled positive/negative prototypes → cosine maps q+ and q− → light decoder. Every
+method of the comparison is the same encoder with a head chosen by :class:`ModelConfig`
+and a set of modules trained during adaptation (:data:`METHODS`), so they share backbone,
+data path and evaluation:
 
 * ``ncl`` — the paper's method: lidar branch, local (RoIAlign-style) prototypes, both
-  branches (p2p + n2p), decoder; adaptation trains the depth module and the decoder.
+  branches (p2p + n2p), decoder (:mod:`ncl.heads.prototype`); adaptation trains the depth
+  module and the decoder.
 * ``vision`` — NCL without the lidar branch (the RGB feature goes straight to the
   prototypes); adaptation trains the decoder.
 * ``panet`` — PANet (Wang et al., ICCV 2019) on the same RGB-D encoder: global-average
-  prototypes, logits = 20 × cosine, no decoder, prototype alignment (PAR) loss; adaptation
-  trains the depth module (its only module outside the frozen backbone + fusion).
+  prototypes, logits = 20 × cosine, no decoder, prototype alignment (PAR) loss
+  (:mod:`ncl.heads.panet`); adaptation trains the depth module (its only module outside the
+  frozen backbone + fusion).
 * ``cwt`` — CWT (Lu et al., ICCV 2021) on the same RGB-D encoder: a per-episode linear
   classifier fitted on the support, adapted to each query by the classifier weight
-  transformer; adaptation trains the transformer (:mod:`ncl.baselines`).
+  transformer; adaptation trains the transformer (:mod:`ncl.heads.cwt`).
 * ``bam`` — BAM (Lang et al., CVPR 2022) on the same RGB-D encoder: meta learner (query
   feature, prototypes, prior masks), base learner (supervised freespace/obstacle head,
   frozen after pretraining) and the Gram-distance ensemble; adaptation trains the meta
-  learner and the ensemble (:mod:`ncl.baselines`).
+  learner and the ensemble (:mod:`ncl.heads.bam`).
 
 The paper's ablations are registered here too (Tables III and IV of the paper and two of our own):
 
@@ -54,23 +58,35 @@ import dataclasses
 from dataclasses import dataclass, field
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
-from envs.config import from_dict, to_dict
-from ncl.baselines import (BAMEnsemble, BAMMetaLearner, BaseLearner, ClassifierWeightTransformer, bam_forward,
-                           cwt_logits, fit_classifier, pack_support)
-from ncl.decoder import LightDecoder
+from envs.config import ConfigError, from_dict, to_dict
 from ncl.encoders import DepthAttention, RGBBackbone
 from ncl.fusion import FUSIONS, make_fusion
-from ncl.prototypes import POOLS, cell_fraction, cosine_maps, mask_pool, num_prototypes
+from ncl.heads import HEADS, FewShotHead, HeadConfig
 
-HEADS = ("decoder", "cosine", "cwt", "bam")  # cwt/bam: the baselines of ncl.baselines
+# The flat layout of the configs stored with the shipped weights (ncl/weights/*.safetensors metadata,
+# and the "model" entry of their provenance files): the head's options beside the encoder's, the head
+# named after its last stage. Flat head name → (head, {flat option: field of the head's config}).
+# Options a head ignored in that layout (the pooling of cwt/bam, which always pooled globally, and of
+# the cosine head, which read only the global prototype) have no counterpart and are dropped.
+FLAT_HEADS = {
+    "decoder": ("prototype", {"pool": "pool", "grid": "grid", "negative": "negative", "decoder_hidden": "hidden"}),
+    "cosine": ("panet", {"scale": "scale", "par_weight": "par_weight"}),
+    "cwt": ("cwt", {"inner_steps": "inner_steps", "inner_lr": "inner_lr"}),
+    "bam": ("bam", {"decoder_hidden": "hidden"}),
+}
+FLAT_OPTIONS = frozenset(
+    {"pool", "grid", "negative", "scale", "par_weight", "decoder_hidden", "inner_steps", "inner_lr"}
+)
 
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """Architecture of one method. ``width``×``height`` is the input image size (multiple of 4)."""
+    """Architecture of one method: the encoder's fields, the head's name in :data:`ncl.heads.HEADS` and
+    that head's own config (``head_config``; None gives the head's defaults).
+
+    ``width``×``height`` is the input image size (multiple of 4)."""
 
     method: str = "ncl"
     width: int = field(default=160, metadata={"min": 16})
@@ -80,29 +96,26 @@ class ModelConfig:
     channels: int = field(default=32, metadata={"min": 8})
     depth_dim: int = field(default=32, metadata={"min": 8})
     row_dim: int = field(default=16, metadata={"min": 4})
-    heads: int = field(default=4, metadata={"min": 1})
+    heads: int = field(default=4, metadata={"min": 1})  # attention heads of the depth module
     lidar: bool = True
     horizontal: bool = True  # stage-1 attention (−H ablation when False)
     vertical: bool = True  # stage-2 attention (−W ablation when False)
     fusion: str = field(default="cmx", metadata={"choices": tuple(FUSIONS)})
-    pool: str = field(default="local", metadata={"choices": POOLS})
-    grid: int = field(default=3, metadata={"min": 1, "max": 8})
-    negative: bool = True  # the n2p branch (False = the paper's "p2p only")
-    head: str = field(default="decoder", metadata={"choices": HEADS})
-    scale: float = 20.0  # cosine temperature of the ``cosine`` head (PANet's 20)
-    par_weight: float = field(default=0.0, metadata={"min": 0.0})  # PANet's alignment loss
-    decoder_hidden: int = field(default=32, metadata={"min": 4})  # also the width of BAM's learners
-    inner_steps: int = field(default=10, metadata={"min": 0})  # CWT: support-classifier steps per episode
-    inner_lr: float = field(default=1.0, metadata={"min": 0.0, "max": 4.0})  # CWT: normalised step, < 4 is stable
+    head: str = "prototype"
+    head_config: HeadConfig | None = None
 
     def __post_init__(self):
         if self.width % 4 or self.height % 4:
-            raise ValueError(f"image size {self.width}x{self.height} must be a multiple of 4 in both axes")
+            raise ConfigError(f"image size {self.width}x{self.height} must be a multiple of 4 in both axes")
         if self.fusion not in FUSIONS:
-            raise ValueError(f"unknown fusion {self.fusion!r}; valid: {', '.join(FUSIONS)}")
+            raise ConfigError(f"unknown fusion {self.fusion!r}; valid: {', '.join(FUSIONS)}")
         if self.head not in HEADS:
-            raise ValueError(f"unknown head {self.head!r}; valid: {', '.join(HEADS)}")
-        num_prototypes(self.pool, self.grid)
+            raise ConfigError(f"unknown head {self.head!r}; valid: {', '.join(HEADS)}")
+        kind = HEADS[self.head].config_class
+        if self.head_config is None:
+            object.__setattr__(self, "head_config", kind())
+        elif not isinstance(self.head_config, kind):
+            raise ValueError(f"head {self.head!r} takes a {kind.__name__}, got {type(self.head_config).__name__}")
 
     @property
     def feature_size(self) -> tuple[int, int]:
@@ -113,13 +126,59 @@ class ModelConfig:
         return to_dict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "ModelConfig":
-        return from_dict(cls, data)
+    def from_dict(cls, data: dict) -> ModelConfig:
+        """Inverse of :meth:`to_dict`; also reads the flat layout of the shipped weights (:data:`FLAT_HEADS`)."""
+        if not isinstance(data, dict):
+            return from_dict(cls, data)  # the error names the type
+        data = _nest_flat_head(data)
+        config = from_dict(cls, {k: v for k, v in data.items() if k != "head_config"})
+        if "head_config" not in data:
+            return config
+        kind = HEADS[config.head].config_class
+        return dataclasses.replace(config, head_config=from_dict(kind, data["head_config"], "head_config"))
+
+
+def _nest_flat_head(data: dict) -> dict:
+    """A config dict in the flat layout of :data:`FLAT_HEADS` rewritten with ``head``/``head_config``."""
+    if "head_config" in data or not FLAT_OPTIONS & data.keys():
+        return data
+    flat = data.get("head", "decoder")
+    if flat not in FLAT_HEADS:
+        flat_options = ", ".join(sorted(FLAT_OPTIONS & data.keys()))
+        raise ValueError(
+            f"head = {flat!r} in a config with flat head options ({flat_options}); valid there: {', '.join(FLAT_HEADS)}"
+        )
+    head, names = FLAT_HEADS[flat]
+    rest = {k: v for k, v in data.items() if k not in FLAT_OPTIONS and k != "head"}
+    return {**rest, "head": head, "head_config": {new: data[old] for old, new in names.items() if old in data}}
+
+
+def make_config(**options) -> ModelConfig:
+    """A :class:`ModelConfig` from flat options: its own fields by name, and the fields of the head's
+    config by name too (``grid=2`` for the prototype head), applied over ``head_config`` if given."""
+    head = options.get("head", ModelConfig.head)
+    if head not in HEADS:
+        raise ConfigError(f"unknown head {head!r}; valid: {', '.join(HEADS)}")
+    kind = HEADS[head].config_class
+    own = {f.name for f in dataclasses.fields(ModelConfig)}
+    head_fields = {f.name for f in dataclasses.fields(kind)} - own
+    unknown = sorted(set(options) - own - head_fields)
+    if unknown:
+        raise ConfigError(
+            f"unknown model option {unknown[0]!r} for head {head!r}; valid: {', '.join(sorted(own | head_fields))}"
+        )
+    model = {k: v for k, v in options.items() if k in own}
+    head_config = model.pop("head_config", None) or kind()
+    if not isinstance(head_config, kind):
+        raise ValueError(f"head {head!r} takes a {kind.__name__}, got {type(head_config).__name__}")
+    changes = {k: v for k, v in options.items() if k in head_fields}
+    return ModelConfig(**model, head_config=dataclasses.replace(head_config, **changes))
 
 
 @dataclass(frozen=True)
 class Method:
-    """A registered method: its config overrides and the modules adaptation trains."""
+    """A registered method: its config overrides (flat options of :func:`make_config`) and the modules
+    adaptation trains, as dotted paths into :class:`FewShotSegmenter` (``encoder.depth``, ``head.decoder``)."""
 
     name: str
     description: str
@@ -132,7 +191,8 @@ class Method:
         return self.name.partition("@")[0]
 
     def config(self, **changes) -> ModelConfig:
-        return ModelConfig(**{**dataclasses.asdict(ModelConfig()), **self.overrides, **changes, "method": self.base})
+        """This method's config, with ``changes`` (flat options of :func:`make_config`) applied."""
+        return make_config(**{**self.overrides, **changes, "method": self.base})
 
 
 METHODS: dict[str, Method] = {}
@@ -141,38 +201,98 @@ METHODS: dict[str, Method] = {}
 def register(method: Method) -> Method:
     """Add a method to :data:`METHODS` (the baselines and ablations use this)."""
     if not method.name or any(ch in method.name for ch in "@,/ "):
-        raise ValueError(f"method name {method.name!r} must be non-empty without '@', ',', '/' or spaces "
-                         "('@' introduces a fusion variant)")
+        raise ValueError(
+            f"method name {method.name!r} must be non-empty without '@', ',', '/' or spaces "
+            "('@' introduces a fusion variant)"
+        )
     METHODS[method.name] = method
     return method
 
 
-register(Method("ncl", "NCL: RGB + lidar two-stage attention, local prototypes, p2p + n2p, decoder",
-                {}, ("depth", "decoder")))
-register(Method("vision", "NCL without the lidar branch (vision only)", {"lidar": False}, ("decoder",)))
-register(Method("panet", "PANet: GAP prototypes, 20×cosine, PAR loss, same RGB-D encoder",
-                {"pool": "gap", "head": "cosine", "par_weight": 1.0, "negative": True}, ("depth",)))
+register(
+    Method(
+        "ncl",
+        "NCL: RGB + lidar two-stage attention, local prototypes, p2p + n2p, decoder",
+        {},
+        ("encoder.depth", "head.decoder"),
+    )
+)
+register(Method("vision", "NCL without the lidar branch (vision only)", {"lidar": False}, ("head.decoder",)))
 # The baselines keep the shared RGB-D encoder (lidar + fusion) so the comparison isolates the
-# few-shot head; "pool": "gap" because both use one masked-average prototype per class.
-register(Method("cwt", "CWT: support-fitted linear classifier + classifier weight transformer, same RGB-D encoder",
-                {"head": "cwt", "pool": "gap"}, ("transformer",)))
-register(Method("bam", "BAM: meta learner + supervised base learner + Gram-distance ensemble, same RGB-D encoder",
-                {"head": "bam", "pool": "gap"}, ("meta", "ensemble")))
+# few-shot head.
+register(
+    Method(
+        "panet", "PANet: GAP prototypes, 20×cosine, PAR loss, same RGB-D encoder", {"head": "panet"}, ("encoder.depth",)
+    )
+)
+register(
+    Method(
+        "cwt",
+        "CWT: support-fitted linear classifier + classifier weight transformer, same RGB-D encoder",
+        {"head": "cwt"},
+        ("head.transformer",),
+    )
+)
+register(
+    Method(
+        "bam",
+        "BAM: meta learner + supervised base learner + Gram-distance ensemble, same RGB-D encoder",
+        {"head": "bam"},
+        ("head.meta", "head.ensemble"),
+    )
+)
 
 # -- ablations (paper Tables III and IV, Fig. 5; pooling is ours). Same trainable split as ncl.
-register(Method("ncl_-h-w", "NCL, depth module without both attention stages: the scan warped to the image "
-                "columns by the camera FOV, duplicated down the rows (paper Table III baseline)",
-                {"horizontal": False, "vertical": False}, ("depth", "decoder")))
-register(Method("ncl_-h+w", "NCL, depth module without the horizontal (beam → column) attention "
-                "(a learned linear beam → column map instead)", {"horizontal": False}, ("depth", "decoder")))
-register(Method("ncl_+h-w", "NCL, depth module without the vertical (row) attention (per-row MLP instead)",
-                {"vertical": False}, ("depth", "decoder")))
-register(Method("ncl_p2p", "NCL without the negative (n2p) prototypes: positive prototype matching only "
-                "(paper Table IV, +p2p -n2p)", {"negative": False}, ("depth", "decoder")))
-register(Method("ncl_gap", "NCL with one global-average prototype per polarity instead of local mask pooling",
-                {"pool": "gap"}, ("depth", "decoder")))
-register(Method("vision_p2p", "vision only and without n2p: no depth module, no NCL (paper Fig. 5, column 3)",
-                {"lidar": False, "negative": False}, ("decoder",)))
+register(
+    Method(
+        "ncl_-h-w",
+        "NCL, depth module without both attention stages: the scan warped to the image "
+        "columns by the camera FOV, duplicated down the rows (paper Table III baseline)",
+        {"horizontal": False, "vertical": False},
+        ("encoder.depth", "head.decoder"),
+    )
+)
+register(
+    Method(
+        "ncl_-h+w",
+        "NCL, depth module without the horizontal (beam → column) attention "
+        "(a learned linear beam → column map instead)",
+        {"horizontal": False},
+        ("encoder.depth", "head.decoder"),
+    )
+)
+register(
+    Method(
+        "ncl_+h-w",
+        "NCL, depth module without the vertical (row) attention (per-row MLP instead)",
+        {"vertical": False},
+        ("encoder.depth", "head.decoder"),
+    )
+)
+register(
+    Method(
+        "ncl_p2p",
+        "NCL without the negative (n2p) prototypes: positive prototype matching only (paper Table IV, +p2p -n2p)",
+        {"negative": False},
+        ("encoder.depth", "head.decoder"),
+    )
+)
+register(
+    Method(
+        "ncl_gap",
+        "NCL with one global-average prototype per polarity instead of local mask pooling",
+        {"pool": "gap"},
+        ("encoder.depth", "head.decoder"),
+    )
+)
+register(
+    Method(
+        "vision_p2p",
+        "vision only and without n2p: no depth module, no NCL (paper Fig. 5, column 3)",
+        {"lidar": False, "negative": False},
+        ("head.decoder",),
+    )
+)
 
 
 def get_method(name: str) -> Method:
@@ -185,16 +305,24 @@ def get_method(name: str) -> Method:
     try:
         method = METHODS[base]
     except KeyError:
-        raise KeyError(f"unknown method {base!r}; valid: {', '.join(METHODS)} "
-                       f"(each with lidar also as <method>@<fusion>, fusions: {', '.join(FUSIONS)})") from None
+        raise ConfigError(
+            f"unknown method {base!r}; valid: {', '.join(METHODS)} "
+            f"(each with lidar also as <method>@<fusion>, fusions: {', '.join(FUSIONS)})"
+        ) from None
     if not at:
         return method
     if fusion not in FUSIONS:
-        raise KeyError(f"unknown fusion {fusion!r} in method {name!r}; valid: {', '.join(FUSIONS)}")
+        raise ConfigError(f"unknown fusion {fusion!r} in method {name!r}; valid: {', '.join(FUSIONS)}")
     if not method.config().lidar:
-        raise KeyError(f"method {base!r} has no lidar branch, so no fusion to choose: use {base!r} without @{fusion}")
-    return dataclasses.replace(method, name=name, description=f"{method.description}; {fusion} fusion",
-                               overrides={**method.overrides, "fusion": fusion})
+        raise ConfigError(
+            f"method {base!r} has no lidar branch, so no fusion to choose: use {base!r} without @{fusion}"
+        )
+    return dataclasses.replace(
+        method,
+        name=name,
+        description=f"{method.description}; {fusion} fusion",
+        overrides={**method.overrides, "fusion": fusion},
+    )
 
 
 def canonical_name(name: str) -> str:
@@ -219,39 +347,46 @@ def with_fusion(name: str, fusion: str | None) -> str:
     return canonical_name(f"{method.base}@{fusion}")
 
 
-class FewShotSegmenter(nn.Module):
-    """Support (rgb, scan, mask) × K + query (rgb, scan) → query freespace logits.
+class RGBDEncoder(nn.Module):
+    """The shared encoder: RGB backbone, and with lidar the two-stage depth module and the fusion →
+    fused features [N, C, H/4, W/4]. Without lidar the RGB feature is the output.
 
-    Shapes: rgb [N, 3, H, W] in [0, 1], scan [N, beams] metres, masks [.., H, W] with
-    1 = freespace. Logits are [B, 2, H, W] (channel 1 = freespace).
+    Shapes: rgb [N, 3, H, W] in [0, 1], scan [N, beams] metres.
     """
 
     def __init__(self, config: ModelConfig):
         super().__init__()
-        self.config = c = config
+        c = config
         rows, cols = c.feature_size
+        self.image_size, self.num_beams, self.channels = (c.height, c.width), c.num_beams, c.channels
         self.rgb = RGBBackbone(c.channels)
-        self.depth = (DepthAttention(c.num_beams, rows, cols, c.channels, c.depth_dim, c.row_dim, c.heads,
-                                     c.max_range, c.horizontal, c.vertical) if c.lidar else None)
+        self.depth = (
+            DepthAttention(
+                c.num_beams,
+                rows,
+                cols,
+                c.channels,
+                c.depth_dim,
+                c.row_dim,
+                c.heads,
+                c.max_range,
+                c.horizontal,
+                c.vertical,
+            )
+            if c.lidar
+            else None
+        )
         self.fusion = make_fusion(c.fusion, c.channels) if c.lidar else None
-        p = num_prototypes(c.pool, c.grid) * (2 if c.negative else 1)
-        self.decoder = LightDecoder(p, c.decoder_hidden) if c.head == "decoder" else None
-        # Baseline heads exist only for their method, so the other methods' state dicts (and
-        # shipped weights) are unchanged.
-        self.transformer = ClassifierWeightTransformer(c.channels) if c.head == "cwt" else None
-        bam = c.head == "bam"
-        self.meta = BAMMetaLearner(c.channels, c.decoder_hidden) if bam else None
-        self.base = BaseLearner(c.channels, c.decoder_hidden) if bam else None
-        self.ensemble = BAMEnsemble() if bam else None
 
-    # -- encoding ---------------------------------------------------------------------
     def check_inputs(self, rgb: torch.Tensor, scan: torch.Tensor | None) -> None:
-        c = self.config
-        if rgb.dim() != 4 or tuple(rgb.shape[1:]) != (3, c.height, c.width):
-            raise ValueError(f"rgb must be [N, 3, {c.height}, {c.width}] for this model "
-                             f"({c.width}x{c.height}), got {list(rgb.shape)}")
-        if scan is not None and (scan.dim() != 2 or scan.shape[1] != c.num_beams):
-            raise ValueError(f"scan must be [N, {c.num_beams}] (one range per beam), got {list(scan.shape)}")
+        """ValueError naming the expected shape if rgb/scan do not fit this encoder (``scan`` None: rgb only)."""
+        (height, width), beams = self.image_size, self.num_beams
+        if rgb.dim() != 4 or tuple(rgb.shape[1:]) != (3, height, width):
+            raise ValueError(
+                f"rgb must be [N, 3, {height}, {width}] for this model ({width}x{height}), got {list(rgb.shape)}"
+            )
+        if scan is not None and (scan.dim() != 2 or scan.shape[1] != beams):
+            raise ValueError(f"scan must be [N, {beams}] (one range per beam), got {list(scan.shape)}")
         if scan is not None and scan.shape[0] != rgb.shape[0]:
             raise ValueError(f"rgb batch {rgb.shape[0]} and scan batch {scan.shape[0]} differ")
 
@@ -264,111 +399,95 @@ class FewShotSegmenter(nn.Module):
             return rgb_feat
         return self.fusion(rgb_feat, self.depth(scan))
 
-    def features(self, rgb: torch.Tensor, scan: torch.Tensor) -> torch.Tensor:
+    def forward(self, rgb: torch.Tensor, scan: torch.Tensor) -> torch.Tensor:
         self.check_inputs(rgb, scan)
         return self.fuse(self.rgb_features(rgb), scan)
 
-    # -- prototypes and head ----------------------------------------------------------
-    def prototypes(self, feat: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Positive and negative prototypes [B, P, C] from support features [B, K, C, h, w] and
-        full-resolution masks [B, K, H, W].
 
-        For the baselines, the (freespace, obstacle) support summary their head reads: CWT's
-        support-fitted classifier weights [B, 1, C + 1] (:func:`ncl.baselines.fit_classifier`),
-        BAM's packed prototypes + support cells [B, 1 + K·h·w, C + 1]
-        (:func:`ncl.baselines.pack_support`)."""
-        frac = cell_fraction(mask, feat.shape[-2:])
-        c = self.config
-        if c.head == "cwt":
-            return fit_classifier(feat, frac, c.inner_steps, c.inner_lr)
-        if c.head == "bam":
-            return pack_support(feat, frac)
-        return mask_pool(feat, frac, c.pool, c.grid), mask_pool(feat, 1.0 - frac, c.pool, c.grid)
+class FewShotSegmenter(nn.Module):
+    """Support (rgb, scan, mask) × K + query (rgb, scan) → query freespace logits: an
+    :class:`RGBDEncoder` and a few-shot head (:class:`ncl.heads.FewShotHead`).
 
-    def head(self, query: torch.Tensor, pos: torch.Tensor, neg: torch.Tensor) -> torch.Tensor:
-        """Query logits [B, 2, H, W] from query features and prototypes."""
-        c = self.config
-        size = (c.height, c.width)
-        if c.head in ("cwt", "bam"):
-            lo = (cwt_logits(self.transformer, query, pos, neg) if c.head == "cwt"
-                  else bam_forward(self.meta, self.base, self.ensemble, query, pos, neg)[0])
-            return F.interpolate(lo, size=size, mode="bilinear", align_corners=False)
-        if self.decoder is None:  # PANet: nearest prototype by scaled cosine
-            maps = torch.cat([cosine_maps(query, neg[:, :1]), cosine_maps(query, pos[:, :1])], 1) * c.scale
-            return F.interpolate(maps, size=size, mode="bilinear", align_corners=False)
-        maps = [cosine_maps(query, pos)] + ([cosine_maps(query, neg)] if c.negative else [])
-        return self.decoder(torch.cat(maps, 1), size)
+    ``config`` is the recipe both were built from (:meth:`from_config`); it is saved with the
+    weights and names the method whose trainable split adaptation uses. Shapes: rgb
+    [N, 3, H, W] in [0, 1], scan [N, beams] metres, masks [.., H, W] with 1 = freespace.
+    Logits are [B, 2, H, W] (channel 1 = freespace).
+    """
 
+    def __init__(self, encoder: RGBDEncoder, head: FewShotHead, config: ModelConfig):
+        super().__init__()
+        if type(head) is not HEADS[config.head] or head.config != config.head_config:
+            raise ValueError(
+                f"head {type(head).__name__} with {head.config} is not the config's "
+                f"{config.head!r} head with {config.head_config}"
+            )
+        if encoder.channels != head.channels:
+            raise ValueError(f"encoder gives {encoder.channels} channels, the head takes {head.channels}")
+        self.config = config
+        self.encoder = encoder
+        self.head = head
+
+    @classmethod
+    def from_config(cls, config: ModelConfig) -> FewShotSegmenter:
+        """A freshly initialised model of ``config`` (encoder first, then head)."""
+        encoder = RGBDEncoder(config)
+        head = HEADS[config.head](config.head_config, config.channels, (config.height, config.width))
+        return cls(encoder, head, config)
+
+    # -- encoding ---------------------------------------------------------------------
+    def check_inputs(self, rgb: torch.Tensor, scan: torch.Tensor | None) -> None:
+        self.encoder.check_inputs(rgb, scan)
+
+    def rgb_features(self, rgb: torch.Tensor) -> torch.Tensor:
+        return self.encoder.rgb_features(rgb)
+
+    def fuse(self, rgb_feat: torch.Tensor, scan: torch.Tensor) -> torch.Tensor:
+        """Fused feature from cached RGB features (the RGB backbone is frozen in adaptation)."""
+        return self.encoder.fuse(rgb_feat, scan)
+
+    def features(self, rgb: torch.Tensor, scan: torch.Tensor) -> torch.Tensor:
+        return self.encoder(rgb, scan)
+
+    # -- episodes ---------------------------------------------------------------------
     def forward(self, s_rgb, s_scan, s_mask, q_rgb, q_scan) -> torch.Tensor:
         """Episodes: s_* [B, K, ...], q_* [B, ...] → query logits [B, 2, H, W]."""
         b, k = s_rgb.shape[:2]
         s_feat = self.features(s_rgb.flatten(0, 1), s_scan.flatten(0, 1)).unflatten(0, (b, k))
         q_feat = self.features(q_rgb, q_scan)
-        return self.head(q_feat, *self.prototypes(s_feat, s_mask))
+        return self.head.logits(q_feat, self.head.summarise(s_feat, s_mask).expand(q_feat.shape[0]))
 
     def episode_loss(self, s_feat, s_mask, q_feat, q_mask) -> tuple[torch.Tensor, torch.Tensor]:
-        """Cross-entropy on the query (+ PANet's PAR term: the query's predicted mask must
-        segment the support back; + BAM's meta and base terms). Returns (loss, query logits).
-
-        s_feat [B or 1, K, C, h, w], s_mask [B or 1, K, H, W], q_feat [B, C, h, w], q_mask [B, H, W];
-        a support batch of 1 is shared by all B queries.
-        """
-        pos, neg = self.prototypes(s_feat, s_mask)
-        b = q_feat.shape[0]
-        if s_feat.shape[0] == 1 and b > 1:  # one support set shared by all queries (adaptation)
-            pos, neg = pos.expand(b, -1, -1), neg.expand(b, -1, -1)
-            s_feat, s_mask = s_feat.expand(b, *s_feat.shape[1:]), s_mask.expand(b, *s_mask.shape[1:])
-        if self.config.head == "bam":
-            loss, logits = self._bam_loss(q_feat, pos, neg, q_mask)
-        else:
-            logits = self.head(q_feat, pos, neg)
-            loss = F.cross_entropy(logits, q_mask)
-        if self.config.par_weight > 0:
-            pred = logits.argmax(1).unsqueeze(1).float()  # hard mask, as PANet
-            qpos, qneg = self.prototypes(q_feat.unsqueeze(1), pred)
-            k = s_feat.shape[1]
-            back = self.head(s_feat.flatten(0, 1), qpos.repeat_interleave(k, 0), qneg.repeat_interleave(k, 0))
-            loss = loss + self.config.par_weight * F.cross_entropy(back, s_mask.flatten(0, 1))
-        return loss, logits
-
-    def _bam_loss(self, q_feat, pos, neg, q_mask) -> tuple[torch.Tensor, torch.Tensor]:
-        """BAM's losses: the final (ensembled) prediction, the meta learner's own prediction (BAM's
-        auxiliary term, weight 1) and — while the base learner is being trained, i.e. in
-        pretraining, where its parameters require grad — its supervised cross-entropy. BAM
-        trains the base learner in a first stage and freezes it; here both stages run in one
-        pretraining, and adaptation (base frozen) drops the term, which would be a constant."""
-        size = (self.config.height, self.config.width)
-        final, meta, base = (F.interpolate(x, size=size, mode="bilinear", align_corners=False)
-                             for x in bam_forward(self.meta, self.base, self.ensemble, q_feat, pos, neg))
-        loss = F.cross_entropy(final, q_mask) + F.cross_entropy(meta, q_mask)
-        if any(p.requires_grad for p in self.base.parameters()):
-            loss = loss + F.cross_entropy(base, q_mask)
-        return loss, final
+        """The head's episode loss (cross-entropy on the query, + PANet's PAR term, + BAM's meta and base
+        terms) and the query logits. s_feat [B or 1, K, C, h, w], s_mask [B or 1, K, H, W], q_feat
+        [B, C, h, w], q_mask [B, H, W]; a support batch of 1 is shared by all B queries."""
+        return self.head.loss(s_feat, s_mask, q_feat, q_mask)
 
     def adaptation_loss(self, feat: torch.Tensor, mask: torch.Tensor) -> torch.Tensor | None:
         """The loss few-shot adaptation minimises on the K support frames (feat [K, C, h, w], mask
-        [K, H, W]), or None where this method does not train at test time.
-
-        The paper's protocol: the support set predicts itself. BAM is the exception. Its prior
-        mask is the max cosine similarity to the support's own cells, so a frame predicting
-        itself sees a prior equal to its label (and ψ = 0 at 1-shot): adaptation would teach the
-        meta learner to trust a prior that is far noisier on real queries. So BAM adapts
-        leave-one-out (each support frame predicted from the other K−1) and, at 1-shot, not at
-        all, which is BAM's own test-time protocol.
-        """
-        if self.config.head != "bam":
-            return self.episode_loss(feat.unsqueeze(0), mask.unsqueeze(0), feat, mask)[0]
-        k = feat.shape[0]
-        if k < 2:
-            return None
-        others = torch.tensor([[j for j in range(k) if j != i] for i in range(k)])
-        return self.episode_loss(feat[others], mask[others], feat, mask)[0]
+        [K, H, W]), or None where this method does not train at test time (BAM at 1-shot)."""
+        return self.head.adaptation_loss(feat, mask)
 
     # -- parameter split --------------------------------------------------------------
     def trainable_modules(self) -> list[nn.Module]:
-        """The modules few-shot adaptation trains (the method's registered split)."""
-        mods = [getattr(self, n) for n in get_method(self.config.method).trainable]
+        """The modules few-shot adaptation trains (the method's registered split; absent ones skipped,
+        e.g. the depth module of a model built without lidar)."""
+        mods = [self._module(path) for path in get_method(self.config.method).trainable]
         return [m for m in mods if m is not None]
+
+    def _module(self, path: str) -> nn.Module | None:
+        mod = self
+        for name in path.split("."):
+            if not hasattr(mod, name):
+                raise ValueError(
+                    f"method {self.config.method!r} trains {path!r}, but this model has no {name!r} "
+                    f"in {type(mod).__name__}"
+                )
+            mod = getattr(mod, name)
+            if mod is None:  # an optional module this config leaves out
+                return None
+        if not isinstance(mod, nn.Module):
+            raise ValueError(f"method {self.config.method!r} trains {path!r}, which is not a module")
+        return mod
 
     def parameter_counts(self) -> tuple[int, int]:
         """(trainable during adaptation, total), as the paper's Table I."""
@@ -377,5 +496,5 @@ class FewShotSegmenter(nn.Module):
 
 
 def build_model(method: str, **changes) -> FewShotSegmenter:
-    """A freshly initialised model of a registered method (config fields may be overridden)."""
-    return FewShotSegmenter(get_method(method).config(**changes))
+    """A freshly initialised model of a registered method (options of :func:`make_config` may be overridden)."""
+    return FewShotSegmenter.from_config(get_method(method).config(**changes))

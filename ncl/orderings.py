@@ -18,6 +18,8 @@ import json
 import statistics
 from pathlib import Path
 
+from envs.config import ConfigError
+
 #: Table II's chain, best first (base method names; the fusion suffix is added per backbone).
 MAIN_CHAIN = ("ncl", "bam", "cwt", "panet")
 LABELS = {"ncl": "NCL", "bam": "BAM", "cwt": "CWT", "panet": "PANet"}
@@ -36,9 +38,9 @@ def load_reports(paths) -> dict[tuple[str, str], dict]:
             try:
                 rep = json.loads(f.read_text())
             except (OSError, json.JSONDecodeError) as exc:
-                raise ValueError(f"cannot read {f}: {exc}") from None
+                raise ConfigError(f"cannot read {f}: {exc}") from None
             if not isinstance(rep, dict) or "table" not in rep or "rows" not in rep:
-                raise ValueError(f"{f} is not an `ncl-nav fss tables` report (no table/rows)")
+                raise ConfigError(f"{f} is not an `ncl-nav fss tables` report (no table/rows)")
             for fusion in {_fusion(r) for r in rep["rows"]} - {"none (RGB only)"}:
                 out[(rep["table"], fusion)] = rep
     return out
@@ -66,8 +68,13 @@ def compare(better: dict, worse: dict) -> dict:
     if len(a) != len(b):
         raise ValueError(f"cells have {len(a)} and {len(b)} seeds; they were not evaluated together")
     d = [x - y for x, y in zip(a, b)]
-    return {"diff": better["miou"] - worse["miou"], "diff_std": statistics.stdev(d) if len(d) > 1 else 0.0,
-            "wins": sum(x > 0 for x in d), "seeds": len(d), "held": better["miou"] > worse["miou"]}
+    return {
+        "diff": better["miou"] - worse["miou"],
+        "diff_std": statistics.stdev(d) if len(d) > 1 else 0.0,
+        "wins": sum(x > 0 for x in d),
+        "seeds": len(d),
+        "held": better["miou"] > worse["miou"],
+    }
 
 
 def check_orderings(reports: dict[tuple[str, str], dict]) -> list[dict]:
@@ -81,36 +88,73 @@ def check_orderings(reports: dict[tuple[str, str], dict]) -> list[dict]:
                 for hi, lo in zip(MAIN_CHAIN, MAIN_CHAIN[1:]):
                     a, b = _cell(rep, hi, fusion, k), _cell(rep, lo, fusion, k)
                     if a and b:
-                        claims.append({"table": table, "fusion": fusion, "shots": k,
-                                       "claim": f"{LABELS[hi]} > {LABELS[lo]}", **compare(a, b)})
+                        claims.append(
+                            {
+                                "table": table,
+                                "fusion": fusion,
+                                "shots": k,
+                                "claim": f"{LABELS[hi]} > {LABELS[lo]}",
+                                **compare(a, b),
+                            }
+                        )
         elif table == "depth":
             full = _cell(rep, "ncl", fusion, 1)
             for other in DEPTH_ORDER[:-1]:
                 b = _cell(rep, other, fusion, 1)
                 if full and b:
-                    claims.append({"table": table, "fusion": fusion, "shots": 1,
-                                   "claim": f"+H +W > {_label(other)}", **compare(full, b)})
+                    claims.append(
+                        {
+                            "table": table,
+                            "fusion": fusion,
+                            "shots": 1,
+                            "claim": f"+H +W > {_label(other)}",
+                            **compare(full, b),
+                        }
+                    )
             for lo, hi in zip(DEPTH_ORDER[:-2], DEPTH_ORDER[1:-1]):
                 a, b = _cell(rep, hi, fusion, 1), _cell(rep, lo, fusion, 1)
                 if a and b:
-                    claims.append({"table": table, "fusion": fusion, "shots": 1,
-                                   "claim": f"{_label(hi)} > {_label(lo)}", **compare(a, b)})
+                    claims.append(
+                        {
+                            "table": table,
+                            "fusion": fusion,
+                            "shots": 1,
+                            "claim": f"{_label(hi)} > {_label(lo)}",
+                            **compare(a, b),
+                        }
+                    )
         elif table == "contrastive":
             full, p2p = _cell(rep, "ncl", fusion, 1), _cell(rep, "ncl_p2p", fusion, 1)
             if full and p2p:
                 d_obst = full["obstacle_iou"] - p2p["obstacle_iou"]
                 d_free = full["freespace_iou"] - p2p["freespace_iou"]
-                claims.append({"table": table, "fusion": fusion, "shots": 1, "claim": "+n2p > p2p only",
-                               **compare(full, p2p)})
-                claims.append({"table": table, "fusion": fusion, "shots": 1,
-                               "claim": "n2p lifts obstacle IoU more than freespace IoU",
-                               "diff": d_obst - d_free, "obstacle_gain": d_obst, "freespace_gain": d_free,
-                               "held": d_obst > d_free})
+                claims.append(
+                    {"table": table, "fusion": fusion, "shots": 1, "claim": "+n2p > p2p only", **compare(full, p2p)}
+                )
+                claims.append(
+                    {
+                        "table": table,
+                        "fusion": fusion,
+                        "shots": 1,
+                        "claim": "n2p lifts obstacle IoU more than freespace IoU",
+                        "diff": d_obst - d_free,
+                        "obstacle_gain": d_obst,
+                        "freespace_gain": d_free,
+                        "held": d_obst > d_free,
+                    }
+                )
         elif table == "pooling":
             full, gap = _cell(rep, "ncl", fusion, 1), _cell(rep, "ncl_gap", fusion, 1)
             if full and gap:
-                claims.append({"table": table, "fusion": fusion, "shots": 1, "claim": "local prototypes > GAP",
-                               **compare(full, gap)})
+                claims.append(
+                    {
+                        "table": table,
+                        "fusion": fusion,
+                        "shots": 1,
+                        "claim": "local prototypes > GAP",
+                        **compare(full, gap),
+                    }
+                )
     return claims
 
 
@@ -123,13 +167,16 @@ def _label(base: str) -> str:
 
 def orderings_markdown(claims: list[dict]) -> str:
     """A Markdown table of :func:`check_orderings`' claims."""
-    lines = ["| Table | Fusion | Shots | Paper's claim | Held? | Δ mIoU (ours) | seeds where it holds | "
-             "std of the per-seed Δ |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| Table | Fusion | Shots | Paper's claim | Held? | Δ mIoU (ours) | seeds where it holds | "
+        "std of the per-seed Δ |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for c in claims:
         if "wins" in c:
             extra = f"{c['diff']:+.2f} | {c['wins']}/{c['seeds']} | {c['diff_std']:.2f}"
         else:
-            extra = (f"obstacle {c['obstacle_gain']:+.2f} vs freespace {c['freespace_gain']:+.2f} | – | –")
+            extra = f"obstacle {c['obstacle_gain']:+.2f} vs freespace {c['freespace_gain']:+.2f} | – | –"
         verdict = ("yes" if c.get("wins") == c.get("seeds") else "on the mean only") if c["held"] else "**no**"
         lines.append(f"| {c['table']} | {c['fusion']} | {c['shots']} | {c['claim']} | {verdict} | {extra} |")
     return "\n".join(lines)

@@ -1,4 +1,6 @@
-"""Mask pooling into prototypes, and cosine maps against a query feature (Eq. 4/5).
+"""The support-pooling primitives the few-shot heads share (:mod:`ncl.heads`): the mask's share of each
+feature cell, mask pooling into prototypes, support cells as rows, and cosine maps against a query
+feature (Eq. 4/5).
 
 ``mask_pool`` turns support features and a soft support mask (the share of each feature
 cell that belongs to the polarity) into prototypes. ``pool="local"`` is the paper's mask
@@ -35,6 +37,17 @@ def cell_fraction(mask: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return F.adaptive_avg_pool2d(m, size).reshape(*lead, *size)
 
 
+def support_cells(feat: torch.Tensor, frac: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Support cells as rows: features [B, K, C, h, w] and freespace shares [B, K, h, w] → cell features
+    [B, K·h·w, C] (shot-major, then row-major) and their shares [B, K·h·w].
+
+    The cell features are always a contiguous copy (for some shapes the reshape alone is a view
+    with channels ``h·w`` apart), so products and norms over them see one memory layout, and
+    give the same floats, whatever B and K."""
+    b, k, c, h, w = feat.shape
+    return feat.permute(0, 1, 3, 4, 2).reshape(b, k * h * w, c).contiguous(), frac.reshape(b, k * h * w)
+
+
 def _sums(feat: torch.Tensor, weight: torch.Tensor, pool: str, grid: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Weighted feature sums [P, C] and masses [P] of one support frame ([C, h, w], [h, w])."""
     total = weight.sum()
@@ -66,8 +79,10 @@ def mask_pool(feat: torch.Tensor, weight: torch.Tensor, pool: str = "local", gri
     """
     num_prototypes(pool, grid)
     if feat.dim() != 5 or weight.shape != feat.shape[:2] + feat.shape[3:]:
-        raise ValueError(f"mask_pool needs feat [B, K, C, h, w] and weight [B, K, h, w]; "
-                         f"got {list(feat.shape)} and {list(weight.shape)}")
+        raise ValueError(
+            f"mask_pool needs feat [B, K, C, h, w] and weight [B, K, h, w]; "
+            f"got {list(feat.shape)} and {list(weight.shape)}"
+        )
     out = []
     for b in range(feat.shape[0]):
         parts = [_sums(feat[b, k], weight[b, k], pool, grid) for k in range(feat.shape[1])]

@@ -14,14 +14,15 @@ the full model (by default ``vision_p2p``, ``ncl_p2p`` and ``ncl``), plus the gr
 
 from __future__ import annotations
 
-from pathlib import Path
 import math
-from typing import Mapping
+from collections.abc import Mapping
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from envs import semantics as sem
+from envs.config import ConfigError
 from envs.render import caption, label_overlay, polar_plot
 from ncl.adapt import AdaptConfig, adapt
 from ncl.data import FrameArrays
@@ -75,8 +76,15 @@ def _support_frame(data: FrameArrays, rng: np.random.Generator, building: int, q
     return int(rng.choice([i for i in data.buildings[building] if i != query]))
 
 
-def qualitative_figure(models: Mapping[str, FewShotSegmenter], data: FrameArrays, out: str | Path,
-                       rows: int = 4, seed: int = 0, height: int = 180, adapt_config: AdaptConfig = AdaptConfig()) -> dict:
+def qualitative_figure(
+    models: Mapping[str, FewShotSegmenter],
+    data: FrameArrays,
+    out: str | Path,
+    rows: int = 4,
+    seed: int = 0,
+    height: int = 180,
+    adapt_config: AdaptConfig = AdaptConfig(),
+) -> dict:
     """Write the PNG; returns which frames were drawn and each method's chair-leg recall on them."""
     rng = np.random.default_rng(seed)
     picked = pick_frames(data, rows)
@@ -85,17 +93,21 @@ def qualitative_figure(models: Mapping[str, FewShotSegmenter], data: FrameArrays
     grid, record = [], []
     for b, q, domain in picked:
         s = _support_frame(data, rng, b, q)
-        cells = [caption(up(data.rgb[q]), f"{domain} RGB"),
-                 caption(polar_plot(data.scan[q], None, max_range, hfov, size=height), "lidar scan")]
+        cells = [
+            caption(up(data.rgb[q]), f"{domain} RGB"),
+            caption(polar_plot(data.scan[q], None, max_range, hfov, size=height), "lidar scan"),
+        ]
         entry = {"building": b, "frame": q, "support": s, "domain": domain}
         leg = data.labels[q] == sem.CHAIR_LEG
         for name, model in models.items():
             pred = adapt(model, data.rgb[[s]], data.scan[[s]], data.mask[[s]], adapt_config).predict(
-                data.rgb[[q]], data.scan[[q]])[0]
+                data.rgb[[q]], data.scan[[q]]
+            )[0]
             recall = float((leg & (pred == 0)).sum() / max(1, leg.sum()))
             entry[name] = recall
-            cells.append(caption(up(prediction_overlay(data.rgb[q], pred, data.labels[q])),
-                                 f"{name} (legs {100 * recall:.0f}%)"))
+            cells.append(
+                caption(up(prediction_overlay(data.rgb[q], pred, data.labels[q])), f"{name} (legs {100 * recall:.0f}%)")
+            )
         cells.append(caption(up(label_overlay(data.rgb[q], data.labels[q])), "ground truth"))
         grid.append(np.concatenate(cells, axis=1))
         record.append(entry)
@@ -114,8 +126,9 @@ def _dashed_vline(img: np.ndarray, x: int, color, dash: int = 5) -> None:
         cv2.line(img, (x, y), (x, min(img.shape[0] - 1, y + dash - 1)), color, 1)
 
 
-def scan_profile(scan: np.ndarray, max_range: float, hfov_deg: float, width: int = 240, height: int = 180,
-                 background: int = 24) -> np.ndarray:
+def scan_profile(
+    scan: np.ndarray, max_range: float, hfov_deg: float, width: int = 240, height: int = 180, background: int = 24
+) -> np.ndarray:
     """The depth vector as a range profile, as the paper's Fig. 5 column 2: bearing on x (robot's
     left at the left edge, forward in the middle, so the camera's view lines up with the RGB
     image), range on y (0 at the bottom, ``max_range`` at the top), the camera's left and right
@@ -132,8 +145,9 @@ def scan_profile(scan: np.ndarray, max_range: float, hfov_deg: float, width: int
         return np.clip(np.round((180.0 - np.asarray(b)) / 360.0 * (width - 1)), 0, width - 1).astype(int)
 
     def y_of(r):
-        return np.clip(np.round((1.0 - np.clip(np.asarray(r), 0, max_range) / max_range) * (height - 1)),
-                       0, height - 1).astype(int)
+        return np.clip(
+            np.round((1.0 - np.clip(np.asarray(r), 0, max_range) / max_range) * (height - 1)), 0, height - 1
+        ).astype(int)
 
     for metres in range(1, int(max_range) + 1):  # 1 m grid lines
         cv2.line(img, (0, int(y_of(metres))), (width - 1, int(y_of(metres))), (55, 55, 55), 1)
@@ -147,10 +161,19 @@ def scan_profile(scan: np.ndarray, max_range: float, hfov_deg: float, width: int
 FIG5_COLUMNS = ("no depth module, no NCL", "depth module, no NCL", "full model")
 
 
-def fig5_figure(no_depth: FewShotSegmenter, depth_only: FewShotSegmenter, full: FewShotSegmenter,
-                data: FrameArrays, out: str | Path, rows: int = 4, seed: int = 0, height: int = 180,
-                truth: bool = True, adapt_config: AdaptConfig = AdaptConfig(),
-                labels: tuple[str, str, str] = FIG5_COLUMNS) -> dict:
+def fig5_figure(
+    no_depth: FewShotSegmenter,
+    depth_only: FewShotSegmenter,
+    full: FewShotSegmenter,
+    data: FrameArrays,
+    out: str | Path,
+    rows: int = 4,
+    seed: int = 0,
+    height: int = 180,
+    truth: bool = True,
+    adapt_config: AdaptConfig = AdaptConfig(),
+    labels: tuple[str, str, str] = FIG5_COLUMNS,
+) -> dict:
     """The paper's Fig. 5 layout, one row per query frame: (1) query RGB, (2) its depth vector
     with the camera field of view marked (:func:`scan_profile`), (3) the model without the depth
     module and without NCL (``vision_p2p``), (4) with the depth module but without NCL
@@ -161,30 +184,44 @@ def fig5_figure(no_depth: FewShotSegmenter, depth_only: FewShotSegmenter, full: 
     """
     models = dict(zip(labels, (no_depth, depth_only, full)))
     if len(models) != 3:
-        raise ValueError(f"fig5_figure needs three distinct column labels, got {labels}")
+        raise ConfigError(f"fig5_figure needs three distinct column labels, got {labels}")
     for label, model in models.items():
         if (model.config.width, model.config.height) != data.resolution:
-            raise ValueError(f"the {label!r} model expects {model.config.width}x{model.config.height} images, "
-                             f"the data has {data.resolution[0]}x{data.resolution[1]}")
+            raise ConfigError(
+                f"the {label!r} model expects {model.config.width}x{model.config.height} images, "
+                f"the data has {data.resolution[0]}x{data.resolution[1]}"
+            )
     rng = np.random.default_rng(seed)
     max_range, hfov, size, up = _panel_geometry(data, height)
 
     grid, record = [], []
     for b, q, domain in pick_frames(data, rows):
         s = _support_frame(data, rng, b, q)
-        cells = [caption(up(data.rgb[q]), f"{domain} query RGB"),
-                 caption(scan_profile(data.scan[q], max_range, hfov, size[0], height), "depth vector, FOV red/blue")]
+        cells = [
+            caption(up(data.rgb[q]), f"{domain} query RGB"),
+            caption(scan_profile(data.scan[q], max_range, hfov, size[0], height), "depth vector, FOV red/blue"),
+        ]
         entry = {"building": int(b), "frame": q, "support": s, "domain": str(domain), "columns": {}}
         leg, truth_mask = data.labels[q] == sem.CHAIR_LEG, data.mask[q].astype(bool)
         for label, model in models.items():
-            pred = adapt(model, data.rgb[[s]], data.scan[[s]], data.mask[[s]], adapt_config).predict(
-                data.rgb[[q]], data.scan[[q]])[0].astype(bool)
+            pred = (
+                adapt(model, data.rgb[[s]], data.scan[[s]], data.mask[[s]], adapt_config)
+                .predict(data.rgb[[q]], data.scan[[q]])[0]
+                .astype(bool)
+            )
             ious = [float((p & t).sum() / max(1, (p | t).sum())) for p, t in ((~pred, ~truth_mask), (pred, truth_mask))]
             recall = float((leg & ~pred).sum() / max(1, leg.sum()))
-            entry["columns"][label] = {"method": model.config.method, "chair_leg_recall": recall,
-                                       "miou": 100 * float(np.mean(ious))}
-            cells.append(caption(up(prediction_overlay(data.rgb[q], pred.astype(np.uint8), data.labels[q])),
-                                 f"{label} (legs {100 * recall:.0f}%)"))
+            entry["columns"][label] = {
+                "method": model.config.method,
+                "chair_leg_recall": recall,
+                "miou": 100 * float(np.mean(ious)),
+            }
+            cells.append(
+                caption(
+                    up(prediction_overlay(data.rgb[q], pred.astype(np.uint8), data.labels[q])),
+                    f"{label} (legs {100 * recall:.0f}%)",
+                )
+            )
         if truth:
             cells.append(caption(up(label_overlay(data.rgb[q], data.labels[q])), "ground truth"))
         grid.append(np.concatenate(cells, axis=1))

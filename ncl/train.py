@@ -14,13 +14,13 @@ The result is saved with :func:`ncl.weights.save` (safetensors + provenance).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 import torch
 
-from envs.config import check_bounds
+from envs.config import ConfigError, check_bounds
 from ncl.adapt import WarmUpPolyLR
 from ncl.data import FrameArrays, flip_frame
 from ncl.models import FewShotSegmenter, build_model
@@ -31,7 +31,7 @@ class PretrainConfig:
     """Episodic pretraining hyper-parameters."""
 
     method: str = "ncl"
-    steps: int = field(default=2500, metadata={"min": 1})
+    steps: int = field(default=4000, metadata={"min": 1})  # the shipped weights' recipe
     batch: int = field(default=8, metadata={"min": 1})
     shots: int = field(default=1, metadata={"min": 1})
     lr: float = field(default=1e-3, metadata={"min": 0.0})
@@ -53,7 +53,7 @@ class EpisodeSampler:
         self.data, self.shots, self.flip, self.jitter, self.rng = data, shots, flip, jitter, rng
         self.buildings = [b for b, idx in data.buildings.items() if len(idx) > shots]
         if not self.buildings:
-            raise ValueError(f"no building in {data.root} has more than {shots} frames; need shots + 1 per episode")
+            raise ConfigError(f"no building in {data.root} has more than {shots} frames; need shots + 1 per episode")
 
     def _frame(self, i: int):
         d = self.data
@@ -80,8 +80,9 @@ class EpisodeSampler:
         return rgb[:, :k], scan[:, :k], mask[:, :k], rgb[:, k], scan[:, k], mask[:, k]
 
 
-def pretrain(data: FrameArrays, config: PretrainConfig = PretrainConfig(),
-             log: Callable[[str], None] = print, **model_changes) -> tuple[FewShotSegmenter, dict]:
+def pretrain(
+    data: FrameArrays, config: PretrainConfig = PretrainConfig(), log: Callable[[str], None] = print, **model_changes
+) -> tuple[FewShotSegmenter, dict]:
     """Meta-train a fresh model of ``config.method`` on ``data``; returns (model, figures)."""
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
@@ -97,7 +98,7 @@ def pretrain(data: FrameArrays, config: PretrainConfig = PretrainConfig(),
         s_rgb, s_scan, s_mask, q_rgb, q_scan, q_mask = sampler.sample(config.batch)
         b, k = s_rgb.shape[:2]
         feat = model.features(torch.cat([s_rgb.flatten(0, 1), q_rgb]), torch.cat([s_scan.flatten(0, 1), q_scan]))
-        s_feat, q_feat = feat[:b * k].unflatten(0, (b, k)), feat[b * k:]
+        s_feat, q_feat = feat[: b * k].unflatten(0, (b, k)), feat[b * k :]
         loss, logits = model.episode_loss(s_feat, s_mask, q_feat, q_mask)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -112,12 +113,22 @@ def pretrain(data: FrameArrays, config: PretrainConfig = PretrainConfig(),
             inter, union = (i, u) if inter is None else (inter + i, union + u)
         if step % config.log_every == 0 or step == config.steps:
             miou = float((inter.float() / union.clamp(min=1).float()).mean())
-            entry = {"step": step, "loss": float(np.mean(window)), "train_miou": miou,
-                     "seconds": time.perf_counter() - start}
+            entry = {
+                "step": step,
+                "loss": float(np.mean(window)),
+                "train_miou": miou,
+                "seconds": time.perf_counter() - start,
+            }
             history.append(entry)
-            log(f"step {step}/{config.steps} loss {entry['loss']:.4f} train mIoU {100 * miou:.2f} "
-                f"({entry['seconds']:.0f} s)")
+            log(
+                f"step {step}/{config.steps} loss {entry['loss']:.4f} train mIoU {100 * miou:.2f} "
+                f"({entry['seconds']:.0f} s)"
+            )
             window, inter, union = [], None, None
-    figures = {"seconds": time.perf_counter() - start, "final_loss": history[-1]["loss"],
-               "final_train_miou": history[-1]["train_miou"], "history": history}
+    figures = {
+        "seconds": time.perf_counter() - start,
+        "final_loss": history[-1]["loss"],
+        "final_train_miou": history[-1]["train_miou"],
+        "history": history,
+    }
     return model.eval(), figures

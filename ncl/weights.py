@@ -5,6 +5,10 @@ as JSON in the safetensors metadata, so ``load("ncl/weights/ncl.safetensors")`` 
 exact model. The provenance file (``<name>.json``) records the command, seed, data, date and
 figures that produced the weights. Shipped weights live in ``ncl/weights/`` and are found
 by method name (``load("ncl")``).
+
+The state dict is the model's: ``encoder.*`` and ``head.*``. The shipped files predate that
+split and name the modules at the top level (``rgb.*``, ``decoder.*``, ...); :func:`load`
+renames them (:data:`FLAT_KEYS`), so they load unchanged.
 """
 
 from __future__ import annotations
@@ -15,9 +19,22 @@ from pathlib import Path
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
+from envs.config import ConfigError
 from ncl.models import FewShotSegmenter, ModelConfig
 
 SHIPPED = Path(__file__).parent / "weights"
+
+# Top-level module names of the flat state-dict layout → their place in the encoder/head model.
+FLAT_KEYS = {
+    "rgb": "encoder.rgb",
+    "depth": "encoder.depth",
+    "fusion": "encoder.fusion",
+    "decoder": "head.decoder",
+    "transformer": "head.transformer",
+    "meta": "head.meta",
+    "base": "head.base",
+    "ensemble": "head.ensemble",
+}
 
 
 def shipped_path(method: str) -> Path:
@@ -29,7 +46,7 @@ def save(model: FewShotSegmenter, path: str | Path, provenance: dict | None = No
     """Write ``path`` (.safetensors) and, if given, ``provenance`` as ``path`` with .json."""
     path = Path(path)
     if path.suffix != ".safetensors":
-        raise ValueError(f"weights path {path} must end in .safetensors")
+        raise ConfigError(f"weights path {path} must end in .safetensors")
     path.parent.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().contiguous().clone() for k, v in model.state_dict().items()}
     save_file(tensors, str(path), metadata={"config": json.dumps(model.config.to_dict()), "format": "ncl-nav/1"})
@@ -49,8 +66,10 @@ def resolve(name_or_path: str | Path) -> Path:
     if shipped.is_file():
         return shipped
     have = sorted(q.stem for q in SHIPPED.glob("*.safetensors"))
-    raise FileNotFoundError(f"no weights named {str(name_or_path)!r}; shipped: {', '.join(have) or 'none'}, "
-                            "or pass a path to a .safetensors file")
+    raise FileNotFoundError(
+        f"no weights named {str(name_or_path)!r}; shipped: {', '.join(have) or 'none'}, "
+        "or pass a path to a .safetensors file"
+    )
 
 
 def load(name_or_path: str | Path) -> FewShotSegmenter:
@@ -61,17 +80,27 @@ def load(name_or_path: str | Path) -> FewShotSegmenter:
             meta = f.metadata() or {}
         tensors = load_file(str(path))
     except (SafetensorError, OSError, ValueError) as exc:
-        raise ValueError(f"{path} is not a valid safetensors weights file ({exc})") from None
+        raise ConfigError(f"{path} is not a valid safetensors weights file ({exc})") from None
     if "config" not in meta:
-        raise ValueError(f"{path} has no model config in its metadata; it was not written by ncl.weights.save")
-    model = FewShotSegmenter(ModelConfig.from_dict(json.loads(meta["config"])))
+        raise ConfigError(f"{path} has no model config in its metadata; it was not written by ncl.weights.save")
+    model = FewShotSegmenter.from_config(ModelConfig.from_dict(json.loads(meta["config"])))
+    tensors = nest_flat_keys(tensors)
     try:
         missing, unexpected = model.load_state_dict(tensors, strict=False)
     except RuntimeError as exc:  # tensor shapes disagree with the stored config
-        raise ValueError(f"{path} does not match its config: {str(exc).splitlines()[-1].strip()}") from None
+        raise ConfigError(f"{path} does not match its config: {str(exc).splitlines()[-1].strip()}") from None
     if missing or unexpected:
-        raise ValueError(f"{path} does not match its config: missing {missing[:3]}, unexpected {unexpected[:3]}")
+        raise ConfigError(f"{path} does not match its config: missing {missing[:3]}, unexpected {unexpected[:3]}")
     return model.eval()
+
+
+def nest_flat_keys(tensors: dict) -> dict:
+    """``tensors`` with the keys of the flat layout (:data:`FLAT_KEYS`) renamed; other keys unchanged."""
+    out = {}
+    for key, value in tensors.items():
+        top, dot, rest = key.partition(".")
+        out[f"{FLAT_KEYS[top]}{dot}{rest}" if top in FLAT_KEYS else key] = value
+    return out
 
 
 def provenance(name_or_path: str | Path) -> dict:

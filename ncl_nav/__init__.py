@@ -9,4 +9,4 @@ import gymnasium as gym
 __version__ = "0.1.0"
 
 if "NCLIndoorNav-v0" not in gym.registry:
-    gym.register(id="NCLIndoorNav-v0", entry_point="ncl_nav.env:NCLIndoorNavEnv", max_episode_steps=500)
+    gym.register(id="NCLIndoorNav-v0", entry_point="ncl_nav.nav.env:NCLIndoorNavEnv", max_episode_steps=500)

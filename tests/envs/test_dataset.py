@@ -6,7 +6,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -90,20 +89,28 @@ def test_failed_write_leaves_no_partial_shard(tmp_path, monkeypatch):
 
 def test_killed_generation_resumes_to_identical_bytes(tmp_path):
     cfg = "DatasetConfig(domains='lab', samples=48, resolution=(32, 24), seed=3, samples_per_shard=8)"
+    # The process kills itself (SIGKILL: no cleanup runs) as it reports its second shard, so the
+    # kill lands mid-run on any machine, fast or slow.
+    killer = textwrap.dedent(f"""
+        import os, signal
+        from envs.dataset import DatasetConfig, generate
+        done = []
+        def progress(n):
+            done.append(n)
+            if sum(done) == 16:  # two 8-sample shards written
+                os.kill(os.getpid(), signal.SIGKILL)
+        generate({cfg}, {str(tmp_path / "killed")!r}, progress=progress)
+    """)
     script = textwrap.dedent(f"""
         from envs.dataset import DatasetConfig, generate
-        generate({cfg}, {str(tmp_path / 'killed')!r})
+        generate({cfg}, {str(tmp_path / "killed")!r})
     """)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-c", script], env=env, cwd=ROOT)
-    deadline = time.time() + 60
-    while time.time() < deadline and not (tmp_path / "killed" / shard_name(1)).exists():
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    proc = subprocess.run([sys.executable, "-c", killer], env=env, cwd=ROOT)
+    assert proc.returncode == -signal.SIGKILL
     killed = tmp_path / "killed"
     present = sorted(killed.glob("shard-*.npz"))
-    assert 2 <= len(present) < 6, "the kill should land mid-run"
+    assert len(present) == 2, "the kill should land mid-run"
     for p in present:  # whatever has a final name is a complete, readable shard
         read_shard(p)
     subprocess.run([sys.executable, "-c", script], env=env, cwd=ROOT, check=True)

@@ -50,23 +50,26 @@ def test_json_domain_file(tmp_path):
     assert d.layout.style == "hall" and d.furniture.mix == {"shelf": 1.0}
 
 
-@pytest.mark.parametrize("body, field", [
-    ('name = "x"\n[floor]\nmaterails = { tiles = 1.0 }\n', "materails"),
-    ('name = "x"\n[floor]\nmaterials = { parquet = 1.0 }\n', "parquet"),
-    ('name = "x"\n[layout]\nstyle = "maze"\n', "layout.style"),
-    ('name = "x"\n[layout]\nwidth = [20.0, 10.0]\n', "layout.width"),
-    ('name = "x"\n[lighting]\nshadows = 1.5\n', "lighting.shadows"),
-    ('name = "x"\n[walls]\ncolors = [[1.2, 0.5, 0.5]]\n', "walls.colors[0][0]"),
-    ('name = "x"\n[furniture]\ndensity = "high"\n', "furniture.density"),
-    ('name = "x"\ncolour = 3\n', "colour"),
-    ('[floor]\nper_room = 0.5\n', "name"),
-    ('name = "x"\n[floor]\nmaterials = { tiles = 0.0 }\n', "floor.materials"),
-    ('name = "x"\n[furniture]\nmix = { chair = 0.0 }\n', "furniture.mix"),
-    ('name = "x"\n[layout]\nwidth = [nan, 12.0]\n', "layout.width[0]"),
-    ('name = "x"\n[layout]\nroom_size = [2.5, 4.0]\ndoor_width = [3.5, 4.0]\n', "layout.door_width"),
-    ('name = "x"\n[layout]\nstyle = "corridor"\nwidth = [8.0, 9.0]\ndepth = [8.0, 9.0]\n', "corridor_width"),
-    ('extends = "lobby"\n', "name"),
-])
+@pytest.mark.parametrize(
+    "body, field",
+    [
+        ('name = "x"\n[floor]\nmaterails = { tiles = 1.0 }\n', "materails"),
+        ('name = "x"\n[floor]\nmaterials = { parquet = 1.0 }\n', "parquet"),
+        ('name = "x"\n[layout]\nstyle = "maze"\n', "layout.style"),
+        ('name = "x"\n[layout]\nwidth = [20.0, 10.0]\n', "layout.width"),
+        ('name = "x"\n[lighting]\nshadows = 1.5\n', "lighting.shadows"),
+        ('name = "x"\n[walls]\ncolors = [[1.2, 0.5, 0.5]]\n', "walls.colors[0][0]"),
+        ('name = "x"\n[furniture]\ndensity = "high"\n', "furniture.density"),
+        ('name = "x"\ncolour = 3\n', "colour"),
+        ("[floor]\nper_room = 0.5\n", "name"),
+        ('name = "x"\n[floor]\nmaterials = { tiles = 0.0 }\n', "floor.materials"),
+        ('name = "x"\n[furniture]\nmix = { chair = 0.0 }\n', "furniture.mix"),
+        ('name = "x"\n[layout]\nwidth = [nan, 12.0]\n', "layout.width[0]"),
+        ('name = "x"\n[layout]\nroom_size = [2.5, 4.0]\ndoor_width = [3.5, 4.0]\n', "layout.door_width"),
+        ('name = "x"\n[layout]\nstyle = "corridor"\nwidth = [8.0, 9.0]\ndepth = [8.0, 9.0]\n', "corridor_width"),
+        ('extends = "lobby"\n', "name"),
+    ],
+)
 def test_malformed_domain_file_names_the_field(tmp_path, body, field):
     path = tmp_path / "bad.toml"
     path.write_text(body)
@@ -100,8 +103,14 @@ def test_key_order_does_not_change_the_building(tmp_path):
     from envs.building import generate_building
 
     a, b = tmp_path / "a.toml", tmp_path / "b.toml"
-    a.write_text('name = "t"\n[furniture]\nmix = { chair = 1.0, table = 1.0 }\n[floor]\nmaterials = { wood = 1.0, carpet = 1.0 }\n')
-    b.write_text('name = "t"\n[furniture]\nmix = { table = 1.0, chair = 1.0 }\n[floor]\nmaterials = { carpet = 1.0, wood = 1.0 }\n')
+    a.write_text(
+        'name = "t"\n[furniture]\nmix = { chair = 1.0, table = 1.0 }\n'
+        "[floor]\nmaterials = { wood = 1.0, carpet = 1.0 }\n"
+    )
+    b.write_text(
+        'name = "t"\n[furniture]\nmix = { table = 1.0, chair = 1.0 }\n'
+        "[floor]\nmaterials = { carpet = 1.0, wood = 1.0 }\n"
+    )
     ba, bb = generate_building(load_domain_file(a), 5), generate_building(load_domain_file(b), 5)
     assert [o.kind for o in ba.objects] == [o.kind for o in bb.objects]
     assert [f.material for f in ba.floors] == [f.material for f in bb.floors]

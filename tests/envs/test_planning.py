@@ -1,8 +1,9 @@
-"""Occupancy grids and A*: precise coarsened clearance, free space, shortest paths."""
+"""Occupancy grids and A*: precise coarsened clearance, free space, shortest paths, distance fields."""
 
 import numpy as np
+import pytest
 
-from envs.planning import OccupancyGrid, astar, floor_grid
+from envs.planning import OccupancyGrid, astar, descend, distance_field, field_at, floor_grid, map_free_space
 
 
 def test_coarsen_keeps_the_fine_clearance_as_a_block_minimum():
@@ -43,3 +44,42 @@ def test_nearest_free_snaps_to_the_closest_free_cell():
     free[4, 4] = free[0, 3] = True
     assert nearest_free(free, (0, 0)) == (0, 3)
     assert nearest_free(free, (4, 4)) == (4, 4)
+
+
+def test_field_at_is_exact_at_cell_centres_and_linear_between():
+    grid = OccupancyGrid.empty(1.0, 1.0, 0.1, margin=0.0)
+    rows, cols = np.mgrid[0:10, 0:10]
+    field = 2.0 * cols + 3.0 * rows  # linear: bilinear interpolation reproduces it
+    x, y = grid.cell_to_world(4, 6)
+    assert field_at(field, grid, x, y) == pytest.approx(field[4, 6])
+    assert field_at(field, grid, x + 0.03, y - 0.07) == pytest.approx(field[4, 6] + 0.6 - 2.1)
+    assert field_at(field, grid, -5.0, -5.0) == pytest.approx(field[0, 0])  # clamped outside the grid
+
+
+def test_distance_field_is_geodesic_and_descend_walks_it_to_the_goal():
+    free = np.ones((10, 10), dtype=bool)
+    free[5, :8] = False  # a wall with a gap on the right
+    field = distance_field(free, (9, 0), 0.1)
+    assert field[9, 0] == 0.0 and field[0, 0] > 0.9  # round the wall, not 0.9 m straight through it
+    cell, path = (0, 0), [(0, 0)]
+    for _ in range(40):
+        cell = descend(field, cell, 1)
+        path.append(cell)
+    assert path[-1] == (9, 0) and all(free[c] for c in path)
+    assert descend(field, (0, 0), 40) == (9, 0)
+    assert descend(field, (9, 0), 5) == (9, 0)  # a minimum stays put
+    assert descend(field, (0, 0), 3) == path[3]
+
+
+def test_map_free_space_ignores_what_is_not_on_the_map():
+    from envs.layout import Rect
+
+    walls = [Rect(2.9, 0.0, 3.1, 2.5)]  # a wall with a passage above it
+    box = np.array([[1.0, 1.0], [1.6, 1.0], [1.6, 1.6], [1.0, 1.6]])
+    _, grid = floor_grid(6.0, 4.0, walls, [box])
+    walls_only = map_free_space(6.0, 4.0, walls, [], grid.resolution, 0.4)
+    with_box = map_free_space(6.0, 4.0, walls, [box], grid.resolution, 0.4)
+    assert walls_only.shape == grid.occupied.shape and np.array_equal(with_box, grid.free_space(0.4))
+    centre = grid.world_to_cell(1.3, 1.3)
+    assert walls_only[centre] and not with_box[centre]
+    assert not walls_only[grid.world_to_cell(3.0, 1.0)] and walls_only[grid.world_to_cell(4.5, 1.0)]

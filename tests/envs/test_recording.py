@@ -5,7 +5,7 @@ import numpy as np
 from envs.building import generate_building
 from envs.domains import builtin_domain
 from envs.recording import DriveStats, drive
-from envs.sensors import CameraConfig
+from envs.specs import CameraConfig
 from envs.world import World
 
 

@@ -9,8 +9,17 @@ from envs.sensors import decode_segmentation
 
 def test_table_is_consistent():
     assert [c.id for c in sem.CLASSES] == list(range(sem.NUM_CLASSES))
-    for name in ("floor", "wall", "chair_leg", "chair_body", "table_leg", "table_top", "low_obstacle",
-                 "furniture", "person"):
+    for name in (
+        "floor",
+        "wall",
+        "chair_leg",
+        "chair_body",
+        "table_leg",
+        "table_top",
+        "low_obstacle",
+        "furniture",
+        "person",
+    ):
         assert sem.class_name(sem.class_id(name)) == name
     assert sem.PALETTE.shape == (sem.NUM_CLASSES, 3)
     assert [c.name for c in sem.CLASSES if c.traversable] == ["floor"]

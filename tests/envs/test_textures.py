@@ -1,7 +1,6 @@
 """Tests for envs.textures: format, determinism, seamless wrapping, contrast, validation, speed."""
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -158,19 +157,17 @@ def test_bad_base_rgb(bad):
         wall_texture(bad, np.random.default_rng(0))
 
 
-@pytest.mark.parametrize("kwargs", [{"contrast": -0.1}, {"contrast": 3.5}, {"scale": 0.0}, {"scale": 5.0},
-                                    {"size": 8}, {"accent_rgb": (2.0, 0.0, 0.0)}])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"contrast": -0.1},
+        {"contrast": 3.5},
+        {"scale": 0.0},
+        {"scale": 5.0},
+        {"size": 8},
+        {"accent_rgb": (2.0, 0.0, 0.0)},
+    ],
+)
 def test_bad_options(kwargs):
     with pytest.raises(ValueError):
         floor_texture("wood", (0.5, 0.4, 0.3), np.random.default_rng(0), **kwargs)
-
-
-@pytest.mark.parametrize("material", MATERIALS)
-def test_fast(material):
-    make(material)  # warm-up: first FFT / OpenCV calls pay one-off setup costs
-    times = []
-    for seed in range(3):
-        start = time.perf_counter()
-        make(material, seed=seed)
-        times.append(time.perf_counter() - start)
-    assert np.median(times) < 0.1

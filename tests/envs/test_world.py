@@ -9,7 +9,7 @@ from envs import semantics as sem
 from envs.building import generate_building, single_room
 from envs.domains import builtin_domain
 from envs.objects import ObjectSpec, Part
-from envs.sensors import CameraConfig, LidarConfig
+from envs.specs import CameraConfig, LidarConfig
 from envs.world import World
 
 EXACT_LIDAR = LidarConfig(noise_std=0.0, dropout=0.0)
@@ -20,8 +20,9 @@ def _leg(x, y, r=0.015, h=0.43):
 
 
 def _box(x, y, h=0.15, half=0.2):
-    return ObjectSpec("box", [Part("box", (half, half, h / 2), (0, 0, h / 2), (0.8, 0.5, 0.2), sem.LOW_OBSTACLE)],
-                      (half, half), x, y)
+    return ObjectSpec(
+        "box", [Part("box", (half, half, h / 2), (0, 0, h / 2), (0.8, 0.5, 0.2), sem.LOW_OBSTACLE)], (half, half), x, y
+    )
 
 
 @pytest.fixture

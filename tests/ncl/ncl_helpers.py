@@ -5,7 +5,23 @@ from __future__ import annotations
 
 import numpy as np
 
-TINY = dict(width=32, height=24, channels=8, depth_dim=8, row_dim=4, heads=2, grid=2, decoder_hidden=8, num_beams=360)
+# The encoder at toy scale (any method), and each head's options at toy scale (by head name).
+TINY = dict(width=32, height=24, channels=8, depth_dim=8, row_dim=4, heads=2, num_beams=360)
+TINY_HEADS = {"prototype": dict(grid=2, hidden=8), "bam": dict(hidden=8)}
+
+
+def tiny_changes(method: str) -> dict:
+    """build_model options of ``method`` at toy scale: TINY plus its head's TINY_HEADS entry."""
+    from ncl.models import get_method
+
+    return {**TINY, **TINY_HEADS.get(get_method(method).config().head, {})}
+
+
+def tiny_model(method: str, **changes):
+    """A freshly initialised ``method`` at toy scale (seed the RNG first for a fixed init)."""
+    from ncl.models import build_model
+
+    return build_model(method, **{**tiny_changes(method), **changes})
 
 
 def easy_frames(n: int, seed: int = 0, width: int = 32, height: int = 24):
@@ -22,8 +38,8 @@ def easy_frames(n: int, seed: int = 0, width: int = 32, height: int = 24):
         mask[i, horizon:] = 1
         x0 = int(rng.integers(0, width - 8))
         y0 = int(rng.integers(horizon + 1, height - 4))
-        rgb[i, y0:, x0:x0 + 6] = (30, 30, 30)
-        mask[i, y0:, x0:x0 + 6] = 0
+        rgb[i, y0:, x0 : x0 + 6] = (30, 30, 30)
+        mask[i, y0:, x0 : x0 + 6] = 0
         rgb[i] = np.clip(rgb[i].astype(int) + rng.integers(-12, 12, rgb[i].shape), 0, 255)
         scan[i, :40] = 1.0 + rng.random(40)
     return rgb, scan, mask

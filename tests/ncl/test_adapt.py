@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import pytest
 import torch
+from ncl_helpers import easy_frames, tiny_model
 
 from ncl.adapt import AdaptConfig, WarmUpPolyLR, adapt
 from ncl.metrics import SegMetrics
-from ncl.models import build_model
-
-from ncl_helpers import TINY, easy_frames
 
 
 def test_warmup_poly_lr_values():
@@ -24,7 +22,7 @@ def test_warmup_poly_lr_values():
     assert lrs[0] == 0.0
     assert lrs[2] == pytest.approx(6e-5 * 2 / 5)
     assert lrs[5] == pytest.approx(6e-5 * (115 / 120) ** 0.9)  # = 0.9625 × lr, not 1.0
-    assert lrs[60] == pytest.approx(6e-5 * 0.5 ** 0.9)
+    assert lrs[60] == pytest.approx(6e-5 * 0.5**0.9)
     assert lrs[-1] == pytest.approx(6e-5 * (1 / 120) ** 0.9)
     assert all(b <= a for a, b in zip(lrs[5:], lrs[6:]))
 
@@ -44,14 +42,14 @@ def test_paper_defaults_and_bounds():
 
 def test_diverging_adaptation_is_a_clear_error():
     torch.manual_seed(0)
-    model = build_model("ncl", **TINY)
+    model = tiny_model("ncl")
     rgb, scan, mask = easy_frames(1)
     with pytest.raises(ValueError, match="too high"):
         adapt(model, rgb, scan, mask, AdaptConfig(epochs=30, lr=1e12, warmup_epochs=0))
 
 
 def test_adaptation_leaves_the_global_torch_rng_alone():
-    model = build_model("vision", **TINY)
+    model = tiny_model("vision")
     rgb, scan, mask = easy_frames(1)
     torch.manual_seed(123)
     expected = torch.rand(3)
@@ -63,7 +61,7 @@ def test_adaptation_leaves_the_global_torch_rng_alone():
 @pytest.mark.parametrize("method", ["ncl", "vision"])
 def test_tiny_adaptation_improves_iou_on_an_easy_episode(method):
     torch.manual_seed(0)
-    model = build_model(method, **TINY)
+    model = tiny_model(method)
     s_rgb, s_scan, s_mask = easy_frames(2, seed=1)
     q_rgb, q_scan, q_mask = easy_frames(16, seed=2)
 

@@ -7,17 +7,16 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import test_models as contract  # the per-method contract tests, called here for the baselines
 import torch
+from ncl_helpers import easy_frames, tiny_changes, tiny_model
 
 from ncl.adapt import AdaptConfig, adapt, to_tensors
-from ncl.baselines import (BAMEnsemble, ClassifierWeightTransformer, classify, fit_classifier, gram_distance,
-                           gram_matrix, pack_support, prior_mask, unpack_support)
-from ncl.models import METHODS, build_model
+from ncl.heads.bam import BAMEnsemble, gram_distance, gram_matrix, prior_mask, summarise_support
+from ncl.heads.cwt import ClassifierWeightTransformer, classify, fit_classifier
+from ncl.models import METHODS
 from ncl.train import PretrainConfig, pretrain
 from ncl.weights import load, save
-
-import test_models as contract  # the per-method contract tests, called here for the baselines
-from ncl_helpers import TINY, easy_frames
 
 BASELINES = ("cwt", "bam")
 
@@ -40,26 +39,28 @@ def test_contract_shapes_adaptation_split_and_gradients(method):
 @pytest.mark.parametrize("method", BASELINES)
 def test_registered_with_split_and_counts(method):
     m = METHODS[method]
-    model = build_model(method, **TINY)
+    model = tiny_model(method)
     assert model.config.method == method and model.config.head == method and m.description
     trainable, total = model.parameter_counts()
-    expected = sum(p.numel() for name in m.trainable for p in getattr(model, name).parameters())
+    expected = sum(p.numel() for name in m.trainable for p in model.get_submodule(name).parameters())
     assert 0 < trainable == expected < total
-    assert model.depth is not None and model.fusion is not None  # the shared RGB-D encoder
+    assert model.encoder.depth is not None and model.encoder.fusion is not None  # the shared RGB-D encoder
 
 
 def test_existing_methods_keep_their_parameters():
     """No baseline module leaks into ncl/vision/panet (their shipped weights load strictly)."""
     for method in ("ncl", "vision", "panet"):
-        keys = build_model(method, **TINY).state_dict().keys()
-        assert not [k for k in keys if k.split(".")[0] in ("transformer", "meta", "base", "ensemble")]
-        assert load(method).config.inner_steps == 10  # an old config without the new fields loads
+        keys = tiny_model(method).state_dict().keys()
+        assert not [k for k in keys if k.split(".")[1] in ("transformer", "meta", "base", "ensemble")]
+        # a shipped config (flat, without CWT's fields) loads as the method's own head
+        assert load(method).config.head == {"ncl": "prototype", "vision": "prototype", "panet": "panet"}[method]
+    assert load("cwt").config.head_config.inner_steps == 10
 
 
 @pytest.mark.parametrize("method", BASELINES)
 def test_episode_loss_with_per_episode_and_shared_support(method):
     torch.manual_seed(0)
-    model = build_model(method, **TINY)
+    model = tiny_model(method)
     s_feat, s_mask, q_feat = _features(model, contract._episode())
     loss, logits = model.episode_loss(s_feat, s_mask, q_feat, s_mask[:, 1])
     assert loss.dim() == 0 and torch.isfinite(loss) and logits.shape == (2, 2, 24, 32)
@@ -73,7 +74,7 @@ def test_episode_loss_with_per_episode_and_shared_support(method):
 def test_empty_support_class_is_finite(method, fill):
     """A support without any obstacle (fill 1) or without any freespace (fill 0)."""
     torch.manual_seed(0)
-    model = build_model(method, **TINY)
+    model = tiny_model(method)
     s_rgb, s_scan, s_mask, q_rgb, q_scan = contract._episode()
     s_mask = torch.full_like(s_mask, fill)
     assert torch.isfinite(model(s_rgb, s_scan, s_mask, q_rgb, q_scan)).all()
@@ -87,7 +88,7 @@ def test_empty_support_class_is_finite(method, fill):
 @pytest.mark.parametrize("method", BASELINES)
 def test_adapt_then_predict_at_toy_scale(method):
     torch.manual_seed(0)
-    model = build_model(method, **TINY)
+    model = tiny_model(method)
     rgb, scan, mask = easy_frames(3)
     shots = 2 if method == "bam" else 1  # BAM does not train on a single support (next test)
     adapted = adapt(model, rgb[:shots], scan[:shots], mask[:shots], AdaptConfig(epochs=3, lr=1e-2, warmup_epochs=1))
@@ -100,7 +101,7 @@ def test_bam_adapts_leave_one_out_and_not_at_one_shot():
     """A support frame predicting itself would see its own label as BAM's prior mask, so BAM
     adapts each frame from the *other* support frames, and a 1-shot support not at all."""
     torch.manual_seed(0)
-    model = build_model("bam", **TINY)
+    model = tiny_model("bam")
     rgb, scan, mask = easy_frames(3)
     one = adapt(model, rgb[:1], scan[:1], mask[:1], AdaptConfig(epochs=3, lr=1e-2, warmup_epochs=1))
     assert one.losses == []
@@ -113,7 +114,7 @@ def test_bam_adapts_leave_one_out_and_not_at_one_shot():
         itself = model.episode_loss(feat[None], m[None], feat, m)[0]
     assert torch.allclose(loo, swapped) and not torch.allclose(loo, itself)
     # every other method keeps the paper's protocol: the support set predicts itself
-    ncl = build_model("ncl", **TINY)
+    ncl = tiny_model("ncl")
     with torch.no_grad():
         feat = ncl.features(r, s)
         assert torch.allclose(ncl.adaptation_loss(feat, m), ncl.episode_loss(feat[None], m[None], feat, m)[0])
@@ -123,16 +124,23 @@ def test_bam_adapts_leave_one_out_and_not_at_one_shot():
 def test_pretrain_steps_and_weights_round_trip(method, tmp_path):
     """ncl.train.pretrain runs unchanged (on a duck-typed FrameArrays) and the result saves/loads."""
     rgb, scan, mask = easy_frames(6)
-    data = SimpleNamespace(rgb=rgb, scan=scan, mask=mask, resolution=(32, 24), root=tmp_path,
-                           buildings={0: np.arange(3), 1: np.arange(3, 6)})
-    changes = {k: v for k, v in TINY.items() if k not in ("width", "height", "num_beams")}
+    data = SimpleNamespace(
+        rgb=rgb,
+        scan=scan,
+        mask=mask,
+        resolution=(32, 24),
+        root=tmp_path,
+        buildings={0: np.arange(3), 1: np.arange(3, 6)},
+    )
+    changes = {k: v for k, v in tiny_changes(method).items() if k not in ("width", "height", "num_beams")}
     torch.manual_seed(0)
-    fresh = build_model(method, **TINY)
-    model, figures = pretrain(data, PretrainConfig(method=method, steps=2, batch=2, log_every=1),
-                              log=lambda s: None, **changes)
+    fresh = tiny_model(method)
+    model, figures = pretrain(
+        data, PretrainConfig(method=method, steps=2, batch=2, log_every=1), log=lambda s: None, **changes
+    )
     assert math.isfinite(figures["final_loss"]) and len(figures["history"]) == 2
     if method == "bam":  # the base learner is trained in pretraining (BAM's first stage)
-        assert not torch.equal(model.base.net[0].weight, fresh.base.net[0].weight)
+        assert not torch.equal(model.head.base.net[0].weight, fresh.head.base.net[0].weight)
     again = load(save(model, tmp_path / f"{method}.safetensors"))
     assert again.config == model.config
     assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), again.state_dict().values()))
@@ -148,17 +156,16 @@ def _two_cluster_support():
 
 def test_fit_classifier_starts_at_nearest_mean_and_separates_the_support():
     feat, frac = _two_cluster_support()
-    free, obst = fit_classifier(feat, frac, steps=0)
+    weights = fit_classifier(feat, frac, steps=0)
+    obst, free = weights[:, :1], weights[:, 1:]
     p_free, p_obst = torch.tensor([0.95, 0.1]), torch.tensor([0.05, 0.9])
     assert torch.allclose(free[0, 0], torch.cat([p_free, -0.5 * p_free.pow(2).sum()[None]]))
     assert torch.allclose(obst[0, 0], torch.cat([p_obst, -0.5 * p_obst.pow(2).sum()[None]]))
-    free, obst = fit_classifier(feat, frac, steps=20, lr=1.0)
-    logits = classify(torch.cat([obst, free], 1), feat[:, 0])
+    logits = classify(fit_classifier(feat, frac, steps=20, lr=1.0), feat[:, 0])
     assert torch.equal(logits.argmax(1), frac[:, 0].long())
     # the steps lower the support cross-entropy
     target = frac[:, 0].long()
-    before = torch.nn.functional.cross_entropy(classify(torch.cat(fit_classifier(feat, frac, 0)[::-1], 1),
-                                                        feat[:, 0]), target)
+    before = torch.nn.functional.cross_entropy(classify(fit_classifier(feat, frac, 0), feat[:, 0]), target)
     after = torch.nn.functional.cross_entropy(logits, target)
     assert after < before
 
@@ -166,16 +173,14 @@ def test_fit_classifier_starts_at_nearest_mean_and_separates_the_support():
 def test_fit_classifier_gradient_step_matches_autograd():
     torch.manual_seed(0)
     feat, frac = torch.randn(2, 2, 3, 2, 2), torch.rand(2, 2, 2, 2)
-    free0, obst0 = fit_classifier(feat, frac, steps=0)
-    w = torch.cat([obst0, free0], 1).clone().requires_grad_(True)
+    w = fit_classifier(feat, frac, steps=0).clone().requires_grad_(True)
     x = torch.cat([feat.permute(0, 1, 3, 4, 2).reshape(2, 8, 3), torch.ones(2, 8, 1)], -1)
     target = torch.stack([1 - frac.reshape(2, 8), frac.reshape(2, 8)], -1)
     logp = torch.log_softmax(torch.einsum("bnc,bkc->bnk", x, w), -1)
     (-(target * logp).sum(-1).mean(1)).sum().backward()
     step = 0.5 / x.pow(2).sum(-1).mean(1)
-    free1, obst1 = fit_classifier(feat, frac, steps=1, lr=0.5)
     expected = w.detach() - step[:, None, None] * w.grad
-    assert torch.allclose(torch.cat([obst1, free1], 1), expected, atol=1e-6)
+    assert torch.allclose(fit_classifier(feat, frac, steps=1, lr=0.5), expected, atol=1e-6)
 
 
 def test_classifier_weight_transformer_adapts_to_the_query():
@@ -229,14 +234,18 @@ def test_prior_mask_on_a_hand_built_example():
     assert torch.equal(prior_mask(query, bank, torch.zeros(1, 3)), torch.zeros(1, 1, 1, 3))
 
 
-def test_pack_support_round_trip():
+def test_bam_support_holds_prototypes_cells_and_shots():
     feat, frac = _two_cluster_support()
-    free, obst = pack_support(feat, frac)
-    assert free.shape == obst.shape == (1, 5, 3)
-    proto, cells, w = unpack_support(free)
-    assert torch.allclose(proto[0, 0], torch.tensor([0.95, 0.1]))
-    assert torch.equal(cells, feat.permute(0, 1, 3, 4, 2).reshape(1, 4, 2))
-    assert torch.equal(w, frac.reshape(1, 4)) and torch.equal(unpack_support(obst)[2], 1 - frac.reshape(1, 4))
+    s = summarise_support(feat, frac)
+    assert s.free_proto.shape == s.obstacle_proto.shape == (1, 1, 2) and s.cells.shape == (1, 4, 2)
+    assert torch.allclose(s.free_proto[0, 0], torch.tensor([0.95, 0.1]))
+    assert torch.allclose(s.obstacle_proto[0, 0], torch.tensor([0.05, 0.9]))
+    assert torch.equal(s.cells, feat.permute(0, 1, 3, 4, 2).reshape(1, 4, 2))
+    assert torch.equal(s.free_share, frac.reshape(1, 4))
+    assert torch.equal(s.shots, feat)  # the per-shot maps the Gram matrices read
+    shared = s.expand(3)  # one support set for three queries, without copying
+    assert shared.cells.shape == (3, 4, 2) and shared.cells.data_ptr() == s.cells.data_ptr()
+    assert shared.shots.shape == (3, 1, 2, 2, 2) and torch.equal(shared.free_share[2], s.free_share[0])
 
 
 def test_ensemble_starts_as_the_meta_learner_and_uses_distance_and_base():
@@ -256,12 +265,12 @@ def test_ensemble_starts_as_the_meta_learner_and_uses_distance_and_base():
 
 def test_bam_base_loss_only_while_the_base_learner_trains():
     torch.manual_seed(0)
-    model = build_model("bam", **TINY)
+    model = tiny_model("bam")
     s_feat, s_mask, q_feat = _features(model, contract._episode())
     s_feat, q_feat = s_feat.detach(), q_feat.detach()
     with_base, _ = model.episode_loss(s_feat, s_mask, q_feat, s_mask[:, 1])
-    model.base.requires_grad_(False)  # as in adaptation
+    model.head.base.requires_grad_(False)  # as in adaptation
     without, _ = model.episode_loss(s_feat, s_mask, q_feat, s_mask[:, 1])
-    base = torch.nn.functional.interpolate(model.base(q_feat), size=(24, 32), mode="bilinear", align_corners=False)
+    base = torch.nn.functional.interpolate(model.head.base(q_feat), size=(24, 32), mode="bilinear", align_corners=False)
     base_ce = torch.nn.functional.cross_entropy(base, s_mask[:, 1]).item()
     assert with_base.item() == pytest.approx(without.item() + base_ce, rel=1e-5)

@@ -41,7 +41,7 @@ def test_flip_mirrors_the_scan_with_the_image():
     projects to column W-1-u — so flipping the image must mirror the scan too."""
     import numpy as np
 
-    from envs.sensors import CameraConfig, LidarConfig
+    from envs.specs import CameraConfig, LidarConfig
     from ncl.data import flip_frame, mirror_scan
 
     cam, lidar = CameraConfig(), LidarConfig()
@@ -66,8 +66,9 @@ def test_flip_mirrors_the_scan_with_the_image():
     idx = (-np.arange(lidar.num_beams)) % lidar.num_beams
     assert np.allclose(uf[idx][seen], cam.width - 1 - u[seen], atol=1e-6)
     # torch tensors flip the same way
-    t_rgb, t_scan, t_mask = flip_frame(torch.from_numpy(rgb).permute(2, 0, 1), torch.from_numpy(scan),
-                                       torch.from_numpy(mask))
+    t_rgb, t_scan, t_mask = flip_frame(
+        torch.from_numpy(rgb).permute(2, 0, 1), torch.from_numpy(scan), torch.from_numpy(mask)
+    )
     assert torch.equal(t_scan, torch.from_numpy(f_scan)) and torch.equal(t_mask, torch.from_numpy(f_mask))
 
 

@@ -19,7 +19,7 @@ def _ramp(n):
 
 
 def test_default_hfov_matches_the_camera():
-    from envs.sensors import CameraConfig
+    from envs.specs import CameraConfig
 
     assert DEFAULT_HFOV_DEG == CameraConfig().hfov_deg
 
@@ -41,10 +41,10 @@ def test_warp_by_hand_one_beam_per_column():
 
 def test_warp_by_hand_averages_the_beams_of_a_column():
     """16 beams (22.5° apart), width 3, hfov 100°: f = 1.5 / tan 50° = 1.2586, cx = 1.
-      beam 1 (22.5°) → u = 1 − 1.2586·0.4142 = 0.479  → column 0
-      beam 2 (45°)   → u = 1 − 1.2586       = −0.259 → column 0
-      beam 3 (67.5°) → u = −2.04: outside
-      beam 0 → column 1; beams 15, 14 → column 2 by symmetry."""
+    beam 1 (22.5°) → u = 1 − 1.2586·0.4142 = 0.479  → column 0
+    beam 2 (45°)   → u = 1 − 1.2586       = −0.259 → column 0
+    beam 3 (67.5°) → u = −2.04: outside
+    beam 0 → column 1; beams 15, 14 → column 2 by symmetry."""
     scan = _ramp(16)
     r = scan[0]
     out = warp_scan_to_columns(scan, width=3, hfov_deg=100.0)
@@ -87,8 +87,9 @@ def test_bad_warp_arguments_are_named():
 
 def _depth(horizontal, vertical, **kw):
     torch.manual_seed(0)
-    return DepthAttention(360, rows=ROWS, cols=COLS, channels=8, dim=8, row_dim=4, heads=2,
-                          horizontal=horizontal, vertical=vertical, **kw)
+    return DepthAttention(
+        360, rows=ROWS, cols=COLS, channels=8, dim=8, row_dim=4, heads=2, horizontal=horizontal, vertical=vertical, **kw
+    )
 
 
 @pytest.mark.parametrize("horizontal", [True, False])
@@ -164,5 +165,14 @@ def test_plus_h_minus_w_duplicates_the_registered_columns():
 def test_default_configuration_keeps_its_parameters():
     """+H +W (the shipped weights) has exactly the parameter names of before this ablation."""
     names = {n.split(".")[0] for n, _ in _depth(True, True).named_parameters()}
-    assert names == {"embed", "beam_block", "col_query", "col_norm", "col_attn", "to_rows", "row_embed",
-                     "row_block", "proj"}
+    assert names == {
+        "embed",
+        "beam_block",
+        "col_query",
+        "col_norm",
+        "col_attn",
+        "to_rows",
+        "row_embed",
+        "row_block",
+        "proj",
+    }

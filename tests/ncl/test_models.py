@@ -5,25 +5,28 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from ncl_helpers import easy_frames, tiny_model
 
 from ncl.adapt import AdaptConfig, adapt
 from ncl.encoders import DepthAttention
 from ncl.models import METHODS, build_model
 
-from ncl_helpers import TINY, easy_frames
-
 
 def _episode(b=2, k=2, h=24, w=32, seed=0):
     g = torch.Generator().manual_seed(seed)
-    return (torch.rand(b, k, 3, h, w, generator=g), torch.rand(b, k, 360, generator=g) * 5,
-            (torch.rand(b, k, h, w, generator=g) > 0.5).long(), torch.rand(b, 3, h, w, generator=g),
-            torch.rand(b, 360, generator=g) * 5)
+    return (
+        torch.rand(b, k, 3, h, w, generator=g),
+        torch.rand(b, k, 360, generator=g) * 5,
+        (torch.rand(b, k, h, w, generator=g) > 0.5).long(),
+        torch.rand(b, 3, h, w, generator=g),
+        torch.rand(b, 360, generator=g) * 5,
+    )
 
 
 @pytest.mark.parametrize("method", sorted(METHODS))
 def test_forward_shapes_and_finite(method):
     torch.manual_seed(0)
-    model = build_model(method, **TINY)
+    model = tiny_model(method)
     logits = model(*_episode())
     assert logits.shape == (2, 2, 24, 32)
     assert torch.isfinite(logits).all()
@@ -32,11 +35,11 @@ def test_forward_shapes_and_finite(method):
 @pytest.mark.parametrize("method", sorted(METHODS))
 def test_adaptation_trains_exactly_the_trainable_modules(method):
     torch.manual_seed(0)
-    model = build_model(method, **TINY)
+    model = tiny_model(method)
     before = {k: v.clone() for k, v in model.state_dict().items()}
     rgb, scan, mask = easy_frames(2)
     adapted = adapt(model, rgb, scan, mask, AdaptConfig(epochs=3, lr=1e-2, warmup_epochs=1))
-    trainable = {f"{name}." for name in METHODS[method].trainable if getattr(model, name) is not None}
+    trainable = {f"{path}." for path in METHODS[method].trainable if model.get_submodule(path) is not None}
     assert trainable, "every method trains something during adaptation"
     for k, v in adapted.model.state_dict().items():
         changed = not torch.equal(v, before[k])
@@ -52,7 +55,7 @@ def test_adaptation_trains_exactly_the_trainable_modules(method):
 @pytest.mark.parametrize("method", sorted(METHODS))
 def test_every_trainable_parameter_gets_gradient(method):
     torch.manual_seed(0)
-    model = build_model(method, **TINY)
+    model = tiny_model(method)
     s_rgb, s_scan, s_mask, q_rgb, q_scan = _episode()
     b, k = s_rgb.shape[:2]
     s_feat = model.features(s_rgb.flatten(0, 1), s_scan.flatten(0, 1)).unflatten(0, (b, k))
@@ -64,14 +67,14 @@ def test_every_trainable_parameter_gets_gradient(method):
 
 
 def test_parameter_split_reported():
-    ncl = build_model("ncl", **TINY)
+    ncl = tiny_model("ncl")
     trainable, total = ncl.parameter_counts()
-    depth = sum(p.numel() for p in ncl.depth.parameters())
-    dec = sum(p.numel() for p in ncl.decoder.parameters())
+    depth = sum(p.numel() for p in ncl.encoder.depth.parameters())
+    dec = sum(p.numel() for p in ncl.head.decoder.parameters())
     assert trainable == depth + dec and 0 < trainable < total
-    vision = build_model("vision", **TINY)
-    assert vision.depth is None and vision.fusion is None
-    assert vision.parameter_counts()[0] == sum(p.numel() for p in vision.decoder.parameters())
+    vision = tiny_model("vision")
+    assert vision.encoder.depth is None and vision.encoder.fusion is None
+    assert vision.parameter_counts()[0] == sum(p.numel() for p in vision.head.decoder.parameters())
 
 
 def _depth(**kw):
@@ -118,7 +121,7 @@ def test_every_depth_attention_parameter_gets_gradient():
 
 
 def test_bad_inputs_are_named():
-    model = build_model("ncl", **TINY)
+    model = tiny_model("ncl")
     with pytest.raises(ValueError, match="360"):
         model.features(torch.rand(1, 3, 24, 32), torch.rand(1, 359))
     with pytest.raises(ValueError, match="32"):

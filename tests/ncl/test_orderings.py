@@ -23,12 +23,29 @@ def test_compare_needs_the_same_seeds():
 
 
 def test_markdown_says_how_firmly_a_claim_held():
-    rows = [{"table": "main", "fusion": "CMX", "shots": 1, "claim": "NCL > BAM", **compare(_cell([2.0, 3.0]),
-                                                                                           _cell([1.0, 1.0]))},
-            {"table": "main", "fusion": "CMX", "shots": 1, "claim": "BAM > CWT", **compare(_cell([2.0, 0.0]),
-                                                                                           _cell([1.0, 0.5]))},
-            {"table": "main", "fusion": "CMX", "shots": 1, "claim": "CWT > PANet", **compare(_cell([0.0, 0.0]),
-                                                                                             _cell([1.0, 1.0]))}]
+    rows = [
+        {
+            "table": "main",
+            "fusion": "CMX",
+            "shots": 1,
+            "claim": "NCL > BAM",
+            **compare(_cell([2.0, 3.0]), _cell([1.0, 1.0])),
+        },
+        {
+            "table": "main",
+            "fusion": "CMX",
+            "shots": 1,
+            "claim": "BAM > CWT",
+            **compare(_cell([2.0, 0.0]), _cell([1.0, 0.5])),
+        },
+        {
+            "table": "main",
+            "fusion": "CMX",
+            "shots": 1,
+            "claim": "CWT > PANet",
+            **compare(_cell([0.0, 0.0]), _cell([1.0, 1.0])),
+        },
+    ]
     md = orderings_markdown(rows).splitlines()
     assert "| yes |" in md[2] and "2/2" in md[2]
     assert "on the mean only" in md[3] and "1/2" in md[3]

@@ -90,7 +90,7 @@ def test_cosine_maps_known_values():
     q = torch.tensor([[1.0, 0.0], [0.0, 2.0]]).t().reshape(1, 2, 1, 2)  # pixel0=(1,0), pixel1=(0,2)
     protos = torch.tensor([[[1.0, 1.0], [0.0, -3.0]]])
     maps = cosine_maps(q, protos)
-    s = 2 ** -0.5
+    s = 2**-0.5
     assert torch.allclose(maps[0, :, 0], torch.tensor([[s, s], [0.0, -1.0]]), atol=1e-6)
 
 

@@ -10,6 +10,7 @@ numerical differences across machines.
 from __future__ import annotations
 
 import pytest
+import torch
 
 from envs.dataset import DatasetConfig, generate
 from ncl.adapt import AdaptConfig, adapt
@@ -20,6 +21,16 @@ from ncl.weights import load, provenance, shipped_path
 # measured 2026-12-12 with the shipped weights (printed by this test with -s; cwt and bam after BAM's
 # leave-one-out adaptation, i.e. BAM 1-shot is not trained at test time)
 STATED_MIOU = {"ncl": 98.22, "vision": 91.22, "panet": 97.64, "cwt": 97.23, "bam": 97.42}
+# The same, to full precision with one torch thread, recorded before the codebase was reorganised
+# into layered packages (commit 72c6d6d, 2026-12-16, this project's 2-core x86_64 CI machine): a
+# refactor of the segmenters must reproduce them.
+RECORDED_MIOU = {
+    "ncl": 98.21510878955807,
+    "vision": 91.22465721725847,
+    "panet": 97.63573650775226,
+    "cwt": 97.22562029399246,
+    "bam": 97.41834844774723,
+}
 FIXED = DatasetConfig(domains="lab", samples=40, resolution=(160, 120), seed=99, samples_per_shard=40)
 
 
@@ -48,9 +59,15 @@ def test_shipped_weights_are_small_safetensors_with_provenance(method):
 def test_shipped_weights_reach_the_stated_miou(method, fixed_set):
     model = load(method)
     d = fixed_set
-    adapted = adapt(model, d.rgb[:1], d.scan[:1], d.mask[:1], AdaptConfig())
-    m = SegMetrics()
-    m.update(adapted.predict(d.rgb[1:], d.scan[1:]), d.mask[1:], d.labels[1:])
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        adapted = adapt(model, d.rgb[:1], d.scan[:1], d.mask[:1], AdaptConfig())
+        m = SegMetrics()
+        m.update(adapted.predict(d.rgb[1:], d.scan[1:]), d.mask[1:], d.labels[1:])
+    finally:
+        torch.set_num_threads(threads)
     r = m.result()
+    assert r["miou"] == pytest.approx(RECORDED_MIOU[method], abs=1e-6)
     print(f"{method}: fixed-set 1-shot mIoU {r['miou']:.2f}, chair-leg recall {r['chair_leg_recall']:.1f}")
     assert r["miou"] >= STATED_MIOU[method] - 3.0

@@ -1,6 +1,6 @@
 """The paper's tables: ablation registrations, fusion variants, test-time lidar yaw misregistration,
 cross-building support, the paper's numbers and the Fig. 5 layout (toy scale; the CLI end to end is
-tests/ncl_nav/test_fss_tables_cli.py)."""
+tests/ncl_nav/cli/test_fss_tables_cli.py)."""
 
 from __future__ import annotations
 
@@ -11,26 +11,35 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from ncl_helpers import TINY, TINY_HEADS, tiny_model
 
 import ncl.evaluate as ev
 from ncl.adapt import AdaptConfig
 from ncl.data import FrameArrays
 from ncl.encoders import warp_scan_to_columns
-from ncl.evaluate import (PAPER, TABLES, EvalConfig, evaluate, paper_row, rotate_scan, sample_episodes,
-                          table_markdown, yaw_shift)
+from ncl.evaluate import (
+    PAPER,
+    TABLES,
+    EvalConfig,
+    evaluate,
+    paper_row,
+    rotate_scan,
+    sample_episodes,
+    table_markdown,
+    yaw_shift,
+)
 from ncl.fusion import CMXFusion, DFormerFusion
-from ncl.models import METHODS, build_model, canonical_name, get_method, variant_name, with_fusion
+from ncl.heads import PrototypeSupport
+from ncl.models import METHODS, canonical_name, get_method, variant_name, with_fusion
 from ncl.qualitative import FOV_LEFT, FOV_RIGHT, fig5_figure, scan_profile
 from ncl.weights import load, save
-
-from ncl_helpers import TINY
 
 ABLATIONS = ("ncl_-h-w", "ncl_-h+w", "ncl_+h-w", "ncl_p2p", "ncl_gap", "vision_p2p")
 
 
 def _model(name, **kw):
     torch.manual_seed(0)
-    return build_model(name, **{**TINY, **kw})
+    return tiny_model(name, **kw)
 
 
 def _top(module):
@@ -39,62 +48,72 @@ def _top(module):
 
 # -- registrations --------------------------------------------------------------------------------
 
+
 def test_every_table_method_is_registered_and_builds():
     for spec in TABLES.values():
         for base, _ in spec.rows:
             assert base in METHODS
     for name in ABLATIONS:
         assert name in METHODS
-        logits = _model(name)(torch.rand(1, 1, 3, 24, 32), torch.rand(1, 1, 360) * 5,
-                              (torch.rand(1, 1, 24, 32) > 0.5).long(), torch.rand(1, 3, 24, 32), torch.rand(1, 360) * 5)
+        logits = _model(name)(
+            torch.rand(1, 1, 3, 24, 32),
+            torch.rand(1, 1, 360) * 5,
+            (torch.rand(1, 1, 24, 32) > 0.5).long(),
+            torch.rand(1, 3, 24, 32),
+            torch.rand(1, 360) * 5,
+        )
         assert logits.shape == (1, 2, 24, 32) and torch.isfinite(logits).all()
 
 
 def test_depth_ablations_change_only_the_depth_module():
     full, hw, h_w, hw_ = (_model(n) for n in ("ncl", "ncl_-h-w", "ncl_-h+w", "ncl_+h-w"))
     # -H -W: the geometric warp path and nothing learned but the per-pixel projection
-    assert hw.depth.warped and _top(hw.depth) == {"lift", "proj"}
-    assert hw.depth.warp.shape == (TINY["width"] // 4, 360)
+    d_full, d_hw, d_h_w, d_hw_ = (m.encoder.depth for m in (full, hw, h_w, hw_))
+    assert d_hw.warped and _top(d_hw) == {"lift", "proj"}
+    assert d_hw.warp.shape == (TINY["width"] // 4, 360)
     # -H +W: the baseline's warp instead of horizontal attention, vertical attention added
-    assert not h_w.depth.horizontal and "col_embed" in _top(h_w.depth) and "col_attn" not in _top(h_w.depth)
-    assert h_w.depth.row_block.attn is not None and h_w.depth.warp.shape == hw.depth.warp.shape
+    assert not d_h_w.horizontal and "col_embed" in _top(d_h_w) and "col_attn" not in _top(d_h_w)
+    assert d_h_w.row_block.attn is not None and d_h_w.warp.shape == d_hw.warp.shape
     # +H -W: horizontal attention, then the baseline's row duplication (no row stage)
-    assert "col_attn" in _top(hw_.depth) and "row_block" not in _top(hw_.depth)
-    assert full.depth.row_block.attn is not None and "col_attn" in _top(full.depth)
+    assert "col_attn" in _top(d_hw_) and "row_block" not in _top(d_hw_)
+    assert d_full.row_block.attn is not None and "col_attn" in _top(d_full)
     for m in (hw, h_w, hw_):  # same everything else, same trainable split
-        assert m.config.method != "ncl" and get_method(m.config.method).trainable == ("depth", "decoder")
-        other = {k for k in m.state_dict() if not k.startswith("depth.")}
-        assert other == {k for k in full.state_dict() if not k.startswith("depth.")}
+        assert m.config.method != "ncl" and get_method(m.config.method).trainable == ("encoder.depth", "head.decoder")
+        other = {k for k in m.state_dict() if not k.startswith("encoder.depth.")}
+        assert other == {k for k in full.state_dict() if not k.startswith("encoder.depth.")}
 
 
 def test_p2p_has_no_negative_prototypes():
     full, p2p = _model("ncl"), _model("ncl_p2p")
-    assert full.config.negative and not p2p.config.negative
-    per_polarity = 1 + TINY["grid"] ** 2
-    assert full.decoder.net[0].in_channels == 2 * per_polarity
-    assert p2p.decoder.net[0].in_channels == per_polarity
+    assert full.config.head_config.negative and not p2p.config.head_config.negative
+    per_polarity = 1 + TINY_HEADS["prototype"]["grid"] ** 2
+    assert full.head.decoder.net[0].in_channels == 2 * per_polarity
+    assert p2p.head.decoder.net[0].in_channels == per_polarity
     q = torch.rand(2, TINY["channels"], 6, 8)
     pos = torch.rand(2, per_polarity, TINY["channels"])
     neg_a, neg_b = torch.rand_like(pos), torch.rand_like(pos)
     with torch.no_grad():
-        assert torch.equal(p2p.head(q, pos, neg_a), p2p.head(q, pos, neg_b)), "p2p must ignore the negatives"
-        assert not torch.allclose(full.head(q, pos, neg_a), full.head(q, pos, neg_b))
-    assert _model("vision_p2p").depth is None and not _model("vision_p2p").config.negative
+        a, b = PrototypeSupport(pos, neg_a), PrototypeSupport(pos, neg_b)
+        assert torch.equal(p2p.head.logits(q, a), p2p.head.logits(q, b)), "p2p must ignore the negatives"
+        assert not torch.allclose(full.head.logits(q, a), full.head.logits(q, b))
+    assert p2p.head.summarise(torch.rand(1, 1, TINY["channels"], 6, 8), torch.ones(1, 1, 24, 32)).neg is None
+    assert _model("vision_p2p").encoder.depth is None and not _model("vision_p2p").config.head_config.negative
 
 
 def test_gap_pooling_gives_one_prototype_per_polarity():
     m = _model("ncl_gap")
     feat = torch.rand(1, 1, TINY["channels"], 6, 8)
-    pos, neg = m.prototypes(feat, (torch.rand(1, 1, 24, 32) > 0.5).long())
-    assert pos.shape == neg.shape == (1, 1, TINY["channels"])
-    assert m.decoder.net[0].in_channels == 2
-    assert _model("ncl").prototypes(feat, torch.ones(1, 1, 24, 32))[0].shape[1] == 1 + TINY["grid"] ** 2
+    support = m.head.summarise(feat, (torch.rand(1, 1, 24, 32) > 0.5).long())
+    assert support.pos.shape == support.neg.shape == (1, 1, TINY["channels"])
+    assert m.head.decoder.net[0].in_channels == 2
+    local = _model("ncl").head.summarise(feat, torch.ones(1, 1, 24, 32))
+    assert local.pos.shape[1] == 1 + TINY_HEADS["prototype"]["grid"] ** 2
 
 
 def test_fusion_variants_by_suffix():
     m = _model("ncl_p2p@dformer")
-    assert isinstance(m.fusion, DFormerFusion) and isinstance(_model("ncl_p2p").fusion, CMXFusion)
-    assert m.config.method == "ncl_p2p" and m.config.fusion == "dformer" and not m.config.negative
+    assert isinstance(m.encoder.fusion, DFormerFusion) and isinstance(_model("ncl_p2p").encoder.fusion, CMXFusion)
+    assert m.config.method == "ncl_p2p" and m.config.fusion == "dformer" and not m.config.head_config.negative
     assert variant_name(m.config) == "ncl_p2p@dformer" and variant_name(_model("ncl_p2p").config) == "ncl_p2p"
     assert canonical_name("ncl@cmx") == "ncl" and with_fusion("ncl", "dformer") == "ncl@dformer"
     assert with_fusion("vision", "dformer") == "vision" and with_fusion("ncl@dformer", "cmx") == "ncl"
@@ -109,12 +128,13 @@ def test_fusion_variants_by_suffix():
 def test_fusion_variant_round_trips_through_a_weights_file(tmp_path):
     m = _model("ncl_-h-w@dformer")
     back = load(save(m, tmp_path / "ncl_-h-w@dformer.safetensors"))
-    assert variant_name(back.config) == "ncl_-h-w@dformer" and back.depth.warped
+    assert variant_name(back.config) == "ncl_-h-w@dformer" and back.encoder.depth.warped
     for k, v in m.state_dict().items():
         assert torch.equal(v, back.state_dict()[k])
 
 
 # -- lidar yaw misregistration ------------------------------------------------------------------
+
 
 def test_rotate_scan_by_hand():
     scan = np.arange(8, dtype=np.float32)  # 8 beams, 45° apart
@@ -134,7 +154,9 @@ def test_rotation_matches_the_simulator_and_warp_conventions():
     # column_weights' yaw_offset_deg undoes it: a warp told the mount offset sees the true scene
     s = torch.arange(1.0, 9.0)[None]
     turned = torch.from_numpy(rotate_scan(s.numpy(), 45.0))
-    assert torch.allclose(warp_scan_to_columns(turned, 5, 100.0, yaw_offset_deg=45.0), warp_scan_to_columns(s, 5, 100.0))
+    assert torch.allclose(
+        warp_scan_to_columns(turned, 5, 100.0, yaw_offset_deg=45.0), warp_scan_to_columns(s, 5, 100.0)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -143,8 +165,17 @@ def tiny(tiny_dataset):
 
 
 def _cfg(**kw):
-    return EvalConfig(**{"shots": (1,), "seeds": 1, "episodes_per_domain": 1, "queries": 3, "min_gap": 2,
-                         "adapt": AdaptConfig(epochs=0), **kw})
+    return EvalConfig(
+        **{
+            "shots": (1,),
+            "seeds": 1,
+            "episodes_per_domain": 1,
+            "queries": 3,
+            "min_gap": 2,
+            "adapt": AdaptConfig(epochs=0),
+            **kw,
+        }
+    )
 
 
 def test_evaluation_turns_the_scans_it_is_told_to(tiny, monkeypatch):
@@ -181,6 +212,7 @@ def test_yaw_offset_leaves_vision_unchanged(tiny):
 
 
 # -- cross-building support ---------------------------------------------------------------------
+
 
 def test_cross_support_comes_from_another_building(tiny):
     k = 2
@@ -229,15 +261,29 @@ def test_support_draw_fixes_the_episodes_whatever_the_shots(tiny):
 
 # -- the paper's numbers and the table layout --------------------------------------------------
 
+
 def test_paper_numbers_as_printed():
     one_shot = {k: v["1"][2] for k, v in PAPER.items()}
-    assert {k: one_shot[k + "@dformer"] for k in ("panet", "cwt", "bam", "ncl")} == \
-        {"panet": 64.8, "cwt": 75.8, "bam": 81.47, "ncl": 88.95}
-    assert [one_shot[f"{m}@dformer"] for m in ("ncl_-h-w", "ncl_-h+w", "ncl_+h-w", "ncl")] == [77.47, 80.03, 83.53, 88.95]
+    assert {k: one_shot[k + "@dformer"] for k in ("panet", "cwt", "bam", "ncl")} == {
+        "panet": 64.8,
+        "cwt": 75.8,
+        "bam": 81.47,
+        "ncl": 88.95,
+    }
+    assert [one_shot[f"{m}@dformer"] for m in ("ncl_-h-w", "ncl_-h+w", "ncl_+h-w", "ncl")] == [
+        77.47,
+        80.03,
+        83.53,
+        88.95,
+    ]
     assert one_shot["ncl_p2p@dformer"] == 80.66
     # mIoU is the mean of the two IoUs to the paper's rounding, except one row as printed in the paper
-    off = {(key, k) for key, v in PAPER.items() for k in ("1", "5") if k in v
-           and abs((v[k][0] + v[k][1]) / 2 - v[k][2]) >= 0.06}
+    off = {
+        (key, k)
+        for key, v in PAPER.items()
+        for k in ("1", "5")
+        if k in v and abs((v[k][0] + v[k][1]) / 2 - v[k][2]) >= 0.06
+    }
     assert off == {("bam@cmx", "1")}  # (86.03 + 73.39) / 2 = 79.71, printed 78.91
     for key in PAPER:
         get_method(key)  # every key is a real method variant
@@ -245,34 +291,64 @@ def test_paper_numbers_as_printed():
 
 def test_paper_rows_beside_ours():
     assert paper_row("ncl", "main")["key"] == "ncl@cmx" and paper_row("ncl", "main")["same_backbone"]
-    assert paper_row("ncl_p2p", "contrastive") == {"key": "ncl_p2p@dformer", "numbers": PAPER["ncl_p2p@dformer"],
-                                                   "backbone": "DFormer", "same_backbone": False}
+    assert paper_row("ncl_p2p", "contrastive") == {
+        "key": "ncl_p2p@dformer",
+        "numbers": PAPER["ncl_p2p@dformer"],
+        "backbone": "DFormer",
+        "same_backbone": False,
+    }
     assert paper_row("ncl_gap@dformer", "pooling") is None and paper_row("vision", "main") is None
 
 
 def _fake_report(kind="plain"):
-    row = {"freespace_iou": 90.0, "obstacle_iou": 80.0, "miou": 85.0, "miou_std": 0.5, "per_seed_miou": [84.5, 85.5],
-           "freespace_iou_std": 0.1, "obstacle_iou_std": 0.2, "trainable_params": 48466, "total_params": 73618,
-           "fusion": "DFormer"}
+    row = {
+        "freespace_iou": 90.0,
+        "obstacle_iou": 80.0,
+        "miou": 85.0,
+        "miou_std": 0.5,
+        "per_seed_miou": [84.5, 85.5],
+        "freespace_iou_std": 0.1,
+        "obstacle_iou_std": 0.2,
+        "trainable_params": 48466,
+        "total_params": 73618,
+        "fusion": "DFormer",
+    }
     spec = dataclasses.asdict(TABLES["contrastive" if kind == "plain" else "misregistration"])
     settings = ["same"] if kind == "plain" else [0.0, 5.0]
-    rows = [{"method": "ncl_p2p@dformer", "label": "+p2p -n2p", "results": {str(s): {"1": row} for s in settings},
-             "paper": paper_row("ncl_p2p@dformer", "contrastive") if kind == "plain" else None}]
-    protocol = {"data": "toy", "seeds": 2, "episodes_per_seed": 6, "queries_per_episode": 40, "epochs": 120,
-                "pretrain_steps": 4000, "pretrain_batch": 8, "yaw_frames": "all"}
+    rows = [
+        {
+            "method": "ncl_p2p@dformer",
+            "label": "+p2p -n2p",
+            "results": {str(s): {"1": row} for s in settings},
+            "paper": paper_row("ncl_p2p@dformer", "contrastive") if kind == "plain" else None,
+        }
+    ]
+    protocol = {
+        "data": "toy",
+        "seeds": 2,
+        "episodes_per_seed": 6,
+        "queries_per_episode": 40,
+        "epochs": 120,
+        "pretrain_steps": 4000,
+        "pretrain_batch": 8,
+        "yaw_frames": "all",
+    }
     return {"spec": spec, "settings": settings, "rows": rows, "protocol": protocol}
 
 
 def test_table_markdown_labels_ours_and_the_papers():
     text = table_markdown(_fake_report())
     assert "paper Table IV" in text and "ours 1-shot mIoU" in text and "paper 1-shot F / O / mIoU" in text
-    assert "| DFormer | ncl_p2p@dformer | +p2p -n2p | 90.00 ± 0.10 | 80.00 ± 0.20 | **85.00 ± 0.50** | " \
-           "48.5K / 73.6K | 88.36 / 72.96 / **80.66** | – |" in text
+    assert (
+        "| DFormer | ncl_p2p@dformer | +p2p -n2p | 90.00 ± 0.10 | 80.00 ± 0.20 | **85.00 ± 0.50** | "
+        "48.5K / 73.6K | 88.36 / 72.96 / **80.66** | – |" in text
+    )
     yaw = table_markdown(_fake_report("yaw"))
     assert "ours 1-shot mIoU, 0°" in yaw and "ours 1-shot mIoU, 5°" in yaw and "not in the paper" in yaw
 
 
 # -- Fig. 5 -------------------------------------------------------------------------------------
+
 
 def test_scan_profile_marks_the_camera_fov():
     img = scan_profile(np.full(360, 2.5, np.float32), 5.0, 80.0, width=361, height=101)
@@ -286,15 +362,32 @@ def test_scan_profile_marks_the_camera_fov():
 def test_fig5_figure_layout(tiny, tmp_path):
     kw = dict(width=64, height=48)
     out = tmp_path / "fig5.png"
-    res = fig5_figure(_model("vision_p2p", **kw), _model("ncl_p2p", **kw), _model("ncl", **kw), tiny, out, rows=2,
-                      height=48, adapt_config=AdaptConfig(epochs=1))
+    res = fig5_figure(
+        _model("vision_p2p", **kw),
+        _model("ncl_p2p", **kw),
+        _model("ncl", **kw),
+        tiny,
+        out,
+        rows=2,
+        height=48,
+        adapt_config=AdaptConfig(epochs=1),
+    )
     img = cv2.imread(str(out))
     assert img.shape == (2 * 48, 6 * 64, 3) and res["size"] == [6 * 64, 2 * 48]
     assert len(res["frames"]) == 2 and list(res["frames"][0]["columns"]) == list(res["columns"])
     assert [c["method"] for c in res["frames"][0]["columns"].values()] == ["vision_p2p", "ncl_p2p", "ncl"]
     assert all(0 <= c["miou"] <= 100 for f in res["frames"] for c in f["columns"].values())
-    fig5_figure(_model("vision_p2p", **kw), _model("ncl_p2p", **kw), _model("ncl", **kw), tiny, out, rows=1,
-                height=48, truth=False, adapt_config=AdaptConfig(epochs=0))
+    fig5_figure(
+        _model("vision_p2p", **kw),
+        _model("ncl_p2p", **kw),
+        _model("ncl", **kw),
+        tiny,
+        out,
+        rows=1,
+        height=48,
+        truth=False,
+        adapt_config=AdaptConfig(epochs=0),
+    )
     assert cv2.imread(str(out)).shape == (48, 5 * 64, 3)
     with pytest.raises(ValueError, match="expects 32x24"):
         fig5_figure(_model("vision_p2p"), _model("ncl_p2p", **kw), _model("ncl", **kw), tiny, out)

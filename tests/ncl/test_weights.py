@@ -6,16 +6,14 @@ import json
 
 import pytest
 import torch
+from ncl_helpers import tiny_model
 
-from ncl.models import build_model
 from ncl.weights import load, provenance, save
-
-from ncl_helpers import TINY
 
 
 def test_round_trip_rebuilds_the_same_model(tmp_path):
     torch.manual_seed(0)
-    model = build_model("ncl", **TINY)
+    model = tiny_model("ncl")
     path = save(model, tmp_path / "m.safetensors", {"seed": 0, "command": "test"})
     again = load(path)
     assert again.config == model.config
@@ -39,11 +37,11 @@ def test_corrupt_and_foreign_files_are_errors(tmp_path):
     with pytest.raises(FileNotFoundError, match="shipped"):
         load("no-such-method")
     with pytest.raises(ValueError, match=".safetensors"):
-        save(build_model("ncl", **TINY), tmp_path / "m.pt")
+        save(tiny_model("ncl"), tmp_path / "m.pt")
 
 
 def test_truncated_file_is_an_error(tmp_path):
-    path = save(build_model("vision", **TINY), tmp_path / "v.safetensors")
+    path = save(tiny_model("vision"), tmp_path / "v.safetensors")
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(ValueError, match="not a valid safetensors"):
@@ -51,7 +49,7 @@ def test_truncated_file_is_an_error(tmp_path):
 
 
 def test_config_mismatch_is_an_error(tmp_path):
-    path = save(build_model("ncl", **TINY), tmp_path / "n.safetensors")
+    path = save(tiny_model("ncl"), tmp_path / "n.safetensors")
     from safetensors import safe_open
     from safetensors.torch import save_file
 

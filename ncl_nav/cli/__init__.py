@@ -1,0 +1,49 @@
+"""The ``ncl-nav`` command line: a thin skin over :mod:`ncl_nav.experiments`.
+
+Every command is parse → config dataclass (its flags generated from the dataclass's fields,
+:mod:`ncl_nav.cli.flags`) → one library call → print. Subcommands each have ``--help``; long
+work shows a progress bar on stderr; ``--json`` prints a machine-readable summary as the
+last line of stdout. Bad user input (:class:`~envs.config.ConfigError`, a missing or
+unreadable file) exits with status 2 and a one-line message; anything else is a bug and
+keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+
+from envs.config import ConfigError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (exposed for docs and tests)."""
+    from ncl_nav.cli import dataset, fss, nav
+
+    parser = argparse.ArgumentParser(
+        prog="ncl-nav", description="NCL few-shot traversability segmentation and indoor navigation benchmark."
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    dataset.add_parsers(sub)
+    nav.add_parsers(sub)
+    fss.add_parsers(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``ncl-nav`` console script; returns the exit status."""
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # argparse already printed the usage line and the error (or the help)
+        return int(exc.code or 0)
+    func: Callable[[argparse.Namespace], None] = args.func
+    try:
+        func(args)
+    except (ConfigError, OSError) as exc:
+        print(f"ncl-nav: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("ncl-nav: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
+    return 0

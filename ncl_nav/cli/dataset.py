@@ -1,0 +1,79 @@
+"""``ncl-nav dataset generate|preview|info`` and ``ncl-nav domains``."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass, field
+
+from ncl_nav.cli.flags import add_flags, from_args
+from ncl_nav.cli.output import add_common, description, emit
+from ncl_nav.experiments.datasets import GenerateRun, dataset_info, domain_lines, generate_dataset
+
+
+@dataclass(frozen=True, kw_only=True)
+class PreviewRun:
+    """``ncl-nav dataset preview``: a PNG grid of RGB | label overlay | lidar polar plot."""
+
+    dir: str = field(metadata={"positional": True, "help": "dataset directory"})
+    out: str = field(default="preview.png", metadata={"help": "output PNG"})
+    rows: int = field(default=6, metadata={"min": 1, "help": "number of frames"})
+
+
+def cmd_generate(args: argparse.Namespace) -> None:
+    s = generate_dataset(from_args(GenerateRun, args))
+    stats = s["stats"]
+    lines = [
+        f"wrote {s['samples']} samples in {s['shards']} shards to {s['out']} "
+        f"({s['seconds']:.1f} s, {s['samples_per_second']:.1f} samples/s incl. resumed shards)"
+    ]
+    lines += domain_lines(stats)
+    lines.append(
+        f"  chair-leg run widths (px 1..{len(stats['chair_leg_widths'])}+): {stats['chair_leg_widths']} "
+        f"median {stats['chair_leg_width_median_px']}"
+    )
+    emit(args, s, lines)
+
+
+def cmd_preview(args: argparse.Namespace) -> None:
+    from envs.render import preview_dataset
+
+    run = from_args(PreviewRun, args)
+    result = preview_dataset(run.dir, run.out, rows=run.rows)
+    emit(args, {"command": "dataset preview", **result}, [f"wrote {result['out']} ({result['rows']} rows)"])
+
+
+def cmd_info(args: argparse.Namespace) -> None:
+    info = dataset_info(args.dir)
+    emit(args, {k: v for k, v in info.items() if k != "lines"}, info["lines"])
+
+
+def cmd_domains(args: argparse.Namespace) -> None:
+    from envs.domains import GROUPS, builtin_domain
+
+    lines = [
+        f"{name:<10} {group:<5} {builtin_domain(name).description}"
+        for group in ("base", "novel")
+        for name in GROUPS[group]
+    ]
+    emit(args, {"command": "domains", "groups": {k: list(v) for k, v in GROUPS.items()}}, lines)
+
+
+def add_parsers(sub) -> None:
+    """``dataset ...`` and ``domains`` on the top-level subparsers."""
+    ds = sub.add_parser("dataset", help="generate, inspect and preview labelled RGB + lidar datasets")
+    ds_sub = ds.add_subparsers(dest="action", required=True, metavar="ACTION")
+    for name, cls, func, text in (
+        ("generate", GenerateRun, cmd_generate, "drive robots through buildings and record shards"),
+        ("preview", PreviewRun, cmd_preview, "write a PNG grid: RGB | label overlay | lidar polar plot"),
+    ):
+        p = ds_sub.add_parser(name, help=text, description=description(cls))
+        add_flags(p, cls)
+        add_common(p)
+        p.set_defaults(func=func, config_class=cls)
+    info = ds_sub.add_parser("info", help="summarise a dataset's manifest")
+    info.add_argument("dir", help="dataset directory")
+    add_common(info)
+    info.set_defaults(func=cmd_info)
+    dom = sub.add_parser("domains", help="list the built-in building domains and groups")
+    add_common(dom)
+    dom.set_defaults(func=cmd_domains)

@@ -1,0 +1,101 @@
+"""``ncl-nav env render``, ``train``, ``evaluate``, ``demo`` and ``benchmark safety``."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+from ncl_nav.cli.flags import add_flags, from_args
+from ncl_nav.cli.output import add_common, description, emit
+from ncl_nav.experiments.demo import DemoConfig, report_lines, run_demo
+from ncl_nav.experiments.render import RenderConfig, render_frame
+from ncl_nav.experiments.reports import line, markdown
+from ncl_nav.experiments.safety import EvaluateConfig, SafetyConfig, benchmark_safety, evaluate
+from ncl_nav.experiments.training import TrainRun, train_run
+
+
+def cmd_render(args: argparse.Namespace) -> None:
+    s = render_frame(from_args(RenderConfig, args))
+    emit(args, s, [f"wrote {s['out']} ({s['domain']}, {s['size'][1]}x{s['size'][0]})"])
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    s = train_run(dataclasses.replace(from_args(TrainRun, args), verbose=not args.json))
+    emit(
+        args,
+        s,
+        [
+            f"trained {s['timesteps']} steps in {s['seconds']:.0f} s ({s['steps_per_second']:.0f} steps/s); "
+            f"policy at {s['policy']}"
+        ],
+    )
+
+
+def cmd_evaluate(args: argparse.Namespace) -> None:
+    result = evaluate(from_args(EvaluateConfig, args))
+    emit(
+        args,
+        {"command": "evaluate", **{k: v for k, v in result.items() if k != "episodes"}},
+        [line(result) + f"  ({result['seconds']:.0f} s)"],
+    )
+
+
+def cmd_demo(args: argparse.Namespace) -> None:
+    result = run_demo(from_args(DemoConfig, args))
+    emit(
+        args,
+        {
+            "command": "demo",
+            "seconds": result["seconds"],
+            "video": result["video"],
+            "summaries": {p: r["summary"] for p, r in result["results"].items()},
+        },
+        report_lines(result),
+    )
+
+
+def cmd_safety(args: argparse.Namespace) -> None:
+    report = benchmark_safety(from_args(SafetyConfig, args))
+    paths = report["paths"]
+    emit(
+        args,
+        {
+            "command": "benchmark safety",
+            "seconds": report["seconds"],
+            **paths,
+            "summaries": [
+                {"perception": r["perception"], "shield": r["shield"], **r["summary"]} for r in report["runs"]
+            ],
+        },
+        [
+            markdown(report),
+            f"\nwrote {paths['markdown']}, {paths['json']}, {paths['plot']} ({report['seconds']:.0f} s)",
+        ],
+    )
+
+
+def _add(sub, name: str, cls: type, func, text: str) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help=text, description=description(cls))
+    add_flags(p, cls)
+    add_common(p)
+    p.set_defaults(func=func, config_class=cls)
+    return p
+
+
+def add_parsers(sub) -> None:
+    """The navigation commands on the top-level subparsers."""
+    env = sub.add_parser("env", help="the NCLIndoorNav-v0 environment")
+    env_sub = env.add_subparsers(dest="action", required=True, metavar="ACTION")
+    _add(env_sub, "render", RenderConfig, cmd_render, "drive the scripted agent and write one composite frame (PNG)")
+    _add(sub, "train", TrainRun, cmd_train, "train a PPO agent (Stable-Baselines3) with a perception in the loop")
+    _add(
+        sub,
+        "evaluate",
+        EvaluateConfig,
+        cmd_evaluate,
+        "success, SPL and collision rates of a policy with one perception + shield",
+    )
+    _add(sub, "demo", DemoConfig, cmd_demo, "shipped policy + NCL vs vision-only on novel buildings, video + PNG")
+    bm = sub.add_parser("benchmark", help="benchmarks over many configurations")
+    bm_sub = bm.add_subparsers(dest="action", required=True, metavar="ACTION")
+    _add(bm_sub, "safety", SafetyConfig, cmd_safety, "perception × shield on the same episodes → table, JSON, bar plot")

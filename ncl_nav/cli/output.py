@@ -1,0 +1,25 @@
+"""What every command prints: its text lines, then (``--json``) one JSON summary line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+
+
+def add_common(p: argparse.ArgumentParser) -> None:
+    """The flags every command has."""
+    p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
+
+
+def emit(args: argparse.Namespace, summary: dict, lines: Sequence[str]) -> None:
+    """Print ``lines``, then ``summary`` as JSON if ``--json`` was given."""
+    for line in lines:
+        print(line)
+    if getattr(args, "json", False):
+        print(json.dumps(summary, sort_keys=True, default=str))
+
+
+def description(cls: type) -> str:
+    """A command's ``--help`` description: its config dataclass's docstring as plain text."""
+    return " ".join((cls.__doc__ or "").replace("``", "").split())

@@ -1,0 +1,95 @@
+"""Dataset experiments: generate (or resume) a labelled RGB + lidar dataset, summarise one."""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+from envs.dataset import DatasetConfig
+from envs.domains import resolve_domains
+
+
+@dataclass(frozen=True, kw_only=True)
+class GenerateRun:
+    """``ncl-nav dataset generate``: drive robots through buildings and record shards.
+    Same seed ⇒ byte-identical shards; an interrupted run resumes."""
+
+    dataset: DatasetConfig = field(
+        default_factory=DatasetConfig,
+        metadata={
+            "nested": {
+                "only": ("domains", "samples", "resolution", "seed", "samples_per_shard", "frame_every", "lidar"),
+                "sub": {
+                    "lidar": {
+                        "only": ("noise_std", "dropout"),
+                        "flags": {"noise_std": "--lidar-noise", "dropout": "--lidar-dropout"},
+                        "help": {
+                            "noise_std": "lidar range noise std in metres",
+                            "dropout": "probability a beam returns nothing",
+                        },
+                    }
+                },
+            }
+        },
+    )
+    workers: int = field(default=2, metadata={"min": 1, "help": "worker processes"})
+    out: str = field(metadata={"help": "output directory"})
+    quiet: bool = field(default=False, metadata={"help": "no progress bar"})
+
+    def __post_init__(self):
+        resolve_domains(self.dataset.domains)  # fail on a bad domain before any progress bar appears
+
+
+def generate_dataset(run: GenerateRun) -> dict:
+    """Generate ``run.dataset`` into ``run.out``; returns the summary (samples, shards, stats, speed)."""
+    from tqdm import tqdm
+
+    from envs.dataset import generate
+
+    t0 = time.perf_counter()
+    with tqdm(total=run.dataset.samples, unit="sample", desc="generating", disable=run.quiet, file=sys.stderr) as bar:
+        manifest = generate(run.dataset, run.out, workers=run.workers, progress=bar.update)
+    wall = time.perf_counter() - t0
+    return {
+        "command": "dataset generate",
+        "out": run.out,
+        "samples": manifest["total_samples"],
+        "shards": len(manifest["shards"]),
+        "seconds": wall,
+        "samples_per_second": manifest["total_samples"] / wall,
+        "stats": manifest["stats"],
+    }
+
+
+def domain_lines(stats: dict, driven: bool = False) -> list[str]:
+    """One line per domain of a dataset's statistics."""
+    lines = []
+    for name, d in stats["per_domain"].items():
+        km = f"{d['distance_m'] / 1000:.2f} km driven  " if driven else ""
+        lines.append(
+            f"  {name:<10} {d['samples']:>7} samples  {d['buildings']:>3} buildings  "
+            f"freespace {d['freespace_fraction']:.3f}  chair-leg px {100 * d['chair_leg_pixel_fraction']:.3f}%  "
+            f"{km}contacts {d['contacts']}"
+        )
+    return lines
+
+
+def dataset_info(root: str) -> dict:
+    """A dataset's manifest summarised: size, config, per-domain statistics and text lines."""
+    from envs.shards import load_manifest
+
+    m = load_manifest(root)
+    cfg = m["config"]
+    lines = [
+        f"{root}: {m['total_samples']} samples, {len(m['shards'])} shards, domains {', '.join(cfg['domains'])}, "
+        f"{cfg['resolution'][0]}x{cfg['resolution'][1]}, seed {cfg['seed']}, generator {cfg['generator_version']}"
+    ]
+    lines += domain_lines(m["stats"], driven=True)
+    widths = m["stats"]["chair_leg_widths"]
+    total = max(sum(widths), 1)
+    shares = "  ".join(
+        f"{i + 1}{'+' if i == len(widths) - 1 else ''}px {100 * w / total:.1f}%" for i, w in enumerate(widths) if w
+    )
+    lines.append(f"  chair-leg run widths over {sum(widths)} runs: {shares}")
+    return {"command": "dataset info", "dir": root, "samples": m["total_samples"], "stats": m["stats"], "lines": lines}

@@ -1,0 +1,457 @@
+"""The few-shot experiments as a library: standard datasets, provenance, pretraining, the
+few-shot protocol, figures and the orderings check.
+
+Each experiment is a config dataclass and one function (``ncl-nav fss ...`` generates its
+flags from the dataclass). Without ``data`` the experiments use a standard dataset under
+``runs/fss/`` and generate it first if it is missing (deterministic: the same seed gives the
+same frames on any machine), so the bare commands work from a clean checkout on the shipped
+weights. The paper's full tables are :mod:`ncl_nav.experiments.fss_tables`.
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import json
+import platform
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from envs.config import ConfigError, to_dict
+from ncl.evaluate import EvalConfig
+from ncl.train import PretrainConfig
+
+#: The standard datasets (the ``dataset generate`` arguments that make them).
+STANDARD_DATA = {
+    "base": {"domains": "base", "samples": 12000, "seed": 10, "samples_per_shard": 200, "out": "runs/fss/base"},
+    "novel": {"domains": "novel", "samples": 3000, "seed": 20, "samples_per_shard": 200, "out": "runs/fss/novel"},
+}
+
+#: The three models of the paper's Fig. 5 (no depth & no NCL, depth only, full).
+FIG5_METHODS = ("vision_p2p", "ncl_p2p", "ncl")
+
+#: Where ``fss pretrain`` writes by default (``--out ncl/weights`` replaces the shipped files).
+DEFAULT_WEIGHTS_DIR = "runs/fss/weights"
+
+
+def logger(quiet: bool) -> Callable[[str], None]:
+    """Progress lines on stderr, or nothing."""
+    return (lambda s: None) if quiet else (lambda s: print(s, file=sys.stderr, flush=True))
+
+
+def generate_data(
+    domains: str, samples: int, seed: int, per_shard: int, out: Path, desc: str, quiet: bool, workers: int = 2
+) -> dict:
+    """Generate (or resume) a dataset with a progress bar; returns its manifest."""
+    from tqdm import tqdm
+
+    from envs.dataset import DatasetConfig, generate
+
+    config = DatasetConfig(domains=domains, samples=samples, seed=seed, samples_per_shard=per_shard)
+    with tqdm(total=config.samples, unit="sample", desc=desc, disable=quiet, file=sys.stderr) as bar:
+        return generate(config, out, workers=workers, progress=bar.update)
+
+
+def standard_data(kind: str, quiet: bool = False) -> Path:
+    """The standard ``base``/``novel`` dataset directory, generated first if missing."""
+    spec = STANDARD_DATA[kind]
+    out = Path(spec["out"])
+    if (out / "manifest.json").is_file():
+        return out
+    print(f"generating the standard {kind} dataset in {out} (once; --data DIR uses another)", file=sys.stderr)
+    generate_data(spec["domains"], spec["samples"], spec["seed"], spec["samples_per_shard"], out, f"{kind} data", quiet)
+    return out
+
+
+def data_record(root: Path) -> dict:
+    """What a provenance record says about a dataset: its generation config and size."""
+    manifest = json.loads((Path(root) / "manifest.json").read_text())
+    cfg = manifest["config"]
+    w, h = cfg.get("resolution", (160, 120))
+    regenerate = (
+        f"ncl-nav dataset generate --domains {','.join(cfg['domains'])} --samples {manifest['total_samples']} "
+        f"--samples-per-shard {cfg['samples_per_shard']} --seed {cfg['seed']} --resolution {w}x{h} "
+        f"--out {root}"
+    )
+    return {
+        "path": str(root),
+        "domains": cfg.get("domains"),
+        "samples": manifest["total_samples"],
+        "seed": cfg.get("seed"),
+        "samples_per_shard": cfg.get("samples_per_shard"),
+        "resolution": cfg.get("resolution"),
+        "shards": len(manifest["shards"]),
+        "regenerate": regenerate,
+    }
+
+
+def command_line() -> str | None:
+    """The ``ncl-nav ...`` command being run (the console script or ``python -m ncl_nav.cli``)."""
+    if sys.argv and (
+        "ncl-nav" in sys.argv[0] or Path(sys.argv[0]).parts[-2:] in (("ncl_nav", "cli"), ("cli", "__main__.py"))
+    ):
+        return "ncl-nav " + " ".join(sys.argv[1:])
+    return None
+
+
+def pretrain_record(
+    method: str, config: PretrainConfig, model, data, root: Path, domains, figures: dict, note: str | None = None
+) -> dict:
+    """The provenance JSON written beside pretrained weights."""
+    import torch
+
+    trainable, total = model.parameter_counts()
+    record = {
+        "method": method,
+        "command": command_line(),
+        "pretrain": to_dict(config),
+        "model": model.config.to_dict(),
+        "data": data_record(root),
+        "data_domains": domains,
+        "frames": len(data),
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}",
+        "params": {"trainable": trainable, "total": total},
+        "figures": figures,
+    }
+    if note:
+        record["note"] = note
+    return record
+
+
+def eval_data(domains: str | None, data: str | None = None, quiet: bool = False) -> tuple[Path, list[str] | None]:
+    """The dataset and domain names of an evaluation.
+
+    With ``data``: that directory, restricted to ``domains`` if given (else all it holds).
+    Without: the standard novel set when the domains *are* the built-in novel ones, else a set
+    generated for exactly these domains, cached under a key of their full definitions (an
+    edited domain file gets fresh frames).
+    """
+    from envs.domains import resolve_domains
+
+    if data:
+        return Path(data), (None if domains is None else [d.name for d in resolve_domains(domains)])
+    resolved = resolve_domains(domains or "novel")
+    names = [d.name for d in resolved]
+    builtin = {d.name: to_dict(d) for d in resolve_domains("novel")}
+    if all(builtin.get(d.name) == to_dict(d) for d in resolved):
+        return standard_data("novel", quiet), names
+    key = hashlib.sha1(json.dumps([to_dict(d) for d in resolved], sort_keys=True).encode()).hexdigest()[:10]
+    out = Path(f"runs/fss/eval-{key}")
+    if not (out / "manifest.json").is_file():
+        spec = STANDARD_DATA["novel"]
+        print(f"generating evaluation data for {', '.join(names)} in {out}", file=sys.stderr)
+        generate_data(domains, 1000 * len(names), spec["seed"], spec["samples_per_shard"], out, "eval data", quiet)
+    return out, names
+
+
+def load_models(methods, weights: str | None) -> dict:
+    """Each method's model: shipped weights, or ``<weights>/<method>.safetensors`` (a fusion variant
+    ``ncl@dformer`` is the file ``ncl@dformer.safetensors``)."""
+    from ncl.models import canonical_name, variant_name
+    from ncl.weights import load
+
+    models = {}
+    for m in methods:
+        m = canonical_name(m)
+        model = load(Path(weights) / f"{m}.safetensors" if weights else m)
+        if variant_name(model.config) != m:
+            raise ConfigError(f"the weights given for {m!r} hold a {variant_name(model.config)!r} model")
+        models[m] = model
+    return models
+
+
+def _methods() -> list[str]:
+    from ncl.models import METHODS
+
+    return list(METHODS)
+
+
+# -- fss pretrain --------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class PretrainRun:
+    """``ncl-nav fss pretrain``: episodic meta-training of one method on the base domains."""
+
+    pretrain: PretrainConfig = field(
+        default_factory=PretrainConfig,
+        metadata={
+            "nested": {
+                "only": ("method", "steps", "batch", "shots", "lr", "seed"),
+                "help": {
+                    "method": lambda: (
+                        f"registered method: {', '.join(_methods())} (<method>@<fusion> for a fusion variant)"
+                    ),
+                    "steps": "training steps (the shipped weights: 4000)",
+                    "batch": "episodes per step",
+                    "shots": "support frames per training episode",
+                    "lr": "AdamW learning rate",
+                },
+            }
+        },
+    )
+    data: str | None = field(
+        default=None,
+        metadata={"help": f"dataset directory (default: {STANDARD_DATA['base']['out']}, generated if missing)"},
+    )
+    domains: str | None = field(default=None, metadata={"help": "only these domains of the dataset (default: all)"})
+    threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads"})
+    out: str | None = field(
+        default=None,
+        metadata={
+            "help": f"weights file or directory (default: {DEFAULT_WEIGHTS_DIR}/; `--out ncl/weights` replaces the "
+            "shipped ones)"
+        },
+    )
+    quiet: bool = field(default=False, metadata={"help": "no progress log"})
+
+    def __post_init__(self):
+        from envs.config import check_bounds
+
+        check_bounds(self)
+        _ = self.path  # an unknown method fails here, before any data is generated
+
+    @property
+    def path(self) -> Path:
+        """The weights file this run writes."""
+        from ncl.models import canonical_name
+
+        name = canonical_name(self.pretrain.method)
+        out = Path(self.out) if self.out else Path(DEFAULT_WEIGHTS_DIR) / f"{name}.safetensors"
+        return out if out.suffix == ".safetensors" else out / f"{name}.safetensors"
+
+
+def pretrain_method(run: PretrainRun) -> dict:
+    """Pretrain ``run.pretrain.method`` and write its weights + provenance; returns a summary."""
+    import dataclasses
+
+    import torch
+
+    from ncl.data import FrameArrays
+    from ncl.models import canonical_name
+    from ncl.train import pretrain
+    from ncl.weights import save
+
+    method = canonical_name(run.pretrain.method)  # ncl@cmx → ncl; unknown names fail here
+    config = dataclasses.replace(run.pretrain, method=method)
+    out = run.path
+    torch.set_num_threads(run.threads)
+    root = Path(run.data) if run.data else standard_data("base", run.quiet)
+    data = FrameArrays(root, domains=run.domains, labels=False)
+    model, figures = pretrain(data, config, log=logger(run.quiet))
+    trainable, total = model.parameter_counts()
+    save(model, out, pretrain_record(method, config, model, data, root, run.domains, figures))
+    return {
+        "command": "fss pretrain",
+        "out": str(out),
+        "method": method,
+        "seconds": figures["seconds"],
+        "bytes": out.stat().st_size,
+        "final_loss": figures["final_loss"],
+        "final_train_miou": figures["final_train_miou"],
+        "trainable": trainable,
+        "total": total,
+    }
+
+
+# -- fss eval ------------------------------------------------------------------------------
+_EVAL_FIELDS = {
+    "only": (
+        "shots",
+        "seeds",
+        "episodes_per_domain",
+        "queries",
+        "min_gap",
+        "seed",
+        "support",
+        "yaw_offset_deg",
+        "yaw_frames",
+        "adapt",
+    ),
+    "flags": {"episodes_per_domain": "--episodes", "yaw_offset_deg": "--yaw-offset"},
+    "help": {
+        "shots": "comma-separated support sizes",
+        "seeds": "independent episode samplings",
+        "episodes_per_domain": "episodes (buildings) per domain and seed",
+        "queries": "query frames per episode",
+        "min_gap": "frames (at 10 Hz) between a support frame and any query",
+        "seed": "episode-sampling base seed",
+        "support": "support frames from the query's building (paper), another building of its domain, or a "
+        "building of another domain (same queries in all three)",
+        "yaw_offset_deg": "lidar yaw misregistration (degrees, counter-clockwise) applied at test time",
+        "yaw_frames": "which scans the yaw offset turns: support and queries, or only the queries",
+    },
+    "sub": {
+        "adapt": {
+            "help": {
+                "epochs": "adaptation epochs (paper: 120)",
+                "lr": "adaptation AdamW lr (paper: 6e-5)",
+                "weight_decay": "adaptation AdamW weight decay (paper: 0.01)",
+                "warmup_epochs": "WarmUpPolyLR warm-up epochs (paper: 5)",
+                "power": "WarmUpPolyLR power (paper: 0.9)",
+            }
+        }
+    },
+}
+
+
+@dataclass(frozen=True, kw_only=True)
+class EvalInputs:
+    """Which models and which data an evaluation or a figure uses."""
+
+    methods: tuple[str, ...] = field(
+        default=("ncl", "vision", "panet"),
+        metadata={"help": "comma-separated methods (<method>@<fusion> for a fusion variant, e.g. ncl@dformer)"},
+    )
+    domains: str | None = field(
+        default=None,
+        metadata={
+            "help": "query domains: names, groups or domain files (default: novel; with --data, all the data holds)"
+        },
+    )
+    data: str | None = field(
+        default=None, metadata={"help": "dataset directory (default: the standard novel set, generated if missing)"}
+    )
+    weights: str | None = field(default=None, metadata={"help": "directory of <method>.safetensors (default: shipped)"})
+    threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads"})
+    quiet: bool = field(default=False, metadata={"help": "no progress output"})
+
+    def __post_init__(self):
+        from envs.config import check_bounds
+        from ncl.models import canonical_name
+
+        check_bounds(self)
+        if not self.methods:
+            raise ConfigError("methods must name at least one method, e.g. ncl,vision")
+        for m in self.methods:  # unknown names fail here, before any data is generated
+            canonical_name(m)
+
+    def load(self):
+        """(models, FrameArrays, dataset root) of these inputs."""
+        import torch
+
+        from ncl.data import FrameArrays
+
+        torch.set_num_threads(self.threads)
+        models = load_models(self.methods, self.weights)
+        root, names = eval_data(self.domains, self.data, self.quiet)
+        return models, FrameArrays(root, domains=names), root
+
+
+@dataclass(frozen=True, kw_only=True)
+class FssEval(EvalInputs):
+    """``ncl-nav fss eval``: the few-shot protocol on novel buildings → paper-layout table + JSON."""
+
+    eval: EvalConfig = field(default_factory=EvalConfig, metadata={"nested": _EVAL_FIELDS})
+    out: str = field(default="runs/fss", metadata={"help": "directory for fss_eval.md and fss_eval.json"})
+
+
+def fss_eval(run: FssEval) -> dict:
+    """Run the few-shot protocol; writes ``fss_eval.md`` and ``fss_eval.json``; returns the report."""
+    from ncl.evaluate import evaluate, markdown
+
+    models, data, root = run.load()
+    report = evaluate(models, data, run.eval, log=logger(run.quiet))
+    report["data"] = data_record(root)
+    report["adapt"] = to_dict(run.eval.adapt)
+    out = Path(run.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "fss_eval.md").write_text(markdown(report) + "\n")
+    (out / "fss_eval.json").write_text(json.dumps(report, indent=2) + "\n")
+    return report
+
+
+# -- fss figure ----------------------------------------------------------------------------
+LAYOUTS = ("methods", "fig5")
+
+
+@dataclass(frozen=True, kw_only=True)
+class FssFigure(EvalInputs):
+    """``ncl-nav fss figure``: a qualitative PNG (RGB | scan | predictions | ground truth)."""
+
+    methods: tuple[str, ...] = field(
+        default=(), metadata={"help": f"models (default: vision,ncl for methods; {','.join(FIG5_METHODS)} for fig5)"}
+    )
+    layout: str = field(
+        default="methods",
+        metadata={
+            "choices": LAYOUTS,
+            "help": (
+                "methods: a column per method beside a polar scan plot; fig5: the paper's Fig. 5, RGB | depth vector "
+                "with "
+                "the camera FOV | three models (no depth & no NCL, depth only, full) | ground truth"
+            ),
+        },
+    )
+    rows: int = field(default=4, metadata={"min": 1, "help": "frames (rows)"})
+    seed: int = field(default=0, metadata={"help": "support-frame choice"})
+    out: str = field(default="docs/results/fss_qualitative.png", metadata={"help": "output PNG"})
+
+    def __post_init__(self):
+        if not self.methods:
+            object.__setattr__(self, "methods", FIG5_METHODS if self.layout == "fig5" else ("vision", "ncl"))
+        super().__post_init__()
+        if self.layout == "fig5" and len(self.methods) != 3:
+            raise ConfigError(
+                f"--layout fig5 needs three methods (no depth & no NCL, depth only, full), got "
+                f"{len(self.methods)}: default {','.join(FIG5_METHODS)}"
+            )
+
+
+def fss_figure(run: FssFigure) -> dict:
+    """Write the figure; returns its summary (frames, out)."""
+    from ncl.qualitative import fig5_figure, qualitative_figure
+
+    models, data, _ = run.load()
+    if run.layout == "fig5":
+        return fig5_figure(*models.values(), data, run.out, rows=run.rows, seed=run.seed)
+    return qualitative_figure(models, data, run.out, rows=run.rows, seed=run.seed)
+
+
+# -- fss table / orderings -----------------------------------------------------------------
+def load_eval_report(path: str | Path) -> dict:
+    """A saved ``fss_eval.json`` (a bad file is a one-line error)."""
+    path = Path(path)
+    try:
+        report = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"cannot read the eval report {path}: {exc}") from None
+    if (
+        not isinstance(report, dict)
+        or not isinstance(report.get("results"), dict)
+        or not isinstance(report.get("shots"), list)
+    ):
+        raise ConfigError(f"{path} is not an `ncl-nav fss eval` report (no results/shots)")
+    return report
+
+
+@dataclass(frozen=True, kw_only=True)
+class Orderings:
+    """``ncl-nav fss orderings``: the paper's orderings checked on ``fss tables`` reports."""
+
+    reports: tuple[str, ...] = field(
+        metadata={"positional": True, "nargs": "+", "help": "fss tables output directories or <table>.json files"}
+    )
+    out: str | None = field(default=None, metadata={"help": "also write the Markdown table here"})
+
+
+def check_paper_orderings(run: Orderings) -> dict:
+    """Each claim of the paper, checked with paired per-seed differences; writes ``out`` if set."""
+    from ncl.orderings import check_orderings, load_reports, orderings_markdown
+
+    claims = check_orderings(load_reports(run.reports))
+    if not claims:
+        raise ConfigError(f"no main, depth, contrastive or pooling table in {', '.join(run.reports)}")
+    text = orderings_markdown(claims)
+    if run.out:
+        Path(run.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(run.out).write_text(text + "\n")
+    return {
+        "command": "fss orderings",
+        "claims": claims,
+        "held": sum(c["held"] for c in claims),
+        "total": len(claims),
+        "markdown": text,
+        "out": run.out,
+    }

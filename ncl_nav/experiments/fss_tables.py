@@ -1,0 +1,526 @@
+"""The paper's tables on simulated buildings (``ncl-nav fss tables``).
+
+:func:`run_tables` builds the paper's tables (:data:`ncl.evaluate.TABLES`): it lists each
+table's methods (``<method>@<fusion>`` for a fusion other than the method's own,
+:mod:`ncl.models`), takes their weights from ``weights_dir`` or the shipped ones (when their
+pretraining matches the requested one) and pretrains the missing ones into ``weights_dir``
+(:class:`WeightStore`), evaluates every row once (rows shared by several tables are
+evaluated once and reused) and writes ``<table>.md`` and ``<table>.json`` with our numbers
+beside the paper's (:data:`ncl.evaluate.PAPER`). :func:`plan_tables` only says what would be
+used and trained.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from envs.config import ConfigError, to_dict
+from ncl.evaluate import EvalConfig
+from ncl.train import PretrainConfig
+from ncl_nav.experiments.fss import (
+    FIG5_METHODS,
+    STANDARD_DATA,
+    data_record,
+    eval_data,
+    logger,
+    pretrain_record,
+    standard_data,
+)
+
+#: PretrainConfig fields that must agree for weights to be reused in a table (not method / log_every).
+_PRETRAIN_KEYS = ("steps", "batch", "shots", "lr", "weight_decay", "warmup", "flip", "jitter", "seed")
+_DATA_KEYS = ("domains", "samples", "seed", "resolution")
+FUSION_MODES = ("paper", "cmx", "dformer")
+
+
+def table_choices() -> tuple[str, ...]:
+    """``all`` and every table of :data:`ncl.evaluate.TABLES`."""
+    from ncl.evaluate import TABLES
+
+    return ("all", *TABLES)
+
+
+@dataclass(frozen=True, kw_only=True)
+class TablesRun:
+    """``ncl-nav fss tables``: pretrain what is missing, evaluate, Markdown + JSON beside the paper's numbers."""
+
+    table: tuple[str, ...] = field(
+        default=("all",),
+        metadata={"help": "comma-separated: all, main, depth, contrastive, pooling, misregistration, cross"},
+    )
+    fusion: str = field(
+        default="paper",
+        metadata={
+            "choices": FUSION_MODES,
+            "help": (
+                "paper: main table on CMX and DFormer, all others on DFormer (as the paper's ablations); cmx/dformer: "
+                "every "
+                "table on that fusion (cmx reuses the shipped ncl/vision/panet/cwt/bam weights)"
+            ),
+        },
+    )
+    weights_dir: str = field(
+        default="runs/fss/weights", metadata={"help": "where weights are read and pretrained into"}
+    )
+    shipped: bool = field(default=True, metadata={"help": "never use the shipped ncl/weights"})
+    plan: bool = field(
+        default=False,
+        metadata={
+            "help": "print each table's methods and where their weights come from (weights-dir, shipped, pretrain), "
+            "then stop"
+        },
+    )
+    data: str | None = field(default=None, metadata={"help": "evaluation dataset (default: the standard novel set)"})
+    domains: str | None = field(default=None, metadata={"help": "evaluation domains (as fss eval)"})
+    base_data: str | None = field(
+        default=None,
+        metadata={"help": "pretraining dataset (default: the standard base set, generated if a pretraining is needed)"},
+    )
+    base_domains: str | None = field(default=None, metadata={"help": "only these domains of the pretraining data"})
+    pretrain: PretrainConfig = field(
+        default_factory=PretrainConfig,
+        metadata={
+            "nested": {
+                "only": ("steps", "batch", "shots", "lr", "seed"),
+                "flags": {
+                    "steps": "--steps",
+                    "batch": "--batch",
+                    "shots": "--pretrain-shots",
+                    "lr": "--pretrain-lr",
+                    "seed": "--pretrain-seed",
+                },
+                "help": {
+                    "steps": "pretraining steps (the shipped weights: 4000)",
+                    "batch": "pretraining episodes per step",
+                    "shots": "support frames per pretraining episode",
+                    "lr": "pretraining AdamW learning rate",
+                },
+            }
+        },
+    )
+    shots: tuple[int, ...] = field(
+        default=(),
+        metadata={
+            "help": "support sizes of the plain tables (default: each table's, main 1,5, ablations 1); misregistration "
+            "and cross are 1-shot"
+        },
+    )
+    eval: EvalConfig = field(
+        default_factory=EvalConfig,
+        metadata={
+            "nested": {
+                "only": ("seeds", "episodes_per_domain", "queries", "min_gap", "seed", "yaw_frames", "adapt"),
+                "flags": {"episodes_per_domain": "--episodes"},
+                "help": {
+                    "seeds": "independent episode samplings",
+                    "episodes_per_domain": "episodes (buildings) per domain and seed",
+                    "queries": "query frames per episode",
+                    "min_gap": "frames between a support frame and any query",
+                    "seed": "episode-sampling base seed",
+                    "yaw_frames": "which scans a yaw offset turns: all (support and queries) or only the queries",
+                },
+                "sub": {
+                    "adapt": {
+                        "only": ("epochs", "lr"),
+                        "help": {"epochs": "adaptation epochs (paper: 120)", "lr": "adaptation AdamW lr (paper: 6e-5)"},
+                    }
+                },
+            }
+        },
+    )
+    yaw_offsets: tuple[float, ...] = field(
+        default=(0.0, 5.0, 10.0, 20.0),
+        metadata={"help": "misregistration table: lidar yaw offsets (degrees, counter-clockwise) applied at test time"},
+    )
+    figure: str | None = field(
+        default=None,
+        metadata={"help": "also write the Fig. 5 layout (vision_p2p, ncl_p2p, ncl on the ablation fusion) to this PNG"},
+    )
+    figure_rows: int = field(default=4, metadata={"min": 1, "help": "rows of --figure"})
+    threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads"})
+    out: str = field(default="runs/fss/tables", metadata={"help": "directory for <table>.md and <table>.json"})
+    quiet: bool = field(default=False, metadata={"help": "no progress output"})
+
+    def __post_init__(self):
+        from envs.config import check_bounds
+
+        check_bounds(self)
+        valid = table_choices()
+        unknown = [n for n in self.table if n not in valid]
+        if unknown or not self.table:
+            raise ConfigError(f"unknown --table {', '.join(unknown) or '(none)'}; valid: {', '.join(valid)}")
+        if self.shots and min(self.shots) < 1:
+            raise ConfigError(f"--shots {','.join(map(str, self.shots))} must list positive integers, e.g. 1,5")
+        if not self.yaw_offsets:
+            raise ConfigError("--yaw-offsets must list at least one offset, e.g. 0,5,10,20")
+        for y in self.yaw_offsets:  # bad values fail here, before any data or training
+            dataclasses.replace(self.eval, yaw_offset_deg=y)
+
+    @property
+    def tables(self) -> list[str]:
+        """The table names, ``all`` expanded."""
+        from ncl.evaluate import TABLES
+
+        return list(TABLES) if "all" in self.table else list(dict.fromkeys(self.table))
+
+    @property
+    def want(self) -> dict:
+        """The pretraining a reused weights file must match."""
+        return {k: v for k, v in to_dict(self.pretrain).items() if k in _PRETRAIN_KEYS}
+
+
+def table_rows(spec, fusion_mode: str) -> list[tuple[str, str]]:
+    """(canonical method, label) rows of a table. ``fusion_mode`` "paper": the main table on CMX
+    and DFormer, the others on DFormer (as the paper's ablations); "cmx"/"dformer": all on that one.
+    A method without lidar (vision) appears once."""
+    from ncl.models import with_fusion
+
+    fusions = (
+        (("cmx", "dformer") if spec.name == "main" else ("dformer",)) if fusion_mode == "paper" else (fusion_mode,)
+    )
+    rows: list[tuple[str, str]] = []
+    for fusion in fusions:
+        for base, label in spec.rows:
+            name = with_fusion(base, fusion)
+            if name not in [r[0] for r in rows]:
+                rows.append((name, label))
+    return rows
+
+
+def _manifest(root: Path) -> dict | None:
+    try:
+        return json.loads((Path(root) / "manifest.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _mismatches(prov: dict, want: dict, base: dict | None) -> list[str]:
+    """How a weights file's provenance differs from the requested pretraining (and base data)."""
+    got = prov.get("pretrain") or {}
+    out = [f"{k} {got.get(k)!r} (want {want[k]!r})" for k in _PRETRAIN_KEYS if got.get(k) != want[k]]
+    if base is not None:
+        have = prov.get("data") or {}
+        out += [
+            f"base data {k} {have.get(k)!r} (want {base[k]!r})"
+            for k in _DATA_KEYS
+            if have.get(k) is not None and base.get(k) is not None and _as_list(have[k]) != _as_list(base[k])
+        ]
+    return out
+
+
+def _as_list(v) -> list:
+    return list(v) if isinstance(v, (list, tuple)) else [v]
+
+
+class WeightStore:
+    """Finds or pretrains the weights of ``fss tables``' methods.
+
+    Order: ``<weights_dir>/<name>.safetensors`` (must match the requested pretraining, else an
+    error), then the shipped weights (only where their provenance matches the requested
+    pretraining and base data, and the model the data's resolution), else pretrain on the base
+    data now and save to ``weights_dir``. ``base_root`` None: the standard base set, generated
+    when the first pretraining needs it."""
+
+    def __init__(
+        self,
+        weights_dir: Path,
+        want: dict,
+        base_root: Path | None,
+        base_domains,
+        shipped: bool,
+        resolution: tuple[int, int] | None,
+        beams: int | None,
+        log,
+        quiet: bool,
+    ):
+        self.dir, self.want, self.base_root, self.base_domains = Path(weights_dir), want, base_root, base_domains
+        self.shipped, self.resolution, self.beams, self.log, self.quiet = shipped, resolution, beams, log, quiet
+        manifest = _manifest(base_root) if base_root else None
+        self.base_record = data_record(base_root) if manifest else None
+        self._base_data = None
+        self.used: dict[str, dict] = {}
+
+    def plan(self, name: str) -> dict:
+        """Where ``name``'s weights would come from: {"source", "path", "why"} (loads no data)."""
+        from ncl.weights import load, provenance, shipped_path
+
+        path = self.dir / f"{name}.safetensors"
+        if path.is_file():
+            bad = _mismatches(provenance(path), self.want, self.base_record)
+            return {
+                "source": "weights-dir",
+                "path": str(path),
+                "why": f"pretrained differently from this run: {', '.join(bad)}" if bad else "",
+            }
+        ship = shipped_path(name)
+        if self.shipped and ship.is_file():
+            bad = _mismatches(provenance(name), self.want, self.base_record)
+            cfg = load(name).config
+            if self.resolution and (cfg.width, cfg.height) != tuple(self.resolution):
+                bad.append(f"resolution {cfg.width}x{cfg.height} (data {self.resolution[0]}x{self.resolution[1]})")
+            if not bad:
+                return {"source": "shipped", "path": str(ship), "why": ""}
+            return {"source": "pretrain", "path": str(path), "why": "shipped weights differ: " + ", ".join(bad)}
+        return {"source": "pretrain", "path": str(path), "why": "no weights yet"}
+
+    def get(self, name: str):
+        """The model of ``name``, loaded or pretrained (and the record of where it came from)."""
+        from ncl.models import variant_name
+        from ncl.weights import load, provenance
+
+        where = self.plan(name)
+        if where["source"] == "pretrain":
+            model = self._pretrain(name, Path(where["path"]))
+        else:
+            model = load(where["path"])
+            if variant_name(model.config) != name:
+                raise ConfigError(f"{where['path']} holds a {variant_name(model.config)!r} model, not {name!r}")
+            if where["source"] == "weights-dir" and where["why"]:
+                raise ConfigError(
+                    f"{where['path']} was {where['why']}; pass matching --steps/--batch/..., "
+                    "another --weights-dir, or delete it"
+                )
+        cfg = model.config
+        if self.resolution and ((cfg.width, cfg.height) != tuple(self.resolution) or cfg.num_beams != self.beams):
+            raise ConfigError(
+                f"{where['path']} is a {cfg.width}x{cfg.height}, {cfg.num_beams}-beam model; the evaluation "
+                f"data is {self.resolution[0]}x{self.resolution[1]} with {self.beams} beams"
+            )
+        prov = provenance(where["path"])
+        fig = prov.get("figures") or {}
+        self.used[name] = {
+            "source": where["source"],
+            "path": where["path"],
+            "pretrain_steps": (prov.get("pretrain") or {}).get("steps"),
+            "pretrain_seconds": fig.get("seconds"),
+        }
+        return model
+
+    def _pretrain(self, name: str, out: Path):
+        from ncl.data import FrameArrays
+        from ncl.train import PretrainConfig, pretrain
+        from ncl.weights import save
+
+        if self._base_data is None:
+            root = self.base_root = self.base_root or standard_data("base", self.quiet)
+            self._base_data = FrameArrays(root, domains=self.base_domains, labels=False)
+            self.base_record = data_record(root)
+            if self.resolution and self._base_data.resolution != tuple(self.resolution):
+                raise ConfigError(
+                    f"the base data {root} is {self._base_data.resolution[0]}x"
+                    f"{self._base_data.resolution[1]} but the evaluation data "
+                    f"{self.resolution[0]}x{self.resolution[1]}; generate both at one resolution"
+                )
+        config = PretrainConfig(method=name, **self.want)
+        self.log(f"pretraining {name} ({config.steps} steps × {config.batch} episodes) → {out}")
+        model, figures = pretrain(self._base_data, config, log=self.log)
+        save(
+            model,
+            out,
+            pretrain_record(
+                name,
+                config,
+                model,
+                self._base_data,
+                self.base_root,
+                self.base_domains,
+                figures,
+                note="pretrained on demand by `ncl-nav fss tables`",
+            ),
+        )
+        return model
+
+
+@dataclass
+class _Setup:
+    """What a tables run derives from its config: tables, their rows and shots, the methods."""
+
+    tables: list[str]
+    shots_of: dict
+    draw: int
+    base_eval: EvalConfig
+    rows_of: dict
+    fig_methods: list[str]
+    methods: list[str]
+    base_root: Path | None
+
+
+def _setup(run: TablesRun) -> _Setup:
+    from ncl.evaluate import TABLES
+    from ncl.models import with_fusion
+
+    tables = run.tables
+    shots_of = {t: run.shots or TABLES[t].shots for t in tables}
+    for t in tables:  # yaw and support tables are 1-shot columns
+        if TABLES[t].kind != "plain":
+            shots_of[t] = (1,)
+    draw = max(max(v) for v in shots_of.values())
+    base_eval = dataclasses.replace(run.eval, shots=(1,), support_draw=draw)
+    abl_fusion = "dformer" if run.fusion == "paper" else run.fusion
+    rows_of = {t: table_rows(TABLES[t], run.fusion) for t in tables}
+    fig_methods = [with_fusion(m, abl_fusion) for m in FIG5_METHODS] if run.figure else []
+    methods = list(dict.fromkeys([m for t in tables for m, _ in rows_of[t]] + fig_methods))
+    standard_base = Path(STANDARD_DATA["base"]["out"])
+    base_root = Path(run.base_data) if run.base_data else standard_base if _manifest(standard_base) else None
+    return _Setup(tables, shots_of, draw, base_eval, rows_of, fig_methods, methods, base_root)
+
+
+def plan_tables(run: TablesRun) -> dict:
+    """Each table's methods and where their weights would come from; loads no data, trains nothing."""
+    from ncl.evaluate import TABLES
+
+    s = _setup(run)
+    eval_root = Path(run.data) if run.data else Path(STANDARD_DATA["novel"]["out"])
+    man = _manifest(eval_root)
+    res = tuple(man["config"].get("resolution", (160, 120))) if man else None
+    store = WeightStore(
+        Path(run.weights_dir),
+        run.want,
+        s.base_root,
+        run.base_domains,
+        run.shipped,
+        res,
+        None,
+        logger(run.quiet),
+        run.quiet,
+    )
+    plans = {m: store.plan(m) for m in s.methods}
+    lines = []
+    for t in s.tables:
+        lines.append(f"{t}: {TABLES[t].title} — shots {','.join(map(str, s.shots_of[t]))}")
+        for m, label in s.rows_of[t]:
+            p = plans[m]
+            lines.append(
+                f"  {m:<20} {label:<32} {p['source']:<11} {p['path']}" + (f"  ({p['why']})" if p["why"] else "")
+            )
+    todo = [m for m in s.methods if plans[m]["source"] == "pretrain"]
+    lines.append(
+        f"to pretrain ({run.pretrain.steps} steps × {run.pretrain.batch} episodes each): {', '.join(todo) or 'nothing'}"
+    )
+    return {
+        "command": "fss tables --plan",
+        "tables": {t: [m for m, _ in s.rows_of[t]] for t in s.tables},
+        "weights": plans,
+        "to_pretrain": todo,
+        "lines": lines,
+    }
+
+
+def run_tables(run: TablesRun) -> dict:
+    """Pretrain what is missing, evaluate every row once, write ``<table>.md``/``.json`` (and the
+    Fig. 5 figure); returns the summary with each table's Markdown under ``markdown``."""
+    import torch
+
+    from ncl.data import FrameArrays
+    from ncl.evaluate import SUPPORTS, TABLES, evaluate, paper_row, sample_episodes, table_markdown
+
+    s = _setup(run)
+    log = logger(run.quiet)
+    torch.set_num_threads(run.threads)
+    root, names = eval_data(run.domains, run.data, run.quiet)
+    data = FrameArrays(root, domains=names)
+    store = WeightStore(
+        Path(run.weights_dir),
+        run.want,
+        s.base_root,
+        run.base_domains,
+        run.shipped,
+        data.resolution,
+        int(data.scan.shape[1]),
+        log,
+        run.quiet,
+    )
+    models = {m: store.get(m) for m in s.methods}
+    base_eval = s.base_eval
+    cache: dict[tuple, dict] = {}  # (method, support, yaw, yaw_frames) → {shot: row}
+    episodes_per_seed = len(sample_episodes(data, base_eval, 0))
+
+    def rows_for(name: str, shots, support: str = "same", yaw: float = 0.0) -> dict:
+        key = (name, support, yaw, base_eval.yaw_frames if yaw else "all")
+        have = cache.setdefault(key, {})
+        missing = tuple(k for k in shots if k not in have)
+        if missing:
+            config = dataclasses.replace(base_eval, shots=missing, support=support, yaw_offset_deg=yaw)
+            log(f"evaluating {name}: {','.join(map(str, missing))}-shot, support {support}, yaw {yaw:g}°")
+            rep = evaluate({name: models[name]}, data, config, log=log)
+            have.update(rep["results"][name])
+        return {str(k): have[k] for k in shots}
+
+    machine = f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.system()} {platform.release()}"
+    out = Path(run.out)
+    out.mkdir(parents=True, exist_ok=True)
+    written, texts = {}, []
+    yaw_offsets = list(run.yaw_offsets)
+    for t in s.tables:
+        spec = TABLES[t]
+        settings = ["same"] if spec.kind == "plain" else yaw_offsets if spec.kind == "yaw" else list(SUPPORTS)
+        rows, table_start = [], time.perf_counter()
+        for name, label in s.rows_of[t]:
+            if spec.kind == "plain":
+                results = {"same": rows_for(name, s.shots_of[t])}
+            elif spec.kind == "yaw":
+                results = {str(y): rows_for(name, (1,), yaw=y) for y in yaw_offsets}
+            else:
+                results = {sup: rows_for(name, (1,), support=sup) for sup in SUPPORTS}
+            rows.append(
+                {
+                    "method": name,
+                    "label": label,
+                    "results": results,
+                    "paper": paper_row(name, t) if spec.kind == "plain" else None,
+                    "weights": store.used[name],
+                }
+            )
+        report = {
+            "table": t,
+            "spec": {**dataclasses.asdict(spec), "shots": list(s.shots_of[t])},
+            "fusion_mode": run.fusion,
+            "settings": settings,
+            "rows": rows,
+            "protocol": {
+                "data": f"{data_record(root)['path']} ({', '.join(sorted(set(data.domain.tolist())))}, "
+                f"{len(data)} frames)",
+                "seeds": base_eval.seeds,
+                "episodes_per_seed": episodes_per_seed,
+                "queries_per_episode": base_eval.queries,
+                "epochs": base_eval.adapt.epochs,
+                "adapt": to_dict(base_eval.adapt),
+                "support_draw": s.draw,
+                "min_gap": base_eval.min_gap,
+                "seed": base_eval.seed,
+                "yaw_frames": base_eval.yaw_frames,
+                "threads": run.threads,
+                "machine": machine,
+                "eval_seconds": round(time.perf_counter() - table_start, 1),
+                "pretrain_steps": run.pretrain.steps,
+                "pretrain_batch": run.pretrain.batch,
+                "pretrain": run.want,
+            },
+            "data": data_record(root),
+            "base_data": store.base_record,
+        }
+        text = table_markdown(report)
+        (out / f"{t}.md").write_text(text + "\n")
+        (out / f"{t}.json").write_text(json.dumps(report, indent=2) + "\n")
+        written[t] = {"md": str(out / f"{t}.md"), "json": str(out / f"{t}.json")}
+        texts.append(text)
+    summary = {"command": "fss tables", "tables": written, "weights": store.used, "out": str(out), "markdown": texts}
+    if run.figure:
+        from ncl.qualitative import fig5_figure
+
+        summary["figure"] = fig5_figure(
+            *(models[m] for m in s.fig_methods),
+            data,
+            run.figure,
+            rows=run.figure_rows,
+            seed=base_eval.seed,
+            adapt_config=base_eval.adapt,
+        )
+        summary["figure_methods"] = s.fig_methods
+    return summary

@@ -1,0 +1,276 @@
+"""``NCLIndoorNav-v0``: point-goal navigation through generated buildings, seen through a
+pluggable perception module.
+
+The env is a short template over components, each usable on its own: the configuration
+(``ncl_nav.nav.config``), the task — start/goal, progress, waypoint, SPL —
+(``ncl_nav.nav.task``), the observation (``ncl_nav.nav.observation``), the support frames
+perceptions adapt from (``ncl_nav.nav.support``), the perception plug-ins
+(``ncl_nav.nav.perception``), the safety shield (``ncl_nav.nav.shield``) and the composite
+render (``ncl_nav.nav.render``). The scripted reference agent is in ``ncl_nav.nav.agents`` and
+the benchmark in ``benchmarks/bench_env.py``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from envs import semantics as sem
+from envs.building import generate_building
+from envs.config import ConfigError
+from envs.domains import Domain, resolve_domains
+from envs.world import World
+from ncl_nav.nav.config import NavConfig, make_config
+from ncl_nav.nav.observation import observation_space, observe
+from ncl_nav.nav.perception import Perception, make_perception
+from ncl_nav.nav.render import composite
+from ncl_nav.nav.shield import Shield
+from ncl_nav.nav.support import DomainAdapter
+from ncl_nav.nav.task import Floor, NavTask
+
+RESET_OPTIONS = ("domain",)
+
+
+class NCLIndoorNavEnv(gym.Env):
+    """Point-goal navigation for a skid-steer robot in a procedurally generated building.
+
+    ## Description
+    The robot starts on free floor and must reach a goal at least ``min_goal_distance``
+    (geodesic) away. It sees the world through a perception module that turns its RGB image
+    and 360-beam lidar scan into a freespace mask; that mask is the policy's main input.
+    The episode's task is public as ``env.unwrapped.task`` (a ``ncl_nav.nav.task.NavTask``:
+    ``start``, ``goal``, ``shortest``, ``free``, ``distance``, ``waypoint``, ``path_length``).
+
+    ## Action Space
+    ``Box(-1, 1, (2,), float32)``: normalised (v, ω), scaled to the robot's limits (1 m/s,
+    1.5 rad/s). Values outside [-1, 1] are clipped; NaN/inf or a wrong shape is an error.
+
+    ## Observation Space
+    | key | space | meaning |
+    |---|---|---|
+    | ``freespace`` | ``Box(0, 255, (1, h, w), uint8)`` | perception mask at ``mask_size`` (255 = free) |
+    | ``scan`` | ``Box(0, 1, (scan_bins,), float32)`` | lidar range / 5 m, minimum per bin |
+    | ``goal`` | ``Box([0, -1, -1], [100, 1, 1], float32)`` | geodesic distance (m), cos and sin of the bearing |
+    | ``waypoint`` | ``Box([0, -1, -1], [2, 1, 1], float32)`` | distance (m), cos, sin of the map waypoint's bearing |
+    | ``velocity`` | ``Box([-1, -1.5], [1, 1.5], float32)`` | current (v, ω) |
+    | ``rgb`` (``include_rgb``) | ``Box(0, 255, (H, W, 3), uint8)`` | the camera image |
+
+    The waypoint plays the global planner of a navigation stack: it knows the building's map
+    — walls, tables, cabinets, shelves — but not what moves (``ncl_nav.nav.task.MOVABLE``:
+    chairs, stools, boxes, people), so those must be seen by perception and avoided by the
+    policy: the part this benchmark measures, chair legs above all.
+
+    ## Rewards
+    ``progress`` (geodesic metres gained), ``success`` (on arrival), ``collision`` (on a
+    contact step), ``time`` (every step), ``shield`` (a step the shield replaced the
+    command), each weighted by ``RewardWeights``; the unweighted terms are in
+    ``info["rewards"]``.
+
+    ## Safety shield
+    ``shield="mask"`` (default) sweeps the footprint along the command for
+    ``shield_horizon`` seconds and rejects it if the sweep meets an obstacle of the mask
+    (or, outside the camera's view, of the lidar); ``"lidar"`` uses the scan only; ``"none"``
+    executes every command. The shield takes the perception's mask at camera resolution and
+    reduces it to its own grid (``ShieldConfig.cells``), so its verdict does not depend on the
+    observation's ``mask_size``. A rejected command becomes the admissible candidate heading
+    best for the waypoint. ``info`` reports ``proposed_action``, ``executed_action`` and
+    ``shield_intervened``.
+
+    ## Starting State
+    A building of one of ``domains`` (new every ``episodes_per_building`` episodes and on
+    every seeded reset), start and goal drawn on the robot-reachable floor with the geodesic
+    distance in [``min_goal_distance``, ``max_goal_distance``], a random start heading.
+
+    ## Episode End
+    Terminated on success (within ``success_radius`` of the goal) or, with
+    ``terminate_on_collision``, on any contact with a non-floor body. Truncation is left to
+    ``TimeLimit`` (registered with ``max_episode_steps``); the env returns ``truncated=False``.
+    ``info["spl"]`` is reported at termination.
+
+    ## Perception
+    ``perception`` is a spec of ``ncl_nav.nav.perception`` (``oracle``, ``none``, ``ncl``,
+    ``vision``, ``panet``, ``cwt``, ``bam``, a weights file, an import path), a
+    ``PerceptionSpec`` or a ``Perception`` instance; it runs once per step and its mask feeds
+    both the observation and the shield. A plug-in that adapts gets ``support_shots``
+    labelled frames of each domain, once, from a separate building (``ncl_nav.nav.support``).
+
+    ## Arguments
+    ``gym.make("NCLIndoorNav-v0", config="default" | "fast" | "paper" | NavConfig, render_mode=None |
+    "rgb_array", **overrides)`` where overrides are any ``NavConfig`` field (``perception="none"``,
+    ``domains="novel"``, ``mask_size=(40, 30)``, ``camera=CameraConfig(...)``) or a flat keyword of
+    ``ncl_nav.nav.config.ALIASES`` (``resolution=(80, 60)``, ``shield="lidar"``,
+    ``shield_horizon``, ``shield_margin``). A bad value is an ``envs.config.ConfigError``.
+    ``reset(options={"domain": d})`` switches the domain for the next episode: ``d`` is a domain
+    name (looked up among the env's own ``domains`` first, then the built-ins), a domain file
+    path or a ``Domain``.
+
+    ## Version History
+    - v0: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, config: str | NavConfig | None = None, render_mode: str | None = None, **overrides):
+        self.config = c = make_config(config, **overrides)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ConfigError(f"render_mode {render_mode!r} is not supported; valid: rgb_array or None")
+        self.render_mode = render_mode
+        self.perception: Perception = make_perception(c.perception)
+        self.adapter = DomainAdapter(self.perception, c.support_shots, c.camera, c.lidar, c.robot)
+        self.shield = Shield(c.shield, c.camera, c.robot, c.lidar)
+        self.observation_space = observation_space(c)
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.world: World | None = None
+        self.domain: Domain | None = None
+        self.floor: Floor | None = None  # of the current building
+        self.task: NavTask | None = None  # of the current episode
+        self._episodes_here = 0
+        self._shown = None  # (frame, observed freespace) of the last observation, for render()
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        c = self.config
+        domain = self._domain_option(options or {})
+        rebuild = self.world is None or seed is not None or self._episodes_here >= c.episodes_per_building
+        if domain is None and rebuild:
+            domain = c.domains[int(self.np_random.integers(len(c.domains)))]
+        if domain is not None:
+            self._new_world(domain)
+        self._episodes_here += 1
+        self.task = self.floor.sample(
+            self.np_random, c.min_goal_distance, c.max_goal_distance, c.success_radius, c.waypoint_lookahead
+        )
+        self.world.reset_robot(*self.task.start, float(self.np_random.uniform(-math.pi, math.pi)))
+        state = self.world.robot.state()
+        self.task.begin(state.x, state.y)
+        self.shield.reset()
+        zero = np.zeros(2, np.float32)
+        return self._observe(state), self._info([], zero, zero, False, {})
+
+    def step(self, action):
+        proposed, rc = self._check_action(action), self.config.robot
+        before = self.world.robot.state()
+        v, w, intervened = self.shield.filter(
+            float(proposed[0]) * rc.max_linear,
+            float(proposed[1]) * rc.max_angular,
+            (before.x, before.y, before.yaw),
+            self.task.waypoint,
+        )
+        touched = self.world.step(v, w)
+        after = self.world.robot.state()
+        progress = self.task.update(after.x, after.y)
+        obs = self._observe(after)
+        collision = bool(touched)
+        terms = {
+            "progress": progress,
+            "success": float(self.task.success),
+            "collision": float(collision),
+            "time": 1.0,
+            "shield": float(intervened),
+        }
+        reward = self.config.reward.total(terms)
+        terminated = self.task.success or (collision and self.config.terminate_on_collision)
+        executed = np.array([v / rc.max_linear, w / rc.max_angular], np.float32)
+        info = self._info(touched, proposed.astype(np.float32), executed, intervened, terms, terminated)
+        return obs, float(reward), bool(terminated), False, info
+
+    # -- the template's steps -------------------------------------------------------------------
+    def _domain_option(self, options: dict) -> Domain | None:
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        if unknown:
+            raise ConfigError(f"unknown reset option {unknown[0]!r}; valid: {', '.join(RESET_OPTIONS)}")
+        if "domain" not in options:
+            return None
+        spec = options["domain"]
+        # The env's own domains first: a domain read from a file is then passed on by its name.
+        if isinstance(spec, str):
+            for d in self.config.domains:
+                if d.name == spec.strip():
+                    return d
+        found = resolve_domains(spec)
+        if len(found) != 1:
+            raise ConfigError(
+                f"reset option domain = {spec!r} names {len(found)} domains "
+                f"({', '.join(d.name for d in found)}); pass one"
+            )
+        return found[0]
+
+    def _new_world(self, domain: Domain) -> None:
+        if self.world is not None:
+            self.world.close()
+        c = self.config
+        seed = int(self.np_random.integers(2**31))
+        self.world = World(generate_building(domain, seed), camera=c.camera, lidar=c.lidar, robot=c.robot)
+        self.domain = domain
+        self.adapter.enter(domain)
+        self.floor = Floor.of(self.world)
+        self._episodes_here = 0
+
+    @staticmethod
+    def _check_action(action) -> np.ndarray:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (2,):
+            raise ValueError(f"action must have shape (2,) (normalised v, omega), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action {a.tolist()} contains NaN or inf")
+        return np.clip(a, -1.0, 1.0)
+
+    def _observe(self, state) -> dict:
+        """Sense at robot state ``state``, run the perception once, and hand its mask to the
+        observation and to the shield."""
+        frame = self.world.observe(self.np_random)
+        truth = frame.labels if self.perception.needs_truth else None
+        mask = self.perception.predict(frame.rgb, frame.scan, truth=truth)
+        obs = observe(self.config, frame, mask, self.task, state)
+        self.shield.observe(mask, frame.scan, (state.x, state.y, state.yaw))
+        self._shown = (frame, obs["freespace"][0])
+        return obs
+
+    def _info(self, touched, proposed, executed, intervened, terms, done=False) -> dict:
+        classes = sorted({self.world.body_class(b, link) for b, link in touched})
+        task = self.task
+        info = {
+            "is_success": bool(task.success),
+            "collision": bool(touched),
+            "collision_class": sem.class_name(classes[0]) if classes else None,
+            "collision_classes": [sem.class_name(c) for c in classes],
+            "cost": float(bool(touched)),
+            "shield_intervened": bool(intervened),
+            "proposed_action": proposed,
+            "executed_action": executed,
+            "distance_to_goal": task.distance,
+            "path_length": task.path_length,
+            "domain": self.domain.name,
+            "rewards": terms,
+        }
+        if done:
+            info["spl"] = task.spl
+        return info
+
+    def render(self):
+        """One composite frame (``ncl_nav.nav.render``): the camera with the mask overlaid and the
+        footprint the shield swept, the lidar polar plot, and a top-down map."""
+        if self.render_mode != "rgb_array" or self._shown is None:
+            return None
+        frame, mask = self._shown
+        s = self.world.robot.state()
+        c = self.config
+        return composite(
+            frame,
+            mask,
+            (s.x, s.y, s.yaw),
+            self.shield,
+            self.task,
+            self.world.grid,
+            c.camera,
+            c.lidar,
+            self.world.robot.config.footprint,
+        )
+
+    def close(self):
+        if self.world is not None:
+            self.world.close()
+            self.world = None

@@ -1,0 +1,88 @@
+"""Few-shot segmenters as env perception plug-ins (``ncl``, ``vision``, ``panet``).
+
+A :class:`LearnedPerception` loads a method's weights (the shipped ones by default), adapts
+them to each new domain from the env's support frames with the paper's protocol
+(:func:`ncl.adapt.adapt`), keeps one adaptation per domain, and predicts freespace for single
+frames or batches (a vectorised env's observations go through in one pass). Frames at
+another resolution than the model's are resized in and the mask resized back, so the
+``fast`` preset's 80×60 camera works with weights trained at 160×120.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from ncl_nav.nav.perception.base import Perception, SupportFrame
+
+
+class LearnedPerception(Perception):
+    """A few-shot segmenter behind the :class:`~ncl_nav.nav.perception.Perception` interface."""
+
+    needs_support = True
+
+    def __init__(
+        self, method: str | None = "ncl", weights: str | None = None, adapt_config=None, threads: int | None = None
+    ):
+        import torch
+
+        from ncl.adapt import AdaptConfig
+        from ncl.models import variant_name
+        from ncl.weights import load
+
+        if threads is not None:
+            torch.set_num_threads(threads)
+        self.model = load(weights or method)
+        self.method = variant_name(self.model.config)
+        self.adapt_config = adapt_config or AdaptConfig()
+        self._adapted: dict[str | None, object] = {}
+        self._current = None
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) the model takes."""
+        return self.model.config.width, self.model.config.height
+
+    def _resize_rgb(self, rgb: np.ndarray) -> np.ndarray:
+        w, h = self.size
+        if rgb.shape[-3:-1] == (h, w):
+            return rgb
+        return np.stack(
+            [cv2.resize(f, (w, h), interpolation=cv2.INTER_LINEAR) for f in rgb.reshape(-1, *rgb.shape[-3:])]
+        )
+
+    def _check_scan(self, scan: np.ndarray) -> np.ndarray:
+        n = self.model.config.num_beams
+        if scan.shape[-1] != n:
+            raise ValueError(f"scan has {scan.shape[-1]} beams; the {self.method} model needs {n}")
+        return scan.reshape(-1, n)
+
+    def adapt(self, support: Sequence[SupportFrame], key: str | None = None) -> None:
+        from ncl.adapt import adapt
+
+        if not support:
+            raise ValueError("adaptation needs at least one support frame")
+        w, h = self.size
+        rgb = self._resize_rgb(np.stack([s.rgb for s in support]))
+        scan = self._check_scan(np.stack([s.scan for s in support]))
+        mask = np.stack([cv2.resize(s.mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) for s in support])
+        self._current = self._adapted[key] = adapt(self.model, rgb, scan, mask, self.adapt_config)
+
+    def select(self, key: str) -> None:
+        if key not in self._adapted:
+            raise KeyError(f"no adaptation for {key!r}; adapted: {', '.join(map(str, self._adapted)) or 'none'}")
+        self._current = self._adapted[key]
+
+    def predict(self, rgb, scan, truth=None):
+        return self.predict_batch(rgb[None], scan[None])[0]
+
+    def predict_batch(self, rgb, scan, truth=None):
+        if self._current is None:
+            raise RuntimeError(f"{self.method} perception must adapt() to support frames before predicting")
+        h, w = rgb.shape[1:3]
+        masks = self._current.predict(self._resize_rgb(rgb), self._check_scan(scan))
+        if masks.shape[1:] != (h, w):
+            masks = np.stack([cv2.resize(m, (w, h), interpolation=cv2.INTER_NEAREST) for m in masks])
+        return masks

@@ -1,0 +1,51 @@
+"""The configuration of a PPO run (the ``ncl-nav train`` flags are generated from it)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ncl_nav.nav.config import PRESETS
+from ncl_nav.nav.perception import perception_help
+from ncl_nav.nav.shield import SHIELD_MODES
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A PPO run: env settings, perception, PPO hyper-parameters."""
+
+    perception: str = field(default="oracle", metadata={"help": perception_help})
+    shield: str = field(default="mask", metadata={"choices": SHIELD_MODES, "help": "safety shield"})
+    env_config: str = field(
+        default="fast", metadata={"flag": "--config", "choices": lambda: tuple(PRESETS), "help": "env preset"}
+    )
+    domains: str = field(default="base", metadata={"help": "training domains (names, groups or domain files)"})
+    timesteps: int = field(default=300_000, metadata={"min": 1, "help": "PPO environment steps"})
+    n_envs: int = field(default=2, metadata={"min": 1, "help": "SubprocVecEnv workers"})
+    seed: int = 0
+    n_steps: int = field(default=512, metadata={"min": 1, "help": "rollout steps per env and update"})
+    batch_size: int = field(default=256, metadata={"min": 1, "help": "PPO minibatch size"})
+    n_epochs: int = field(default=10, metadata={"min": 1, "help": "PPO epochs per update"})
+    learning_rate: float = field(default=3e-4, metadata={"min": 0.0, "help": "PPO's Adam learning rate"})
+    gamma: float = field(default=0.99, metadata={"min": 0.0, "max": 1.0, "help": "discount"})
+    gae_lambda: float = field(default=0.95, metadata={"min": 0.0, "max": 1.0, "help": "GAE lambda"})
+    clip_range: float = field(default=0.2, metadata={"min": 0.0, "help": "PPO clip range"})
+    ent_coef: float = field(default=0.0, metadata={"min": 0.0, "help": "entropy bonus"})
+    eval_every: int = field(default=50_000, metadata={"min": 1, "help": "timesteps between evaluations"})
+    eval_episodes: int = field(default=10, metadata={"min": 1, "help": "episodes per evaluation"})
+    checkpoint_every: int = field(default=100_000, metadata={"min": 1, "help": "timesteps between checkpoints"})
+    torch_threads: int = field(default=1, metadata={"min": 1, "help": "torch CPU threads of the learner"})
+    target_kl: float | None = field(default=None, metadata={"help": "stop an update's epochs early past this KL"})
+    bc_episodes: int = field(
+        default=0,
+        metadata={
+            "min": 0,
+            "help": "DAgger warm start from the scripted expert: expert episodes (0: PPO from scratch)",
+        },
+    )
+    dagger_rounds: int = field(default=2, metadata={"min": 0, "help": "DAgger rounds after the expert's"})
+    dagger_episodes: int = field(default=60, metadata={"min": 1, "help": "episodes per DAgger round"})
+
+    def __post_init__(self):
+        from envs.config import check_bounds
+
+        check_bounds(self)

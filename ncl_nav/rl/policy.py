@@ -1,0 +1,185 @@
+"""The policy network, its pickle-free safetensors export and the loader for trained policies.
+
+``MultiInputPolicy`` with :class:`NavExtractor`: one sub-extractor per observation key (a
+small CNN for the mask, MLPs for the rest). :func:`export` writes ``policy.safetensors``
+(policy weights + ``VecNormalize`` statistics + config in the metadata), which
+:class:`Policy` loads for evaluation; the shipped policy is :data:`SHIPPED_POLICY`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from torch import nn
+
+from envs.config import ConfigError
+from ncl_nav.rl.config import TrainConfig
+
+VECTOR_KEYS = ("scan", "goal", "waypoint", "velocity")
+SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "policies" / "oracle-mask.safetensors"
+
+
+def resolve_policy(path: str | Path | None) -> Path:
+    """The policy file (default: the shipped one); a missing file is a clear error."""
+    p = Path(path) if path else SHIPPED_POLICY
+    if p.is_dir():
+        p = p / "policy.safetensors"
+    if not p.is_file():
+        hint = "train one with `ncl-nav train`" if path else "the shipped policy is missing from this checkout"
+        raise FileNotFoundError(f"policy file {p} does not exist ({hint})")
+    return p
+
+
+class NavExtractor(nn.Module):
+    """One sub-extractor per observation key, concatenated (SB3 ``features_extractor_class``).
+
+    ``freespace`` (1×h×w, scaled to [0, 1] by SB3) → 3 strided convs → 128; ``scan`` → 64;
+    ``goal``, ``waypoint``, ``velocity`` → 16 each.
+    """
+
+    def __init__(self, observation_space: spaces.Dict):
+        super().__init__()
+        h, w = observation_space["freespace"].shape[1:]
+        self.mask = nn.Sequential(
+            nn.Conv2d(1, 16, 5, stride=2, padding=2),
+            nn.ReLU(),
+            nn.Conv2d(16, 32, 3, stride=2, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(32, 32, 3, stride=2, padding=1),
+            nn.ReLU(),
+            nn.Flatten(),
+        )
+        with torch.no_grad():
+            n = self.mask(torch.zeros(1, 1, h, w)).shape[1]
+        self.mask.append(nn.Linear(n, 128))
+        self.mask.append(nn.ReLU())
+        self.vectors = nn.ModuleDict(
+            {
+                k: nn.Sequential(nn.Linear(observation_space[k].shape[0], 64 if k == "scan" else 16), nn.ReLU())
+                for k in VECTOR_KEYS
+                if k in observation_space.spaces
+            }
+        )
+        self.features_dim = 128 + sum(m[0].out_features for m in self.vectors.values())
+
+    def forward(self, obs: dict) -> torch.Tensor:
+        return torch.cat([self.mask(obs["freespace"])] + [m(obs[k]) for k, m in self.vectors.items()], dim=1)
+
+
+def _sb3_extractor():
+    """NavExtractor as a BaseFeaturesExtractor subclass (SB3 imported lazily)."""
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+    class SB3NavExtractor(BaseFeaturesExtractor):
+        def __init__(self, observation_space: spaces.Dict):
+            inner = NavExtractor(observation_space)
+            super().__init__(observation_space, inner.features_dim)
+            self.inner = inner
+
+        def forward(self, obs):
+            return self.inner(obs)
+
+    return SB3NavExtractor
+
+
+POLICY_KWARGS = {"net_arch": [128, 128]}
+
+
+def normalise(obs: dict, rms: dict | None, clip: float = 10.0, eps: float = 1e-8) -> dict:
+    """``VecNormalize``'s transform of the keys in ``rms`` (name → (mean, var)); the other
+    keys (the mask image) pass through. Identity without statistics."""
+    if not rms:
+        return obs
+    out = dict(obs)
+    for k, (mean, var) in rms.items():
+        out[k] = np.clip((np.asarray(obs[k]) - mean) / np.sqrt(var + eps), -clip, clip).astype(np.float32)
+    return out
+
+
+def make_policy(observation_space: spaces.Dict, action_space: spaces.Box):
+    """An untrained ``MultiInputActorCriticPolicy`` with :class:`NavExtractor` — the
+    architecture PPO trains and :class:`Policy` loads."""
+    from stable_baselines3.common.policies import MultiInputActorCriticPolicy
+
+    return MultiInputActorCriticPolicy(
+        observation_space, action_space, lambda _: 0.0, features_extractor_class=_sb3_extractor(), **POLICY_KWARGS
+    )
+
+
+def export(model, venv, path: str | Path, config: TrainConfig, extra: dict | None = None) -> Path:
+    """Write the policy weights and observation statistics as safetensors (no pickle)."""
+    from safetensors.torch import save_file
+
+    tensors = {f"policy.{k}": v.detach().cpu().contiguous().clone() for k, v in model.policy.state_dict().items()}
+    for k, rms in venv.obs_rms.items():
+        tensors[f"obs_rms.{k}.mean"] = torch.as_tensor(rms.mean, dtype=torch.float64)
+        tensors[f"obs_rms.{k}.var"] = torch.as_tensor(rms.var, dtype=torch.float64)
+    meta = {
+        "config": json.dumps(dataclasses.asdict(config)),
+        "clip_obs": str(venv.clip_obs),
+        "epsilon": str(venv.epsilon),
+        "format": "ncl-nav-policy/1",
+        **(extra or {}),
+    }
+    save_file(tensors, str(path), metadata=meta)
+    return Path(path)
+
+
+class Policy:
+    """A trained policy loaded from ``policy.safetensors``: ``act(obs)`` for raw env observations."""
+
+    def __init__(self, path: str | Path):
+        from safetensors import SafetensorError, safe_open
+
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"policy file {path} does not exist")
+        try:
+            with safe_open(str(path), framework="pt") as f:
+                meta = f.metadata() or {}
+                tensors = {k: f.get_tensor(k) for k in f.keys()}
+        except (SafetensorError, OSError, ValueError) as exc:
+            raise ConfigError(f"{path} is not a valid policy file ({exc})") from None
+        if meta.get("format") != "ncl-nav-policy/1":
+            raise ConfigError(f"{path} is not an ncl-nav policy (format {meta.get('format')!r})")
+        self.path, self.meta = path, meta
+        self.config = TrainConfig(**json.loads(meta["config"]))
+        self.clip, self.eps = float(meta["clip_obs"]), float(meta["epsilon"])
+        self.rms = {
+            k.split(".")[1]: (
+                tensors[f"obs_rms.{k.split('.')[1]}.mean"].numpy(),
+                tensors[f"obs_rms.{k.split('.')[1]}.var"].numpy(),
+            )
+            for k in tensors
+            if k.startswith("obs_rms.")
+        }
+        self._state = {k[len("policy.") :]: v for k, v in tensors.items() if k.startswith("policy.")}
+        self.policy = None
+
+    def _build(self, observation_space: spaces.Dict, action_space: spaces.Box) -> None:
+        self.policy = make_policy(observation_space, action_space)
+        try:
+            self.policy.load_state_dict(self._state)
+        except RuntimeError as exc:
+            raise ConfigError(
+                f"{self.path} does not fit this env's observation space: {str(exc).splitlines()[-1].strip()}"
+            ) from None
+        self.policy.eval()
+
+    def normalise(self, obs: dict) -> dict:
+        """The observation as the policy saw it in training (VecNormalize's statistics)."""
+        return normalise(obs, self.rms, self.clip, self.eps)
+
+    def act(
+        self, obs: dict, observation_space: spaces.Dict, action_space: spaces.Box, deterministic: bool = True
+    ) -> np.ndarray:
+        """The action for one raw observation (or a batch, leading axis)."""
+        if self.policy is None:
+            self._build(observation_space, action_space)
+        action, _ = self.policy.predict(self.normalise(obs), deterministic=deterministic)
+        return action

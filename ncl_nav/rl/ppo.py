@@ -1,0 +1,171 @@
+"""PPO training for ``NCLIndoorNav-v0`` (Stable-Baselines3).
+
+:func:`train` builds ``n_envs`` envs in a ``SubprocVecEnv`` (each with its own perception
+plug-in), wraps them in ``VecNormalize`` on the vector keys only (the freespace mask is an
+image and is scaled by SB3), and trains ``MultiInputPolicy`` with
+:class:`~ncl_nav.rl.policy.NavExtractor`. Evaluation and checkpoint callbacks, TensorBoard
+logs and SB3's progress bar come with it. A run folder holds ``config.json``, SB3's
+``model.zip`` + ``vecnormalize.pkl`` (to resume training), and ``policy.safetensors``, the
+pickle-free export that ``ncl-nav evaluate`` and the shipped policy use. With
+``bc_episodes > 0`` the policy starts from a DAgger warm start (:mod:`ncl_nav.rl.imitation`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from envs.domains import resolve_domains
+from ncl_nav.nav.perception import resolve_perception
+from ncl_nav.rl.config import TrainConfig
+from ncl_nav.rl.imitation import ImitationConfig, warm_start
+from ncl_nav.rl.policy import POLICY_KWARGS, VECTOR_KEYS, _sb3_extractor, export
+
+
+def env_kwargs(config: TrainConfig) -> dict:
+    """The ``gym.make`` arguments of a run, resolved once: the domains as frozen
+    :class:`~envs.domains.Domain` objects and the perception as a
+    :class:`~ncl_nav.nav.perception.PerceptionSpec`, which travel to the workers as they are
+    (a domain file is read here, not in every worker)."""
+    return {
+        "config": config.env_config,
+        "perception": resolve_perception(config.perception),
+        "shield": config.shield,
+        "domains": tuple(resolve_domains(config.domains)),
+    }
+
+
+def make_env_fn(kwargs: dict, seed: int):
+    """A picklable env factory for (Subproc|Dummy)VecEnv, with SB3's Monitor recording success."""
+
+    def make():
+        from stable_baselines3.common.monitor import Monitor
+
+        import ncl_nav  # noqa: F401  (registers the env in the worker)
+
+        torch.set_num_threads(1)
+        env = Monitor(gym.make("NCLIndoorNav-v0", **kwargs), info_keywords=("is_success",))
+        env.reset(seed=seed)
+        return env
+
+    return make
+
+
+def train(
+    config: TrainConfig, out: str | Path, progress_bar: bool = True, verbose: int = 1, callbacks: list | None = None
+):
+    """Train a PPO agent; writes the run folder ``out``. Returns the SB3 model. ``callbacks``
+    (SB3 callbacks) run beside the evaluation and checkpoint ones."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
+    torch.set_num_threads(config.torch_threads)
+    kwargs = env_kwargs(config)
+    fns = [make_env_fn(kwargs, config.seed * 1000 + i) for i in range(config.n_envs)]
+    venv = SubprocVecEnv(fns) if config.n_envs > 1 else DummyVecEnv(fns)
+    keys = [k for k in VECTOR_KEYS if k in venv.observation_space.spaces]
+    venv = VecNormalize(venv, norm_obs_keys=keys, norm_reward=True, clip_obs=10.0)
+    eval_env = VecNormalize(
+        DummyVecEnv([make_env_fn(kwargs, config.seed * 1000 + 10_000)]),
+        norm_obs_keys=keys,
+        training=False,
+        norm_reward=False,
+    )
+    model = PPO(
+        "MultiInputPolicy",
+        venv,
+        n_steps=config.n_steps,
+        batch_size=config.batch_size,
+        n_epochs=config.n_epochs,
+        learning_rate=config.learning_rate,
+        gamma=config.gamma,
+        gae_lambda=config.gae_lambda,
+        clip_range=config.clip_range,
+        ent_coef=config.ent_coef,
+        target_kl=config.target_kl,
+        policy_kwargs=POLICY_KWARGS | {"features_extractor_class": _sb3_extractor()},
+        tensorboard_log=str(out / "tb"),
+        seed=config.seed,
+        verbose=verbose,
+    )
+    if config.bc_episodes:
+        imitation = ImitationConfig(
+            episodes=config.bc_episodes, rounds=config.dagger_rounds, round_episodes=config.dagger_episodes
+        )
+        history = warm_start(
+            model,
+            venv,
+            kwargs,
+            imitation,
+            config.seed,
+            workers=config.n_envs,
+            log=print if verbose else lambda *_: None,
+        )
+        (out / "imitation.json").write_text(json.dumps(history, indent=2) + "\n")
+    per_env = max(1, config.n_envs)
+    callbacks = list(callbacks or []) + [
+        EvalCallback(
+            eval_env,
+            n_eval_episodes=config.eval_episodes,
+            eval_freq=max(1, config.eval_every // per_env),
+            best_model_save_path=None,
+            log_path=str(out / "eval"),
+            deterministic=True,
+            verbose=verbose,
+        ),
+        CheckpointCallback(
+            max(1, config.checkpoint_every // per_env), str(out / "checkpoints"), save_vecnormalize=True
+        ),
+    ]
+    model.learn(config.timesteps, callback=callbacks, progress_bar=progress_bar)
+    model.save(out / "model.zip")
+    venv.save(str(out / "vecnormalize.pkl"))
+    export(model, venv, out / "policy.safetensors", config)
+    venv.close()
+    eval_env.close()
+    return model
+
+
+def provenance(run: str | Path, command: str, seconds: float | None = None) -> dict:
+    """The provenance record of a run folder: config, command, date, machine, training seconds
+    and the evaluation callback's curve (``eval/evaluations.npz``)."""
+    import datetime
+    import platform
+
+    run = Path(run)
+    record = {
+        "command": command,
+        "config": json.loads((run / "config.json").read_text()),
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "machine": f"{platform.machine()}, torch {torch.__version__}",
+        "seconds": seconds,
+    }
+    imitation = run / "imitation.json"
+    if imitation.is_file():  # the DAgger warm start's rounds (expert: ncl_nav.nav.agents.ScriptedAgent)
+        record["imitation"] = json.loads(imitation.read_text())
+    ev = run / "eval" / "evaluations.npz"
+    if ev.is_file():
+        d = np.load(ev)
+        curve = [
+            {
+                "timesteps": int(t),
+                "mean_reward": float(np.mean(r)),
+                "success_rate": float(np.mean(s)) if "successes" in d else None,
+            }
+            for t, r, s in zip(d["timesteps"], d["results"], d["successes"] if "successes" in d else d["results"])
+        ]
+        record["eval_curve"] = curve
+        record["eval_curve_note"] = (
+            f"EvalCallback: {record['config']['eval_episodes']} deterministic episodes on "
+            f"{record['config']['domains']}-domain buildings (env seeds offset 10000)"
+        )
+    return record

@@ -1,0 +1,129 @@
+"""The ncl-nav CLI: help, --json summaries, previews, and clear errors (exit 2)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ncl_nav.cli import main
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "ncl_nav.cli", *args], cwd=ROOT, capture_output=True, text=True)
+
+
+@pytest.mark.parametrize(
+    "args", [["--help"], ["dataset", "--help"], ["dataset", "generate", "--help"], ["dataset", "preview", "--help"]]
+)
+def test_help(args):
+    res = _run(*args)
+    assert res.returncode == 0 and "usage: ncl-nav" in res.stdout
+
+
+def test_generate_json_and_preview(tmp_path, capsys):
+    out = tmp_path / "ds"
+    rc = main(
+        [
+            "dataset",
+            "generate",
+            "--domains",
+            "corridor",
+            "--samples",
+            "12",
+            "--resolution",
+            "48x36",
+            "--samples-per-shard",
+            "6",
+            "--workers",
+            "1",
+            "--out",
+            str(out),
+            "--quiet",
+            "--json",
+        ]
+    )
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["samples"] == 12 and summary["shards"] == 2
+    assert "corridor" in summary["stats"]["per_domain"]
+    png = tmp_path / "p.png"
+    assert main(["dataset", "preview", str(out), "--out", str(png), "--rows", "3", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"] == 3
+    assert png.stat().st_size > 1000
+    assert main(["dataset", "info", str(out)]) == 0
+    exact = tmp_path / "exact"
+    assert (
+        main(
+            [
+                "dataset",
+                "generate",
+                "--domains",
+                "corridor",
+                "--samples",
+                "4",
+                "--resolution",
+                "32x24",
+                "--lidar-noise",
+                "0",
+                "--lidar-dropout",
+                "0",
+                "--out",
+                str(exact),
+                "--quiet",
+                "--workers",
+                "1",
+            ]
+        )
+        == 0
+    )
+    from envs.shards import load_manifest
+
+    assert load_manifest(exact)["config"]["lidar"]["noise_std"] == 0.0
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--domains", "offcie"], "offcie"),
+        (["--samples", "0"], "samples"),
+        (["--resolution", "big"], "160x120"),
+        (["--seed", "-1"], "seed"),
+        (["--lidar-dropout", "1.5"], "dropout"),
+    ],
+)
+def test_generate_errors_are_one_line_exit_2(tmp_path, args, needle):
+    res = _run("dataset", "generate", "--out", str(tmp_path / "x"), *args)
+    assert res.returncode == 2
+    assert needle in res.stderr and "Traceback" not in res.stderr
+
+
+def test_malformed_domain_file_via_cli(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"name": "b", "lighting": {"ambiant": 0.5}}))
+    res = _run("dataset", "generate", "--domains", str(bad), "--out", str(tmp_path / "x"))
+    assert res.returncode == 2 and "ambiant" in res.stderr
+
+
+def test_preview_and_out_errors(tmp_path, tiny_dataset):
+    root, _ = tiny_dataset
+    res = _run("dataset", "preview", str(root), "--out", str(tmp_path / "p.jpgx"))
+    assert res.returncode == 2 and ".png" in res.stderr and "Traceback" not in res.stderr
+    afile = tmp_path / "file"
+    afile.write_text("x")
+    res = _run("dataset", "generate", "--out", str(afile), "--samples", "2")
+    assert res.returncode == 2 and "is a file" in res.stderr
+
+
+def test_env_render_writes_a_composite(tmp_path, capsys):
+    out = tmp_path / "frame.png"
+    assert (
+        main(["env", "render", "--config", "fast", "--domains", "lab", "--steps", "5", "--out", str(out), "--json"])
+        == 0
+    )
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["domain"] == "lab" and out.stat().st_size > 1000
+    assert main(["env", "render", "--shield", "bumper", "--out", str(tmp_path / "x.png")]) == 2

@@ -1,0 +1,117 @@
+"""``ncl-nav fss pretrain`` and ``fss eval`` end to end on a tiny dataset."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from ncl_nav.cli import main
+
+
+def _last_json(capsys):
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def test_pretrain_then_eval(tiny_dataset, tmp_path, capsys):
+    root, _ = tiny_dataset
+    wdir = tmp_path / "w"
+    for method in ("ncl", "panet"):
+        rc = main(
+            [
+                "fss",
+                "pretrain",
+                "--method",
+                method,
+                "--data",
+                str(root),
+                "--steps",
+                "3",
+                "--batch",
+                "2",
+                "--threads",
+                "1",
+                "--out",
+                str(wdir),
+                "--quiet",
+                "--json",
+            ]
+        )
+        assert rc == 0
+        s = _last_json(capsys)
+        assert s["method"] == method and 0 < s["trainable"] < s["total"]
+        prov = json.loads((wdir / f"{method}.json").read_text())
+        assert (
+            prov["data"]["samples"] == 60 and prov["pretrain"]["steps"] == 3 and prov["params"]["total"] == s["total"]
+        )
+    out = tmp_path / "eval"
+    rc = main(
+        [
+            "fss",
+            "eval",
+            "--methods",
+            "ncl,panet",
+            "--shots",
+            "1,2",
+            "--seeds",
+            "2",
+            "--data",
+            str(root),
+            "--weights",
+            str(wdir),
+            "--episodes",
+            "1",
+            "--queries",
+            "4",
+            "--epochs",
+            "2",
+            "--threads",
+            "1",
+            "--min-gap",
+            "2",
+            "--out",
+            str(out),
+            "--quiet",
+            "--json",
+        ]
+    )
+    assert rc == 0
+    report = _last_json(capsys)
+    row = report["results"]["ncl"]["1"]
+    for key in (
+        "freespace_iou",
+        "obstacle_iou",
+        "miou",
+        "miou_std",
+        "chair_leg_recall",
+        "boundary_iou",
+        "adapt_seconds",
+        "infer_ms",
+        "trainable_params",
+        "total_params",
+    ):
+        assert key in row
+    assert 0 <= row["miou"] <= 100 and len(row["per_seed_miou"]) == 2
+    assert report["episodes_per_seed"] == 2  # one building in each of the two domains
+    table = (out / "fss_eval.md").read_text()
+    assert "1-shot mIoU" in table and "| CMX | panet |" in table and "Chair-leg recall" in table
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["fss", "eval", "--methods", "ncl,nope"], "valid: "),
+        (["fss", "eval", "--shots", "0"], "--shots"),
+        (["fss", "eval", "--shots", "one"], "comma-separated"),
+        (["fss", "pretrain", "--method", "cwtt"], "valid: "),
+        (["fss", "eval", "--weights", "/nonexistent", "--data", "/nonexistent"], "does not exist"),
+        (["fss", "eval", "--queries", "0"], "queries = 0"),
+        (["fss", "eval", "--epochs", "-3"], "epochs = -3"),
+        (["fss", "pretrain", "--batch", "0", "--data", "/nonexistent"], "batch = 0"),
+        (["fss", "figure", "--rows", "0"], "--rows 0"),
+        (["fss", "table", "/nonexistent.json"], "cannot read"),
+    ],
+)
+def test_bad_arguments_exit_2(args, message, capsys):
+    assert main(args) == 2
+    assert message in capsys.readouterr().err

@@ -1,0 +1,105 @@
+"""Fixed-seed regression: the same seeds give the same numbers.
+
+The values below were recorded before the codebase was reorganised into layered packages
+(commit 72c6d6d, 2026-12-16, on this project's 2-core x86_64 CI machine, torch 2.13.0 CPU, one
+torch thread): the shipped policy driving three novel-building episodes with oracle and with
+NCL perception behind the mask shield. A refactor that changes any step of the env, the
+shield, the perception or the policy changes them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from ncl_nav.experiments.safety import evaluate_policy
+
+RECORDED = {
+    "oracle": [
+        {
+            "seed": 0,
+            "domain": "lab",
+            "success": True,
+            "collision": False,
+            "collision_classes": [],
+            "path_length": 5.286107323348654,
+            "spl": 0.8369606968004645,
+            "interventions": 0,
+            "steps": 53,
+        },
+        {
+            "seed": 1,
+            "domain": "lobby",
+            "success": True,
+            "collision": False,
+            "collision_classes": [],
+            "path_length": 11.67305318781049,
+            "spl": 0.873911834954588,
+            "interventions": 0,
+            "steps": 125,
+        },
+        {
+            "seed": 2,
+            "domain": "warehouse",
+            "success": True,
+            "collision": False,
+            "collision_classes": [],
+            "path_length": 8.737125657976708,
+            "spl": 1.0,
+            "interventions": 0,
+            "steps": 103,
+        },
+    ],
+    "ncl": [
+        {
+            "seed": 0,
+            "domain": "lab",
+            "success": True,
+            "collision": False,
+            "collision_classes": [],
+            "path_length": 5.27258725403457,
+            "spl": 0.8391068474640211,
+            "interventions": 4,
+            "steps": 55,
+        },
+        {
+            "seed": 1,
+            "domain": "lobby",
+            "success": True,
+            "collision": False,
+            "collision_classes": [],
+            "path_length": 11.90920620953409,
+            "spl": 0.8565826429905322,
+            "interventions": 0,
+            "steps": 127,
+        },
+        {
+            "seed": 2,
+            "domain": "warehouse",
+            "success": True,
+            "collision": False,
+            "collision_classes": [],
+            "path_length": 8.715465200630307,
+            "spl": 1.0,
+            "interventions": 0,
+            "steps": 98,
+        },
+    ],
+}
+
+
+@pytest.mark.parametrize("perception", sorted(RECORDED))
+def test_three_episode_evaluate_is_unchanged(perception):
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        result = evaluate_policy(None, perception, "mask", 3, "novel", 0, threads=1, max_steps=500)
+    finally:
+        torch.set_num_threads(threads)
+    for got, want in zip(result["episodes"], RECORDED[perception], strict=True):
+        for key in ("seed", "domain", "success", "collision", "collision_classes", "steps", "interventions"):
+            assert got[key] == want[key], f"{perception} episode {want['seed']}: {key} {got[key]!r} != {want[key]!r}"
+        assert math.isclose(got["path_length"], want["path_length"], abs_tol=1e-6)
+        assert math.isclose(got["spl"], want["spl"], abs_tol=1e-6)

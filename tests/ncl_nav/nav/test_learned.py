@@ -1,0 +1,73 @@
+"""The few-shot segmenters as env perception plug-ins."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import ncl_nav  # noqa: F401  (registers the env)
+from ncl.adapt import AdaptConfig
+from ncl.models import build_model
+from ncl.weights import save
+from ncl_nav.nav.perception import PERCEPTIONS, SupportFrame
+from ncl_nav.nav.perception.learned import LearnedPerception
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "ncl"))
+from ncl_helpers import TINY, easy_frames  # noqa: E402
+
+
+@pytest.fixture
+def tiny_weights(tmp_path):
+    torch.manual_seed(0)
+    return save(build_model("ncl", **TINY), tmp_path / "ncl.safetensors")
+
+
+def test_registered_names():
+    assert {"ncl", "vision", "panet", "cwt", "bam"} <= set(PERCEPTIONS)
+
+
+@pytest.mark.parametrize("method", ["ncl", "cwt", "bam"])
+def test_adapt_select_and_batched_predict(method, tmp_path):
+    torch.manual_seed(0)
+    weights = save(build_model(method, **TINY), tmp_path / f"{method}.safetensors")
+    p = LearnedPerception(method, weights=str(weights), adapt_config=AdaptConfig(epochs=2))
+    with pytest.raises(RuntimeError, match="adapt"):
+        p.predict(np.zeros((24, 32, 3), np.uint8), np.ones(360, np.float32))
+    rgb, scan, mask = easy_frames(4, width=64, height=48)  # another resolution than the model's
+    p.adapt([SupportFrame(rgb[0], scan[0], mask[0])], key="a")
+    first = p._current
+    p.adapt([SupportFrame(rgb[1], scan[1], mask[1])], key="b")
+    p.select("a")
+    assert p._current is first
+    with pytest.raises(KeyError, match="adapted: a, b"):
+        p.select("c")
+    batch = p.predict_batch(rgb, scan)
+    assert batch.shape == (4, 48, 64) and batch.dtype == np.uint8 and set(np.unique(batch)) <= {0, 1}
+    assert np.array_equal(batch[2], p.predict(rgb[2], scan[2]))
+    with pytest.raises(ValueError, match="360"):
+        p.predict(rgb[0], scan[0, :180])
+
+
+def test_env_runs_with_a_learned_perception(tiny_weights):
+    p = LearnedPerception("ncl", weights=str(tiny_weights), adapt_config=AdaptConfig(epochs=1))
+    env = gym.make("NCLIndoorNav-v0", config="fast", perception=p, domains="lab")
+    obs, info = env.reset(seed=0)
+    assert obs["freespace"].shape == env.observation_space["freespace"].shape
+    for _ in range(3):
+        obs, *_ = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs)
+    env.close()
+
+
+def test_shipped_plugin_by_name_in_the_env():
+    env = gym.make("NCLIndoorNav-v0", config="fast", perception="vision", domains="lobby")
+    obs, _ = env.reset(seed=1)
+    obs, *_ = env.step(np.zeros(2, np.float32))
+    free = obs["freespace"]
+    assert 0.05 < (free > 0).mean() < 0.95  # a real segmentation, neither all free nor all blocked
+    env.close()

@@ -1,0 +1,159 @@
+"""The safety shield: its verdict follows the mask in view and the lidar out of view."""
+
+import numpy as np
+import pytest
+
+from envs.config import ConfigError
+from envs.specs import CameraConfig, LidarConfig, RobotConfig
+from ncl_nav.nav.shield import Shield, ShieldConfig
+
+CAMERA = CameraConfig()  # 160x120: 4x4 pixels per cell of the shield's 40x30 grid
+CELLS = ShieldConfig().cells
+FREE = np.ones((CAMERA.height, CAMERA.width), np.uint8)
+
+
+def _shield(mode="mask", cells=CELLS):
+    return Shield(ShieldConfig(mode, cells=cells), CAMERA, RobotConfig(), LidarConfig())
+
+
+def _mask_with_obstacle(shield, x0, x1, half_width=0.1):
+    """A free camera-resolution mask except the pixels of the cells whose floor point lies x0..x1
+    ahead, |y| < half_width."""
+    pts, hits = shield._ground
+    blocked = hits & (pts[:, 0] > x0) & (pts[:, 0] < x1) & (np.abs(pts[:, 1]) < half_width)
+    assert blocked.any(), "the obstacle must be in the camera's view"
+    w, h = shield.config.cells
+    cells = (~blocked).reshape(h, w).astype(np.uint8)
+    return np.kron(cells, np.ones((CAMERA.height // h, CAMERA.width // w), np.uint8))
+
+
+CLEAR_SCAN = np.full(360, 5.0, np.float32)
+
+
+def test_mask_obstacle_ahead_rejects_forward_and_free_mask_admits_it():
+    s = _shield()
+    s.observe(_mask_with_obstacle(s, 1.2, 1.6), CLEAR_SCAN, (0.0, 0.0, 0.0))
+    assert not s.admissible(1.0, 0.0, (0.0, 0.0, 0.0))
+    assert s.admissible(0.3, 0.0, (0.0, 0.0, 0.0))  # 0.3 m in a second stays short of it
+    v, w, intervened = s.filter(1.0, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0))
+    assert intervened and s.admissible(v, w, (0.0, 0.0, 0.0))
+    free = _shield()
+    scan = CLEAR_SCAN.copy()
+    scan[0] = 1.4  # the lidar sees the leg, but in view the mask is trusted
+    free.observe(FREE, scan, (0.0, 0.0, 0.0))
+    assert free.admissible(1.0, 0.0, (0.0, 0.0, 0.0))
+
+
+def test_lidar_covers_what_the_camera_cannot_see():
+    s = _shield()
+    scan = CLEAR_SCAN.copy()
+    scan[180] = 0.7  # 0.7 m behind
+    s.observe(FREE, scan, (0.0, 0.0, 0.0))
+    assert not s.admissible(-0.5, 0.0, (0.0, 0.0, 0.0))
+    assert s.admissible(0.5, 0.0, (0.0, 0.0, 0.0))
+
+
+def test_lidar_mode_ignores_the_mask_and_none_admits_all():
+    lidar = _shield("lidar")
+    lidar.observe(_mask_with_obstacle(lidar, 1.2, 1.6), CLEAR_SCAN, (0.0, 0.0, 0.0))
+    assert lidar.admissible(1.0, 0.0, (0.0, 0.0, 0.0))
+    none = _shield("none")
+    scan = CLEAR_SCAN.copy()
+    scan[0] = 0.5
+    none.observe(FREE, scan, (0.0, 0.0, 0.0))
+    assert none.admissible(1.0, 0.0, (0.0, 0.0, 0.0))
+
+
+def test_mask_obstacles_are_remembered_after_they_leave_the_view():
+    s = _shield()
+    s.observe(_mask_with_obstacle(s, 1.0, 1.2), CLEAR_SCAN, (0.0, 0.0, 0.0))
+    s.observe(FREE, CLEAR_SCAN, (0.6, 0.0, 0.0))  # now in the blind zone
+    assert not s.admissible(0.5, 0.0, (0.6, 0.0, 0.0))
+    s.reset()
+    assert s.admissible(0.5, 0.0, (0.6, 0.0, 0.0))
+
+
+def test_sweep_follows_the_unicycle_model():
+    s = _shield()
+    straight = s.sweep(1.0, 0.0, (1.0, 2.0, np.pi / 2))
+    assert np.allclose(straight[-1], [1.0, 3.0, np.pi / 2])
+    arc = s.sweep(1.0, 1.0, (0.0, 0.0, 0.0))
+    assert np.allclose(arc[-1], [np.sin(1.0), 1 - np.cos(1.0), 1.0])
+
+
+def test_bad_mode():
+    with pytest.raises(ValueError, match="mask, lidar, none"):
+        ShieldConfig("camera")
+
+
+def test_bad_config_values_name_the_field():
+    with pytest.raises(ConfigError, match="horizon"):
+        ShieldConfig(horizon=0.0)
+    with pytest.raises(ConfigError, match="cells"):
+        ShieldConfig(cells=(0, 30))
+    with pytest.raises(ValueError, match="camera resolution"):
+        _shield().observe(np.ones((30, 40), np.uint8), CLEAR_SCAN, (0.0, 0.0, 0.0))  # an observation-size mask
+
+
+def test_a_one_pixel_obstacle_blocks_its_whole_cell_of_the_shield_grid():
+    s = _shield()
+    pts, hits = s._ground
+    ahead = np.flatnonzero(hits & (pts[:, 0] > 1.0) & (pts[:, 0] < 1.3) & (np.abs(pts[:, 1]) < 0.05))
+    assert ahead.size
+    r, c = divmod(int(ahead[0]), CELLS[0])
+    mask = FREE.copy()
+    mask[4 * r + 1, 4 * c + 2] = 0  # one pixel of that cell: a chair leg far away
+    s.observe(mask, CLEAR_SCAN, (0.0, 0.0, 0.0))
+    assert len(s._points) == 1 and np.allclose(s._points[0], pts[ahead[0]])
+    assert not s.admissible(1.0, 0.0, (0.0, 0.0, 0.0))
+
+
+def test_the_shield_grid_is_its_own_precision():
+    """A finer grid projects more, smaller cells; either way an obstacle ahead blocks."""
+    coarse, fine = _shield(cells=(20, 15)), _shield(cells=(80, 60))
+    assert len(fine._ground[0]) == 16 * len(coarse._ground[0])
+    for s in (coarse, fine):
+        s.observe(_mask_with_obstacle(s, 1.2, 1.6, half_width=0.2), CLEAR_SCAN, (0.0, 0.0, 0.0))
+        assert not s.admissible(1.0, 0.0, (0.0, 0.0, 0.0))
+
+
+def test_verdict_does_not_depend_on_the_observation_mask_size():
+    import gymnasium as gym
+
+    import ncl_nav  # noqa: F401
+
+    def run(mask_size):
+        env = gym.make("NCLIndoorNav-v0", config="fast", mask_size=mask_size)
+        env.reset(seed=2)
+        out = []
+        for _ in range(60):  # full speed ahead: the shield must turn the robot away from walls
+            obs, *_, terminated, truncated, info = env.step(np.array([1.0, 0.0], np.float32))
+            assert obs["freespace"].shape == (1, mask_size[1], mask_size[0])
+            out.append((info["shield_intervened"], info["executed_action"].tolist(), info["path_length"]))
+            if terminated or truncated:
+                break
+        env.close()
+        return out
+
+    same = run((40, 30))
+    assert any(i for i, *_ in same), "the drive must meet the shield"
+    assert run((20, 15)) == same and run((80, 60)) == same
+
+
+def test_random_policy_with_oracle_and_shield_does_not_collide():
+    import gymnasium as gym
+
+    import ncl_nav  # noqa: F401
+
+    env = gym.make("NCLIndoorNav-v0", config="fast", shield="mask", terminate_on_collision=False)
+    rng = np.random.default_rng(0)
+    collisions = 0
+    for episode in range(3):
+        env.reset(seed=episode)
+        for _ in range(100):
+            *_, terminated, truncated, info = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
+            collisions += info["collision"]
+            if terminated or truncated:
+                break
+    env.close()
+    assert collisions == 0

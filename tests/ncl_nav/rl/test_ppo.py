@@ -1,0 +1,190 @@
+"""PPO training, the policy export, evaluation statistics and the safety CLI at toy scale."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import ncl_nav  # noqa: F401
+from ncl_nav.experiments.episodes import episode_plan
+from ncl_nav.experiments.stats import poisson_score, spl, summarise, wilson
+from ncl_nav.rl.config import TrainConfig
+from ncl_nav.rl.policy import Policy
+from ncl_nav.rl.ppo import train
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def test_wilson_against_hand_values():
+    lo, hi = wilson(8, 10)
+    assert (round(lo, 4), round(hi, 4)) == (0.4902, 0.9433)
+    assert wilson(0, 10) == (0.0, pytest.approx(0.2775, abs=1e-4))
+    assert wilson(10, 10)[1] == 1.0
+    with pytest.raises(ValueError):
+        wilson(11, 10)
+
+
+def test_poisson_score_and_spl_by_hand():
+    assert poisson_score(0, 1.0) == (0.0, pytest.approx(1.959964**2, rel=1e-6))
+    assert spl(True, 10.0, 12.5) == pytest.approx(0.8)
+    assert spl(False, 10.0, 12.5) == 0.0
+    assert spl(True, 10.0, 9.0) == 1.0  # a path cannot beat the shortest one
+    with pytest.raises(ValueError):
+        spl(True, 0.0, 1.0)
+
+
+def test_summary_counts():
+    recs = [
+        {
+            "success": i < 3,
+            "collision": i == 3,
+            "chair_leg_collision": False,
+            "path_length": 10.0,
+            "spl": 0.5 if i < 3 else 0.0,
+            "interventions": i,
+            "steps": 10,
+            "seconds": 1.0,
+        }
+        for i in range(4)
+    ]
+    s = summarise(recs)
+    assert s["success"]["value"] == 75.0 and s["collision"]["count"] == 1
+    assert s["collisions_per_100m"]["value"] == pytest.approx(2.5)  # 1 collision in 40 m
+    assert s["interventions_per_episode"]["value"] == 1.5
+    assert episode_plan(["lab", "lobby"], 3, 7) == [(7, "lab"), (8, "lobby"), (9, "lab")]
+
+
+@pytest.fixture(scope="module")
+def tiny_policy(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ppo")
+    config = TrainConfig(
+        timesteps=64,
+        n_envs=1,
+        n_steps=32,
+        batch_size=32,
+        n_epochs=1,
+        eval_every=10**9,
+        checkpoint_every=10**9,
+        domains="office",
+    )
+    train(config, out, progress_bar=False, verbose=0)
+    return out / "policy.safetensors"
+
+
+def test_tiny_ppo_learn_and_export(tiny_policy):
+    assert tiny_policy.is_file()
+    assert json.loads((tiny_policy.parent / "config.json").read_text())["timesteps"] == 64
+    pol = Policy(tiny_policy)
+    env = gym.make("NCLIndoorNav-v0", config="fast", domains="lab")
+    obs, _ = env.reset(seed=0)
+    a = pol.act(obs, env.observation_space, env.action_space)
+    assert a.shape == (2,) and np.all(np.abs(a) <= 1.0 + 1e-6)
+    normed = pol.normalise(obs)
+    assert set(normed) == set(obs) and normed["freespace"] is obs["freespace"]  # the image is left to SB3
+    env.close()
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "ncl_nav.cli", *args], cwd=ROOT, capture_output=True, text=True)
+
+
+def test_evaluate_and_benchmark_through_the_cli(tiny_policy, tmp_path):
+    res = _cli(
+        "evaluate",
+        "--policy",
+        str(tiny_policy),
+        "--perception",
+        "oracle",
+        "--episodes",
+        "2",
+        "--domains",
+        "lab",
+        "--max-steps",
+        "40",
+        "--threads",
+        "1",
+        "--json",
+    )
+    assert res.returncode == 0, res.stderr
+    s = json.loads(res.stdout.strip().splitlines()[-1])["summary"]
+    assert s["episodes"] == 2 and 0 <= s["success"]["low"] <= s["success"]["value"] <= s["success"]["high"] <= 100
+    out = tmp_path / "safety"
+    res = _cli(
+        "benchmark",
+        "safety",
+        "--policy",
+        str(tiny_policy),
+        "--perceptions",
+        "oracle,none",
+        "--shields",
+        "mask,none",
+        "--episodes",
+        "1",
+        "--domains",
+        "lab",
+        "--max-steps",
+        "30",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+        "--json",
+    )
+    assert res.returncode == 0, res.stderr
+    report = json.loads((out / "safety.json").read_text())
+    assert [(r["perception"], r["shield"]) for r in report["runs"]] == [
+        ("oracle", "mask"),
+        ("oracle", "none"),
+        ("none", "mask"),
+        ("none", "none"),
+    ]
+    # every configuration met the same episode (same seed, domain and shortest path)
+    assert len({r["episodes"][0]["shortest"] for r in report["runs"]}) == 1
+    assert "| oracle | mask |" in (out / "safety.md").read_text() and (out / "safety.png").stat().st_size > 1000
+
+
+def test_missing_and_corrupt_policies_are_clear_errors(tmp_path):
+    res = _cli("evaluate", "--policy", str(tmp_path / "nope.safetensors"), "--episodes", "1")
+    assert res.returncode == 2 and "does not exist" in res.stderr
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"not a policy at all")
+    res = _cli("evaluate", "--policy", str(bad), "--episodes", "1")
+    assert res.returncode == 2 and "not a valid policy file" in res.stderr
+    res = _cli("evaluate", "--perception", "ncll", "--episodes", "1")
+    assert res.returncode == 2 and "valid:" in res.stderr
+
+
+def test_demo_at_toy_scale(tiny_policy, tmp_path):
+    from ncl_nav.experiments.demo import DemoConfig, report_lines, run_demo
+
+    result = run_demo(
+        DemoConfig(
+            out=str(tmp_path),
+            episodes=1,
+            domains="lab",
+            policy=str(tiny_policy),
+            max_steps=8,
+            perceptions=("vision", "oracle"),
+        )
+    )
+    assert set(result["results"]) == {"vision", "oracle"} and result["frames"] == 8
+    assert (tmp_path / "episode.mp4").stat().st_size > 1000 and (tmp_path / "episode.png").is_file()
+    assert "chair-leg collisions" in report_lines(result)[0]
+
+
+def test_shipped_policy_reaches_goals_with_oracle_masks():
+    """The shipped policy, on novel buildings it never saw, with oracle masks and the shield.
+    README reports 100-episode figures; four episodes keep the test quick and can still fail."""
+    from ncl_nav.experiments.safety import evaluate_policy
+    from ncl_nav.rl.policy import SHIPPED_POLICY
+
+    record = json.loads(SHIPPED_POLICY.with_suffix(".json").read_text())
+    assert record["command"].startswith("ncl-nav train") and record["seconds"] > 0
+    result = evaluate_policy(None, "oracle", "mask", episodes=4, domains="novel", seed=1000)
+    assert result["summary"]["success"]["count"] >= 3, result["episodes"]
