@@ -159,8 +159,8 @@ def check_orderings(reports: dict[tuple[str, str], dict]) -> list[dict]:
 
 
 def _label(base: str) -> str:
-    """A depth ablation's row label, as ``ncl.evaluate.TABLES`` gives it ("-H +W", ...)."""
-    from ncl.evaluate import TABLES
+    """A depth ablation's row label, as ``ncl.tables.TABLES`` gives it ("-H +W", ...)."""
+    from ncl.tables import TABLES
 
     return dict(TABLES["depth"].rows)[base]
 

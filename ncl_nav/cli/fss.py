@@ -42,7 +42,7 @@ def cmd_pretrain(args: argparse.Namespace) -> None:
 
 
 def cmd_eval(args: argparse.Namespace) -> None:
-    from ncl.evaluate import markdown
+    from ncl.tables import markdown
 
     run = from_args(FssEval, args)
     report = fss_eval(run)
@@ -65,7 +65,7 @@ def cmd_tables(args: argparse.Namespace) -> None:
 
 
 def cmd_table(args: argparse.Namespace) -> None:
-    from ncl.evaluate import markdown
+    from ncl.tables import markdown
 
     print(markdown(load_eval_report(from_args(TableRun, args).report)))
 

@@ -349,7 +349,8 @@ class FssEval(EvalInputs):
 
 def fss_eval(run: FssEval) -> dict:
     """Run the few-shot protocol; writes ``fss_eval.md`` and ``fss_eval.json``; returns the report."""
-    from ncl.evaluate import evaluate, markdown
+    from ncl.evaluate import evaluate
+    from ncl.tables import markdown
 
     models, data, root = run.load()
     report = evaluate(models, data, run.eval, log=logger(run.quiet))

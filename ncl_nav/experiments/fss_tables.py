@@ -1,12 +1,12 @@
 """The paper's tables on simulated buildings (``ncl-nav fss tables``).
 
-:func:`run_tables` builds the paper's tables (:data:`ncl.evaluate.TABLES`): it lists each
+:func:`run_tables` builds the paper's tables (:data:`ncl.tables.TABLES`): it lists each
 table's methods (``<method>@<fusion>`` for a fusion other than the method's own,
 :mod:`ncl.models`), takes their weights from ``weights_dir`` or the shipped ones (when their
 pretraining matches the requested one) and pretrains the missing ones into ``weights_dir``
 (:class:`WeightStore`), evaluates every row once (rows shared by several tables are
 evaluated once and reused) and writes ``<table>.md`` and ``<table>.json`` with our numbers
-beside the paper's (:data:`ncl.evaluate.PAPER`). :func:`plan_tables` only says what would be
+beside the paper's (:data:`ncl.tables.PAPER`). :func:`plan_tables` only says what would be
 used and trained.
 """
 
@@ -40,8 +40,8 @@ FUSION_MODES = ("paper", "cmx", "dformer")
 
 
 def table_choices() -> tuple[str, ...]:
-    """``all`` and every table of :data:`ncl.evaluate.TABLES`."""
-    from ncl.evaluate import TABLES
+    """``all`` and every table of :data:`ncl.tables.TABLES`."""
+    from ncl.tables import TABLES
 
     return ("all", *TABLES)
 
@@ -165,7 +165,7 @@ class TablesRun:
     @property
     def tables(self) -> list[str]:
         """The table names, ``all`` expanded."""
-        from ncl.evaluate import TABLES
+        from ncl.tables import TABLES
 
         return list(TABLES) if "all" in self.table else list(dict.fromkeys(self.table))
 
@@ -352,8 +352,8 @@ class _Setup:
 
 
 def _setup(run: TablesRun) -> _Setup:
-    from ncl.evaluate import TABLES
     from ncl.models import with_fusion
+    from ncl.tables import TABLES
 
     tables = run.tables
     shots_of = {t: run.shots or TABLES[t].shots for t in tables}
@@ -373,7 +373,7 @@ def _setup(run: TablesRun) -> _Setup:
 
 def plan_tables(run: TablesRun) -> dict:
     """Each table's methods and where their weights would come from; loads no data, trains nothing."""
-    from ncl.evaluate import TABLES
+    from ncl.tables import TABLES
 
     s = _setup(run)
     eval_root = Path(run.data) if run.data else Path(STANDARD_DATA["novel"]["out"])
@@ -418,7 +418,8 @@ def run_tables(run: TablesRun) -> dict:
     import torch
 
     from ncl.data import FrameArrays
-    from ncl.evaluate import SUPPORTS, TABLES, evaluate, paper_row, sample_episodes, table_markdown
+    from ncl.evaluate import SUPPORTS, evaluate, sample_episodes
+    from ncl.tables import TABLES, paper_row, table_markdown
 
     s = _setup(run)
     log = logger(run.quiet)

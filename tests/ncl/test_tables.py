@@ -17,21 +17,12 @@ import ncl.evaluate as ev
 from ncl.adapt import AdaptConfig
 from ncl.data import FrameArrays
 from ncl.encoders import warp_scan_to_columns
-from ncl.evaluate import (
-    PAPER,
-    TABLES,
-    EvalConfig,
-    evaluate,
-    paper_row,
-    rotate_scan,
-    sample_episodes,
-    table_markdown,
-    yaw_shift,
-)
+from ncl.evaluate import EvalConfig, evaluate, rotate_scan, sample_episodes, yaw_shift
 from ncl.fusion import CMXFusion, DFormerFusion
 from ncl.heads import PrototypeSupport
 from ncl.models import METHODS, canonical_name, get_method, variant_name, with_fusion
 from ncl.qualitative import FOV_LEFT, FOV_RIGHT, fig5_figure, scan_profile
+from ncl.tables import PAPER, TABLES, paper_row, table_markdown
 from ncl.weights import load, save
 
 ABLATIONS = ("ncl_-h-w", "ncl_-h+w", "ncl_+h-w", "ncl_p2p", "ncl_gap", "vision_p2p")
