@@ -25,11 +25,14 @@ demo: $(STAMP)
 	$(BIN)/ncl-nav fss eval --methods ncl,vision,panet --shots 1 --seeds 1 --out runs/demo/fss
 	$(BIN)/ncl-nav demo --episodes 3 --out runs/demo
 
-# Lint (ruff), the import contract (import-linter, pyproject.toml), then the tests.
-test: $(STAMP)
+# Lint (ruff) and the import contract (import-linter, see pyproject.toml).
+lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports
+
+# Lint first, then the tests.
+test: lint
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
@@ -49,7 +52,7 @@ policy: $(STAMP)
 # The shipped few-shot weights (ncl/weights/), each with its provenance JSON. About 20-25 min
 # per RGB-D method on 2 cores (run two at a time with --threads 1), 5 min for vision.
 weights: $(STAMP)
-	for m in ncl panet vision cwt bam; do $(BIN)/ncl-nav fss pretrain --method $$m --steps 4000 --batch 8 --seed 0 --out ncl/weights; done
+	for m in ncl panet vision cwt bam; do $(BIN)/ncl-nav fss pretrain --method $$m --steps 4000 --batch 8 --seed 0 --out ncl/weights || exit 1; done
 
 # The README's few-shot table (novel buildings, 1/5-shot, 5 seeds) and qualitative figure.
 fss: $(STAMP)

@@ -60,25 +60,48 @@ def to_dict(obj: Any) -> Any:
 
 
 def check_bounds(obj: Any) -> None:
-    """Enforce the ``min``/``max`` and ``choices`` field metadata of a dataclass built directly in
-    Python (:func:`from_dict` enforces them for documents); a bad value names its field.
+    """Enforce the field types and the ``min``/``max`` and ``choices`` field metadata of a
+    dataclass built directly in Python (:func:`from_dict` enforces them for documents); a bad
+    value names its field.
 
     The one validation mechanism of the project's configs: rules live in the field metadata,
-    and a violation is a :class:`ConfigError`. ``choices`` may be a zero-argument callable
-    (a registry's current names).
+    and a violation is a :class:`ConfigError`. Fields typed ``int``, ``float``, ``bool`` or
+    ``str`` (optionally ``| None``) must hold that type, and numbers must be finite.
+    ``choices`` may be a zero-argument callable (a registry's current names); on a
+    ``tuple[str, ...]`` field it applies to every item.
     """
     hints = _hints(type(obj))
     for f in dataclasses.fields(obj):
         v = getattr(obj, f.name)
-        if hints.get(f.name) is int and (isinstance(v, bool) or not isinstance(v, int)):
+        tp, optional = _plain(hints.get(f.name))
+        if v is None and optional:
+            continue
+        if tp is bool and not isinstance(v, bool):
+            raise ConfigError(f"{f.name} = {v!r} must be true or false")
+        if tp is int and (isinstance(v, bool) or not isinstance(v, int)):
             raise ConfigError(f"{f.name} = {v!r} must be an integer")
+        if tp is float and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise ConfigError(f"{f.name} = {v!r} must be a number")
+        if tp is str and not isinstance(v, str):
+            raise ConfigError(f"{f.name} = {v!r} must be a string")
         if isinstance(v, (int, float)) and not isinstance(v, bool):
+            if not math.isfinite(v):
+                raise ConfigError(f"{f.name} = {v!r} must be a finite number")
             _check_bounds(v, f.name, f.metadata)
-        elif isinstance(v, str) and f.metadata.get("choices"):
-            choices = f.metadata["choices"]
+        choices = f.metadata.get("choices")
+        if choices and isinstance(v, (str, tuple)):
             choices = tuple(choices()) if callable(choices) else choices
-            if v not in choices:
-                raise ConfigError(f"{f.name} = {v!r} is not one of: {', '.join(map(str, choices))}")
+            for item in (v,) if isinstance(v, str) else v:
+                if item not in choices:
+                    raise ConfigError(f"{f.name} = {item!r} is not one of: {', '.join(map(str, choices))}")
+
+
+def _plain(tp: Any) -> tuple[Any, bool]:
+    """``(X, True)`` for ``X | None``, ``(X, False)`` for ``X``."""
+    args = typing.get_args(tp)
+    if type(None) in args and len(args) == 2:
+        return next(a for a in args if a is not type(None)), True
+    return tp, False
 
 
 @functools.cache
@@ -100,6 +123,9 @@ def _check_bounds(value: float, path: str, meta: typing.Mapping) -> None:
 
 
 def _convert(tp: Any, value: Any, path: str, meta: typing.Mapping) -> Any:
+    inner, optional = _plain(tp)
+    if optional:
+        return None if value is None else _convert(inner, value, path, meta)
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if dataclasses.is_dataclass(tp):

@@ -114,24 +114,27 @@ class RobotConfig:
 
     chassis_size: tuple[float, float, float] = (0.62, 0.40, 0.22)  # length, width, height
     chassis_clearance: float = 0.08  # ground to chassis bottom
-    wheel_radius: float = 0.12
-    wheel_width: float = 0.08
-    wheel_base: float = 0.46  # front-rear axle distance
-    track: float = 0.50  # left-right wheel centre distance
-    chassis_mass: float = 45.0
-    wheel_mass: float = 2.0
+    wheel_radius: float = field(default=0.12, metadata={"min": 1e-6})
+    wheel_width: float = field(default=0.08, metadata={"min": 1e-6})
+    wheel_base: float = field(default=0.46, metadata={"min": 1e-6})  # front-rear axle distance
+    track: float = field(default=0.50, metadata={"min": 1e-6})  # left-right wheel centre distance
+    chassis_mass: float = field(default=45.0, metadata={"min": 1e-6})
+    wheel_mass: float = field(default=2.0, metadata={"min": 1e-6})
     wheel_friction: float = 1.0
-    max_wheel_torque: float = 40.0
+    max_wheel_torque: float = field(default=40.0, metadata={"min": 1e-6})
     icr_factor: float = 1.0  # effective track / geometric track (skid-steer slip)
     lateral_friction_scale: float = 0.3  # anisotropic: rubber slides more along the axle
     kp_linear: float = 0.5
     ki_linear: float = 4.0
     kp_angular: float = 1.0
     ki_angular: float = 1.0
-    max_wheel_speed: float = 25.0  # rad/s
-    max_linear: float = 1.0  # m/s
-    max_angular: float = 1.5  # rad/s
-    mast_height: float = 0.55  # top of the camera mast above the ground
+    max_wheel_speed: float = field(default=25.0, metadata={"min": 1e-6})  # rad/s
+    max_linear: float = field(default=1.0, metadata={"min": 1e-6})  # m/s
+    max_angular: float = field(default=1.5, metadata={"min": 1e-6})  # rad/s
+    mast_height: float = field(default=0.55, metadata={"min": 1e-6})  # top of the camera mast above the ground
+
+    def __post_init__(self):
+        check_bounds(self)
 
     @property
     def footprint(self) -> tuple[float, float]:

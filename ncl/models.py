@@ -60,7 +60,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from envs.config import ConfigError, from_dict, to_dict
+from envs.config import ConfigError, check_bounds, from_dict, to_dict
 from ncl.encoders import DepthAttention, RGBBackbone
 from ncl.fusion import FUSIONS, make_fusion
 from ncl.heads import HEADS, FewShotHead, HeadConfig
@@ -105,6 +105,7 @@ class ModelConfig:
     head_config: HeadConfig | None = None
 
     def __post_init__(self):
+        check_bounds(self)
         if self.width % 4 or self.height % 4:
             raise ConfigError(f"image size {self.width}x{self.height} must be a multiple of 4 in both axes")
         if self.fusion not in FUSIONS:
@@ -115,7 +116,7 @@ class ModelConfig:
         if self.head_config is None:
             object.__setattr__(self, "head_config", kind())
         elif not isinstance(self.head_config, kind):
-            raise ValueError(f"head {self.head!r} takes a {kind.__name__}, got {type(self.head_config).__name__}")
+            raise ConfigError(f"head {self.head!r} takes a {kind.__name__}, got {type(self.head_config).__name__}")
 
     @property
     def feature_size(self) -> tuple[int, int]:

@@ -8,5 +8,10 @@ import gymnasium as gym
 
 __version__ = "0.1.0"
 
+#: The registered env's ``TimeLimit``, and the default episode limit of every experiment.
+MAX_EPISODE_STEPS = 500
+
 if "NCLIndoorNav-v0" not in gym.registry:
-    gym.register(id="NCLIndoorNav-v0", entry_point="ncl_nav.nav.env:NCLIndoorNavEnv", max_episode_steps=500)
+    gym.register(
+        id="NCLIndoorNav-v0", entry_point="ncl_nav.nav.env:NCLIndoorNavEnv", max_episode_steps=MAX_EPISODE_STEPS
+    )

@@ -17,11 +17,18 @@ from collections.abc import Callable, Sequence
 from envs.config import ConfigError
 
 
+class Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line, like the project's own (exit 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"ncl-nav: error: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for docs and tests)."""
     from ncl_nav.cli import dataset, fss, nav
 
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="ncl-nav", description="NCL few-shot traversability segmentation and indoor navigation benchmark."
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -44,6 +51,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"ncl-nav: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("ncl-nav: interrupted; rerun the same command to resume", file=sys.stderr)
+        # Dataset generation resumes where it stopped; other commands start again.
+        print("ncl-nav: interrupted", file=sys.stderr)
         return 130
     return 0

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 from ncl_nav.cli.flags import add_flags, from_args
 from ncl_nav.cli.output import add_common, description, emit
-from ncl_nav.experiments.datasets import GenerateRun, dataset_info, domain_lines, generate_dataset
+from ncl_nav.experiments.datasets import GenerateRun, dataset_info, generate_dataset, generate_lines, list_domains
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -21,17 +21,7 @@ class PreviewRun:
 
 def cmd_generate(args: argparse.Namespace) -> None:
     s = generate_dataset(from_args(GenerateRun, args))
-    stats = s["stats"]
-    lines = [
-        f"wrote {s['samples']} samples in {s['shards']} shards to {s['out']} "
-        f"({s['seconds']:.1f} s, {s['samples_per_second']:.1f} samples/s incl. resumed shards)"
-    ]
-    lines += domain_lines(stats)
-    lines.append(
-        f"  chair-leg run widths (px 1..{len(stats['chair_leg_widths'])}+): {stats['chair_leg_widths']} "
-        f"median {stats['chair_leg_width_median_px']}"
-    )
-    emit(args, s, lines)
+    emit(args, s, generate_lines(s))
 
 
 def cmd_preview(args: argparse.Namespace) -> None:
@@ -48,14 +38,8 @@ def cmd_info(args: argparse.Namespace) -> None:
 
 
 def cmd_domains(args: argparse.Namespace) -> None:
-    from envs.domains import GROUPS, builtin_domain
-
-    lines = [
-        f"{name:<10} {group:<5} {builtin_domain(name).description}"
-        for group in ("base", "novel")
-        for name in GROUPS[group]
-    ]
-    emit(args, {"command": "domains", "groups": {k: list(v) for k, v in GROUPS.items()}}, lines)
+    listing = list_domains()
+    emit(args, {k: v for k, v in listing.items() if k != "lines"}, listing["lines"])
 
 
 def add_parsers(sub) -> None:

@@ -81,9 +81,10 @@ def parser_for(tp: Any, name: str):
     raise TypeError(f"field {name!r} has a type the CLI cannot parse: {tp!r}")  # a bug in a config class
 
 
-def _format_default(value: Any) -> str:
+def _format_default(value: Any, tp: Any) -> str:
     if isinstance(value, tuple):
-        return ",".join(map(str, value))
+        fixed = typing.get_origin(tp) is tuple and Ellipsis not in typing.get_args(tp)
+        return ("x" if fixed else ",").join(map(str, value))  # a fixed pair reads as 160x120
     return str(value)
 
 
@@ -121,8 +122,8 @@ def add_flags(parser: argparse.ArgumentParser, cls: type, dest: str = "", nested
             )
             continue
         _flag_names(parser)[key] = f.name
-        kwargs: dict[str, Any] = {"type": parser_for(tp, f.name), "help": text}
-        if choices:
+        kwargs: dict[str, Any] = {"type": parser_for(tp, f.name), "help": text, "metavar": f.name.upper()}
+        if choices and typing.get_origin(tp) is not tuple:  # a list's items are checked by its config
             kwargs["choices"] = choices
             kwargs["metavar"] = "{" + ",".join(map(str, choices)) + "}"
         if meta.get("positional"):
@@ -135,7 +136,8 @@ def add_flags(parser: argparse.ArgumentParser, cls: type, dest: str = "", nested
             kwargs["required"] = True
         else:
             kwargs["default"] = default
-            kwargs["help"] = f"{text} (default: {_format_default(default)})".strip()
+            if default is not None and default != ():  # None and () mean "see the help text"
+                kwargs["help"] = f"{text} (default: {_format_default(default, tp)})".strip()
         _flag_names(parser)[key] = spelled
         parser.add_argument(spelled, dest=key, **kwargs)
 
@@ -170,8 +172,8 @@ def from_args(cls: type, args: argparse.Namespace) -> Any:
     :class:`~envs.config.ConfigError` naming the flag."""
     try:
         return _build(cls, args, "")
-    except (ValueError, KeyError) as exc:  # a config rejected a value typed on the command line
-        raise ConfigError(_name_the_flag(str(exc.args[0] if exc.args else exc), args, "")) from None
+    except ConfigError as exc:  # a config rejected a value typed on the command line
+        raise ConfigError(_name_the_flag(str(exc), args, "")) from None
 
 
 def _build(cls: type, args: argparse.Namespace, dest: str) -> Any:

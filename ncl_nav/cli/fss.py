@@ -67,7 +67,9 @@ def cmd_tables(args: argparse.Namespace) -> None:
 def cmd_table(args: argparse.Namespace) -> None:
     from ncl.tables import markdown
 
-    print(markdown(load_eval_report(from_args(TableRun, args).report)))
+    run = from_args(TableRun, args)
+    text = markdown(load_eval_report(run.report))
+    emit(args, {"command": "fss table", "report": run.report, "markdown": text}, [text])
 
 
 def cmd_figure(args: argparse.Namespace) -> None:

@@ -36,6 +36,7 @@ class GenerateRun:
     workers: int = field(default=2, metadata={"min": 1, "help": "worker processes"})
     out: str = field(metadata={"help": "output directory"})
     quiet: bool = field(default=False, metadata={"help": "no progress bar"})
+    desc: str = field(default="generating", metadata={"cli": False})  # the progress bar's label
 
     def __post_init__(self):
         resolve_domains(self.dataset.domains)  # fail on a bad domain before any progress bar appears
@@ -48,7 +49,7 @@ def generate_dataset(run: GenerateRun) -> dict:
     from envs.dataset import generate
 
     t0 = time.perf_counter()
-    with tqdm(total=run.dataset.samples, unit="sample", desc="generating", disable=run.quiet, file=sys.stderr) as bar:
+    with tqdm(total=run.dataset.samples, unit="sample", desc=run.desc, disable=run.quiet, file=sys.stderr) as bar:
         manifest = generate(run.dataset, run.out, workers=run.workers, progress=bar.update)
     wall = time.perf_counter() - t0
     return {
@@ -93,3 +94,30 @@ def dataset_info(root: str) -> dict:
     )
     lines.append(f"  chair-leg run widths over {sum(widths)} runs: {shares}")
     return {"command": "dataset info", "dir": root, "samples": m["total_samples"], "stats": m["stats"], "lines": lines}
+
+
+def generate_lines(summary: dict) -> list[str]:
+    """What ``dataset generate`` prints: the total, one line per domain, the chair-leg widths."""
+    stats = summary["stats"]
+    lines = [
+        f"wrote {summary['samples']} samples in {summary['shards']} shards to {summary['out']} "
+        f"({summary['seconds']:.1f} s, {summary['samples_per_second']:.1f} samples/s incl. resumed shards)"
+    ]
+    lines += domain_lines(stats)
+    lines.append(
+        f"  chair-leg run widths (px 1..{len(stats['chair_leg_widths'])}+): {stats['chair_leg_widths']} "
+        f"median {stats['chair_leg_width_median_px']}"
+    )
+    return lines
+
+
+def list_domains() -> dict:
+    """The built-in domains by group, with one text line each."""
+    from envs.domains import GROUPS, builtin_domain
+
+    lines = [
+        f"{name:<10} {group:<5} {builtin_domain(name).description}"
+        for group in ("base", "novel")
+        for name in GROUPS[group]
+    ]
+    return {"command": "domains", "groups": {k: list(v) for k, v in GROUPS.items()}, "lines": lines}

@@ -17,7 +17,9 @@ import cv2
 
 from envs.config import ConfigError, check_bounds
 from envs.domains import resolve_domains
+from ncl_nav import MAX_EPISODE_STEPS
 from ncl_nav.nav.perception import perception_help, resolve_perception
+from ncl_nav.nav.shield import SHIELD_MODES
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -28,8 +30,10 @@ class DemoConfig:
     seed: int = field(default=100, metadata={"help": "first episode seed"})
     domains: str = field(default="novel", metadata={"help": "names, groups or domain files"})
     perceptions: tuple[str, ...] = field(default=("ncl", "vision"), metadata={"help": perception_help})
+    shield: str = field(default="mask", metadata={"choices": SHIELD_MODES, "help": "safety shield"})
+    threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads"})
     policy: str | None = field(default=None, metadata={"help": "policy (default: shipped)"})
-    max_steps: int = field(default=500, metadata={"min": 1, "help": "episode step limit"})
+    max_steps: int = field(default=MAX_EPISODE_STEPS, metadata={"min": 1, "help": "episode step limit"})
     out: str = field(default="runs/demo", metadata={"help": "output directory"})
 
     def __post_init__(self):
@@ -50,7 +54,7 @@ def run_demo(config: DemoConfig) -> dict:
     from ncl_nav.experiments.stats import summarise
     from ncl_nav.rl.policy import Policy, resolve_policy
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(config.threads)
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     pol = Policy(resolve_policy(config.policy))
@@ -64,16 +68,18 @@ def run_demo(config: DemoConfig) -> dict:
             "NCLIndoorNav-v0",
             config=pol.config.env_config,
             perception=resolve_perception(p),
-            shield="mask",
+            shield=config.shield,
             domains=domains,
             render_mode="rgb_array",
             max_episode_steps=config.max_steps,
         )
         grab = (lambda i, env=env: frames.append(env.render()) if i == 0 else None) if p == first else None
-        recs = run_episodes(
-            env, lambda o, env=env: pol.act(o, env.observation_space, env.action_space), plan, on_step=grab
-        )
-        env.close()
+        try:
+            recs = run_episodes(
+                env, lambda o, env=env: pol.act(o, env.observation_space, env.action_space), plan, on_step=grab
+            )
+        finally:
+            env.close()
         results[p] = {"summary": summarise(recs), "episodes": recs}
     video = out / "episode.mp4"
     if frames:

@@ -10,10 +10,8 @@ weights. The paper's full tables are :mod:`ncl_nav.experiments.fss_tables`.
 
 from __future__ import annotations
 
-import datetime
 import hashlib
 import json
-import platform
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -22,6 +20,7 @@ from pathlib import Path
 from envs.config import ConfigError, to_dict
 from ncl.evaluate import EvalConfig
 from ncl.train import PretrainConfig
+from ncl_nav.experiments.provenance import data_record, pretrain_record
 
 #: The standard datasets (the ``dataset generate`` arguments that make them).
 STANDARD_DATA = {
@@ -41,17 +40,13 @@ def logger(quiet: bool) -> Callable[[str], None]:
     return (lambda s: None) if quiet else (lambda s: print(s, file=sys.stderr, flush=True))
 
 
-def generate_data(
-    domains: str, samples: int, seed: int, per_shard: int, out: Path, desc: str, quiet: bool, workers: int = 2
-) -> dict:
-    """Generate (or resume) a dataset with a progress bar; returns its manifest."""
-    from tqdm import tqdm
+def generate_data(domains: str, samples: int, seed: int, per_shard: int, out: Path, desc: str, quiet: bool) -> dict:
+    """Generate (or resume) an on-demand dataset with a progress bar; returns the summary."""
+    from envs.dataset import DatasetConfig
+    from ncl_nav.experiments.datasets import GenerateRun, generate_dataset
 
-    from envs.dataset import DatasetConfig, generate
-
-    config = DatasetConfig(domains=domains, samples=samples, seed=seed, samples_per_shard=per_shard)
-    with tqdm(total=config.samples, unit="sample", desc=desc, disable=quiet, file=sys.stderr) as bar:
-        return generate(config, out, workers=workers, progress=bar.update)
+    dataset = DatasetConfig(domains=domains, samples=samples, seed=seed, samples_per_shard=per_shard)
+    return generate_dataset(GenerateRun(dataset=dataset, out=str(out), quiet=quiet, desc=desc))
 
 
 def standard_data(kind: str, quiet: bool = False) -> Path:
@@ -63,62 +58,6 @@ def standard_data(kind: str, quiet: bool = False) -> Path:
     print(f"generating the standard {kind} dataset in {out} (once; --data DIR uses another)", file=sys.stderr)
     generate_data(spec["domains"], spec["samples"], spec["seed"], spec["samples_per_shard"], out, f"{kind} data", quiet)
     return out
-
-
-def data_record(root: Path) -> dict:
-    """What a provenance record says about a dataset: its generation config and size."""
-    manifest = json.loads((Path(root) / "manifest.json").read_text())
-    cfg = manifest["config"]
-    w, h = cfg.get("resolution", (160, 120))
-    regenerate = (
-        f"ncl-nav dataset generate --domains {','.join(cfg['domains'])} --samples {manifest['total_samples']} "
-        f"--samples-per-shard {cfg['samples_per_shard']} --seed {cfg['seed']} --resolution {w}x{h} "
-        f"--out {root}"
-    )
-    return {
-        "path": str(root),
-        "domains": cfg.get("domains"),
-        "samples": manifest["total_samples"],
-        "seed": cfg.get("seed"),
-        "samples_per_shard": cfg.get("samples_per_shard"),
-        "resolution": cfg.get("resolution"),
-        "shards": len(manifest["shards"]),
-        "regenerate": regenerate,
-    }
-
-
-def command_line() -> str | None:
-    """The ``ncl-nav ...`` command being run (the console script or ``python -m ncl_nav.cli``)."""
-    if sys.argv and (
-        "ncl-nav" in sys.argv[0] or Path(sys.argv[0]).parts[-2:] in (("ncl_nav", "cli"), ("cli", "__main__.py"))
-    ):
-        return "ncl-nav " + " ".join(sys.argv[1:])
-    return None
-
-
-def pretrain_record(
-    method: str, config: PretrainConfig, model, data, root: Path, domains, figures: dict, note: str | None = None
-) -> dict:
-    """The provenance JSON written beside pretrained weights."""
-    import torch
-
-    trainable, total = model.parameter_counts()
-    record = {
-        "method": method,
-        "command": command_line(),
-        "pretrain": to_dict(config),
-        "model": model.config.to_dict(),
-        "data": data_record(root),
-        "data_domains": domains,
-        "frames": len(data),
-        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}",
-        "params": {"trainable": trainable, "total": total},
-        "figures": figures,
-    }
-    if note:
-        record["note"] = note
-    return record
 
 
 def eval_data(domains: str | None, data: str | None = None, quiet: bool = False) -> tuple[Path, list[str] | None]:
@@ -387,7 +326,7 @@ class FssFigure(EvalInputs):
     )
     rows: int = field(default=4, metadata={"min": 1, "help": "frames (rows)"})
     seed: int = field(default=0, metadata={"help": "support-frame choice"})
-    out: str = field(default="docs/results/fss_qualitative.png", metadata={"help": "output PNG"})
+    out: str = field(default="runs/fss/qualitative.png", metadata={"help": "output PNG"})
 
     def __post_init__(self):
         if not self.methods:

@@ -23,15 +23,8 @@ from pathlib import Path
 from envs.config import ConfigError, to_dict
 from ncl.evaluate import EvalConfig
 from ncl.train import PretrainConfig
-from ncl_nav.experiments.fss import (
-    FIG5_METHODS,
-    STANDARD_DATA,
-    data_record,
-    eval_data,
-    logger,
-    pretrain_record,
-    standard_data,
-)
+from ncl_nav.experiments.fss import DEFAULT_WEIGHTS_DIR, FIG5_METHODS, STANDARD_DATA, eval_data, logger, standard_data
+from ncl_nav.experiments.provenance import data_record, pretrain_record
 
 #: PretrainConfig fields that must agree for weights to be reused in a table (not method / log_every).
 _PRETRAIN_KEYS = ("steps", "batch", "shots", "lr", "weight_decay", "warmup", "flip", "jitter", "seed")
@@ -66,7 +59,7 @@ class TablesRun:
         },
     )
     weights_dir: str = field(
-        default="runs/fss/weights", metadata={"help": "where weights are read and pretrained into"}
+        default=DEFAULT_WEIGHTS_DIR, metadata={"help": "where weights are read and pretrained into"}
     )
     shipped: bool = field(default=True, metadata={"help": "never use the shipped ncl/weights"})
     plan: bool = field(

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from envs.config import ConfigError, check_bounds
 from envs.domains import Domain, resolve_domains
+from ncl_nav import MAX_EPISODE_STEPS
 from ncl_nav.experiments.episodes import episode_plan, run_episodes
 from ncl_nav.experiments.reports import write_report
 from ncl_nav.experiments.stats import summarise
@@ -45,16 +46,16 @@ class EvaluateConfig:
     domains: str = field(default="novel", metadata={"help": _DOMAINS_HELP})
     seed: int = field(default=0, metadata={"help": "first episode seed"})
     threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads"})
-    max_steps: int = field(default=500, metadata={"min": 1, "help": "episode step limit (the env's is 500)"})
+    max_steps: int = field(default=MAX_EPISODE_STEPS, metadata={"min": 1, "help": "episode step limit"})
     env_config: str | None = field(
         default=None, metadata={"help": "env preset (default: the one the policy was trained on)"}
     )
     out: str | None = field(default=None, metadata={"help": "write the summary and per-episode records as JSON"})
 
     def __post_init__(self):
-        check_bounds(self)
-        if self.shield not in SHIELD_MODES:
-            raise ConfigError(f"unknown shield {self.shield!r}; valid: {', '.join(SHIELD_MODES)}")
+        check_bounds(self)  # the shield's choices too
+        resolve_perception(self.perception)  # bad names fail before the policy loads
+        resolve_domains(self.domains)
 
 
 def evaluate_policy(
@@ -65,7 +66,7 @@ def evaluate_policy(
     domains: str | Sequence[Domain],
     seed: int,
     threads: int = 1,
-    max_steps: int = 500,
+    max_steps: int = MAX_EPISODE_STEPS,
     env_config: str | None = None,
 ) -> dict:
     """Summary + per-episode records of one (policy, perception, shield) configuration."""
@@ -138,7 +139,7 @@ def safety_matrix(
     domains="novel",
     seed: int = 0,
     workers: int = 2,
-    max_steps: int = 500,
+    max_steps: int = MAX_EPISODE_STEPS,
 ) -> dict:
     """Every perception × shield on the same episodes. ``policies`` maps a perception to its
     policy (protocol b) or has the key ``"*"`` for one policy for all (protocol a)."""
@@ -169,20 +170,20 @@ class SafetyConfig:
     )
     perceptions: tuple[str, ...] = field(default=DEFAULT_PERCEPTIONS, metadata={"help": perception_help})
     shields: tuple[str, ...] = field(
-        default=SHIELD_MODES, metadata={"help": f"shield modes, comma-separated: {', '.join(SHIELD_MODES)}"}
+        default=SHIELD_MODES,
+        metadata={"choices": SHIELD_MODES, "help": f"shield modes, comma-separated: {', '.join(SHIELD_MODES)}"},
     )
     episodes: int = field(default=200, metadata={"min": 1, "help": "episodes per configuration"})
     domains: str = field(default="novel", metadata={"help": _DOMAINS_HELP})
     seed: int = field(default=0, metadata={"help": "first episode seed"})
     workers: int = field(default=2, metadata={"min": 1, "help": "configurations run in parallel"})
-    max_steps: int = field(default=500, metadata={"min": 1, "help": "episode step limit (the env's is 500)"})
+    max_steps: int = field(default=MAX_EPISODE_STEPS, metadata={"min": 1, "help": "episode step limit"})
     out: str = field(default="runs/safety", metadata={"help": "output directory"})
 
     def __post_init__(self):
-        check_bounds(self)
-        bad = [s for s in self.shields if s not in SHIELD_MODES]
-        if bad or not self.shields:
-            raise ConfigError(f"unknown shield {', '.join(bad) or '(none)'}; valid: {', '.join(SHIELD_MODES)}")
+        check_bounds(self)  # every shield is one of SHIELD_MODES
+        if not self.shields:
+            raise ConfigError(f"shields must name at least one of: {', '.join(SHIELD_MODES)}")
         if not self.perceptions:
             raise ConfigError(f"perceptions must name at least one; {perception_help()}")
         for p in self.perceptions:
@@ -190,12 +191,17 @@ class SafetyConfig:
         self.policy_map()
 
     def policy_map(self) -> dict[str, str | None]:
-        """``{"*": policy, perception: own policy, ...}``."""
+        """``{"*": policy, perception: own policy, ...}``; every own policy names one of
+        ``perceptions``."""
         policies: dict[str, str | None] = {"*": self.policy}
         for item in self.own_policies:
             name, _, path = item.partition("=")
             if not path:
                 raise ConfigError(f"--own-policies item {item!r} must be PERCEPTION=PATH")
+            if name not in self.perceptions:
+                raise ConfigError(
+                    f"--own-policies names {name!r}, which is not among the perceptions ({', '.join(self.perceptions)})"
+                )
             policies[name] = path
         return policies
 
@@ -220,6 +226,7 @@ def benchmark_safety(config: SafetyConfig) -> dict:
         config.max_steps,
     )
     report["seconds"] = time.perf_counter() - t0
-    report["protocol"] = "b (own policies)" if len(policies) > 1 else "a (one policy, perceptions swapped)"
+    own = sorted(set(policies) - {"*"})
+    report["protocol"] = f"b (own policies for {', '.join(own)})" if own else "a (one policy, perceptions swapped)"
     report["paths"] = write_report(report, config.out)
     return report

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from envs.domains import resolve_domains
-from ncl_nav.experiments.fss import command_line
+from ncl_nav.experiments.provenance import command_line
 from ncl_nav.nav.perception import resolve_perception
 from ncl_nav.rl.config import TrainConfig
 

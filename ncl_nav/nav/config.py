@@ -110,6 +110,8 @@ class NavConfig:
 
 
 def _resolution(config: NavConfig, value) -> dict:
+    if not isinstance(value, (tuple, list)) or len(value) != 2:
+        raise ConfigError(f"resolution = {value!r} must be (width, height), e.g. (160, 120)")
     width, height = value
     return {"camera": dataclasses.replace(config.camera, width=width, height=height)}
 

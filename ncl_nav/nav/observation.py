@@ -1,8 +1,8 @@
 """The observation of ``NCLIndoorNav-v0``: its space, and the dict built from one step's inputs.
 
 Pure functions of (config, frame, mask, task, robot state): nothing here touches the world,
-the shield or a random generator, so a batched wrapper can build observations of many envs
-from one batched perception call.
+the shield or a random generator, so observations of many envs could be built from one
+batched perception call.
 """
 
 from __future__ import annotations
@@ -24,7 +24,11 @@ if TYPE_CHECKING:  # type hints only
 #: Upper bounds of the goal distance and the waypoint distance in the observation (metres).
 GOAL_RANGE, WAYPOINT_RANGE = 100.0, 2.0
 #: Bounds of the observed (v, ω): the robot's limits.
-VELOCITY_LOW, VELOCITY_HIGH = np.array([-1.0, -1.5], np.float32), np.array([1.0, 1.5], np.float32)
+
+
+def velocity_limits(config: NavConfig) -> np.ndarray:
+    """The robot's (max v, max ω): the velocity key's bounds."""
+    return np.array([config.robot.max_linear, config.robot.max_angular], np.float32)
 
 
 def observation_space(config: NavConfig) -> spaces.Dict:
@@ -35,7 +39,7 @@ def observation_space(config: NavConfig) -> spaces.Dict:
         "scan": spaces.Box(0.0, 1.0, (config.scan_bins,), np.float32),
         "goal": spaces.Box(np.array([0, -1, -1], np.float32), np.array([GOAL_RANGE, 1, 1], np.float32)),
         "waypoint": spaces.Box(np.array([0, -1, -1], np.float32), np.array([WAYPOINT_RANGE, 1, 1], np.float32)),
-        "velocity": spaces.Box(VELOCITY_LOW, VELOCITY_HIGH),
+        "velocity": spaces.Box(-velocity_limits(config), velocity_limits(config)),
     }
     if config.include_rgb:
         obs["rgb"] = spaces.Box(0, 255, (config.camera.height, config.camera.width, 3), np.uint8)
@@ -53,12 +57,13 @@ def observe(config: NavConfig, frame: Frame, mask: np.ndarray, task: NavTask, st
     wx, wy = task.waypoint
     wd = math.hypot(wx - s.x, wy - s.y)
     wb = math.atan2(wy - s.y, wx - s.x) - s.yaw
+    limits = velocity_limits(config)
     obs = {
         "freespace": small[None].astype(np.uint8) * 255,
         "scan": np.clip(bins, 0.0, 1.0).astype(np.float32),
         "goal": np.array([min(task.distance, GOAL_RANGE), math.cos(bearing), math.sin(bearing)], np.float32),
         "waypoint": np.array([min(wd, WAYPOINT_RANGE), math.cos(wb), math.sin(wb)], np.float32),
-        "velocity": np.clip(np.array([s.v, s.omega], np.float32), VELOCITY_LOW, VELOCITY_HIGH).astype(np.float32),
+        "velocity": np.clip(np.array([s.v, s.omega], np.float32), -limits, limits).astype(np.float32),
     }
     if config.include_rgb:
         obs["rgb"] = frame.rgb

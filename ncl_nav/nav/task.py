@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from envs.config import ConfigError
 from envs.planning import OccupancyGrid, astar, descend, distance_field, field_at, map_free_space
 
 #: Object kinds a building's map does not know (they move between mapping and driving).
@@ -72,7 +73,7 @@ class Floor:
             length = sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(cells[:-1], cells[1:])) * grid.resolution
             if min_distance <= length <= max_distance:
                 return NavTask(self, start, goal, length, success_radius, lookahead)
-        raise RuntimeError(
+        raise ConfigError(
             f"no start/goal pair {min_distance}-{max_distance} m apart in {self.name}; lower min_goal_distance"
         )
 

@@ -1,12 +1,31 @@
-"""The configuration of a PPO run (the ``ncl-nav train`` flags are generated from it)."""
+"""The configuration of a PPO run and of its DAgger warm start (the ``ncl-nav train`` flags are generated from it)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ncl_nav import MAX_EPISODE_STEPS
 from ncl_nav.nav.config import PRESETS
 from ncl_nav.nav.perception import perception_help
 from ncl_nav.nav.shield import SHIELD_MODES
+
+
+@dataclass(frozen=True)
+class ImitationConfig:
+    """DAgger warm start: expert episodes, rounds, the supervised fit."""
+
+    episodes: int = field(default=120, metadata={"min": 0})  # round 0, the expert drives
+    rounds: int = field(default=2, metadata={"min": 0})  # DAgger rounds after round 0
+    round_episodes: int = field(default=60, metadata={"min": 1})
+    beta: float = 0.3  # probability that the expert drives a step in a DAgger round
+    epochs: int = 6
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    log_std: float = -1.0  # the Gaussian's log std handed to PPO (std 0.37 in [-1, 1] units)
+    max_steps: int = MAX_EPISODE_STEPS
+
+
+_IMITATION = ImitationConfig()
 
 
 @dataclass(frozen=True)
@@ -42,8 +61,12 @@ class TrainConfig:
             "help": "DAgger warm start from the scripted expert: expert episodes (0: PPO from scratch)",
         },
     )
-    dagger_rounds: int = field(default=2, metadata={"min": 0, "help": "DAgger rounds after the expert's"})
-    dagger_episodes: int = field(default=60, metadata={"min": 1, "help": "episodes per DAgger round"})
+    dagger_rounds: int = field(
+        default=_IMITATION.rounds, metadata={"min": 0, "help": "DAgger rounds after the expert's"}
+    )
+    dagger_episodes: int = field(
+        default=_IMITATION.round_episodes, metadata={"min": 1, "help": "episodes per DAgger round"}
+    )
 
     def __post_init__(self):
         from envs.config import check_bounds

@@ -19,27 +19,13 @@ from __future__ import annotations
 
 import math
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
+from ncl_nav import MAX_EPISODE_STEPS
+from ncl_nav.rl.config import ImitationConfig
 from ncl_nav.rl.policy import VECTOR_KEYS, normalise
-
-
-@dataclass(frozen=True)
-class ImitationConfig:
-    """DAgger warm start: expert episodes, rounds, the supervised fit."""
-
-    episodes: int = field(default=120, metadata={"min": 0})  # round 0, the expert drives
-    rounds: int = field(default=2, metadata={"min": 0})  # DAgger rounds after round 0
-    round_episodes: int = field(default=60, metadata={"min": 1})
-    beta: float = 0.3  # probability that the expert drives a step in a DAgger round
-    epochs: int = 6
-    batch_size: int = 256
-    learning_rate: float = 1e-3
-    log_std: float = -1.0  # the Gaussian's log std handed to PPO (std 0.37 in [-1, 1] units)
-    max_steps: int = 500
 
 
 def _rollout(job: tuple) -> list[dict]:
@@ -95,7 +81,7 @@ def collect(
     student=None,
     rms=None,
     beta: float = 1.0,
-    max_steps: int = 500,
+    max_steps: int = MAX_EPISODE_STEPS,
     workers: int = 2,
 ) -> list[dict]:
     """Episodes with seeds ``seeds`` split across ``workers`` processes."""

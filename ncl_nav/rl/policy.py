@@ -17,7 +17,7 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from envs.config import ConfigError
+from envs.config import ConfigError, from_dict
 from ncl_nav.rl.config import TrainConfig
 
 VECTOR_KEYS = ("scan", "goal", "waypoint", "velocity")
@@ -148,7 +148,10 @@ class Policy:
         if meta.get("format") != "ncl-nav-policy/1":
             raise ConfigError(f"{path} is not an ncl-nav policy (format {meta.get('format')!r})")
         self.path, self.meta = path, meta
-        self.config = TrainConfig(**json.loads(meta["config"]))
+        try:
+            self.config = from_dict(TrainConfig, json.loads(meta.get("config", "{}")))
+        except (ConfigError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"{path} holds no ncl-nav training config: {exc}") from None
         self.clip, self.eps = float(meta["clip_obs"]), float(meta["epsilon"])
         self.rms = {
             k.split(".")[1]: (

@@ -22,8 +22,8 @@ import torch
 
 from envs.domains import resolve_domains
 from ncl_nav.nav.perception import resolve_perception
-from ncl_nav.rl.config import TrainConfig
-from ncl_nav.rl.imitation import ImitationConfig, warm_start
+from ncl_nav.rl.config import ImitationConfig, TrainConfig
+from ncl_nav.rl.imitation import warm_start
 from ncl_nav.rl.policy import POLICY_KWARGS, VECTOR_KEYS, _sb3_extractor, export
 
 

@@ -28,7 +28,7 @@ class Perception(ABC):
 
     #: True if :meth:`predict` needs the ground-truth labels (only the oracle does).
     needs_truth: bool = False
-    #: True if :meth:`adapt` learns from support frames (the env then renders them).
+    #: True if :meth:`adapt` learns from support frames (the env then records them).
     needs_support: bool = False
 
     def adapt(self, support: Sequence[SupportFrame], key: str | None = None) -> None:

@@ -1,9 +1,10 @@
-"""Few-shot segmenters as env perception plug-ins (``ncl``, ``vision``, ``panet``).
+"""Few-shot segmenters as env perception plug-ins (``ncl``, ``vision``, ``panet``, ``cwt``, ``bam``, or any
+weights file written by ``ncl-nav fss pretrain``).
 
 A :class:`LearnedPerception` loads a method's weights (the shipped ones by default), adapts
 them to each new domain from the env's support frames with the paper's protocol
 (:func:`ncl.adapt.adapt`), keeps one adaptation per domain, and predicts freespace for single
-frames or batches (a vectorised env's observations go through in one pass). Frames at
+frames or batches (:meth:`LearnedPerception.predict_batch`, one encoder pass). Frames at
 another resolution than the model's are resized in and the mask resized back, so the
 ``fast`` preset's 80×60 camera works with weights trained at 160×120.
 """
@@ -15,6 +16,7 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
+from envs.config import ConfigError
 from ncl_nav.nav.perception.base import Perception, SupportFrame
 
 
@@ -23,17 +25,11 @@ class LearnedPerception(Perception):
 
     needs_support = True
 
-    def __init__(
-        self, method: str | None = "ncl", weights: str | None = None, adapt_config=None, threads: int | None = None
-    ):
-        import torch
-
+    def __init__(self, method: str | None = "ncl", weights: str | None = None, adapt_config=None):
         from ncl.adapt import AdaptConfig
         from ncl.models import variant_name
         from ncl.weights import load
 
-        if threads is not None:
-            torch.set_num_threads(threads)
         self.model = load(weights or method)
         self.method = variant_name(self.model.config)
         self.adapt_config = adapt_config or AdaptConfig()
@@ -56,7 +52,7 @@ class LearnedPerception(Perception):
     def _check_scan(self, scan: np.ndarray) -> np.ndarray:
         n = self.model.config.num_beams
         if scan.shape[-1] != n:
-            raise ValueError(f"scan has {scan.shape[-1]} beams; the {self.method} model needs {n}")
+            raise ConfigError(f"scan has {scan.shape[-1]} beams; the {self.method} model needs {n}")
         return scan.reshape(-1, n)
 
     def adapt(self, support: Sequence[SupportFrame], key: str | None = None) -> None:

@@ -5,6 +5,12 @@ The values below were recorded before the codebase was reorganised into layered 
 torch thread): the shipped policy driving three novel-building episodes with oracle and with
 NCL perception behind the mask shield. A refactor that changes any step of the env, the
 shield, the perception or the policy changes them.
+
+The episodes are not bit-exact across machines: the policy (and NCL) are torch networks, and
+torch's CPU kernels pick their vector width from the processor (AVX2, AVX-512), so actions
+differ in the last bits and over a hundred steps the path drifts by millimetres (measured: 1 mm
+with oracle and 5 mm with NCL in 12 m between two CI hosts, with the same discrete outcomes). The
+test therefore pins the discrete outcome exactly and path length and SPL to a tolerance.
 """
 
 from __future__ import annotations
@@ -90,6 +96,10 @@ RECORDED = {
 }
 
 
+# Metres of path (and SPL units): 4x the largest cross-machine drift measured.
+TOLERANCE = 0.02
+
+
 @pytest.mark.parametrize("perception", sorted(RECORDED))
 def test_three_episode_evaluate_is_unchanged(perception):
     threads = torch.get_num_threads()
@@ -101,5 +111,5 @@ def test_three_episode_evaluate_is_unchanged(perception):
     for got, want in zip(result["episodes"], RECORDED[perception], strict=True):
         for key in ("seed", "domain", "success", "collision", "collision_classes", "steps", "interventions"):
             assert got[key] == want[key], f"{perception} episode {want['seed']}: {key} {got[key]!r} != {want[key]!r}"
-        assert math.isclose(got["path_length"], want["path_length"], abs_tol=1e-6)
-        assert math.isclose(got["spl"], want["spl"], abs_tol=1e-6)
+        assert math.isclose(got["path_length"], want["path_length"], abs_tol=TOLERANCE)
+        assert math.isclose(got["spl"], want["spl"], abs_tol=TOLERANCE)

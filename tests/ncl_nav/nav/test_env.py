@@ -38,7 +38,7 @@ def test_gymnasium_and_sb3_env_checkers(env):
     check_env(env.unwrapped)
     with warnings.catch_warnings():
         # SB3 warns that a 30x40 mask is below its default CnnPolicy's 36x36 minimum; the
-        # policies of step 4 use their own small mask extractor, so the warning is moot.
+        # project's policies use their own small mask extractor, so the warning is moot.
         warnings.filterwarnings("ignore", message="The minimal resolution for an image")
         sb3_check_env(env.unwrapped)
 

@@ -1,0 +1,72 @@
+"""Provenance records: what command, data, config, machine and date produced an artifact.
+
+Written beside every shipped weights file and policy, and into every result, so a number can
+be traced to the command that made it.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import platform
+import sys
+from pathlib import Path
+
+from envs.config import to_dict
+from ncl.train import PretrainConfig
+
+
+def command_line() -> str | None:
+    """The ``ncl-nav ...`` command being run (the console script or ``python -m ncl_nav.cli``)."""
+    if sys.argv and (
+        "ncl-nav" in sys.argv[0] or Path(sys.argv[0]).parts[-2:] in (("ncl_nav", "cli"), ("cli", "__main__.py"))
+    ):
+        return "ncl-nav " + " ".join(sys.argv[1:])
+    return None
+
+
+def data_record(root: Path) -> dict:
+    """What a provenance record says about a dataset: its generation config and size."""
+    manifest = json.loads((Path(root) / "manifest.json").read_text())
+    cfg = manifest["config"]
+    w, h = cfg.get("resolution", (160, 120))
+    regenerate = (
+        f"ncl-nav dataset generate --domains {','.join(cfg['domains'])} --samples {manifest['total_samples']} "
+        f"--samples-per-shard {cfg['samples_per_shard']} --seed {cfg['seed']} --resolution {w}x{h} "
+        f"--out {root}"
+    )
+    return {
+        "path": str(root),
+        "domains": cfg.get("domains"),
+        "samples": manifest["total_samples"],
+        "seed": cfg.get("seed"),
+        "samples_per_shard": cfg.get("samples_per_shard"),
+        "resolution": cfg.get("resolution"),
+        "shards": len(manifest["shards"]),
+        "regenerate": regenerate,
+    }
+
+
+def pretrain_record(
+    method: str, config: PretrainConfig, model, data, root: Path, domains, figures: dict, note: str | None = None
+) -> dict:
+    """The provenance JSON written beside pretrained weights."""
+    import torch
+
+    trainable, total = model.parameter_counts()
+    record = {
+        "method": method,
+        "command": command_line(),
+        "pretrain": to_dict(config),
+        "model": model.config.to_dict(),
+        "data": data_record(root),
+        "data_domains": domains,
+        "frames": len(data),
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}",
+        "params": {"trainable": trainable, "total": total},
+        "figures": figures,
+    }
+    if note:
+        record["note"] = note
+    return record
