@@ -3,6 +3,7 @@
     python benchmarks/bench_env.py                    # 160x120, oracle perception, mask shield
     python benchmarks/bench_env.py --soundness 50     # random-policy episodes per shield mode
     python benchmarks/bench_env.py --soundness 0 --steps 0 --agent-episodes 100   # reference agent
+    python benchmarks/bench_env.py --steps 0 --soundness 0 --sensors-compare 300  # realistic vs ideal, NCL in the loop
 
 Throughput is measured with a random policy on one env and on a 2-worker async vector env.
 The ratio compares a full env step with the render + lidar time measured in the same run
@@ -122,6 +123,21 @@ def scripted(episodes: int, **kwargs) -> dict:
     }
 
 
+def sensors_compare(steps: int, perception: str = "ncl", config: str = "default", rounds: int = 2) -> dict:
+    """An env step with ``perception`` in the loop on each sensor preset, interleaved in one run so
+    both see the same machine load; returns each preset's ms per step and realistic / ideal."""
+    out: dict = {"perception": perception, "config": config, "steps": steps}
+    for name in ("ideal", "realistic"):
+        out[name] = []
+    for _ in range(rounds):
+        for name in ("ideal", "realistic"):
+            out[name].append(single_env(steps, config=config, perception=perception, sensors=name)["step_ms"])
+    for name in ("ideal", "realistic"):
+        out[f"{name}_step_ms"] = float(np.median(out.pop(name)))
+    out["ratio"] = out["realistic_step_ms"] / out["ideal_step_ms"]
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="default")
@@ -130,6 +146,7 @@ def main() -> None:
     ap.add_argument("--soundness", type=int, default=20, help="episodes per shield mode (0: skip)")
     ap.add_argument("--shields", default="none,lidar,mask", help="shield modes for the soundness count")
     ap.add_argument("--agent-episodes", type=int, default=0, help="scripted-agent episodes on all domains (0: skip)")
+    ap.add_argument("--sensors-compare", type=int, default=0, help="steps per preset, NCL in the loop (0: skip)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     summary = {"config": args.config}
@@ -158,6 +175,13 @@ def main() -> None:
             f"scripted agent (oracle, mask shield, all domains): success {100 * r['success_rate']:.1f}% "
             f"({args.agent_episodes} episodes), episodes with a collision {r['episodes_with_collision']}, "
             f"SPL {r['spl']:.3f}, per domain (episodes, successes) {r['by_domain']}"
+        )
+    if args.sensors_compare:
+        r = sensors_compare(args.sensors_compare, config=args.config)
+        summary["sensors_compare"] = r
+        print(
+            f"env step with {r['perception']} in the loop ({args.config}): ideal {r['ideal_step_ms']:.2f} ms, "
+            f"realistic {r['realistic_step_ms']:.2f} ms, realistic / ideal = {r['ratio']:.2f}"
         )
     if args.json:
         print(json.dumps(summary, sort_keys=True))

@@ -21,9 +21,20 @@ import numpy as np
 
 from envs import semantics as sem
 from envs.building import generate_building
+from envs.camera_effects import ImagingConfig
 from envs.config import ConfigError, check_bounds
 from envs.domains import Domain, resolve_domains
 from envs.recording import DriveConfig, DriveStats, drive
+from envs.sensor_presets import (
+    DEFAULT_SENSORS,
+    IMAGING_PRESETS,
+    LIDAR_PRESETS,
+    SENSOR_PRESETS,
+    imaging_preset,
+    lidar_preset,
+    preset_name,
+    sensor_preset,
+)
 from envs.shards import MANIFEST, load_manifest, read_meta, shard_name, write_json_atomic, write_shard
 from envs.specs import CameraConfig, LidarConfig
 from envs.world import World
@@ -47,7 +58,19 @@ class DatasetConfig:
     seed: int = field(default=0, metadata={"min": 0, "help": "dataset seed"})
     samples_per_shard: int = field(default=500, metadata={"min": 1, "help": "frames per shard (one building each)"})
     frame_every: int = field(default=1, metadata={"min": 1, "help": "record every n-th 10 Hz control step"})
-    lidar: LidarConfig = field(default_factory=LidarConfig)
+    sensors: str = field(
+        default=DEFAULT_SENSORS,
+        metadata={"choices": tuple(SENSOR_PRESETS), "help": "sensor preset: realistic (the default) or ideal"},
+    )
+    # A lidar preset name (or a LidarConfig) / an imaging preset name (or an ImagingConfig) in place
+    # of the sensor preset's; resolved to the config itself here.
+    lidar: LidarConfig | str | None = field(
+        default=None, metadata={"choices": lambda: tuple(LIDAR_PRESETS), "help": "lidar preset (default: the sensors')"}
+    )
+    imaging: ImagingConfig | str | None = field(
+        default=None,
+        metadata={"choices": lambda: tuple(IMAGING_PRESETS), "help": "camera imaging preset (default: the sensors')"},
+    )
     drive: DriveConfig = field(default_factory=DriveConfig)
 
     def __post_init__(self):
@@ -55,10 +78,15 @@ class DatasetConfig:
         w, h = self.resolution
         if not (isinstance(w, int) and isinstance(h, int)) or w < 8 or h < 8:
             raise ConfigError(f"resolution = {self.resolution!r} must be two integers of at least 8 (width, height)")
+        preset = sensor_preset(self.sensors)
+        if not isinstance(self.lidar, LidarConfig):
+            object.__setattr__(self, "lidar", lidar_preset(self.lidar or preset.lidar))
+        if not isinstance(self.imaging, ImagingConfig):
+            object.__setattr__(self, "imaging", imaging_preset(self.imaging or preset.imaging))
 
     @property
     def camera(self) -> CameraConfig:
-        return CameraConfig(width=self.resolution[0], height=self.resolution[1])
+        return CameraConfig(width=self.resolution[0], height=self.resolution[1], imaging=self.imaging)
 
 
 @dataclass(frozen=True)
@@ -117,13 +145,14 @@ def _generate_shard(job: tuple[DatasetConfig, Domain, ShardPlan, str]) -> dict:
     building_seed, drive_seed = shard_seeds(config.seed, plan.domain, plan.building)
     building = generate_building(domain, building_seed)
     stats = DriveStats()
-    frames = {k: [] for k in ("rgb", "scan", "scan_class", "labels", "pose")}
+    frames = {k: [] for k in ("rgb", "scan", "scan_class", "labels", "pose", "scan_age")}
     with World(building, camera=config.camera, lidar=config.lidar) as world:
         rng = np.random.default_rng(drive_seed)
         for f in drive(world, rng, plan.count, config.frame_every, config.drive, stats):
             for k in frames:
                 frames[k].append(getattr(f, k))
     arrays = {k: np.stack(v) for k, v in frames.items()}
+    arrays["scan_age"] = arrays["scan_age"].astype(np.float32)
     arrays["freespace"] = sem.freespace(arrays["labels"])
     meta = {
         "index": plan.index,
@@ -166,7 +195,14 @@ def _config_record(config: DatasetConfig, domains: list[Domain]) -> dict:
             "extrinsics_base_from_camera": cam.extrinsics.tolist(),
             "vfov_deg": cam.vfov_deg,
         },
-        "lidar": {**asdict(config.lidar), "beam_angle_convention": "beam i at 2*pi*i/num_beams CCW from forward"},
+        "sensors": preset_name(cam, config.lidar) or "custom",
+        "lidar": {
+            **asdict(config.lidar),
+            "beam_angle_convention": "beam i at angle_min + i * increment CCW from forward"
+            if config.lidar.angle_min_deg or config.lidar.angle_increment_deg
+            else "beam i at 2*pi*i/num_beams CCW from forward",
+            "native_beams_per_revolution": config.lidar.native_beams,
+        },
         "drive": asdict(config.drive),
         "classes": [{"id": c.id, "name": c.name} for c in sem.CLASSES],
     }

@@ -20,6 +20,7 @@ from importlib import resources
 from pathlib import Path
 
 from envs.config import ConfigError, from_dict, to_dict
+from envs.sensor_presets import LIDAR_PRESETS
 from envs.textures import MATERIALS
 
 try:  # Python >= 3.11
@@ -150,10 +151,13 @@ class FurnitureSpec:
 
 @dataclass(frozen=True)
 class LidarMountSpec:
-    """Lidar misregistration drawn per building: the paper's "unregistered" depth."""
+    """The lidar in this domain's buildings: its misregistration, drawn per building (the paper's
+    "unregistered" depth), and optionally another scanner than the robot's (``preset``, a name of
+    :data:`envs.sensor_presets.LIDAR_PRESETS`: a fleet whose robots carry other lidars here)."""
 
     yaw_offset_deg: Range = field(default=(-3.0, 3.0), metadata={**_RANGE, "min": -45.0, "max": 45.0})
     offset_m: float = field(default=0.02, metadata={"min": 0.0, "max": 0.2})
+    preset: str | None = field(default=None, metadata={"choices": lambda: tuple(LIDAR_PRESETS)})
 
 
 @dataclass(frozen=True)

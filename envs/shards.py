@@ -2,7 +2,8 @@
 
 A shard is a zip of ``.npy`` arrays (``rgb`` N×H×W×3 uint8, ``scan`` N×B float32,
 ``scan_class`` N×B uint8, ``labels`` N×H×W uint8, ``freespace`` N×H×W uint8, ``pose`` N×3
-float32) plus ``meta.json``. Zip entries carry a fixed timestamp so the same data gives
+float32, ``scan_age`` N float32: seconds since the scan's last beam) plus ``meta.json``.
+Zip entries carry a fixed timestamp so the same data gives
 byte-identical files, and shards are written to a temporary name and renamed into place,
 so a shard that exists under its final name is complete.
 """
@@ -20,7 +21,9 @@ import numpy as np
 
 from envs.config import ConfigError
 
-ARRAYS: tuple[str, ...] = ("rgb", "scan", "scan_class", "labels", "freespace", "pose")
+ARRAYS: tuple[str, ...] = ("rgb", "scan", "scan_class", "labels", "freespace", "pose", "scan_age")
+# Arrays that shards written before they existed lack, with the value they implied.
+_IMPLIED = {"scan_age": lambda meta: np.zeros(meta["count"], dtype=np.float32)}
 MANIFEST = "manifest.json"
 _EPOCH = (1980, 1, 1, 0, 0, 0)  # the zip format's earliest date: no wall clock in the bytes
 
@@ -67,7 +70,13 @@ def read_shard(path: str | Path, arrays: tuple[str, ...] = ARRAYS) -> tuple[dict
     try:
         with zipfile.ZipFile(path) as zf:
             meta = json.loads(zf.read("meta.json"))
-            out = {a: np.load(io.BytesIO(zf.read(f"{a}.npy")), allow_pickle=False) for a in arrays}
+            names = set(zf.namelist())
+            out = {
+                a: np.load(io.BytesIO(zf.read(f"{a}.npy")), allow_pickle=False)
+                if f"{a}.npy" in names or a not in _IMPLIED
+                else _IMPLIED[a](meta)
+                for a in arrays
+            }
     except (zipfile.BadZipFile, KeyError, ValueError) as exc:
         raise ConfigError(f"{path} is not a valid ncl-nav shard ({exc}); regenerate it") from None
     return out, meta

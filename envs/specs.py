@@ -5,8 +5,9 @@ Conventions (also written into every dataset manifest):
 - Robot base frame: x forward, y left, z up; origin at the footprint centre on the floor.
 - Camera frame: OpenCV (x right, y down, z forward). Intrinsics are in pixel-index
   coordinates (the centre of the top-left pixel is (0, 0)).
-- Lidar beam ``i`` points at angle ``2π i / num_beams`` counter-clockwise from the robot's
-  forward axis. No return (or a dropout) reads ``max_range`` with hit class ``void``.
+- Lidar beam ``i`` points at bearing ``angle_min + i * increment`` counter-clockwise from the
+  robot's forward axis (by default ``2π i / num_beams``). No return (or a dropout) reads
+  ``max_range`` with hit class ``void``.
 
 The shield, the observation and the few-shot models use these without a simulator, so
 this module imports numpy only; :mod:`envs.sensors` and :mod:`envs.robot` simulate them.
@@ -19,12 +20,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from envs.camera_effects import REALISTIC, ImagingConfig
 from envs.config import ConfigError, check_bounds
 
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """Front RGB camera: resolution, field of view and mount on the robot."""
+    """Front RGB camera: resolution, field of view, mount on the robot and imaging pipeline.
+
+    ``imaging`` is how light becomes the 8-bit image (:mod:`envs.camera_effects`: supersampling,
+    motion blur, auto exposure, vignetting, shot and read noise, JPEG); the default is the
+    realistic pipeline. ``noise_std`` is the Gaussian noise of the ideal pipeline only (the
+    realistic one has its own noise model).
+    """
 
     width: int = field(default=160, metadata={"min": 8})
     height: int = field(default=120, metadata={"min": 8})
@@ -34,6 +42,7 @@ class CameraConfig:
     near: float = 0.05
     far: float = 15.0
     noise_std: float = field(default=2.0, metadata={"min": 0.0})  # sensor noise in 8-bit levels
+    imaging: ImagingConfig = REALISTIC
 
     def __post_init__(self):
         if self.width < 8 or self.height < 8:  # named as a resolution: that is how users give it
@@ -85,17 +94,59 @@ class CameraConfig:
         )
 
 
+MIXED_PIXELS = ("none", "blend", "drop")
+
+
 @dataclass(frozen=True)
 class LidarConfig:
-    """A planar 1D lidar: beams, plane height, range and noise."""
+    """A planar 1D lidar: the scan it reports, and the scanner that measures it.
+
+    The defaults are an RPLIDAR A1-class triangulation scanner (:data:`envs.sensor_presets.LIDAR_PRESETS`
+    holds it and the other datasheet presets, and ``ideal``, the thin-ray model without any effect).
+
+    *The reported scan* (what the env, the dataset and the models see): ``num_beams`` ranges, beam ``i``
+    at bearing ``angle_min_deg + i * increment`` counter-clockwise from the robot's forward axis
+    (``angle_increment_deg = 0`` means ``360 / num_beams``), clipped to ``[min_range, max_range]``;
+    no return reads ``max_range`` with hit class ``void``. ``max_range`` is the processing range:
+    returns beyond it are no returns.
+
+    *The scanner*: native beams every ``native_increment_deg`` (0: the reported spacing) over
+    ``fov_deg`` centred on forward, resampled to the reported beams by the nearest reported bearing
+    (a bin keeps its nearest return, as a scan downsampler would); one revolution takes
+    ``1 / rate_hz`` s, swept counter-clockwise from behind the robot, every beam cast from the pose
+    the robot had when it fired (scan skew; ``rate_hz = 0``: an instantaneous scan at the
+    observation); each revolution starts at a random phase within one native step
+    (``phase_jitter``), so a thin leg between two beams is hit in some scans only. A beam is a cone
+    of ``divergence_mrad`` cast as ``sub_rays`` rays; where they disagree by more than
+    ``mixed_gap_m`` (an edge), ``mixed_pixels`` returns their ``blend`` (a phantom point between the
+    surfaces, as triangulation and ToF scanners do at edges), ``drop``s it, or (``none``) keeps the
+    nearest. Range noise is ``noise_std`` m plus ``noise_rel`` of the range (triangulation: it grows
+    with range). With ``surface_returns`` a return needs enough power: the surface's reflectivity
+    and specular lobe (:data:`envs.semantics.CLASSES`) times the cosine of incidence, over the
+    squared range, against a white target at ``rated_range_m`` (the datasheet's range); dark legs far
+    away and any surface at grazing incidence drop out. ``dropout`` is a uniform extra loss.
+    """
 
     num_beams: int = field(default=360, metadata={"min": 4})
+    angle_min_deg: float = field(default=0.0, metadata={"min": -360.0, "max": 360.0})
+    angle_increment_deg: float = field(default=0.0, metadata={"min": -360.0, "max": 360.0})
     height: float = 0.35  # above low boxes (≤ 0.20 m), below chair seats and table tops
-    min_range: float = field(default=0.05, metadata={"min": 0.0})
+    min_range: float = field(default=0.15, metadata={"min": 0.0})
     max_range: float = field(default=5.0, metadata={"min": 0.0})
-    noise_std: float = field(default=0.01, metadata={"min": 0.0, "max": 1.0})  # metres
-    dropout: float = field(default=0.005, metadata={"min": 0.0, "max": 0.999})  # probability a beam returns nothing
+    noise_std: float = field(default=0.0, metadata={"min": 0.0, "max": 1.0})  # metres
+    noise_rel: float = field(default=0.01, metadata={"min": 0.0, "max": 0.5})  # of the range
+    dropout: float = field(default=0.002, metadata={"min": 0.0, "max": 0.999})  # uniform extra loss
     mount_xy: tuple[float, float] = (0.0, 0.0)
+    native_increment_deg: float = field(default=0.0, metadata={"min": 0.0, "max": 10.0})
+    fov_deg: float = field(default=360.0, metadata={"min": 1.0, "max": 360.0})
+    rate_hz: float = field(default=5.5, metadata={"min": 0.0, "max": 1000.0})
+    phase_jitter: bool = True
+    divergence_mrad: float = field(default=5.0, metadata={"min": 0.0, "max": 100.0})
+    sub_rays: int = field(default=3, metadata={"min": 1, "max": 16})
+    mixed_pixels: str = field(default="blend", metadata={"choices": MIXED_PIXELS})
+    mixed_gap_m: float = field(default=0.10, metadata={"min": 0.0})
+    surface_returns: bool = True
+    rated_range_m: float = field(default=12.0, metadata={"min": 0.1})
 
     def __post_init__(self):
         check_bounds(self)
@@ -103,9 +154,44 @@ class LidarConfig:
             raise ConfigError(f"need 0 < min_range < max_range, got {self.min_range}, {self.max_range}")
 
     @property
+    def increment_deg(self) -> float:
+        """Signed bearing step between reported beams (degrees)."""
+        return self.angle_increment_deg or 360.0 / self.num_beams
+
+    @property
     def angles(self) -> np.ndarray:
-        """Nominal beam angles (radians, CCW from forward)."""
-        return np.arange(self.num_beams) * (2 * math.pi / self.num_beams)
+        """Reported beam bearings (radians, CCW from forward)."""
+        if self.angle_min_deg == 0.0 and self.angle_increment_deg == 0.0:
+            return np.arange(self.num_beams) * (2 * math.pi / self.num_beams)  # exactly as ever (ideal is bit-exact)
+        return np.radians(self.angle_min_deg + np.arange(self.num_beams) * self.increment_deg)
+
+    @property
+    def native_step_deg(self) -> float:
+        """Bearing step between the scanner's own beams (degrees)."""
+        return self.native_increment_deg or abs(self.increment_deg)
+
+    @property
+    def native_beams(self) -> int:
+        """Beams per revolution; a scanner short of 360° has beams at both ends (811 at 1/3° over 270°)."""
+        return int(round(self.fov_deg / self.native_step_deg)) + (self.fov_deg < 360.0)
+
+    @property
+    def full_circle(self) -> bool:
+        """Whether the reported beams cover 360° (so bearings wrap)."""
+        return abs(abs(self.increment_deg) * self.num_beams - 360.0) < 1e-6
+
+    @property
+    def ideal(self) -> bool:
+        """Thin rays, one per reported beam, cast at once with no surface model: the simple scanner."""
+        return (
+            self.rate_hz == 0
+            and not self.phase_jitter
+            and self.sub_rays == 1
+            and not self.surface_returns
+            and self.native_increment_deg in (0.0, abs(self.increment_deg))
+            and self.fov_deg == 360.0
+            and self.full_circle
+        )
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from envs import semantics as sem
 from envs.building import Building
 from envs.objects import spawn
 from envs.robot import Robot, configure_physics
+from envs.sensor_presets import lidar_preset
 from envs.sensors import Camera, Lidar
 from envs.specs import CameraConfig, LidarConfig, RobotConfig
 
@@ -35,6 +36,7 @@ class Frame:
     scan: np.ndarray  # float32 [num_beams] metres
     scan_class: np.ndarray  # uint8 [num_beams] class of each hit
     pose: np.ndarray  # float32 (x, y, yaw)
+    scan_age: float = 0.0  # seconds since the scan's last beam (a rotating lidar's latest complete scan)
 
     @property
     def freespace(self) -> np.ndarray:
@@ -69,6 +71,8 @@ class World:
         self._add(self.robot.body, [sem.ROBOT] * 6)
         self.camera = Camera(self.client, camera)
         half = tuple(0.5 * v for v in self.robot.config.footprint)
+        if building.domain.lidar.preset is not None:  # this domain's robots carry another scanner
+            lidar = lidar_preset(building.domain.lidar.preset)
         self.lidar = Lidar(self.client, lidar, footprint_half=half)
         self.lidar.set_misregistration(building.lidar_yaw_offset, building.lidar_offset_xy)
         self.label_lut = self._make_lut()
@@ -76,6 +80,10 @@ class World:
         # Rays only see bodies after a collision-detection pass has built the broadphase.
         p.performCollisionDetection(physicsClientId=self.client)
         self.grid = building.grid
+        self.time = 0.0  # seconds since the robot was last put down (reset_robot)
+        self._history: list[tuple[float, float, float, float]] = []  # (t, x, y, unwrapped yaw)
+        self._scan: tuple[int, np.ndarray, np.ndarray] | None = None  # (revolution, ranges, classes)
+        self._last_frame_time: float | None = None
         self._closed = False
 
     # -- construction -------------------------------------------------------------------------
@@ -186,11 +194,40 @@ class World:
         return classes[link + 1] if 0 <= link + 1 < len(classes) else sem.VOID
 
     def reset_robot(self, x: float, y: float, yaw: float, settle_steps: int = 12) -> None:
-        """Put the robot at rest at (x, y, yaw) and let it settle on its wheels."""
+        """Put the robot at rest at (x, y, yaw) and let it settle on its wheels.
+
+        The clock restarts at 0 and the robot counts as having stood there before, so the lidar
+        has a complete scan at once; the camera's imaging state (auto exposure) starts over.
+        """
         self.robot.reset_pose(x, y, yaw)
         for _ in range(settle_steps):
             self.robot.update(1.0 / self.physics_hz)
             p.stepSimulation(physicsClientId=self.client)
+        self.time, self._scan, self._last_frame_time = 0.0, None, None
+        self._history = []
+        self._record_pose()
+        self.camera.reset()
+
+    def _record_pose(self) -> None:
+        """Append the base pose to the history a rotating lidar's beams are cast from."""
+        if self.lidar.config.rate_hz <= 0:
+            return
+        pos, orn = p.getBasePositionAndOrientation(self.robot.body, physicsClientId=self.client)
+        yaw = p.getEulerFromQuaternion(orn)[2]
+        if self._history:  # unwrap, so interpolation never turns the long way round
+            prev = self._history[-1][3]
+            yaw = prev + (yaw - prev + np.pi) % (2 * np.pi) - np.pi
+        self._history.append((self.time, pos[0], pos[1], yaw))
+        # Keep two revolutions and a control period: all a scan completed now can need.
+        horizon = self.time - 2.0 / self.lidar.config.rate_hz - 1.0 / self.control_hz
+        while len(self._history) > 2 and self._history[1][0] < horizon:
+            self._history.pop(0)
+
+    def poses_at(self, times: np.ndarray) -> np.ndarray:
+        """Robot poses (x, y, yaw) at ``times`` (seconds on this world's clock), interpolated
+        from the physics-rate history; before the first record, the pose the robot was put at."""
+        h = np.asarray(self._history, dtype=np.float64)
+        return np.stack([np.interp(times, h[:, 0], h[:, k]) for k in (1, 2, 3)], axis=1)
 
     def step(self, v: float, omega: float) -> list[tuple[int, int]]:
         """Drive with body command (v, ω) for one control period.
@@ -204,16 +241,45 @@ class World:
             self.robot.update(dt)
             p.stepSimulation(physicsClientId=self.client)
             touched.update(self.robot.contacts(self.floor_bodies))
+            self.time += dt
+            self._record_pose()
         return sorted(touched)
 
+    def latest_scan(self, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+        """(ranges, classes, age in s) of the rotating lidar's latest complete revolution.
+
+        Revolutions end at multiples of ``1 / rate_hz`` on this world's clock; each is cast once,
+        its native beams from the poses the robot had when they fired (scan skew), and returned
+        again, older, until the next one completes — the scan arrives at its own rate, not once
+        per control step. The world is static, so casting a past revolution now sees what it saw.
+        """
+        rate = self.lidar.config.rate_hz
+        k = int(np.floor(self.time * rate + 1e-9))
+        end = k / rate
+        if self._scan is None or self._scan[0] != k:
+            bearings, share = self.lidar.beam_times(rng)
+            poses = self.poses_at(end - (1.0 - share) / rate)
+            self._scan = (k, *self.lidar.revolution(poses, self.label_lut, rng, bearings))
+        return self._scan[1], self._scan[2], self.time - end
+
     def observe(self, rng: np.random.Generator | None = None) -> Frame:
-        """Render the camera and cast the lidar from the robot's current pose."""
+        """Render the camera and read the lidar at the robot's current pose and time."""
         s = self.robot.state()
         pose = (s.x, s.y, s.yaw)
         light = self.building.light_at(s.x, s.y)
-        rgb, labels = self.camera.render(pose, light, self.label_lut, self.building.ceiling_rgb, rng=rng)
-        scan, scan_class = self.lidar.scan(pose, self.label_lut, rng)
-        return Frame(rgb, labels, scan, scan_class, np.array(pose, dtype=np.float32))
+        dt = 0.0 if self._last_frame_time is None else self.time - self._last_frame_time
+        self._last_frame_time = self.time
+        rgb, labels = self.camera.render(
+            pose, light, self.label_lut, self.building.ceiling_rgb, rng=rng, motion=(s.v, s.omega, dt)
+        )
+        age = 0.0
+        if self.lidar.config.rate_hz > 0:
+            if not self._history:  # never put down through reset_robot: it has stood here
+                self._record_pose()
+            scan, scan_class, age = self.latest_scan(rng)
+        else:
+            scan, scan_class = self.lidar.scan(pose, self.label_lut, rng)
+        return Frame(rgb, labels, scan, scan_class, np.array(pose, dtype=np.float32), age)
 
     def close(self) -> None:
         """Disconnect the client; safe to call twice."""

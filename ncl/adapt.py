@@ -26,6 +26,7 @@ import torch
 from envs.config import check_bounds
 from ncl.heads import Support
 from ncl.models import FewShotSegmenter
+from ncl.prototypes import IGNORE
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,15 @@ class Adapted:
         q = self.model.features(rgb, scan)
         return self.model.head.logits(q, self.support.expand(q.shape[0]))
 
+    def probabilities(self, rgb: np.ndarray, scan: np.ndarray, batch: int = 64) -> np.ndarray:
+        """float32 softmax probabilities [N, 2, H, W] (channel 0 obstacle, 1 freespace) for uint8 images
+        [N, H, W, 3] and scans [N, beams]; :meth:`predict`'s class is the channel whose logit is larger."""
+        out = []
+        for i in range(0, len(rgb), batch):
+            r, s, _ = to_tensors(rgb[i : i + batch], scan[i : i + batch])
+            out.append(torch.softmax(self.logits(r, s), 1).numpy())
+        return np.concatenate(out) if out else np.zeros((0, 2) + rgb.shape[1:3], np.float32)
+
     def predict(self, rgb: np.ndarray, scan: np.ndarray, batch: int = 64) -> np.ndarray:
         """uint8 0/1 freespace masks [N, H, W] for uint8 images [N, H, W, 3] and scans [N, beams]."""
         out = []
@@ -102,7 +112,10 @@ class Adapted:
 def adapt(
     model: FewShotSegmenter, rgb: np.ndarray, scan: np.ndarray, mask: np.ndarray, config: AdaptConfig = AdaptConfig()
 ) -> Adapted:
-    """Adapt a copy of ``model`` to K support frames (uint8 [K, H, W, 3], [K, beams], [K, H, W])."""
+    """Adapt a copy of ``model`` to K support frames (uint8 [K, H, W, 3], [K, beams], [K, H, W]).
+
+    Mask pixels are 1 (freespace), 0 (obstacle) or 255 (ignore: a hand-drawn label's uncertain
+    pixels, :mod:`envs.annotation`), which the head's summary and losses count as neither class."""
     if len(rgb) == 0:
         raise ValueError("adaptation needs at least one support frame")
     if not (len(rgb) == len(scan) == len(mask)):
@@ -111,6 +124,8 @@ def adapt(
     model.check_inputs(r, s)
     if tuple(m.shape[1:]) != tuple(r.shape[2:]):
         raise ValueError(f"support masks {list(m.shape)} do not match images {list(r.shape)}")
+    if not bool(((m == 0) | (m == 1) | (m == IGNORE)).all()):
+        raise ValueError(f"support masks must hold 0 (obstacle), 1 (freespace) or {IGNORE} (ignore) only")
     start = time.perf_counter()
     net = copy.deepcopy(model)
     net.requires_grad_(False)

@@ -21,6 +21,18 @@ Two settings beyond the paper's protocol (both off by default):
   records, so no model change is needed. ``yaw_frames="all"`` turns the support scans too (the
   robot arrived with the mount turned); ``"query"`` only the queries (knocked after adaptation).
 
+A third setting (also off by default) is how the support frames are *labelled*, ``labels``
+(:class:`envs.annotation.LabelModelConfig`): ``exact`` (the paper, and the default: the exact
+freespace masks), ``polygon`` (what an annotator draws: simplified polygons at a lower
+resolution, thin legs sometimes missed, an ignore band along outlines;
+:func:`envs.annotation.annotate`) or ``pseudo`` (a teacher adapted on one exactly labelled extra
+frame of the building labels the support, its unsure pixels ignored; :mod:`ncl.labels`). Every
+method of an episode adapts on the same labelled support: polygon annotations are drawn from a
+random stream of the episode (:func:`support_masks`), the teacher is adapted once per episode.
+Queries are always scored against the exact labels. The report's ``support_labels`` holds the
+support masks' figures against the exact labels per shot count (ignored share apart from the
+error share, :func:`envs.annotation.label_stats`).
+
 The reports' Markdown tables and the paper's numbers beside them are :mod:`ncl.tables`.
 """
 
@@ -32,9 +44,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from envs.config import ConfigError, check_bounds
+from envs.annotation import LabelModelConfig, annotate, fractions, label_stats
+from envs.config import ConfigError, check_bounds, to_dict
 from ncl.adapt import AdaptConfig, adapt
 from ncl.data import FrameArrays
+from ncl.labels import pseudo_labels
 from ncl.metrics import SegMetrics
 from ncl.models import FewShotSegmenter, canonical_name, variant_name
 
@@ -65,9 +79,13 @@ class EvalConfig:
     # and queries keep min_gap from all of them, so evaluations with the same support_draw see
     # the same episodes whatever their shots (``fss tables`` shares rows between tables so).
     support_draw: int = field(default=0, metadata={"min": 0})
+    # How the support frames are labelled (module docstring); queries are always scored on exact labels.
+    labels: LabelModelConfig = field(default_factory=LabelModelConfig)
 
     def __post_init__(self):
         check_bounds(self)
+        if not isinstance(self.labels, LabelModelConfig):
+            raise ConfigError(f"labels = {self.labels!r} must be a LabelModelConfig")
         if not self.shots or min(self.shots) < 1:
             raise ConfigError(f"shots {self.shots} must be positive integers, e.g. (1, 5)")
         if self.support not in SUPPORTS:
@@ -172,14 +190,116 @@ def sample_episodes(data: FrameArrays, config: EvalConfig, seed: int) -> list[Ep
     return episodes
 
 
+# Random streams of one seed's episodes, beside sample_episodes' [config.seed, seed] and [.., 1]:
+# polygon annotation of support frame j of episode i, and the pseudo-label teacher's frame of episode i.
+ANNOTATION_STREAM, TEACHER_STREAM = 2, 3
+
+
+def teacher_frame(data: FrameArrays, episode: Episode, config: EvalConfig, seed: int, index: int) -> int:
+    """The extra frame a person labels exactly for the ``pseudo`` label model of episode ``index`` of
+    seed ``seed``: a frame of the support's building that is neither a support frame nor a query,
+    more than ``min_gap`` frames from every query where the drive has such a frame (else any of
+    them), drawn from the episode's own random stream (so it does not depend on the methods)."""
+    building = episode.support_building if episode.support_building is not None else episode.building
+    drive = data.buildings[int(building)]
+    taken = np.concatenate([episode.support, episode.queries])
+    free = drive[~np.isin(drive, taken)]
+    if not len(free):
+        raise ConfigError(
+            f"labels.kind = 'pseudo' needs one frame of building {building} outside the support and the "
+            f"queries; lower queries or use longer drives"
+        )
+    pos = np.searchsorted(drive, free)
+    q = np.searchsorted(drive, episode.queries[np.isin(episode.queries, drive)])
+    far = np.abs(pos[:, None] - q[None, :]).min(1) > config.min_gap if len(q) else np.ones(len(free), bool)
+    pool = free[far] if far.any() else free
+    rng = np.random.default_rng(np.random.SeedSequence([config.seed, seed, TEACHER_STREAM, index]))
+    return int(rng.choice(pool))
+
+
+def support_masks(
+    data: FrameArrays,
+    episode: Episode,
+    config: EvalConfig,
+    seed: int,
+    index: int,
+    teacher: FewShotSegmenter | None = None,
+) -> tuple[np.ndarray, float]:
+    """(masks, teacher seconds) of all drawn support frames of episode ``index`` of seed ``seed`` under
+    ``config.labels``: uint8 [K_max, H, W] with 1 / 0 / 255 (ignore); the k-shot support uses the
+    first k. ``exact`` gives ``data.mask`` as is. ``polygon`` annotates frame j with a generator
+    seeded from ``[config.seed, seed, ANNOTATION_STREAM, index, j]`` (SeedSequence), so every method
+    and every shot count sees the same annotation. ``pseudo`` adapts ``teacher`` on the exact label
+    of :func:`teacher_frame` (scans turned as the support's) and labels the frames with
+    :func:`ncl.labels.pseudo_labels`; the seconds are the teacher's adaptation time (0 otherwise).
+    """
+    lm, s = config.labels, episode.support
+    if lm.kind == "exact":
+        return data.mask[s], 0.0
+    if data.labels is None:
+        raise ValueError(f"labels.kind = {lm.kind!r} needs class-id labels (FrameArrays(..., labels=True))")
+    if lm.kind == "polygon":
+        masks = [
+            annotate(
+                data.labels[f],
+                lm,
+                np.random.default_rng(np.random.SeedSequence([config.seed, seed, ANNOTATION_STREAM, index, j])),
+            )
+            for j, f in enumerate(s)
+        ]
+        return np.stack(masks), 0.0
+    if teacher is None:
+        raise ValueError("labels.kind = 'pseudo' needs a teacher model")
+    yaw = config.yaw_offset_deg if config.yaw_frames == "all" else 0.0
+    t = teacher_frame(data, episode, config, seed, index)
+    taught = adapt(teacher, data.rgb[[t]], rotate_scan(data.scan[[t]], yaw), data.mask[[t]], config.adapt)
+    masks = pseudo_labels(taught, data.rgb[s], rotate_scan(data.scan[s], yaw), lm.confidence, config.batch)
+    return masks, taught.seconds
+
+
+def resolve_teacher(
+    models: Mapping[str, FewShotSegmenter], data: FrameArrays, config: EvalConfig, teacher: FewShotSegmenter | None
+) -> FewShotSegmenter | None:
+    """The ``pseudo`` label model's teacher: ``teacher`` if given, else the evaluated model named
+    ``config.labels.teacher`` (by its name or its canonical name), else the weights
+    :func:`ncl.weights.load` finds under that name (shipped weights of a method, or a
+    .safetensors path). None unless ``labels.kind`` is ``pseudo``."""
+    if config.labels.kind != "pseudo":
+        return None
+    name = config.labels.teacher
+    if teacher is None:
+        teacher = models.get(name)
+    if teacher is None:
+        try:
+            teacher = models.get(canonical_name(name))
+        except KeyError:
+            pass
+    if teacher is None:
+        from ncl.weights import load
+
+        try:
+            teacher = load(name)
+        except FileNotFoundError as exc:
+            raise ConfigError(f"labels.teacher = {name!r}: {exc}") from None
+    if (teacher.config.width, teacher.config.height) != data.resolution:
+        raise ConfigError(
+            f"teacher {name} expects {teacher.config.width}x{teacher.config.height} images, the data has "
+            f"{data.resolution[0]}x{data.resolution[1]}"
+        )
+    return teacher
+
+
 def evaluate(
     models: Mapping[str, FewShotSegmenter],
     data: FrameArrays,
     config: EvalConfig = EvalConfig(),
     log: Callable[[str], None] = lambda s: None,
+    teacher: FewShotSegmenter | None = None,
 ) -> dict:
     """Run the protocol for every model and shot count. Returns ``{"results": {method: {shot: row}}, ...}``
-    where a row has mean/std of every metric over seeds, adaptation seconds and inference ms."""
+    where a row has mean/std of every metric over seeds, adaptation seconds and inference ms, and
+    ``support_labels`` describes the support's label model with its figures per shot count.
+    ``teacher`` overrides the model the ``pseudo`` label model adapts (:func:`resolve_teacher`)."""
     for name, m in models.items():
         try:
             expected = canonical_name(name)  # "ncl", "ncl@dformer", ...: method and fusion must match
@@ -195,24 +315,46 @@ def evaluate(
     if data.labels is None:
         raise ValueError("evaluation needs labels (FrameArrays(..., labels=True))")
     yaw = config.yaw_offset_deg
+    teacher = resolve_teacher(models, data, config, teacher)
     per_seed = {name: {k: [] for k in config.shots} for name in models}
+    # The same figures per query domain: every domain's own row beside the pooled one.
+    per_domain: dict = {name: {k: {} for k in config.shots} for name in models}
     timing = {name: {k: {"adapt": [], "infer": []} for k in config.shots} for name in models}
+    label_counts = {k: {} for k in config.shots}
+    teacher_seconds = []
     for seed in range(config.seeds):
         episodes = sample_episodes(data, config, seed)
+        # The support masks of every episode, labelled once and shared by all methods.
+        masks = []
+        for i, ep in enumerate(episodes):
+            m, secs = support_masks(data, ep, config, seed, i, teacher)
+            masks.append(m)
+            if config.labels.kind == "pseudo":
+                teacher_seconds.append(secs)
+            if data.labels is not None:
+                for k in config.shots:
+                    for key, v in label_stats(m[:k], data.labels[ep.support[:k]]).items():
+                        if isinstance(v, int):
+                            label_counts[k][key] = label_counts[k].get(key, 0) + v
         for name, model in models.items():
             for k in config.shots:
                 acc = SegMetrics(config.small_area, config.band)
-                for ep in episodes:
+                by_domain: dict[str, SegMetrics] = {}
+                for ep, mask in zip(episodes, masks):
                     s = ep.support[:k]
                     s_scan = data.scan[s] if config.yaw_frames == "query" else rotate_scan(data.scan[s], yaw)
-                    adapted = adapt(model, data.rgb[s], s_scan, data.mask[s], config.adapt)
+                    adapted = adapt(model, data.rgb[s], s_scan, mask[:k], config.adapt)
                     t0 = time.perf_counter()
                     pred = adapted.predict(data.rgb[ep.queries], rotate_scan(data.scan[ep.queries], yaw), config.batch)
                     timing[name][k]["infer"].append((time.perf_counter() - t0) * 1000 / len(ep.queries))
                     timing[name][k]["adapt"].append(adapted.seconds)
                     acc.update(pred, data.mask[ep.queries], data.labels[ep.queries])
+                    dom = by_domain.setdefault(ep.domain, SegMetrics(config.small_area, config.band))
+                    dom.update(pred, data.mask[ep.queries], data.labels[ep.queries])
                 res = acc.result()
                 per_seed[name][k].append(res)
+                for domain, dom in by_domain.items():
+                    per_domain[name][k].setdefault(domain, []).append(dom.result())
                 log(
                     f"seed {seed} {name} {k}-shot: mIoU {res['miou']:.2f} free {res['freespace_iou']:.2f} "
                     f"obst {res['obstacle_iou']:.2f} chair-leg recall {res['chair_leg_recall']:.1f}"
@@ -223,12 +365,11 @@ def evaluate(
         results[name] = {}
         for k in config.shots:
             rows = per_seed[name][k]
-            row = {}
-            for metric in METRICS:
-                vals = np.array([r[metric] for r in rows], float)
-                row[metric] = float(np.nanmean(vals)) if not np.all(np.isnan(vals)) else None
-                ok = vals[~np.isnan(vals)]
-                row[metric + "_std"] = float(ok.std(ddof=1)) if len(ok) > 1 else None  # sample std over seeds
+            row = _seed_stats(rows)
+            row["per_domain"] = {
+                d: {**_seed_stats(r), "queries": int(sum(x["frames"] for x in r))}
+                for d, r in sorted(per_domain[name][k].items())
+            }
             row["adapt_seconds"] = float(np.mean(timing[name][k]["adapt"]))
             row["infer_ms"] = float(np.median(timing[name][k]["infer"]))
             row["trainable_params"], row["total_params"] = trainable, total
@@ -247,6 +388,13 @@ def evaluate(
         "yaw_offset_deg": yaw,
         "yaw_shift_beams": yaw_shift(data.scan.shape[1], yaw),
         "yaw_frames": config.yaw_frames,
+        "support_labels": {
+            **to_dict(config.labels),
+            # per shot count, pooled over every seed's episodes: the k-shot supports' pixels against
+            # the exact labels (fractions, NaN → None, and the pixel counts behind them)
+            "stats": {k: _finite({**fractions(c), **c}) for k, c in label_counts.items() if c},
+            "teacher_adapt_seconds": float(np.mean(teacher_seconds)) if teacher_seconds else None,
+        },
         "episodes_seed0": [
             {
                 "domain": e.domain,
@@ -257,6 +405,22 @@ def evaluate(
             for e in first
         ],
     }
+
+
+def _seed_stats(rows: list[dict]) -> dict:
+    """Mean and sample std over seeds of every metric (None where no seed has a value)."""
+    row = {}
+    for metric in METRICS:
+        vals = np.array([r[metric] for r in rows], float)
+        row[metric] = float(np.nanmean(vals)) if not np.all(np.isnan(vals)) else None
+        ok = vals[~np.isnan(vals)]
+        row[metric + "_std"] = float(ok.std(ddof=1)) if len(ok) > 1 else None  # sample std over seeds
+    return row
+
+
+def _finite(d: dict) -> dict:
+    """NaN figures as None (JSON has no NaN)."""
+    return {k: None if isinstance(v, float) and np.isnan(v) else v for k, v in d.items()}
 
 
 def fusion_text(cfg) -> str:

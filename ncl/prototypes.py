@@ -12,12 +12,21 @@ appearance occurs; a global masked average (GAP, as PANet) is always prototype 0
 Empty masks are normal (a support frame may show no obstacle at all): a bin without mask
 pixels falls back to the global prototype, and a polarity with no pixels anywhere gives a
 zero prototype whose cosine map is exactly 0 — never NaN.
+
+Support masks may hold :data:`IGNORE` (255) pixels, as hand-drawn labels do (an ignore band
+along outlines, a teacher's unsure pixels: :mod:`envs.annotation`): such a pixel is neither
+freespace nor obstacle. :func:`cell_shares` gives each feature cell's freespace share (pixels
+== 1) and obstacle share (pixels == 0); with a 0/1 mask they are exactly the ``frac`` and
+``1 − frac`` the heads have always pooled, so exact labels give the same floats as before.
+Every cross-entropy on a mask goes through :func:`cross_entropy`, which skips 255 pixels.
 """
 
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+
+from envs.annotation import IGNORE
 
 EPS = 1e-6
 POOLS = ("local", "gap")
@@ -30,11 +39,52 @@ def num_prototypes(pool: str, grid: int) -> int:
     return 1 + grid * grid if pool == "local" else 1
 
 
-def cell_fraction(mask: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    """Share of each feature cell covered by a full-resolution 0/1 mask: [..., H, W] → [..., h, w]."""
+def _area_share(mask: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """Area average of a full-resolution mask over each feature cell: [..., H, W] → [..., h, w]."""
     lead = mask.shape[:-2]
     m = mask.reshape(-1, 1, *mask.shape[-2:]).float()
     return F.adaptive_avg_pool2d(m, size).reshape(*lead, *size)
+
+
+def cell_fraction(mask: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """Share of each feature cell covered by a full-resolution 0/1 mask: [..., H, W] → [..., h, w].
+
+    :data:`IGNORE` (255) pixels count as not freespace (for the obstacle share, which does not
+    count them either, see :func:`cell_shares`); every other value is averaged as it is, so a
+    0/1 (or soft) mask gives the same floats as ever."""
+    return _area_share(mask.masked_fill(mask == IGNORE, 0), size)
+
+
+def cell_shares(mask: torch.Tensor, size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """(freespace share, obstacle share) of each feature cell: [..., H, W] → two [..., h, w].
+
+    The freespace share counts pixels == 1 (:func:`cell_fraction`), the obstacle share pixels
+    == 0; an :data:`IGNORE` pixel counts for neither, so in a cell with ignored pixels the two
+    add up to less than 1, and a cell of only ignored pixels weighs nothing in either class.
+    In cells without ignored pixels the obstacle share is ``1 − freespace`` — computed so, as it
+    always was, so a 0/1 mask gives the same floats as before (and a soft mask its complement).
+    """
+    free = cell_fraction(mask, size)
+    ignored = mask == IGNORE
+    obstacle = torch.where(_area_share(ignored, size) > 0, _area_share(mask == 0, size), 1.0 - free)
+    return free, obstacle
+
+
+def labelled_share(mask: torch.Tensor, size: tuple[int, int]) -> torch.Tensor | None:
+    """Share of each feature cell with a label (not :data:`IGNORE`), or None where the mask has no
+    ignored pixel at all (every cell fully labelled) — for code whose exact-label path must stay
+    as it was (:func:`ncl.heads.cwt.fit_classifier`). Reads the mask on the host once."""
+    ignored = mask == IGNORE
+    return 1.0 - _area_share(ignored, size) if bool(ignored.any()) else None
+
+
+def cross_entropy(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Mean cross-entropy over the pixels of ``target`` that are not :data:`IGNORE` (255), as
+    ``F.cross_entropy(..., ignore_index=255)``; a target with no labelled pixel gives a zero loss
+    (with a graph), not torch's NaN (0 / 0). With no 255 pixel it is ``F.cross_entropy`` exactly."""
+    if target.numel() and not bool((target != IGNORE).any()):
+        return logits.sum() * 0.0
+    return F.cross_entropy(logits, target, ignore_index=IGNORE)
 
 
 def support_cells(feat: torch.Tensor, frac: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -61,8 +61,13 @@ def markdown(report: dict) -> str:
             f"lidar yaw offset {report['yaw_offset_deg']:g}° on "
             f"{'support and query' if report.get('yaw_frames', 'all') == 'all' else 'query'} scans"
         )
+    labels = report.get("support_labels") or {}
+    if labels.get("kind", "exact") != "exact":  # reports of exact labels (and older ones) read as before
+        setting.append(f"support labels: {label_model_text(labels)}")
     if setting:
         lines += ["", "Setting: " + "; ".join(setting) + "."]
+    if labels.get("kind", "exact") != "exact" and labels.get("stats"):
+        lines += ["", support_label_text(labels, shots)]
     lines += [
         "",
         "| Method | Shots | Chair-leg recall | Small-component recall | Boundary IoU | "
@@ -76,7 +81,66 @@ def markdown(report: dict) -> str:
                 f"| {name} | {k} | {_pm(r, 'chair_leg_recall')} | {_pm(r, 'small_component_recall')} | "
                 f"{_pm(r, 'boundary_iou')} | {r['adapt_seconds']:.2f} | {r['infer_ms']:.2f} |"
             )
+    lines += per_domain_lines(res, shots)
     return "\n".join(lines)
+
+
+def per_domain_lines(res: dict, shots) -> list[str]:
+    """Each query domain's own rows (mIoU, obstacle IoU, chair-leg recall), when the report has them."""
+    domains = sorted({d for per in res.values() for k in shots for d in (per[k].get("per_domain") or {})})
+    if not domains:
+        return []
+    lines = [
+        "",
+        "Per query domain (mean ± std over seeds):",
+        "",
+        "| Method | Shots | Domain | mIoU | Obstacle IoU | Chair-leg recall | Queries |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, per in res.items():
+        for k in shots:
+            for d in domains:
+                r = (per[k].get("per_domain") or {}).get(d)
+                if r:
+                    lines.append(
+                        f"| {name} | {k} | {d} | {_pm(r, 'miou')} | {_pm(r, 'obstacle_iou')} | "
+                        f"{_pm(r, 'chair_leg_recall')} | {r['queries']} |"
+                    )
+    return lines
+
+
+def label_model_text(labels: dict) -> str:
+    """A report's support label model (``support_labels``) in words."""
+    if labels["kind"] == "polygon":
+        return (
+            f"polygons at {labels['scale']:g}× resolution (ε {labels['epsilon_px']:g} px), "
+            f"{labels['ignore_px']}-px ignore band, parts thinner than {labels['brush_px']:g} px brushed "
+            f"or missed (p = {labels['miss_prob']:g})"
+        )
+    if labels["kind"] == "pseudo":
+        return (
+            f"pseudo labels of {labels['teacher']} adapted on one exactly labelled frame, "
+            f"pixels below {labels['confidence']:g} confidence ignored"
+        )
+    return str(labels["kind"])
+
+
+def support_label_text(labels: dict, shots: list) -> str:
+    """The support masks against the exact labels, per shot count, the ignored share apart."""
+
+    def pct(v) -> str:
+        return "–" if v is None else f"{100 * v:.1f}%"
+
+    stats = labels["stats"]
+    parts = []
+    for k in shots:
+        st = stats.get(k) or stats.get(str(k))
+        if st:
+            parts.append(
+                f"{k}-shot: {pct(st['ignore_fraction'])} of pixels ignored, {pct(st['error_fraction'])} of the "
+                f"rest wrong, {pct(st['thin_missed_fraction'])} of thin-part pixels drawn as floor"
+            )
+    return "Support labels against the exact ones: " + "; ".join(parts) + "."
 
 
 # -- the paper's tables ------------------------------------------------------------------------

@@ -13,9 +13,12 @@ The result is saved with :func:`ncl.weights.save` (safetensors + provenance).
 
 from __future__ import annotations
 
+import dataclasses
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -80,10 +83,27 @@ class EpisodeSampler:
         return rgb[:, :k], scan[:, :k], mask[:, :k], rgb[:, k], scan[:, k], mask[:, k]
 
 
+def _save_checkpoint(path: Path, state: dict) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)  # a checkpoint under its final name is complete
+
+
 def pretrain(
-    data: FrameArrays, config: PretrainConfig = PretrainConfig(), log: Callable[[str], None] = print, **model_changes
+    data: FrameArrays,
+    config: PretrainConfig = PretrainConfig(),
+    log: Callable[[str], None] = print,
+    checkpoint: str | Path | None = None,
+    checkpoint_every: int = 250,
+    **model_changes,
 ) -> tuple[FewShotSegmenter, dict]:
-    """Meta-train a fresh model of ``config.method`` on ``data``; returns (model, figures)."""
+    """Meta-train a fresh model of ``config.method`` on ``data``; returns (model, figures).
+
+    With ``checkpoint`` the run saves its whole state (model, optimiser, schedule, both random
+    generators, the running figures) there every ``checkpoint_every`` steps and resumes from it
+    when it exists, so an interrupted pretraining continues where it stopped and ends with the
+    same weights as an uninterrupted one. The file is removed when the run completes.
+    """
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     w, h = data.resolution
@@ -91,10 +111,24 @@ def pretrain(
     sampler = EpisodeSampler(data, config.shots, config.flip, config.jitter, rng)
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     sched = WarmUpPolyLR(opt, config.steps, min(config.warmup, config.steps), 0.9)
-    start = time.perf_counter()
     history, window = [], []
     inter = union = None
-    for step in range(1, config.steps + 1):
+    first, elapsed = 1, 0.0
+    ckpt = Path(checkpoint) if checkpoint else None
+    if ckpt is not None and ckpt.is_file():
+        state = torch.load(ckpt, weights_only=True)
+        if state["config"] != dataclasses.asdict(config):
+            raise ConfigError(f"{ckpt} is a checkpoint of another pretraining configuration; delete it to start over")
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["torch_rng"])
+        rng.bit_generator.state = state["numpy_rng"]
+        history, window, inter, union = state["history"], state["window"], state["inter"], state["union"]
+        first, elapsed = state["step"] + 1, state["seconds"]
+        log(f"resuming from {ckpt} at step {state['step']}")
+    start = time.perf_counter() - elapsed
+    for step in range(first, config.steps + 1):
         s_rgb, s_scan, s_mask, q_rgb, q_scan, q_mask = sampler.sample(config.batch)
         b, k = s_rgb.shape[:2]
         feat = model.features(torch.cat([s_rgb.flatten(0, 1), q_rgb]), torch.cat([s_scan.flatten(0, 1), q_scan]))
@@ -125,6 +159,24 @@ def pretrain(
                 f"({entry['seconds']:.0f} s)"
             )
             window, inter, union = [], None, None
+        if ckpt is not None and (step % checkpoint_every == 0) and step < config.steps:
+            state = {
+                "config": dataclasses.asdict(config),
+                "step": step,
+                "seconds": time.perf_counter() - start,
+                "model": model.state_dict(),
+                "optimizer": opt.state_dict(),
+                "scheduler": sched.state_dict(),
+                "torch_rng": torch.get_rng_state(),
+                "numpy_rng": rng.bit_generator.state,
+                "history": history,
+                "window": window,
+                "inter": inter,
+                "union": union,
+            }
+            _save_checkpoint(ckpt, state)
+    if ckpt is not None and ckpt.is_file():
+        ckpt.unlink()
     figures = {
         "seconds": time.perf_counter() - start,
         "final_loss": history[-1]["loss"],

@@ -29,7 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ncl.heads.base import FewShotHead, HeadConfig, Support, register_head
-from ncl.prototypes import EPS, cell_fraction, mask_pool, support_cells
+from ncl.prototypes import EPS, cell_shares, cross_entropy, mask_pool, support_cells
 
 # Largest similarity block (elements) :func:`prior_mask` materialises at once: a 5-shot
 # support at 160×120 has 6000 cells, and a 64-frame predict batch × 1200 query cells ×
@@ -48,25 +48,33 @@ class BAMConfig(HeadConfig):
 class BAMSupport(Support):
     """BAM's support summary: the masked-average prototypes ``free_proto``/``obstacle_proto`` [B, 1, C], every
     support cell ``cells`` [B, K·h·w, C] with its freespace share ``free_share`` [B, K·h·w], and the same
-    cells as per-shot feature maps ``shots`` [B, K, C, h, w] (a view of ``cells``)."""
+    cells as per-shot feature maps ``shots`` [B, K, C, h, w] (a view of ``cells``). ``obstacle_share``
+    [B, K·h·w] is each cell's obstacle share (1 − ``free_share`` unless the mask had ignored pixels;
+    None in a summary built without it means exactly that)."""
 
     free_proto: torch.Tensor
     obstacle_proto: torch.Tensor
     cells: torch.Tensor
     free_share: torch.Tensor
     shots: torch.Tensor
+    obstacle_share: torch.Tensor | None = None
 
 
-def summarise_support(feat: torch.Tensor, frac: torch.Tensor) -> BAMSupport:
-    """:class:`BAMSupport` of support features [B, K, C, h, w] with freespace shares [B, K, h, w]."""
+def summarise_support(feat: torch.Tensor, frac: torch.Tensor, obstacle: torch.Tensor | None = None) -> BAMSupport:
+    """:class:`BAMSupport` of support features [B, K, C, h, w] with freespace shares [B, K, h, w] and
+    obstacle shares (default 1 − ``frac``; less where the mask had ignored pixels,
+    :func:`ncl.prototypes.cell_shares`)."""
     b, k, c, h, w = feat.shape
+    if obstacle is None:
+        obstacle = 1.0 - frac
     cells, share = support_cells(feat, frac)
     return BAMSupport(
         mask_pool(feat, frac, "gap"),
-        mask_pool(feat, 1.0 - frac, "gap"),
+        mask_pool(feat, obstacle, "gap"),
         cells,
         share,
         cells.reshape(b, k, h, w, c).permute(0, 1, 4, 2, 3),
+        obstacle.reshape(b, k * h * w),
     )
 
 
@@ -231,7 +239,7 @@ class BAMHead(FewShotHead):
         self.ensemble = BAMEnsemble()
 
     def summarise(self, support_feat: torch.Tensor, support_mask: torch.Tensor) -> BAMSupport:
-        return summarise_support(support_feat, cell_fraction(support_mask, support_feat.shape[-2:]))
+        return summarise_support(support_feat, *cell_shares(support_mask, support_feat.shape[-2:]))
 
     def predict(self, query_feat: torch.Tensor, support: BAMSupport) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """BAM on one query batch at feature resolution: (final, meta, base), each [B, 2, h, w].
@@ -242,7 +250,8 @@ class BAMHead(FewShotHead):
         """
         with torch.no_grad():
             q, cells = query_feat.detach(), support.cells.detach()
-            priors = [prior_mask(q, cells, support.free_share), prior_mask(q, cells, 1.0 - support.free_share)]
+            obstacle = support.obstacle_share if support.obstacle_share is not None else 1.0 - support.free_share
+            priors = [prior_mask(q, cells, support.free_share), prior_mask(q, cells, obstacle)]
             distance = gram_distance(q, support.shots.detach())
         meta = self.meta(query_feat, support.free_proto, support.obstacle_proto, *priors)
         base = self.base(query_feat)
@@ -256,14 +265,15 @@ class BAMHead(FewShotHead):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """BAM's losses: the final (ensembled) prediction, the meta learner's own prediction (BAM's
         auxiliary term, weight 1) and — while the base learner is being trained, i.e. in
-        pretraining, where its parameters require grad — its supervised cross-entropy. BAM
+        pretraining, where its parameters require grad — its supervised cross-entropy (each skipping
+        ignored pixels, 255, of the query mask: in adaptation the queries are support frames). BAM
         trains the base learner in a first stage and freezes it; here both stages run in one
         pretraining, and adaptation (base frozen) drops the term, which would be a constant."""
         support = self.summarise(support_feat, support_mask).expand(query_feat.shape[0])
         final, meta, base = (self.upsample(x) for x in self.predict(query_feat, support))
-        loss = F.cross_entropy(final, query_mask) + F.cross_entropy(meta, query_mask)
+        loss = cross_entropy(final, query_mask) + cross_entropy(meta, query_mask)
         if any(p.requires_grad for p in self.base.parameters()):
-            loss = loss + F.cross_entropy(base, query_mask)
+            loss = loss + cross_entropy(base, query_mask)
         return loss, final
 
     def adaptation_loss(self, feat: torch.Tensor, mask: torch.Tensor) -> torch.Tensor | None:

@@ -5,7 +5,10 @@ A head turns fused support features and masks into a :class:`Support` summary on
 (:meth:`FewShotHead.logits`). The split lets :class:`ncl.adapt.Adapted` cache the summary,
 so predicting a query costs one encoder pass and the head. Shapes throughout: support
 features [B, K, C, h, w] at 1/4 resolution, masks [B, K, H, W] at image resolution with
-1 = freespace, logits [B, 2, H, W] with channel 0 = obstacle and 1 = freespace.
+1 = freespace, logits [B, 2, H, W] with channel 0 = obstacle and 1 = freespace. A mask pixel may
+also be 255 (:data:`ncl.prototypes.IGNORE`, a hand-drawn label's ignore band or a teacher's unsure
+pixel): every head counts it as neither class when it pools a support, and every loss skips it
+(:func:`ncl.prototypes.cross_entropy`).
 
 A head is registered under a name with :func:`register_head`; ``ModelConfig.head`` names it
 and ``ModelConfig.head_config`` holds an instance of its :attr:`FewShotHead.config_class`.
@@ -24,6 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from envs.config import check_bounds
+from ncl.prototypes import cross_entropy
 
 
 @dataclass(frozen=True)
@@ -91,9 +95,9 @@ class FewShotHead(nn.Module, ABC):
         self, support_feat: torch.Tensor, support_mask: torch.Tensor, query_feat: torch.Tensor, query_mask: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The episode loss and the query logits: support [B or 1, K, ...] (a single support set is shared
-        by all B queries), query features [B, C, h, w], query masks [B, H, W]."""
+        by all B queries), query features [B, C, h, w], query masks [B, H, W] (255 pixels are skipped)."""
         logits = self.logits(query_feat, self.summarise(support_feat, support_mask).expand(query_feat.shape[0]))
-        return F.cross_entropy(logits, query_mask), logits
+        return cross_entropy(logits, query_mask), logits
 
     def adaptation_loss(self, feat: torch.Tensor, mask: torch.Tensor) -> torch.Tensor | None:
         """The loss few-shot adaptation minimises on the K support frames (feat [K, C, h, w], mask

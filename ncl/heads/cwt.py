@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from ncl.heads.base import FewShotHead, HeadConfig, Support, register_head
-from ncl.prototypes import EPS, cell_fraction, mask_pool, support_cells
+from ncl.prototypes import EPS, cell_shares, labelled_share, mask_pool, support_cells
 
 
 @dataclass(frozen=True)
@@ -46,7 +46,14 @@ class CWTSupport(Support):
     weights: torch.Tensor
 
 
-def fit_classifier(feat: torch.Tensor, frac: torch.Tensor, steps: int = 10, lr: float = 1.0) -> torch.Tensor:
+def fit_classifier(
+    feat: torch.Tensor,
+    frac: torch.Tensor,
+    steps: int = 10,
+    lr: float = 1.0,
+    obstacle: torch.Tensor | None = None,
+    labelled: torch.Tensor | None = None,
+) -> torch.Tensor:
     """CWT's support-trained linear classifier: weights [B, 2, C + 1] (obstacle, freespace).
 
     ``feat`` [B, K, C, h, w] are the support features, ``frac`` [B, K, h, w] the freespace
@@ -65,22 +72,47 @@ def fit_classifier(feat: torch.Tensor, frac: torch.Tensor, steps: int = 10, lr: 
 
     A class absent from the support (an empty mask) gets a zero prototype; the steps then
     only lower its score — finite, never NaN.
+
+    Ignored support pixels (255, :func:`ncl.prototypes.cell_shares`): ``obstacle`` [B, K, h, w] is
+    then each cell's obstacle share and ``labelled`` its labelled share (freespace + obstacle
+    pixels). The prototypes pool the two shares, and each cell enters the cross-entropy with
+    weight ``labelled`` and soft label (obstacle, frac) / labelled: the loss is the mean over the
+    labelled pixels, the gradient Σ (labelled·P − [obstacle, frac])ᵀ[f, 1] / Σ labelled, and the
+    step ``lr`` over the labelled-weighted mean |[f, 1]|² (the same curvature bound). A cell of
+    only ignored pixels has no say at all, and an all-ignored support leaves the initial
+    (zero) classifier as it is. Without ``labelled`` (every pixel labelled, ``obstacle`` = 1 −
+    ``frac``) the fit runs unweighted, exactly as it did before ignored pixels existed.
     """
     if feat.dim() != 5 or frac.shape != feat.shape[:2] + feat.shape[3:]:
         raise ValueError(
             f"fit_classifier needs feat [B, K, C, h, w] and frac [B, K, h, w]; "
             f"got {list(feat.shape)} and {list(frac.shape)}"
         )
-    protos = torch.cat([mask_pool(feat, 1.0 - frac, "gap"), mask_pool(feat, frac, "gap")], 1)  # [B, 2, C]
+    if labelled is None:
+        obstacle = 1.0 - frac
+    elif obstacle is None or obstacle.shape != frac.shape or labelled.shape != frac.shape:
+        raise ValueError("fit_classifier with labelled shares needs obstacle and labelled shaped like frac")
+    protos = torch.cat([mask_pool(feat, obstacle, "gap"), mask_pool(feat, frac, "gap")], 1)  # [B, 2, C]
     weights = torch.cat([protos, -0.5 * protos.pow(2).sum(-1, keepdim=True)], -1)  # [B, 2, C+1]
     cells, share = support_cells(feat, frac)
     x = torch.cat([cells, torch.ones_like(cells[..., :1])], -1)  # [B, N, C+1]
-    target = torch.stack([1.0 - share, share], -1)  # [B, N, 2], soft labels at cell boundaries
-    step = lr / x.pow(2).sum(-1).mean(1).clamp(min=EPS)  # [B]
-    n = x.shape[1]
+    if labelled is None:
+        target = torch.stack([1.0 - share, share], -1)  # [B, N, 2], soft labels at cell boundaries
+        step = lr / x.pow(2).sum(-1).mean(1).clamp(min=EPS)  # [B]
+        n = x.shape[1]
+        for _ in range(steps):
+            prob = torch.softmax(torch.einsum("bnc,bkc->bnk", x, weights), -1)
+            grad = torch.einsum("bnk,bnc->bkc", prob - target, x) / n
+            weights = weights - step[:, None, None] * grad
+        return weights
+    b = feat.shape[0]
+    w = labelled.reshape(b, -1)  # [B, N]
+    target = torch.stack([obstacle.reshape(b, -1), share], -1)  # [B, N, 2] = w × the soft label
+    total = w.sum(1).clamp(min=EPS)  # [B]
+    step = lr / ((x.pow(2).sum(-1) * w).sum(1) / total).clamp(min=EPS)
     for _ in range(steps):
         prob = torch.softmax(torch.einsum("bnc,bkc->bnk", x, weights), -1)
-        grad = torch.einsum("bnk,bnc->bkc", prob - target, x) / n
+        grad = torch.einsum("bnk,bnc->bkc", prob * w[..., None] - target, x) / total[:, None, None]
         weights = weights - step[:, None, None] * grad
     return weights
 
@@ -136,8 +168,11 @@ class CWTHead(FewShotHead):
         self.transformer = ClassifierWeightTransformer(channels)
 
     def summarise(self, support_feat: torch.Tensor, support_mask: torch.Tensor) -> CWTSupport:
-        frac = cell_fraction(support_mask, support_feat.shape[-2:])
-        return CWTSupport(fit_classifier(support_feat, frac, self.config.inner_steps, self.config.inner_lr))
+        size = support_feat.shape[-2:]
+        frac, obstacle = cell_shares(support_mask, size)
+        labelled = labelled_share(support_mask, size)  # None for a 0/1 mask: the unweighted fit
+        c = self.config
+        return CWTSupport(fit_classifier(support_feat, frac, c.inner_steps, c.inner_lr, obstacle, labelled))
 
     def logits(self, query_feat: torch.Tensor, support: CWTSupport) -> torch.Tensor:
         return self.upsample(classify(self.transformer(support.weights, query_feat), query_feat))

@@ -11,11 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import torch
-import torch.nn.functional as F
 
 from ncl.heads.base import FewShotHead, HeadConfig, register_head
 from ncl.heads.prototype import PrototypeSupport, pool_prototypes
-from ncl.prototypes import cosine_maps
+from ncl.prototypes import cosine_maps, cross_entropy
 
 
 @dataclass(frozen=True)
@@ -43,7 +42,8 @@ class PANetHead(FewShotHead):
         self, support_feat: torch.Tensor, support_mask: torch.Tensor, query_feat: torch.Tensor, query_mask: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Query cross-entropy + ``par_weight`` × PAR: prototypes of the query under its own predicted
-        (hard, as PANet) mask predict every support frame of its episode."""
+        (hard, as PANet) mask predict every support frame of its episode (ignored support pixels,
+        255, are skipped there too)."""
         loss, logits = super().loss(support_feat, support_mask, query_feat, query_mask)
         if self.config.par_weight > 0:
             b, k = query_feat.shape[0], support_feat.shape[1]
@@ -53,5 +53,5 @@ class PANetHead(FewShotHead):
             back = self.summarise(query_feat.unsqueeze(1), pred)
             back = PrototypeSupport(back.pos.repeat_interleave(k, 0), back.neg.repeat_interleave(k, 0))
             back_logits = self.logits(support_feat.flatten(0, 1), back)
-            loss = loss + self.config.par_weight * F.cross_entropy(back_logits, support_mask.flatten(0, 1))
+            loss = loss + self.config.par_weight * cross_entropy(back_logits, support_mask.flatten(0, 1))
         return loss, logits

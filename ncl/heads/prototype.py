@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ncl.heads.base import FewShotHead, HeadConfig, Support, register_head
-from ncl.prototypes import POOLS, cell_fraction, cosine_maps, mask_pool, num_prototypes
+from ncl.prototypes import POOLS, cell_shares, cosine_maps, mask_pool, num_prototypes
 
 
 @dataclass(frozen=True)
@@ -48,10 +48,12 @@ def pool_prototypes(
     feat: torch.Tensor, mask: torch.Tensor, pool: str = "gap", grid: int = 3, negative: bool = True
 ) -> PrototypeSupport:
     """Prototypes of B support sets (features [B, K, C, h, w], masks [B, K, H, W]): freespace cells pool
-    into ``pos``, obstacle cells (1 − the freespace share) into ``neg``."""
-    frac = cell_fraction(mask, feat.shape[-2:])
-    pos = mask_pool(feat, frac, pool, grid)
-    return PrototypeSupport(pos, mask_pool(feat, 1.0 - frac, pool, grid) if negative else None)
+    into ``pos``, obstacle cells into ``neg``, each weighted by its share of pixels of the class
+    (:func:`ncl.prototypes.cell_shares`: an ignored pixel, 255, counts for neither; with a 0/1 mask
+    the obstacle share is 1 − the freespace share)."""
+    free, obstacle = cell_shares(mask, feat.shape[-2:])
+    pos = mask_pool(feat, free, pool, grid)
+    return PrototypeSupport(pos, mask_pool(feat, obstacle, pool, grid) if negative else None)
 
 
 class LightDecoder(nn.Module):

@@ -19,17 +19,17 @@ class GenerateRun:
         default_factory=DatasetConfig,
         metadata={
             "nested": {
-                "only": ("domains", "samples", "resolution", "seed", "samples_per_shard", "frame_every", "lidar"),
-                "sub": {
-                    "lidar": {
-                        "only": ("noise_std", "dropout"),
-                        "flags": {"noise_std": "--lidar-noise", "dropout": "--lidar-dropout"},
-                        "help": {
-                            "noise_std": "lidar range noise std in metres",
-                            "dropout": "probability a beam returns nothing",
-                        },
-                    }
-                },
+                "only": (
+                    "domains",
+                    "samples",
+                    "resolution",
+                    "seed",
+                    "samples_per_shard",
+                    "frame_every",
+                    "sensors",
+                    "lidar",
+                    "imaging",
+                ),
             }
         },
     )

@@ -67,6 +67,7 @@ def run_demo(config: DemoConfig) -> dict:
         env = gym.make(
             "NCLIndoorNav-v0",
             config=pol.config.env_config,
+            sensors=pol.config.sensors,  # the sensors the policy was trained on
             perception=resolve_perception(p),
             shield=config.shield,
             domains=domains,

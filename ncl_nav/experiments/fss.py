@@ -18,15 +18,34 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from envs.config import ConfigError, to_dict
+from envs.sensor_presets import DEFAULT_SENSORS
 from ncl.evaluate import EvalConfig
 from ncl.train import PretrainConfig
 from ncl_nav.experiments.provenance import data_record, pretrain_record
 
-#: The standard datasets (the ``dataset generate`` arguments that make them).
+#: The standard datasets (the ``dataset generate`` arguments that make them), on the default
+#: sensors. Each domain holds 15 buildings (one per shard), so evaluation seeds draw different
+#: buildings and the spread over seeds includes building-to-building variance.
 STANDARD_DATA = {
-    "base": {"domains": "base", "samples": 12000, "seed": 10, "samples_per_shard": 200, "out": "runs/fss/base"},
-    "novel": {"domains": "novel", "samples": 3000, "seed": 20, "samples_per_shard": 200, "out": "runs/fss/novel"},
+    "base": {
+        "domains": "base",
+        "samples": 12000,
+        "seed": 10,
+        "samples_per_shard": 200,
+        "sensors": DEFAULT_SENSORS,
+        "out": f"runs/fss/{DEFAULT_SENSORS}/base",
+    },
+    "novel": {
+        "domains": "novel",
+        "samples": 4500,
+        "seed": 20,
+        "samples_per_shard": 100,
+        "sensors": DEFAULT_SENSORS,
+        "out": f"runs/fss/{DEFAULT_SENSORS}/novel",
+    },
 }
+#: Frames per domain of an evaluation set generated on demand (15 buildings of 100 frames).
+EVAL_FRAMES_PER_DOMAIN = 1500
 
 #: The three models of the paper's Fig. 5 (no depth & no NCL, depth only, full).
 FIG5_METHODS = ("vision_p2p", "ncl_p2p", "ncl")
@@ -40,33 +59,56 @@ def logger(quiet: bool) -> Callable[[str], None]:
     return (lambda s: None) if quiet else (lambda s: print(s, file=sys.stderr, flush=True))
 
 
-def generate_data(domains: str, samples: int, seed: int, per_shard: int, out: Path, desc: str, quiet: bool) -> dict:
+def generate_data(
+    domains: str,
+    samples: int,
+    seed: int,
+    per_shard: int,
+    out: Path,
+    desc: str,
+    quiet: bool,
+    sensors: str,
+    workers: int = 2,
+) -> dict:
     """Generate (or resume) an on-demand dataset with a progress bar; returns the summary."""
     from envs.dataset import DatasetConfig
     from ncl_nav.experiments.datasets import GenerateRun, generate_dataset
 
-    dataset = DatasetConfig(domains=domains, samples=samples, seed=seed, samples_per_shard=per_shard)
-    return generate_dataset(GenerateRun(dataset=dataset, out=str(out), quiet=quiet, desc=desc))
+    dataset = DatasetConfig(domains=domains, samples=samples, seed=seed, samples_per_shard=per_shard, sensors=sensors)
+    return generate_dataset(GenerateRun(dataset=dataset, out=str(out), quiet=quiet, desc=desc, workers=workers))
 
 
-def standard_data(kind: str, quiet: bool = False) -> Path:
+def standard_data(kind: str, quiet: bool = False, workers: int = 2) -> Path:
     """The standard ``base``/``novel`` dataset directory, generated first if missing."""
     spec = STANDARD_DATA[kind]
     out = Path(spec["out"])
     if (out / "manifest.json").is_file():
         return out
     print(f"generating the standard {kind} dataset in {out} (once; --data DIR uses another)", file=sys.stderr)
-    generate_data(spec["domains"], spec["samples"], spec["seed"], spec["samples_per_shard"], out, f"{kind} data", quiet)
+    generate_data(
+        spec["domains"],
+        spec["samples"],
+        spec["seed"],
+        spec["samples_per_shard"],
+        out,
+        f"{kind} data",
+        quiet,
+        spec["sensors"],
+        workers,
+    )
     return out
 
 
-def eval_data(domains: str | None, data: str | None = None, quiet: bool = False) -> tuple[Path, list[str] | None]:
+def eval_data(
+    domains: str | None, data: str | None = None, quiet: bool = False, workers: int = 2
+) -> tuple[Path, list[str] | None]:
     """The dataset and domain names of an evaluation.
 
     With ``data``: that directory, restricted to ``domains`` if given (else all it holds).
-    Without: the standard novel set when the domains *are* the built-in novel ones, else a set
-    generated for exactly these domains, cached under a key of their full definitions (an
-    edited domain file gets fresh frames).
+    Without: the standard novel set when the domains *are* built-in novel ones, else a cached
+    set that holds every one of these domains with the same full definition (an edited domain
+    file gets fresh frames), else a set generated for exactly these domains with ``workers``
+    processes, cached under a key of their definitions.
     """
     from envs.domains import resolve_domains
 
@@ -76,14 +118,32 @@ def eval_data(domains: str | None, data: str | None = None, quiet: bool = False)
     names = [d.name for d in resolved]
     builtin = {d.name: to_dict(d) for d in resolve_domains("novel")}
     if all(builtin.get(d.name) == to_dict(d) for d in resolved):
-        return standard_data("novel", quiet), names
+        return standard_data("novel", quiet, workers), names
+    spec = STANDARD_DATA["novel"]
+    cached = _cached_set(resolved, Path(f"runs/fss/{spec['sensors']}"))
+    if cached is not None:
+        return cached, names
     key = hashlib.sha1(json.dumps([to_dict(d) for d in resolved], sort_keys=True).encode()).hexdigest()[:10]
-    out = Path(f"runs/fss/eval-{key}")
-    if not (out / "manifest.json").is_file():
-        spec = STANDARD_DATA["novel"]
-        print(f"generating evaluation data for {', '.join(names)} in {out}", file=sys.stderr)
-        generate_data(domains, 1000 * len(names), spec["seed"], spec["samples_per_shard"], out, "eval data", quiet)
+    out = Path(f"runs/fss/{spec['sensors']}/eval-{key}")
+    print(f"generating evaluation data for {', '.join(names)} in {out}", file=sys.stderr)
+    samples = EVAL_FRAMES_PER_DOMAIN * len(names)
+    generate_data(
+        domains, samples, spec["seed"], spec["samples_per_shard"], out, "eval data", quiet, spec["sensors"], workers
+    )
     return out, names
+
+
+def _cached_set(domains, root: Path) -> Path | None:
+    """A complete on-demand evaluation set under ``root`` holding all ``domains`` as defined now."""
+    want = [{k: v for k, v in to_dict(d).items() if k != "source"} for d in domains]
+    for manifest in sorted(root.glob("eval-*/manifest.json")):
+        try:
+            m = json.loads(manifest.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        if m.get("status") == "complete" and all(d in m["config"].get("domain_specs", []) for d in want):
+            return manifest.parent
+    return None
 
 
 def load_models(methods, weights: str | None) -> dict:
@@ -178,7 +238,10 @@ def pretrain_method(run: PretrainRun) -> dict:
     torch.set_num_threads(run.threads)
     root = Path(run.data) if run.data else standard_data("base", run.quiet)
     data = FrameArrays(root, domains=run.domains, labels=False)
-    model, figures = pretrain(data, config, log=logger(run.quiet))
+    # Resumable: an interrupted run continues from its checkpoint beside the output.
+    checkpoint = out.with_name(f".{out.stem}.checkpoint.pt")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    model, figures = pretrain(data, config, log=logger(run.quiet), checkpoint=checkpoint)
     trainable, total = model.parameter_counts()
     save(model, out, pretrain_record(method, config, model, data, root, run.domains, figures))
     return {
@@ -207,6 +270,7 @@ _EVAL_FIELDS = {
         "yaw_offset_deg",
         "yaw_frames",
         "adapt",
+        "labels",
     ),
     "flags": {"episodes_per_domain": "--episodes", "yaw_offset_deg": "--yaw-offset"},
     "help": {
@@ -222,6 +286,20 @@ _EVAL_FIELDS = {
         "yaw_frames": "which scans the yaw offset turns: support and queries, or only the queries",
     },
     "sub": {
+        "labels": {
+            "prefix": "labels-",
+            "help": {
+                "kind": "how the support frames are labelled: exact masks (paper), hand-drawn polygons, "
+                "or teacher pseudo labels",
+                "scale": "polygon: annotation resolution relative to the image (0.5 = a half-size view)",
+                "epsilon_px": "polygon: simplification tolerance in annotation pixels (Douglas-Peucker)",
+                "ignore_px": "polygon: width of the ignored (255) band each side of floor/obstacle outlines",
+                "brush_px": "polygon: obstacle parts thinner than this (pixels) are brushed in or missed",
+                "miss_prob": "polygon: probability that such a thin part (a chair/table leg) is missed",
+                "teacher": "pseudo: teacher method (an evaluated model of that name, or its shipped weights)",
+                "confidence": "pseudo: pixels where the teacher is less sure than this are ignored",
+            },
+        },
         "adapt": {
             "help": {
                 "epochs": "adaptation epochs (paper: 120)",
@@ -230,7 +308,7 @@ _EVAL_FIELDS = {
                 "warmup_epochs": "WarmUpPolyLR warm-up epochs (paper: 5)",
                 "power": "WarmUpPolyLR power (paper: 0.9)",
             }
-        }
+        },
     },
 }
 
@@ -254,6 +332,7 @@ class EvalInputs:
     )
     weights: str | None = field(default=None, metadata={"help": "directory of <method>.safetensors (default: shipped)"})
     threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads"})
+    workers: int = field(default=2, metadata={"min": 1, "help": "processes generating evaluation data on demand"})
     quiet: bool = field(default=False, metadata={"help": "no progress output"})
 
     def __post_init__(self):
@@ -274,7 +353,7 @@ class EvalInputs:
 
         torch.set_num_threads(self.threads)
         models = load_models(self.methods, self.weights)
-        root, names = eval_data(self.domains, self.data, self.quiet)
+        root, names = eval_data(self.domains, self.data, self.quiet, self.workers)
         return models, FrameArrays(root, domains=names), root
 
 

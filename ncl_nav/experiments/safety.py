@@ -20,6 +20,7 @@ from pathlib import Path
 
 from envs.config import ConfigError, check_bounds
 from envs.domains import Domain, resolve_domains
+from envs.sensor_presets import SENSOR_PRESETS
 from ncl_nav import MAX_EPISODE_STEPS
 from ncl_nav.experiments.episodes import episode_plan, run_episodes
 from ncl_nav.experiments.reports import write_report
@@ -50,6 +51,13 @@ class EvaluateConfig:
     env_config: str | None = field(
         default=None, metadata={"help": "env preset (default: the one the policy was trained on)"}
     )
+    sensors: str | None = field(
+        default=None,
+        metadata={
+            "choices": tuple(SENSOR_PRESETS),
+            "help": "sensor preset (default: the one the policy was trained on)",
+        },
+    )
     out: str | None = field(default=None, metadata={"help": "write the summary and per-episode records as JSON"})
 
     def __post_init__(self):
@@ -68,8 +76,11 @@ def evaluate_policy(
     threads: int = 1,
     max_steps: int = MAX_EPISODE_STEPS,
     env_config: str | None = None,
+    sensors: str | None = None,
 ) -> dict:
-    """Summary + per-episode records of one (policy, perception, shield) configuration."""
+    """Summary + per-episode records of one (policy, perception, shield) configuration.
+
+    ``env_config`` and ``sensors`` default to the ones the policy was trained on."""
     import gymnasium as gym
     import torch
 
@@ -81,12 +92,14 @@ def evaluate_policy(
     pol = Policy(path)
     resolved = tuple(resolve_domains(domains))
     spec = resolve_perception(perception)
+    sensors = sensors or pol.config.sensors
     env = gym.make(
         "NCLIndoorNav-v0",
         config=env_config or pol.config.env_config,
         perception=spec,
         shield=shield,
         domains=resolved,
+        sensors=sensors,
         max_episode_steps=max_steps,
     )
     try:
@@ -97,6 +110,7 @@ def evaluate_policy(
     return {
         "perception": perception if isinstance(perception, str) else spec.name,
         "shield": shield,
+        "sensors": sensors,
         "policy": str(path),
         "summary": summarise(records),
         "episodes": records,
@@ -119,6 +133,7 @@ def evaluate(config: EvaluateConfig) -> dict:
         config.threads,
         config.max_steps,
         config.env_config,
+        config.sensors,
     )
     result["seconds"] = time.perf_counter() - t0
     if config.out:
@@ -140,22 +155,31 @@ def safety_matrix(
     seed: int = 0,
     workers: int = 2,
     max_steps: int = MAX_EPISODE_STEPS,
+    sensors: str | None = None,
 ) -> dict:
     """Every perception × shield on the same episodes. ``policies`` maps a perception to its
-    policy (protocol b) or has the key ``"*"`` for one policy for all (protocol a)."""
+    policy (protocol b) or has the key ``"*"`` for one policy for all (protocol a); ``sensors``
+    defaults to each policy's own."""
     resolved = tuple(resolve_domains(domains))  # Domain objects travel to the workers as they are
     jobs = []
     for p in perceptions:
         pol = policies.get(p, policies.get("*"))
         for s in shields:
-            jobs.append((pol, p, s, episodes, resolved, seed, 1, max_steps))
+            jobs.append((pol, p, s, episodes, resolved, seed, 1, max_steps, None, sensors))
     if workers > 1:
         with ProcessPoolExecutor(workers) as ex:
             results = list(ex.map(_run, jobs))
     else:
         results = [_run(j) for j in jobs]
     label = domains if isinstance(domains, str) else ",".join(d.name for d in resolved)
-    return {"episodes": episodes, "domains": label, "seed": seed, "max_steps": max_steps, "runs": results}
+    return {
+        "episodes": episodes,
+        "domains": label,
+        "seed": seed,
+        "max_steps": max_steps,
+        "sensors": sensors or "each policy's own",
+        "runs": results,
+    }
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -178,6 +202,13 @@ class SafetyConfig:
     seed: int = field(default=0, metadata={"help": "first episode seed"})
     workers: int = field(default=2, metadata={"min": 1, "help": "configurations run in parallel"})
     max_steps: int = field(default=MAX_EPISODE_STEPS, metadata={"min": 1, "help": "episode step limit"})
+    sensors: str | None = field(
+        default=None,
+        metadata={
+            "choices": tuple(SENSOR_PRESETS),
+            "help": "sensor preset (default: the one the policy was trained on)",
+        },
+    )
     out: str = field(default="runs/safety", metadata={"help": "output directory"})
 
     def __post_init__(self):
@@ -224,6 +255,7 @@ def benchmark_safety(config: SafetyConfig) -> dict:
         config.seed,
         config.workers,
         config.max_steps,
+        config.sensors,
     )
     report["seconds"] = time.perf_counter() - t0
     own = sorted(set(policies) - {"*"})

@@ -6,11 +6,12 @@ of :class:`~envs.domains.Domain` objects and a perception name a
 workers as it is and means the same there (a domain file is read once, where the config is
 made). The sensors, the robot and the shield are their own frozen specs
 (:class:`~envs.specs.CameraConfig`, :class:`~envs.specs.LidarConfig`,
-:class:`~envs.specs.RobotConfig`, :class:`~ncl_nav.nav.shield.ShieldConfig`).
+:class:`~envs.specs.RobotConfig`, :class:`~ncl_nav.nav.shield.ShieldConfig`); their defaults are
+the ``realistic`` sensor preset (:mod:`envs.sensor_presets`), ``sensors="ideal"`` the first models.
 
 :func:`make_config` is what ``gym.make("NCLIndoorNav-v0", config=..., **overrides)`` calls: a
 preset with keyword overrides, where the flat keywords of :data:`ALIASES` (``resolution``,
-``shield="lidar"``, ``shield_horizon``, ``shield_margin``) set fields of the composed specs.
+``sensors``, ``shield="lidar"``, ``shield_horizon``, ``shield_margin``) set fields of the composed specs.
 A bad value is a one-line :class:`~envs.config.ConfigError` naming it and the valid choices.
 """
 
@@ -23,6 +24,7 @@ from typing import Any
 
 from envs.config import ConfigError, check_bounds, from_dict
 from envs.domains import Domain, resolve_domains
+from envs.sensor_presets import imaging_preset, lidar_preset, sensor_preset
 from envs.specs import CameraConfig, LidarConfig, RobotConfig
 from ncl_nav.nav.perception import Perception, PerceptionSpec, resolve_perception
 from ncl_nav.nav.shield import SHIELD_MODES, ShieldConfig
@@ -56,7 +58,7 @@ class NavConfig:
     domains: tuple[Domain, ...] | str = "base"
     perception: PerceptionSpec | Perception | str = "oracle"
     camera: CameraConfig = field(default_factory=CameraConfig)
-    lidar: LidarConfig = field(default_factory=LidarConfig)
+    lidar: LidarConfig | str = field(default_factory=LidarConfig)  # a config or a lidar preset name
     robot: RobotConfig = field(default_factory=RobotConfig)
     shield: ShieldConfig = field(default_factory=ShieldConfig)  # a mode name is ShieldConfig(mode)
     mask_size: tuple[int, int] = (40, 30)  # observation mask width, height
@@ -80,6 +82,8 @@ class NavConfig:
             if self.shield not in SHIELD_MODES:
                 raise ConfigError(f"shield = {self.shield!r} is not one of: {', '.join(SHIELD_MODES)}")
             object.__setattr__(self, "shield", ShieldConfig(self.shield))
+        if isinstance(self.lidar, str):
+            object.__setattr__(self, "lidar", lidar_preset(self.lidar))
         if isinstance(self.reward, Mapping):
             object.__setattr__(self, "reward", from_dict(RewardWeights, dict(self.reward), "reward"))
         for name, kind in (
@@ -116,6 +120,14 @@ def _resolution(config: NavConfig, value) -> dict:
     return {"camera": dataclasses.replace(config.camera, width=width, height=height)}
 
 
+def _sensors(config: NavConfig, value) -> dict:
+    preset = sensor_preset(value)
+    return {
+        "camera": dataclasses.replace(config.camera, imaging=imaging_preset(preset.imaging)),
+        "lidar": lidar_preset(preset.lidar),
+    }
+
+
 def _shield(config: NavConfig, value) -> dict:
     if isinstance(value, ShieldConfig):
         return {"shield": value}
@@ -127,6 +139,7 @@ def _shield(config: NavConfig, value) -> dict:
 #: Flat ``make_config`` keywords that set a field of a composed spec: name → (config, value) → fields.
 ALIASES: dict[str, Any] = {
     "resolution": _resolution,  # camera width, height
+    "sensors": _sensors,  # a sensor preset (realistic | ideal): the camera's imaging and the lidar
     "shield": _shield,  # a mode (mask | lidar | none) or a ShieldConfig
     "shield_horizon": lambda c, v: {"shield": dataclasses.replace(c.shield, horizon=v)},  # seconds swept
     "shield_margin": lambda c, v: {"shield": dataclasses.replace(c.shield, margin=v)},  # metres around the footprint
@@ -159,7 +172,9 @@ def make_config(config: str | NavConfig | None = None, **overrides) -> NavConfig
     if unknown:
         raise TypeError(f"unknown NCLIndoorNav-v0 argument {unknown[0]!r}; valid: {', '.join(sorted(names))}")
     config = dataclasses.replace(config, **{k: v for k, v in overrides.items() if k not in ALIASES})
-    # ``shield`` first, so that shield="lidar" and shield_horizon=2.0 combine in any keyword order.
-    for name in sorted((k for k in overrides if k in ALIASES), key=lambda k: k != "shield"):
+    # ``sensors`` and ``shield`` first, so that presets and the fields they hold combine in any
+    # keyword order (shield="lidar" with shield_horizon=2.0, sensors="ideal" with lidar="tim571").
+    first = {"sensors": 0, "shield": 1}
+    for name in sorted((k for k in overrides if k in ALIASES), key=lambda k: first.get(k, 2)):
         config = dataclasses.replace(config, **ALIASES[name](config, overrides[name]))
     return config

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from envs.sensor_presets import DEFAULT_SENSORS, SENSOR_PRESETS
 from ncl_nav import MAX_EPISODE_STEPS
 from ncl_nav.nav.config import PRESETS
 from ncl_nav.nav.perception import perception_help
@@ -27,6 +28,10 @@ class ImitationConfig:
 
 _IMITATION = ImitationConfig()
 
+#: The sensors of a policy whose config names none: policies trained before the realistic sensor
+#: models existed drove on the first (now ``ideal``) ones.
+LEGACY_SENSORS = "ideal"
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -38,6 +43,9 @@ class TrainConfig:
         default="fast", metadata={"flag": "--config", "choices": lambda: tuple(PRESETS), "help": "env preset"}
     )
     domains: str = field(default="base", metadata={"help": "training domains (names, groups or domain files)"})
+    sensors: str = field(
+        default=DEFAULT_SENSORS, metadata={"choices": tuple(SENSOR_PRESETS), "help": "sensor preset of the env"}
+    )
     timesteps: int = field(default=300_000, metadata={"min": 1, "help": "PPO environment steps"})
     n_envs: int = field(default=2, metadata={"min": 1, "help": "SubprocVecEnv workers"})
     seed: int = 0

@@ -18,7 +18,7 @@ from gymnasium import spaces
 from torch import nn
 
 from envs.config import ConfigError, from_dict
-from ncl_nav.rl.config import TrainConfig
+from ncl_nav.rl.config import LEGACY_SENSORS, TrainConfig
 
 VECTOR_KEYS = ("scan", "goal", "waypoint", "velocity")
 SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "policies" / "oracle-mask.safetensors"
@@ -149,7 +149,9 @@ class Policy:
             raise ConfigError(f"{path} is not an ncl-nav policy (format {meta.get('format')!r})")
         self.path, self.meta = path, meta
         try:
-            self.config = from_dict(TrainConfig, json.loads(meta.get("config", "{}")))
+            stored = json.loads(meta.get("config", "{}"))
+            stored.setdefault("sensors", LEGACY_SENSORS)
+            self.config = from_dict(TrainConfig, stored)
         except (ConfigError, json.JSONDecodeError) as exc:
             raise ConfigError(f"{path} holds no ncl-nav training config: {exc}") from None
         self.clip, self.eps = float(meta["clip_obs"]), float(meta["epsilon"])

@@ -37,6 +37,7 @@ def env_kwargs(config: TrainConfig) -> dict:
         "perception": resolve_perception(config.perception),
         "shield": config.shield,
         "domains": tuple(resolve_domains(config.domains)),
+        "sensors": config.sensors,
     }
 
 

@@ -274,3 +274,37 @@ def test_bam_base_loss_only_while_the_base_learner_trains():
     base = torch.nn.functional.interpolate(model.head.base(q_feat), size=(24, 32), mode="bilinear", align_corners=False)
     base_ce = torch.nn.functional.cross_entropy(base, s_mask[:, 1]).item()
     assert with_base.item() == pytest.approx(without.item() + base_ce, rel=1e-5)
+
+
+def test_interrupted_pretraining_resumes_to_the_same_weights(tmp_path):
+    """A run stopped after a checkpoint and restarted ends bit for bit where an uninterrupted one does."""
+    rgb, scan, mask = easy_frames(6)
+    data = SimpleNamespace(
+        rgb=rgb,
+        scan=scan,
+        mask=mask,
+        resolution=(32, 24),
+        root=tmp_path,
+        buildings={0: np.arange(3), 1: np.arange(3, 6)},
+    )
+    changes = {k: v for k, v in tiny_changes("ncl").items() if k not in ("width", "height", "num_beams")}
+    config = PretrainConfig(method="ncl", steps=6, batch=2, log_every=2)
+    whole, _ = pretrain(data, config, log=lambda s: None, **changes)
+
+    class Stop(Exception):
+        pass
+
+    ckpt = tmp_path / "run.checkpoint.pt"
+
+    def stop_after_step_4(line):
+        if line.startswith("step 4/"):
+            raise Stop  # as a kill after the step-4 checkpoint would
+
+    with pytest.raises(Stop):
+        pretrain(data, config, log=stop_after_step_4, checkpoint=ckpt, checkpoint_every=2, **changes)
+    assert ckpt.is_file()
+    lines = []
+    resumed, figures = pretrain(data, config, log=lines.append, checkpoint=ckpt, checkpoint_every=2, **changes)
+    assert any("resuming" in s and "step 2" in s for s in lines) and not ckpt.exists()
+    assert all(torch.equal(a, b) for a, b in zip(whole.state_dict().values(), resumed.state_dict().values()))
+    assert len(figures["history"]) == 3

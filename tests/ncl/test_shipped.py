@@ -32,7 +32,8 @@ RECORDED_MIOU = {
     "cwt": 97.22562029399246,
     "bam": 97.41834844774723,
 }
-FIXED = DatasetConfig(domains="lab", samples=40, resolution=(160, 120), seed=99, samples_per_shard=40)
+# The shipped weights' own test set: ideal sensors (bit for bit the first sensor models).
+FIXED = DatasetConfig(domains="lab", samples=40, resolution=(160, 120), seed=99, samples_per_shard=40, sensors="ideal")
 
 
 @pytest.fixture(scope="module")

@@ -382,3 +382,17 @@ def test_fig5_figure_layout(tiny, tmp_path):
     assert cv2.imread(str(out)).shape == (48, 5 * 64, 3)
     with pytest.raises(ValueError, match="expects 32x24"):
         fig5_figure(_model("vision_p2p"), _model("ncl_p2p", **kw), _model("ncl", **kw), tiny, out)
+
+
+def test_reports_carry_per_domain_rows_that_pool_to_the_whole(tiny):
+    models = {"vision": _model("vision", width=64, height=48)}
+    rep = evaluate(models, tiny, _cfg(seeds=2, adapt=AdaptConfig(epochs=1, lr=1e-2)))
+    row = rep["results"]["vision"][1]
+    per = row["per_domain"]
+    assert set(per) == {"office", "lab"}
+    assert sum(r["queries"] for r in per.values()) == row["queries"]
+    assert all(r["miou_std"] is not None for r in per.values())  # two seeds: a spread per domain
+    from ncl.tables import markdown
+
+    text = markdown(rep)
+    assert "Per query domain" in text and "| vision | 1 | lab |" in text and "| vision | 1 | office |" in text

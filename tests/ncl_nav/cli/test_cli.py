@@ -67,10 +67,10 @@ def test_generate_json_and_preview(tmp_path, capsys):
                 "4",
                 "--resolution",
                 "32x24",
-                "--lidar-noise",
-                "0",
-                "--lidar-dropout",
-                "0",
+                "--sensors",
+                "ideal",
+                "--lidar",
+                "tim571",
                 "--out",
                 str(exact),
                 "--quiet",
@@ -82,7 +82,9 @@ def test_generate_json_and_preview(tmp_path, capsys):
     )
     from envs.shards import load_manifest
 
-    assert load_manifest(exact)["config"]["lidar"]["noise_std"] == 0.0
+    config = load_manifest(exact)["config"]
+    assert config["sensors"] == "custom" and config["lidar"]["fov_deg"] == 270.0  # ideal camera, a TiM571
+    assert config["camera"]["imaging"]["supersample"] == 1
 
 
 @pytest.mark.parametrize(
@@ -92,7 +94,8 @@ def test_generate_json_and_preview(tmp_path, capsys):
         (["--samples", "0"], "samples"),
         (["--resolution", "big"], "160x120"),
         (["--seed", "-1"], "seed"),
-        (["--lidar-dropout", "1.5"], "dropout"),
+        (["--lidar", "rplidar-a3"], "rplidar-a1"),
+        (["--sensors", "perfect"], "realistic"),
     ],
 )
 def test_generate_errors_are_one_line_exit_2(tmp_path, args, needle):

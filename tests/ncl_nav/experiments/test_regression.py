@@ -1,4 +1,5 @@
-"""Fixed-seed regression: the same seeds give the same numbers.
+"""Fixed-seed regression: the same seeds give the same numbers, and the ``ideal`` sensor preset
+reproduces the numbers of the project's first sensor models.
 
 The values below were recorded before the codebase was reorganised into layered packages
 (commit 72c6d6d, 2026-12-16, on this project's 2-core x86_64 CI machine, torch 2.13.0 CPU, one
@@ -105,7 +106,7 @@ def test_three_episode_evaluate_is_unchanged(perception):
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        result = evaluate_policy(None, perception, "mask", 3, "novel", 0, threads=1, max_steps=500)
+        result = evaluate_policy(None, perception, "mask", 3, "novel", 0, threads=1, max_steps=500, sensors="ideal")
     finally:
         torch.set_num_threads(threads)
     for got, want in zip(result["episodes"], RECORDED[perception], strict=True):

@@ -1,0 +1,31 @@
+"""Where ``fss eval`` finds its data: a cached on-demand set is reused for any subset of its domains."""
+
+from __future__ import annotations
+
+import json
+
+from envs.config import to_dict
+from envs.domains import resolve_domains
+from ncl_nav.experiments import fss
+
+
+def _domain_file(tmp_path, name, extends):
+    path = tmp_path / f"{name}.toml"
+    path.write_text(f'name = "{name}"\nextends = "{extends}"\n\n[layout]\nwidth = [12.0, 13.0]\n')
+    return path
+
+
+def test_a_cached_set_serves_a_subset_of_its_domains_and_not_an_edited_one(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    a, b = _domain_file(tmp_path, "wing_a", "lab"), _domain_file(tmp_path, "wing_b", "lobby")
+    specs = [{k: v for k, v in to_dict(d).items() if k != "source"} for d in resolve_domains(f"{a},{b}")]
+    cached = tmp_path / "runs" / "fss" / fss.STANDARD_DATA["novel"]["sensors"] / "eval-0123456789"
+    cached.mkdir(parents=True)
+    (cached / "manifest.json").write_text(json.dumps({"status": "complete", "config": {"domain_specs": specs}}))
+    generated = []
+    monkeypatch.setattr(fss, "generate_data", lambda *args, **kw: generated.append(args))
+    root, names = fss.eval_data(str(b))
+    assert root == cached.relative_to(tmp_path) and names == ["wing_b"] and not generated
+    b.write_text('name = "wing_b"\nextends = "lobby"\n\n[layout]\nwidth = [15.0, 16.0]\n')  # edited: new frames
+    root, names = fss.eval_data(str(b), workers=3)
+    assert root != cached.relative_to(tmp_path) and len(generated) == 1 and generated[0][-1] == 3
