@@ -24,11 +24,23 @@ from envs import semantics as sem
 from envs.camera_effects import Imager, downsample_labels, linear_depth
 from envs.specs import CameraConfig, LidarConfig
 
-# Label downsampling ties (supersampled renders): obstacles win over floor, thin legs over all,
-# so a half-covered leg pixel stays a leg, as a careful annotator at the output resolution marks it.
+# Label downsampling ties (supersampled renders): obstacles win over floor, thin legs over all.
 _LABEL_PRIORITY = np.ones(32, dtype=np.int64)
 _LABEL_PRIORITY[sem.FLOOR] = 0
 _LABEL_PRIORITY[list(sem.THIN_CLASSES)] = 2
+
+
+def supersampled_labels(labels: np.ndarray, factors: tuple[int, int]) -> np.ndarray:
+    """Exact labels at the output resolution from a supersampled label render: each pixel takes
+    its sub-pixels' majority class, except that a thin class (a chair or table leg) seen by any
+    sub-pixel claims the pixel — a leg narrower than a pixel still occupies it, and the
+    thin-obstacle metrics must not lose it to the floor around it."""
+    out = downsample_labels(labels, factors, _LABEL_PRIORITY)
+    fx, fy = factors
+    blocks = labels.reshape(out.shape[0], fy, out.shape[1], fx)
+    for cls in reversed(sem.THIN_CLASSES):  # the first thin class wins where both are seen
+        out[(blocks == cls).any(axis=(1, 3))] = cls
+    return out
 
 
 @dataclass(frozen=True)
@@ -149,7 +161,7 @@ class Camera:
         v, omega, dt = motion
         depth = linear_depth(np.asarray(zbuf, dtype=np.float32).reshape(h, w), c.near, c.far)
         rgb = self.imager(radiance, depth_m=depth, v=v, omega=omega, dt=dt, rng=rng)
-        return np.ascontiguousarray(rgb), downsample_labels(labels, f, _LABEL_PRIORITY)
+        return np.ascontiguousarray(rgb), supersampled_labels(labels, f)
 
 
 def lookup_class(label_lut: np.ndarray, body: np.ndarray, link1: np.ndarray) -> np.ndarray:

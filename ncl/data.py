@@ -98,26 +98,33 @@ class FrameDataset(Dataset):
         }
 
 
-def mirror_scan(scan: np.ndarray | torch.Tensor):
+def mirror_scan(scan: np.ndarray | torch.Tensor, bearings: tuple[float, float] | None = None):
     """The scan of the mirrored scene: beam ``i`` (angle 2πi/N, CCW from forward) becomes beam
-    ``-i mod N``, so a horizontally flipped image stays registered with its scan.
+    ``-i mod N``, so a horizontally flipped image stays registered with its scan. For another
+    beam convention (``bearings`` = (start, step) degrees) each beam takes the beam nearest its
+    mirrored bearing.
 
     (The authors' code flips the image but not the scan, which teaches the depth module a
     registration that is wrong half the time.)
     """
     n = scan.shape[-1]
-    idx = (-np.arange(n)) % n
+    if bearings is None:
+        idx = (-np.arange(n)) % n
+    else:
+        start, step = bearings
+        step = step or 360.0 / n
+        idx = np.clip(np.rint((-(start + np.arange(n) * step) - start) / step), 0, n - 1).astype(np.int64)
     if isinstance(scan, torch.Tensor):
         return scan[..., torch.from_numpy(idx).to(scan.device)]
     return scan[..., idx]
 
 
-def flip_frame(rgb, scan, *masks):
+def flip_frame(rgb, scan, *masks, bearings: tuple[float, float] | None = None):
     """Horizontal flip of an image ([.., H, W, 3] numpy or [.., 3, H, W] tensor), its masks
-    ([.., H, W]) and its scan, consistently."""
+    ([.., H, W]) and its scan (beam convention ``bearings``, see :func:`mirror_scan`), consistently."""
     if isinstance(rgb, torch.Tensor):
-        return (rgb.flip(-1), mirror_scan(scan), *[m.flip(-1) for m in masks])
-    return (rgb[..., ::-1, :].copy(), mirror_scan(scan), *[m[..., ::-1].copy() for m in masks])
+        return (rgb.flip(-1), mirror_scan(scan, bearings), *[m.flip(-1) for m in masks])
+    return (rgb[..., ::-1, :].copy(), mirror_scan(scan, bearings), *[m[..., ::-1].copy() for m in masks])
 
 
 class FrameArrays:
@@ -155,3 +162,10 @@ class FrameArrays:
     def resolution(self) -> tuple[int, int]:
         """(width, height) of the images."""
         return int(self.rgb.shape[2]), int(self.rgb.shape[1])
+
+    @property
+    def beam_bearings(self) -> tuple[float, float] | None:
+        """(start, step) degrees of the scan's beams when not the full-circle convention, else None."""
+        lidar = self.manifest["config"].get("lidar", {})
+        start, step = lidar.get("angle_min_deg", 0.0), lidar.get("angle_increment_deg", 0.0)
+        return (start, step) if (start or step) else None

@@ -208,18 +208,26 @@ class DepthAttention(nn.Module):
         vertical: bool = True,
         hfov_deg: float = DEFAULT_HFOV_DEG,
         yaw_offset_deg: float = 0.0,
+        beam_bearings: tuple[float, float] | None = None,
     ):
         super().__init__()
         self.num_beams, self.rows, self.cols, self.max_range = num_beams, rows, cols, max_range
         self.horizontal, self.vertical = horizontal, vertical
         self.row_dim = row_dim
-        angles = torch.arange(num_beams) * (2 * math.pi / num_beams)
+        if beam_bearings is None:  # the full-circle convention, computed as it always was
+            angles = torch.arange(num_beams) * (2 * math.pi / num_beams)
+            beams: torch.Tensor | int = num_beams
+        else:  # e.g. the front 90° of a 0.25° scanner (envs.sensor_presets "authors-front90")
+            start, step = beam_bearings
+            step = step or 360.0 / num_beams
+            angles = torch.deg2rad(start + torch.arange(num_beams, dtype=torch.float64) * step).float()
+            beams = angles.double()
         self.register_buffer("angle_feat", torch.stack([angles.cos(), angles.sin()], -1), persistent=False)
         self.warped = not (horizontal or vertical)  # the −H −W baseline
         if not horizontal:  # −H: the calibrated FOV warp stands in for stage 1
             self.hfov_deg, self.yaw_offset_deg = float(hfov_deg), float(yaw_offset_deg)
             # not persistent: it is geometry, not a weight, and state dicts stay as they were
-            self.register_buffer("warp", column_weights(cols, hfov_deg, num_beams, yaw_offset_deg), persistent=False)
+            self.register_buffer("warp", column_weights(cols, hfov_deg, beams, yaw_offset_deg), persistent=False)
         if self.warped:  # −H −W: warp, row duplication, per-pixel projection; nothing else
             self.lift = nn.Conv2d(2, dim, 1)
             self.proj = nn.Conv2d(dim, channels, 1)

@@ -92,6 +92,10 @@ class ModelConfig:
     width: int = field(default=160, metadata={"min": 16})
     height: int = field(default=120, metadata={"min": 16})
     num_beams: int = field(default=360, metadata={"min": 8})
+    # The scan's beam bearings (envs.specs.LidarConfig): beam i at start + i * step degrees CCW from
+    # forward; step 0 is the full-circle convention, beam i at 360 i / num_beams.
+    beam_start_deg: float = field(default=0.0, metadata={"min": -360.0, "max": 360.0})
+    beam_step_deg: float = field(default=0.0, metadata={"min": -360.0, "max": 360.0})
     max_range: float = field(default=5.0, metadata={"min": 0.1})
     channels: int = field(default=32, metadata={"min": 8})
     depth_dim: int = field(default=32, metadata={"min": 8})
@@ -117,6 +121,11 @@ class ModelConfig:
             object.__setattr__(self, "head_config", kind())
         elif not isinstance(self.head_config, kind):
             raise ConfigError(f"head {self.head!r} takes a {kind.__name__}, got {type(self.head_config).__name__}")
+
+    @property
+    def beam_bearings(self) -> tuple[float, float] | None:
+        """(start, step) in degrees of a scan other than the full-circle convention, else None."""
+        return (self.beam_start_deg, self.beam_step_deg) if (self.beam_start_deg or self.beam_step_deg) else None
 
     @property
     def feature_size(self) -> tuple[int, int]:
@@ -373,6 +382,7 @@ class RGBDEncoder(nn.Module):
                 c.max_range,
                 c.horizontal,
                 c.vertical,
+                beam_bearings=c.beam_bearings,
             )
             if c.lidar
             else None

@@ -54,6 +54,7 @@ class EpisodeSampler:
 
     def __init__(self, data: FrameArrays, shots: int, flip: float, jitter: float, rng: np.random.Generator):
         self.data, self.shots, self.flip, self.jitter, self.rng = data, shots, flip, jitter, rng
+        self.bearings = getattr(data, "beam_bearings", None)
         self.buildings = [b for b, idx in data.buildings.items() if len(idx) > shots]
         if not self.buildings:
             raise ConfigError(f"no building in {data.root} has more than {shots} frames; need shots + 1 per episode")
@@ -62,7 +63,7 @@ class EpisodeSampler:
         d = self.data
         rgb, scan, mask = d.rgb[i], d.scan[i], d.mask[i]
         if self.rng.random() < self.flip:
-            rgb, scan, mask = flip_frame(rgb, scan, mask)
+            rgb, scan, mask = flip_frame(rgb, scan, mask, bearings=self.bearings)
         rgb = rgb.astype(np.float32) / 255.0
         if self.jitter > 0:  # brightness × contrast jitter, per frame
             gain = 1.0 + self.rng.uniform(-self.jitter, self.jitter)
@@ -107,6 +108,9 @@ def pretrain(
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     w, h = data.resolution
+    bearings = getattr(data, "beam_bearings", None)  # a scan convention other than the full circle
+    if bearings is not None:
+        model_changes = {"beam_start_deg": bearings[0], "beam_step_deg": bearings[1], **model_changes}
     model = build_model(config.method, width=w, height=h, num_beams=data.scan.shape[1], **model_changes)
     sampler = EpisodeSampler(data, config.shots, config.flip, config.jitter, rng)
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)

@@ -88,25 +88,33 @@ def _format_default(value: Any, tp: Any) -> str:
     return str(value)
 
 
-def add_flags(parser: argparse.ArgumentParser, cls: type, dest: str = "", nested: dict | None = None) -> None:
+def add_flags(
+    parser: argparse.ArgumentParser, cls: type, dest: str = "", nested: dict | None = None, base: Any = None
+) -> None:
     """Add one flag per field of dataclass ``cls``, recursing into dataclass-typed fields.
 
     ``nested`` is the ``nested`` metadata of the field that holds ``cls`` (module docstring):
-    ``prefix``, ``only``, ``flags`` and ``help`` for its fields, ``sub`` for theirs.
+    ``prefix``, ``only``, ``flags`` and ``help`` for its fields, ``sub`` for theirs. ``base`` is
+    the holding field's default instance, whose values are the defaults (a ``default_factory``
+    may differ from the class's own defaults).
     """
     nested = nested or {}
     prefix, only, flags = nested.get("prefix", ""), nested.get("only"), nested.get("flags")
     hints = typing.get_type_hints(cls)
+    plain = _plain_instance(cls) if base is not None else None
     for f in dataclasses.fields(cls):
         meta = f.metadata
         if meta.get("cli") is False or (only is not None and f.name not in only):
             continue
         key = f"{dest}.{f.name}" if dest else f.name
         tp = hints[f.name]
-        if dataclasses.is_dataclass(tp):
-            add_flags(parser, tp, key, nested.get("sub", {}).get(f.name) or meta.get("nested"))
-            continue
         default = _default(f)
+        if base is not None and plain is not None and getattr(base, f.name) != getattr(plain, f.name):
+            default = getattr(base, f.name)  # the holding field's factory set this one
+        if dataclasses.is_dataclass(tp):
+            sub = default if dataclasses.is_dataclass(default) else None
+            add_flags(parser, tp, key, nested.get("sub", {}).get(f.name) or meta.get("nested"), sub)
+            continue
         choices = meta.get("choices")
         if callable(choices):
             choices = tuple(choices())
@@ -140,6 +148,15 @@ def add_flags(parser: argparse.ArgumentParser, cls: type, dest: str = "", nested
                 kwargs["help"] = f"{text} (default: {_format_default(default, tp)})".strip()
         _flag_names(parser)[key] = spelled
         parser.add_argument(spelled, dest=key, **kwargs)
+
+
+def _plain_instance(cls: type) -> Any:
+    """``cls()`` — to tell a factory's own values from the class defaults (a field a config resolves
+    in ``__post_init__``, as a preset name to its config, keeps its declared default) — or None."""
+    try:
+        return cls()
+    except TypeError:  # required fields
+        return None
 
 
 def _flag_names(parser: argparse.ArgumentParser) -> dict[str, str]:
@@ -176,20 +193,23 @@ def from_args(cls: type, args: argparse.Namespace) -> Any:
         raise ConfigError(_name_the_flag(str(exc), args, "")) from None
 
 
-def _build(cls: type, args: argparse.Namespace, dest: str) -> Any:
+def _build(cls: type, args: argparse.Namespace, dest: str, base: Any = None) -> Any:
+    """``cls`` from the flags under ``dest``; fields without a flag keep ``base``'s values (the
+    holding field's default instance) or the class defaults."""
     hints = typing.get_type_hints(cls)
     values = vars(args)
     kwargs = {}
     for f in dataclasses.fields(cls):
         key = f"{dest}.{f.name}" if dest else f.name
         if dataclasses.is_dataclass(hints[f.name]):
-            kwargs[f.name] = _build(hints[f.name], args, key)
+            sub = getattr(base, f.name) if base is not None else _default(f)
+            kwargs[f.name] = _build(hints[f.name], args, key, sub if dataclasses.is_dataclass(sub) else None)
         elif key in values:
             value = values[key]
             if isinstance(value, list):  # nargs="+"
                 value = tuple(value)
             kwargs[f.name] = value
-    return cls(**kwargs)
+    return dataclasses.replace(base, **kwargs) if base is not None else cls(**kwargs)
 
 
 def flag_defaults(parser: argparse.ArgumentParser) -> dict[str, Any]:

@@ -19,6 +19,7 @@ from ncl_nav.experiments.fss import (
     pretrain_method,
 )
 from ncl_nav.experiments.fss_tables import TablesRun, plan_tables, run_tables
+from ncl_nav.experiments.realism import RealismRun, realism, realism_markdown
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -90,6 +91,12 @@ def cmd_orderings(args: argparse.Namespace) -> None:
     )
 
 
+def cmd_realism(args: argparse.Namespace) -> None:
+    run = from_args(RealismRun, args)
+    r = realism(run)
+    emit(args, {k: v for k, v in r.items() if k != "rows"}, [realism_markdown(r), f"wrote {run.out}/realism.md/.json"])
+
+
 COMMANDS = (
     ("pretrain", PretrainRun, cmd_pretrain, "episodic meta-training on the base domains → safetensors weights"),
     ("eval", FssEval, cmd_eval, "few-shot protocol on novel buildings → paper-layout table + JSON"),
@@ -101,6 +108,7 @@ COMMANDS = (
         "cross): pretrain what is missing, evaluate, Markdown + JSON beside the paper's numbers",
     ),
     ("table", TableRun, cmd_table, "print the Markdown tables of a saved fss_eval.json"),
+    ("realism", RealismRun, cmd_realism, "each sensor and label effect alone and all together → realism.md + JSON"),
     ("figure", FssFigure, cmd_figure, "qualitative PNG: RGB | scan | predictions | ground truth"),
     (
         "orderings",

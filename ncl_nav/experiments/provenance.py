@@ -25,15 +25,28 @@ def command_line() -> str | None:
     return None
 
 
+def git_commit() -> str:
+    """The short commit id of the working tree, or "unknown" outside a git checkout."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return out.stdout.strip()
+
+
 def data_record(root: Path) -> dict:
     """What a provenance record says about a dataset: its generation config and size."""
     manifest = json.loads((Path(root) / "manifest.json").read_text())
     cfg = manifest["config"]
     w, h = cfg.get("resolution", (160, 120))
+    sensors = cfg.get("sensors", "ideal")  # datasets written before the sensor presets had the ideal ones
     regenerate = (
         f"ncl-nav dataset generate --domains {','.join(cfg['domains'])} --samples {manifest['total_samples']} "
         f"--samples-per-shard {cfg['samples_per_shard']} --seed {cfg['seed']} --resolution {w}x{h} "
-        f"--out {root}"
+        + (f"--sensors {sensors} " if sensors != "custom" else "")
+        + f"--out {root}"
     )
     return {
         "path": str(root),
@@ -42,6 +55,7 @@ def data_record(root: Path) -> dict:
         "seed": cfg.get("seed"),
         "samples_per_shard": cfg.get("samples_per_shard"),
         "resolution": cfg.get("resolution"),
+        "sensors": sensors,  # "custom": see the manifest's camera.imaging and lidar records
         "shards": len(manifest["shards"]),
         "regenerate": regenerate,
     }

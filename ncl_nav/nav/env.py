@@ -245,6 +245,9 @@ class NCLIndoorNavEnv(gym.Env):
             "path_length": task.path_length,
             "domain": self.domain.name,
             "rewards": terms,
+            # seconds since the last beam of the scan in this observation (a rotating lidar's
+            # latest complete revolution; 0 for an instantaneous scan)
+            "scan_age": float(self._shown[0].scan_age) if self._shown is not None else 0.0,
         }
         if done:
             info["spl"] = task.spl

@@ -308,3 +308,22 @@ def test_interrupted_pretraining_resumes_to_the_same_weights(tmp_path):
     assert any("resuming" in s and "step 2" in s for s in lines) and not ckpt.exists()
     assert all(torch.equal(a, b) for a, b in zip(whole.state_dict().values(), resumed.state_dict().values()))
     assert len(figures["history"]) == 3
+
+
+def test_a_model_reads_another_beam_convention():
+    """The front 90° of a 0.25° scanner (beam i at 44.75 - 0.25 i degrees): the depth module's beam
+    bearings follow the config, and mirroring a scan maps each beam to its mirrored bearing."""
+    from ncl.data import mirror_scan
+
+    torch.manual_seed(0)
+    model = tiny_model("ncl", num_beams=360, beam_start_deg=44.75, beam_step_deg=-0.25)
+    feat = model.encoder.depth.angle_feat
+    assert torch.allclose(feat[0], torch.tensor([math.cos(math.radians(44.75)), math.sin(math.radians(44.75))]))
+    assert torch.allclose(feat[-1], torch.tensor([math.cos(math.radians(-45.0)), math.sin(math.radians(-45.0))]))
+    full = tiny_model("ncl", num_beams=360)
+    assert not torch.allclose(full.encoder.depth.angle_feat, feat)
+    scan = np.arange(360, dtype=np.float32)
+    mirrored = mirror_scan(scan, (44.75, -0.25))
+    assert mirrored[0] == 358 and mirrored[179] == 179 and mirrored[359] == 0  # +44.75° ↔ -44.75°, 0° stays
+    r, s = torch.rand(2, 3, 24, 32), torch.rand(2, 360) * 5
+    assert model.features(r, s).shape == full.features(r, s).shape

@@ -26,12 +26,16 @@ def _commands(parser: argparse.ArgumentParser, path=()):
 
 
 def _field_default(cls, dest: str):
-    """The dataclass default a flag's dest path leads to (``eval.adapt.lr`` → AdaptConfig().lr)."""
-    value = None
+    """The dataclass default a flag's dest path leads to (``eval.adapt.lr`` → AdaptConfig().lr); a
+    holding field's ``default_factory`` instance overrides the values it changes from the class's."""
+    value, holder = None, None
     for part in dest.split("."):
         f = {f.name: f for f in dataclasses.fields(cls)}[part]
         value = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        cls = type(value) if dataclasses.is_dataclass(value) else None
+        if holder is not None and getattr(holder, part) != getattr(type(holder)(), part):
+            value = getattr(holder, part)
+        holder = value if dataclasses.is_dataclass(value) else None
+        cls = type(value) if holder is not None else None
     return value
 
 

@@ -1,0 +1,34 @@
+"""``fss realism``: each effect gets its own recording, label effects share the ideal one, and the
+table has a row per effect and method."""
+
+from __future__ import annotations
+
+import json
+
+from ncl.evaluate import EvalConfig
+from ncl_nav.experiments.realism import EFFECTS, RealismRun, realism
+
+
+def test_realism_records_each_effect_and_tabulates_it(tmp_path):
+    names = ("ideal", "camera: JPEG q80", "labels: polygon")
+    run = RealismRun(
+        methods=("vision",),
+        effects=names,
+        frames_per_domain=30,
+        eval=EvalConfig(shots=(1,), seeds=1, episodes_per_domain=1, queries=3, min_gap=5),
+        workers=1,
+        threads=1,
+        data_dir=str(tmp_path / "data"),
+        out=str(tmp_path / "out"),
+        quiet=True,
+    )
+    r = realism(run)
+    assert [row["effect"] for row in r["rows"]] == list(names)
+    assert sorted(p.name for p in (tmp_path / "data").iterdir()) == ["camera-jpeg-q80", "ideal"]  # polygon: ideal data
+    jpeg = json.loads((tmp_path / "data" / "camera-jpeg-q80" / "manifest.json").read_text())["config"]
+    assert jpeg["camera"]["imaging"]["jpeg_quality"] == 80 and jpeg["lidar"]["rate_hz"] == 0.0
+    ideal, _, poly = r["rows"]
+    assert ideal["miou"] != poly["miou"]  # the same frames, other support labels
+    text = (tmp_path / "out" / "realism.md").read_text()
+    assert "| labels: polygon |" in text and "chair-leg recall" in text
+    assert {e.name for e in EFFECTS} >= set(names) and EFFECTS[-1].sensors == "realistic"
