@@ -63,7 +63,8 @@ class DatasetConfig:
         metadata={"choices": tuple(SENSOR_PRESETS), "help": "sensor preset: realistic (the default) or ideal"},
     )
     # A lidar preset name (or a LidarConfig) / an imaging preset name (or an ImagingConfig) in place
-    # of the sensor preset's; resolved to the config itself here.
+    # of the sensor preset's; kept as given (so dataclasses.replace(config, sensors=...) follows
+    # the new preset) and resolved by :attr:`lidar_config` / :attr:`imaging_config`.
     lidar: LidarConfig | str | None = field(
         default=None, metadata={"choices": lambda: tuple(LIDAR_PRESETS), "help": "lidar preset (default: the sensors')"}
     )
@@ -71,6 +72,10 @@ class DatasetConfig:
         default=None,
         metadata={"choices": lambda: tuple(IMAGING_PRESETS), "help": "camera imaging preset (default: the sensors')"},
     )
+    # "own": the sensors draw their noise from a generator of their own, so the drive (its route and
+    # frames) is the same whatever the sensor models — what comparisons across sensor models need.
+    # "shared": one generator for both, as the first datasets were written (their seeds reproduce).
+    sensor_stream: str = field(default="shared", metadata={"choices": ("shared", "own"), "cli": False})
     drive: DriveConfig = field(default_factory=DriveConfig)
 
     def __post_init__(self):
@@ -78,15 +83,25 @@ class DatasetConfig:
         w, h = self.resolution
         if not (isinstance(w, int) and isinstance(h, int)) or w < 8 or h < 8:
             raise ConfigError(f"resolution = {self.resolution!r} must be two integers of at least 8 (width, height)")
-        preset = sensor_preset(self.sensors)
-        if not isinstance(self.lidar, LidarConfig):
-            object.__setattr__(self, "lidar", lidar_preset(self.lidar or preset.lidar))
-        if not isinstance(self.imaging, ImagingConfig):
-            object.__setattr__(self, "imaging", imaging_preset(self.imaging or preset.imaging))
+        _ = self.lidar_config, self.imaging_config  # unknown names fail here
+
+    @property
+    def lidar_config(self) -> LidarConfig:
+        """The lidar: ``lidar`` if it is a config, else the preset it names, else the sensors'."""
+        if isinstance(self.lidar, LidarConfig):
+            return self.lidar
+        return lidar_preset(self.lidar or sensor_preset(self.sensors).lidar)
+
+    @property
+    def imaging_config(self) -> ImagingConfig:
+        """The camera's imaging pipeline, resolved as :attr:`lidar_config`."""
+        if isinstance(self.imaging, ImagingConfig):
+            return self.imaging
+        return imaging_preset(self.imaging or sensor_preset(self.sensors).imaging)
 
     @property
     def camera(self) -> CameraConfig:
-        return CameraConfig(width=self.resolution[0], height=self.resolution[1], imaging=self.imaging)
+        return CameraConfig(width=self.resolution[0], height=self.resolution[1], imaging=self.imaging_config)
 
 
 @dataclass(frozen=True)
@@ -146,9 +161,10 @@ def _generate_shard(job: tuple[DatasetConfig, Domain, ShardPlan, str]) -> dict:
     building = generate_building(domain, building_seed)
     stats = DriveStats()
     frames = {k: [] for k in ("rgb", "scan", "scan_class", "labels", "pose", "scan_age")}
-    with World(building, camera=config.camera, lidar=config.lidar) as world:
+    with World(building, camera=config.camera, lidar=config.lidar_config) as world:
         rng = np.random.default_rng(drive_seed)
-        for f in drive(world, rng, plan.count, config.frame_every, config.drive, stats):
+        sensor_rng = np.random.default_rng([drive_seed, 1]) if config.sensor_stream == "own" else None
+        for f in drive(world, rng, plan.count, config.frame_every, config.drive, stats, sensor_rng):
             for k in frames:
                 frames[k].append(getattr(f, k))
     arrays = {k: np.stack(v) for k, v in frames.items()}
@@ -178,7 +194,7 @@ def _generate_shard(job: tuple[DatasetConfig, Domain, ShardPlan, str]) -> dict:
 
 
 def _config_record(config: DatasetConfig, domains: list[Domain]) -> dict:
-    cam = config.camera
+    cam, lidar = config.camera, config.lidar_config
     return {
         "generator_version": GENERATOR_VERSION,
         "domains": [d.name for d in domains],
@@ -187,6 +203,7 @@ def _config_record(config: DatasetConfig, domains: list[Domain]) -> dict:
         "samples": config.samples,
         "resolution": list(config.resolution),
         "seed": config.seed,
+        **({"sensor_stream": "own"} if config.sensor_stream == "own" else {}),  # (shared: as ever)
         "samples_per_shard": config.samples_per_shard,
         "frame_every": config.frame_every,
         "camera": {
@@ -195,13 +212,13 @@ def _config_record(config: DatasetConfig, domains: list[Domain]) -> dict:
             "extrinsics_base_from_camera": cam.extrinsics.tolist(),
             "vfov_deg": cam.vfov_deg,
         },
-        "sensors": preset_name(cam, config.lidar) or "custom",
+        "sensors": preset_name(cam, lidar) or "custom",
         "lidar": {
-            **asdict(config.lidar),
+            **asdict(lidar),
             "beam_angle_convention": "beam i at angle_min + i * increment CCW from forward"
-            if config.lidar.angle_min_deg or config.lidar.angle_increment_deg
+            if lidar.angle_min_deg or lidar.angle_increment_deg
             else "beam i at 2*pi*i/num_beams CCW from forward",
-            "native_beams_per_revolution": config.lidar.native_beams,
+            "native_beams_per_revolution": lidar.native_beams,
         },
         "drive": asdict(config.drive),
         "classes": [{"id": c.id, "name": c.name} for c in sem.CLASSES],

@@ -53,8 +53,13 @@ def drive(
     frame_every: int = 1,
     config: DriveConfig | None = None,
     stats: DriveStats | None = None,
+    sensor_rng: np.random.Generator | None = None,
 ) -> Iterator[Frame]:
-    """Yield ``n_frames`` frames from a collision-free drive through ``world``'s building."""
+    """Yield ``n_frames`` frames from a collision-free drive through ``world``'s building.
+
+    ``rng`` plans the drive and, without ``sensor_rng``, also draws the sensor noise (so the
+    route depends on what the sensors drew); with ``sensor_rng`` the sensors draw from it and the
+    same seed drives the same route whatever the sensor models."""
     cfg = config or DriveConfig()
     stats = stats if stats is not None else DriveStats()
     grid = world.grid
@@ -98,7 +103,7 @@ def drive(
                 path = []
         if stats.steps % frame_every == 0:
             stats.frames += 1
-            yield world.observe(rng)
+            yield world.observe(rng if sensor_rng is None else sensor_rng)
 
 
 def pursue(

@@ -417,10 +417,12 @@ class Lidar:
         keep = (k >= 0) & np.isfinite(ranges)
         out = np.full(c.num_beams, np.inf)
         cls = np.full(c.num_beams, sem.VOID, dtype=np.uint8)
-        order = np.argsort(-ranges[keep], kind="stable")  # far first, so the nearest is written last
-        kk, rr, cc = k[keep][order], ranges[keep][order], classes[keep][order]
-        out[kk] = rr
-        cls[kk] = cc
+        kk, rr, cc = k[keep], ranges[keep], classes[keep]
+        np.minimum.at(out, kk, rr)
+        # each bin's class: that of a native beam holding the bin's minimum (the first in beam order)
+        nearest = rr == out[kk]
+        first = np.unique(kk[nearest], return_index=True)[1]
+        cls[kk[nearest][first]] = cc[nearest][first]
         beyond = ~np.isfinite(out) | (out >= c.max_range)
         cls[beyond] = sem.VOID
         ranges_out = np.where(beyond, c.max_range, np.clip(out, c.min_range, c.max_range))

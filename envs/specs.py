@@ -185,6 +185,7 @@ class LidarConfig:
         """Thin rays, one per reported beam, cast at once with no surface model: the simple scanner."""
         return (
             self.rate_hz == 0
+            and self.noise_rel == 0
             and not self.phase_jitter
             and self.sub_rays == 1
             and not self.surface_returns

@@ -18,6 +18,7 @@ import pybullet as p
 
 from envs import semantics as sem
 from envs.building import Building
+from envs.config import ConfigError
 from envs.objects import spawn
 from envs.robot import Robot, configure_physics
 from envs.sensor_presets import lidar_preset
@@ -44,6 +45,21 @@ class Frame:
         return sem.freespace(self.labels)
 
 
+def _domain_lidar(domain, configured: LidarConfig) -> LidarConfig:
+    """The scanner a domain's ``[lidar] preset`` names. It must report the configured scan
+    convention (beams, bearings, range): the shield, the observation and the models read scans
+    by the configured one."""
+    lidar = lidar_preset(domain.lidar.preset)
+    keys = ("num_beams", "angle_min_deg", "increment_deg", "max_range", "height")
+    differ = [k for k in keys if getattr(lidar, k) != getattr(configured, k)]
+    if differ:
+        raise ConfigError(
+            f"domain {domain.name!r}: lidar preset {domain.lidar.preset!r} reports another scan than the robot's "
+            f"({', '.join(differ)} differ); a domain may change the scanner, not the scan convention"
+        )
+    return lidar
+
+
 class World:
     """One building, one robot, one camera and one lidar in a private PyBullet client."""
 
@@ -58,6 +74,8 @@ class World:
     ):
         if physics_hz % control_hz:
             raise ValueError(f"physics_hz ({physics_hz}) must be a multiple of control_hz ({control_hz})")
+        if building.domain.lidar.preset is not None:  # this domain's robots carry another scanner
+            lidar = _domain_lidar(building.domain, lidar or LidarConfig())  # (checked before any client exists)
         self.building = building
         self.physics_hz, self.control_hz = physics_hz, control_hz
         self.client = p.connect(p.DIRECT)
@@ -71,8 +89,6 @@ class World:
         self._add(self.robot.body, [sem.ROBOT] * 6)
         self.camera = Camera(self.client, camera)
         half = tuple(0.5 * v for v in self.robot.config.footprint)
-        if building.domain.lidar.preset is not None:  # this domain's robots carry another scanner
-            lidar = lidar_preset(building.domain.lidar.preset)
         self.lidar = Lidar(self.client, lidar, footprint_half=half)
         self.lidar.set_misregistration(building.lidar_yaw_offset, building.lidar_offset_xy)
         self.label_lut = self._make_lut()
@@ -82,7 +98,7 @@ class World:
         self.grid = building.grid
         self.time = 0.0  # seconds since the robot was last put down (reset_robot)
         self._history: list[tuple[float, float, float, float]] = []  # (t, x, y, unwrapped yaw)
-        self._scan: tuple[int, np.ndarray, np.ndarray] | None = None  # (revolution, ranges, classes)
+        self._scan: tuple[tuple, np.ndarray, np.ndarray] | None = None  # ((revolution, noiseless), ranges, classes)
         self._last_frame_time: float | None = None
         self._closed = False
 
@@ -248,19 +264,23 @@ class World:
     def latest_scan(self, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray, float]:
         """(ranges, classes, age in s) of the rotating lidar's latest complete revolution.
 
-        Revolutions end at multiples of ``1 / rate_hz`` on this world's clock; each is cast once,
+        Revolutions start at multiples of ``1 / rate_hz`` on this world's clock and are complete
+        when their last beam has fired (a full turn, or 3/4 of one for a 270° scanner); each is cast once,
         its native beams from the poses the robot had when they fired (scan skew), and returned
         again, older, until the next one completes — the scan arrives at its own rate, not once
         per control step. The world is static, so casting a past revolution now sees what it saw.
         """
         rate = self.lidar.config.rate_hz
-        k = int(np.floor(self.time * rate + 1e-9))
+        sweep = self.lidar.config.fov_deg / 360.0  # a 270° scanner's last beam fires 3/4 into the turn
+        # Revolution k - 1 spans [(k - 1) / rate, k / rate) and is complete once its last beam fired.
+        k = int(np.floor(self.time * rate + (1.0 - sweep) + 1e-9))
         end = k / rate
-        if self._scan is None or self._scan[0] != k:
+        key = (k, rng is None)
+        if self._scan is None or self._scan[0] != key:
             bearings, share = self.lidar.beam_times(rng)
             poses = self.poses_at(end - (1.0 - share) / rate)
-            self._scan = (k, *self.lidar.revolution(poses, self.label_lut, rng, bearings))
-        return self._scan[1], self._scan[2], self.time - end
+            self._scan = (key, *self.lidar.revolution(poses, self.label_lut, rng, bearings))
+        return self._scan[1], self._scan[2], self.time - (end - (1.0 - sweep) / rate)
 
     def observe(self, rng: np.random.Generator | None = None) -> Frame:
         """Render the camera and read the lidar at the robot's current pose and time."""

@@ -113,7 +113,9 @@ def mirror_scan(scan: np.ndarray | torch.Tensor, bearings: tuple[float, float] |
     else:
         start, step = bearings
         step = step or 360.0 / n
-        idx = np.clip(np.rint((-(start + np.arange(n) * step) - start) / step), 0, n - 1).astype(np.int64)
+        idx = np.rint((-(start + np.arange(n) * step) - start) / step).astype(np.int64)
+        # a full circle wraps; a partial scan's edge beams take the nearest beam inside it
+        idx = idx % n if abs(abs(step) * n - 360.0) < 1e-6 else np.clip(idx, 0, n - 1)
     if isinstance(scan, torch.Tensor):
         return scan[..., torch.from_numpy(idx).to(scan.device)]
     return scan[..., idx]

@@ -307,6 +307,12 @@ def evaluate(
             expected = variant_name(m.config) if name.split("@")[0] == m.config.method else name
         if variant_name(m.config) != expected:
             raise ConfigError(f"the weights given for {name!r} hold a {variant_name(m.config)!r} model")
+        bearings = getattr(data, "beam_bearings", None)
+        if m.config.beam_bearings != bearings:
+            raise ConfigError(
+                f"model {name} reads scans with beam bearings {m.config.beam_bearings or 'full circle'}, the data "
+                f"has {bearings or 'full circle'} (start, step in degrees); pretrain on data of this lidar"
+            )
         if (m.config.width, m.config.height) != data.resolution:
             raise ConfigError(
                 f"model {name} expects {m.config.width}x{m.config.height} images, the data has "
@@ -315,6 +321,8 @@ def evaluate(
     if data.labels is None:
         raise ValueError("evaluation needs labels (FrameArrays(..., labels=True))")
     yaw = config.yaw_offset_deg
+    if yaw and getattr(data, "beam_bearings", None) is not None:
+        raise ConfigError("yaw_offset_deg turns full-circle scans only; this data has another beam convention")
     teacher = resolve_teacher(models, data, config, teacher)
     per_seed = {name: {k: [] for k in config.shots} for name in models}
     # The same figures per query domain: every domain's own row beside the pooled one.

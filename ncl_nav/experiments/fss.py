@@ -141,7 +141,15 @@ def _cached_set(domains, root: Path) -> Path | None:
             m = json.loads(manifest.read_text())
         except (OSError, json.JSONDecodeError):
             continue
-        if m.get("status") == "complete" and all(d in m["config"].get("domain_specs", []) for d in want):
+        cfg = m.get("config", {})
+        same_recording = (
+            cfg.get("sensors") == STANDARD_DATA["novel"]["sensors"]
+            and cfg.get("samples_per_shard") == STANDARD_DATA["novel"]["samples_per_shard"]
+            and cfg.get("samples") == EVAL_FRAMES_PER_DOMAIN * len(cfg.get("domains", ()))
+        )
+        # (a domain's buildings are seeded by its place in the set, so a superset's differ from a
+        # dedicated set's; the report's data record names the set used)
+        if m.get("status") == "complete" and same_recording and all(d in cfg.get("domain_specs", []) for d in want):
             return manifest.parent
     return None
 

@@ -46,8 +46,11 @@ def data_record(root: Path) -> dict:
         f"ncl-nav dataset generate --domains {','.join(cfg['domains'])} --samples {manifest['total_samples']} "
         f"--samples-per-shard {cfg['samples_per_shard']} --seed {cfg['seed']} --resolution {w}x{h} "
         + (f"--sensors {sensors} " if sensors != "custom" else "")
+        + (f"--frame-every {cfg['frame_every']} " if cfg.get("frame_every", 1) != 1 else "")
         + f"--out {root}"
     )
+    if sensors == "custom":  # a lidar or imaging config given in Python: the manifest holds it whole
+        regenerate += "  # custom sensors: see the manifest's camera.imaging and lidar records"
     return {
         "path": str(root),
         "domains": cfg.get("domains"),

@@ -4,7 +4,8 @@ Each *effect* is the ideal sensors with one realistic effect switched on (or the
 model changed), and ``realistic`` is all of them together: the default sensors with hand-drawn
 polygon support labels. For every effect the novel domains are recorded anew (same seeds,
 15 buildings per domain) and the same weights are evaluated on them with the few-shot protocol,
-so a row differs from the ``ideal`` row by that effect alone.
+so a row differs from the ``ideal`` row by that effect alone: the recordings drive the same
+routes (the sensors draw from a generator of their own) through the same buildings.
 """
 
 from __future__ import annotations
@@ -19,7 +20,9 @@ from datetime import date
 from pathlib import Path
 
 from envs.annotation import LabelModelConfig
+from envs.domains import resolve_domains
 from envs.sensor_presets import LIDAR_PRESETS, imaging_preset, lidar_preset
+from envs.specs import CameraConfig
 from ncl.evaluate import EvalConfig
 from ncl_nav.experiments.fss import _EVAL_FIELDS, EVAL_FRAMES_PER_DOMAIN, STANDARD_DATA, load_models
 from ncl_nav.experiments.provenance import git_commit
@@ -36,11 +39,16 @@ class Effect:
     sensors: str = "ideal"  # the preset the changes apply to
 
     def configs(self):
-        """(ImagingConfig, LidarConfig, LabelModelConfig) of this effect."""
+        """(ImagingConfig, LidarConfig, LabelModelConfig) of this effect. A camera effect on the
+        ideal camera keeps its 2-level sensor noise as read noise (the imaging pipeline replaces
+        ``CameraConfig.noise_std``), so the row changes that effect alone."""
         base_imaging = imaging_preset("realistic" if self.sensors == "realistic" else "ideal")
+        imaging = dict(self.imaging)
+        if self.sensors == "ideal" and imaging and "read_noise" not in imaging:
+            imaging["read_noise"] = CameraConfig().noise_std
         base_lidar = lidar_preset("rplidar-a1" if self.sensors == "realistic" else "ideal")
         return (
-            dataclasses.replace(base_imaging, **self.imaging),
+            dataclasses.replace(base_imaging, **imaging),
             dataclasses.replace(base_lidar, **self.lidar),
             LabelModelConfig(kind=self.labels),
         )
@@ -117,19 +125,18 @@ def effect_data(effect: Effect, run: RealismRun) -> Path:
     imaging, lidar, _ = effect.configs()
     spec = STANDARD_DATA["novel"]
     out = Path(run.data_dir) / effect.data_key
-    if not (out / "manifest.json").is_file():
-        dataset = DatasetConfig(
-            domains=spec["domains"],
-            samples=3 * run.frames_per_domain,
-            seed=spec["seed"],
-            samples_per_shard=min(spec["samples_per_shard"], run.frames_per_domain),
-            sensors="ideal",
-            lidar=lidar,
-            imaging=imaging,
-        )
-        generate_dataset(
-            GenerateRun(dataset=dataset, out=str(out), quiet=run.quiet, desc=effect.name, workers=run.workers)
-        )
+    dataset = DatasetConfig(
+        domains=spec["domains"],
+        samples=len(resolve_domains(spec["domains"])) * run.frames_per_domain,
+        seed=spec["seed"],
+        samples_per_shard=min(spec["samples_per_shard"], run.frames_per_domain),
+        sensors="ideal",
+        lidar=lidar,
+        imaging=imaging,
+        sensor_stream="own",  # every effect's recording drives the same routes
+    )
+    # Resumes an interrupted recording, refuses one made with other settings, returns a complete one.
+    generate_dataset(GenerateRun(dataset=dataset, out=str(out), quiet=run.quiet, desc=effect.name, workers=run.workers))
     return out
 
 

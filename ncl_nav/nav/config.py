@@ -171,10 +171,13 @@ def make_config(config: str | NavConfig | None = None, **overrides) -> NavConfig
     unknown = sorted(set(overrides) - names)
     if unknown:
         raise TypeError(f"unknown NCLIndoorNav-v0 argument {unknown[0]!r}; valid: {', '.join(sorted(names))}")
+    # A sensor preset first, so that explicit camera= and lidar= override what it sets
+    # (sensors="ideal" with lidar="tim571": the ideal camera and a TiM571).
+    if "sensors" in overrides:
+        config = dataclasses.replace(config, **_sensors(config, overrides["sensors"]))
     config = dataclasses.replace(config, **{k: v for k, v in overrides.items() if k not in ALIASES})
-    # ``sensors`` and ``shield`` first, so that presets and the fields they hold combine in any
-    # keyword order (shield="lidar" with shield_horizon=2.0, sensors="ideal" with lidar="tim571").
-    first = {"sensors": 0, "shield": 1}
-    for name in sorted((k for k in overrides if k in ALIASES), key=lambda k: first.get(k, 2)):
+    # ``shield`` before its fields, so that shield="lidar" and shield_horizon=2.0 combine in any order.
+    rest = sorted((k for k in overrides if k in ALIASES and k != "sensors"), key=lambda k: k != "shield")
+    for name in rest:
         config = dataclasses.replace(config, **ALIASES[name](config, overrides[name]))
     return config

@@ -243,3 +243,24 @@ def test_ideal_sensors_reproduce_the_first_models_bit_for_bit(tmp_path):
         arrays, _ = read_shard(tmp_path / f"shard-{k:05d}.npz", tuple(want))
         got = {a: hashlib.sha256(np.ascontiguousarray(v).tobytes()).hexdigest()[:16] for a, v in arrays.items()}
         assert got == want
+
+
+def test_a_domain_may_change_the_scanner_but_not_the_scan_convention(tmp_path, office):
+    from envs.building import generate_building
+    from envs.domains import resolve_domains
+
+    path = tmp_path / "fleet.toml"
+    path.write_text('name = "fleet"\nextends = "office"\n\n[lidar]\npreset = "tim571"\n')
+    with World(generate_building(resolve_domains(str(path))[0], 0)) as w:
+        assert w.lidar.config == lidar_preset("tim571")
+    path.write_text('name = "fleet"\nextends = "office"\n\n[lidar]\npreset = "authors-front90"\n')
+    with pytest.raises(ConfigError, match="scan convention"):
+        World(generate_building(resolve_domains(str(path))[0], 0))
+    path.write_text('name = "fleet"\nextends = "office"\n\n[lidar]\npreset = "rplidar-a9"\n')
+    with pytest.raises(ConfigError, match="rplidar-a1"):
+        resolve_domains(str(path))
+
+
+def test_ideal_is_only_the_simple_model():
+    ideal = lidar_preset("ideal")
+    assert ideal.ideal and not dataclasses.replace(ideal, noise_rel=0.01).ideal

@@ -113,7 +113,7 @@ def test_known_flag_spellings_and_defaults():
     assert (run.pretrain.steps, run.shipped, run.pretrain.lr, run.eval.adapt.lr) == (1500, False, 1e-4, 1e-5)
     gen = parser.parse_args(["dataset", "generate", "--out", "x", "--resolution", "48x36", "--lidar", "ust-10lx"])
     run = from_args(gen.config_class, gen)
-    assert run.dataset.resolution == (48, 36) and run.dataset.lidar.rate_hz == 40.0
+    assert run.dataset.resolution == (48, 36) and run.dataset.lidar_config.rate_hz == 40.0
     tr = parser.parse_args(["train", "--out", "x", "--config", "default", "--no-progress"])
     run = from_args(tr.config_class, tr)
     assert run.train.env_config == "default" and run.progress is False

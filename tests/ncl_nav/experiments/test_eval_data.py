@@ -21,7 +21,14 @@ def test_a_cached_set_serves_a_subset_of_its_domains_and_not_an_edited_one(tmp_p
     specs = [{k: v for k, v in to_dict(d).items() if k != "source"} for d in resolve_domains(f"{a},{b}")]
     cached = tmp_path / "runs" / "fss" / fss.STANDARD_DATA["novel"]["sensors"] / "eval-0123456789"
     cached.mkdir(parents=True)
-    (cached / "manifest.json").write_text(json.dumps({"status": "complete", "config": {"domain_specs": specs}}))
+    record = {
+        "domain_specs": specs,
+        "domains": ["wing_a", "wing_b"],
+        "sensors": fss.STANDARD_DATA["novel"]["sensors"],
+        "samples": 2 * fss.EVAL_FRAMES_PER_DOMAIN,
+        "samples_per_shard": fss.STANDARD_DATA["novel"]["samples_per_shard"],
+    }
+    (cached / "manifest.json").write_text(json.dumps({"status": "complete", "config": record}))
     generated = []
     monkeypatch.setattr(fss, "generate_data", lambda *args, **kw: generated.append(args))
     root, names = fss.eval_data(str(b))

@@ -391,3 +391,15 @@ def test_scripted_agent_reads_only_the_public_task():
             break
     assert info["is_success"] and not info["collision"]
     env.close()
+
+
+def test_sensor_presets_combine_with_explicit_sensors_in_any_order():
+    from envs.camera_effects import IDEAL
+    from envs.sensor_presets import lidar_preset
+
+    for kw in ({"sensors": "ideal", "lidar": "tim571"}, {"lidar": "tim571", "sensors": "ideal"}):
+        c = make_config("fast", **kw)
+        assert c.lidar == lidar_preset("tim571") and c.camera.imaging == IDEAL and c.camera.width == 80
+    c = make_config("fast", sensors="ideal", resolution=(64, 48))
+    assert (c.camera.width, c.camera.imaging, c.lidar) == (64, IDEAL, lidar_preset("ideal"))
+    assert make_config().lidar == lidar_preset("rplidar-a1")  # realistic by default
