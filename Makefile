@@ -49,10 +49,12 @@ policy: $(STAMP)
 	cp runs/ppo/oracle-mask-dagger/policy.safetensors ncl_nav/policies/oracle-mask.safetensors
 	cp runs/ppo/oracle-mask-dagger/provenance.json ncl_nav/policies/oracle-mask.json
 
-# The shipped few-shot weights (ncl/weights/), each with its provenance JSON. About 20-25 min
-# per RGB-D method on 2 cores (run two at a time with --threads 1), 5 min for vision.
+# The shipped few-shot weights (ncl/weights/), each with its provenance JSON, pretrained on the
+# standard base set on the default (realistic) sensors, one torch thread each (so two can run side
+# by side with the same result). About 30-40 min per RGB-D method on 2 cores, 10 min for vision.
+# Interrupted runs resume from their checkpoints.
 weights: $(STAMP)
-	for m in ncl panet vision cwt bam; do $(BIN)/ncl-nav fss pretrain --method $$m --steps 4000 --batch 8 --seed 0 --out ncl/weights || exit 1; done
+	for m in ncl panet vision cwt bam; do $(BIN)/ncl-nav fss pretrain --method $$m --steps 4000 --batch 8 --seed 0 --threads 1 --out ncl/weights || exit 1; done
 
 # The README's few-shot table (novel buildings, 1/5-shot, 5 seeds) and qualitative figure.
 fss: $(STAMP)

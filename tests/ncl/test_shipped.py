@@ -1,6 +1,7 @@
 """The shipped weights: small safetensors with provenance, and a stated mIoU on a fixed set.
 
-The fixed set is one novel building (lab, seed 99, 40 frames at 160×120) generated here;
+The fixed set is one novel building (lab, seed 99, 40 frames at 160×120, realistic sensors)
+generated here;
 each method is adapted 1-shot with the paper's protocol on its first frame and predicts the
 other 39. The floors are the mIoUs measured when the weights were shipped
 (`python -m pytest tests/ncl/test_shipped.py -s` prints them) minus a 3-point margin for
@@ -18,22 +19,23 @@ from ncl.data import FrameArrays
 from ncl.metrics import SegMetrics
 from ncl.weights import load, provenance, shipped_path
 
-# measured 2026-12-12 with the shipped weights (printed by this test with -s; cwt and bam after BAM's
-# leave-one-out adaptation, i.e. BAM 1-shot is not trained at test time)
-STATED_MIOU = {"ncl": 98.22, "vision": 91.22, "panet": 97.64, "cwt": 97.23, "bam": 97.42}
-# The same, to full precision with one torch thread, recorded before the codebase was reorganised
-# into layered packages (commit 72c6d6d, 2026-12-16, this project's 2-core x86_64 CI machine): a
-# refactor of the segmenters must reproduce them. The tolerance (0.01 points, under a hundred pixels of
-# the 40-frame set) absorbs the last-bit differences of torch's CPU kernels between processors.
+# Measured 2026-12-16 with the weights shipped then (pretrained on the realistic standard base set;
+# printed by this test with -s; cwt and bam after BAM's leave-one-out adaptation, i.e. BAM 1-shot is
+# not trained at test time).
+STATED_MIOU = {"ncl": 98.14, "vision": 90.77, "panet": 97.52, "cwt": 97.07, "bam": 97.41}
+# The same to full precision with one torch thread (commit after 3f87b20, this project's 2-core x86_64
+# machine): a refactor of the segmenters must reproduce them. The tolerance (0.01 points, under a
+# hundred pixels of the 40-frame set) absorbs the last-bit differences of torch's CPU kernels between
+# processors.
 RECORDED_MIOU = {
-    "ncl": 98.21510878955807,
-    "vision": 91.22465721725847,
-    "panet": 97.63573650775226,
-    "cwt": 97.22562029399246,
-    "bam": 97.41834844774723,
+    "ncl": 98.13523367097163,
+    "vision": 90.76549733229416,
+    "panet": 97.51697572753193,
+    "cwt": 97.07016444517404,
+    "bam": 97.40839963386888,
 }
-# The shipped weights' own test set: ideal sensors (bit for bit the first sensor models).
-FIXED = DatasetConfig(domains="lab", samples=40, resolution=(160, 120), seed=99, samples_per_shard=40, sensors="ideal")
+# The shipped weights' own test set: the default (realistic) sensors, as their pretraining data.
+FIXED = DatasetConfig(domains="lab", samples=40, resolution=(160, 120), seed=99, samples_per_shard=40)
 
 
 @pytest.fixture(scope="module")
@@ -52,6 +54,7 @@ def test_shipped_weights_are_small_safetensors_with_provenance(method):
     for key in ("command", "pretrain", "data", "date", "figures", "params"):
         assert key in prov, f"{method} provenance lacks {key}"
     assert prov["pretrain"]["method"] == method and "seed" in prov["pretrain"]
+    assert prov["data"]["sensors"] == "realistic"  # pretrained on the default sensors
     assert prov["params"]["total"] == load(method).parameter_counts()[1]
     model = load(method)
     assert model.config.method == method and (model.config.width, model.config.height) == (160, 120)

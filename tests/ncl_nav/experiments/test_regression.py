@@ -1,11 +1,11 @@
-"""Fixed-seed regression: the same seeds give the same numbers, and the ``ideal`` sensor preset
-reproduces the numbers of the project's first sensor models.
+"""Fixed-seed regression: the same seeds give the same numbers.
 
-The values below were recorded before the codebase was reorganised into layered packages
-(commit 72c6d6d, 2026-12-16, on this project's 2-core x86_64 CI machine, torch 2.13.0 CPU, one
-torch thread): the shipped policy driving three novel-building episodes with oracle and with
-NCL perception behind the mask shield. A refactor that changes any step of the env, the
-shield, the perception or the policy changes them.
+The shipped policy drives three novel-building episodes on the ``ideal`` sensors (the ones it
+was trained on) with oracle and with NCL perception behind the mask shield. The oracle values
+were recorded before the codebase was reorganised into layered packages (commit 72c6d6d,
+2026-12-16, this project's 2-core x86_64 CI machine, torch 2.13.0 CPU, one torch thread); the
+NCL ones with the NCL weights re-shipped on 2026-12-16 (pretrained on realistic sensors). A
+refactor that changes any step of the env, the shield, the perception or the policy changes them.
 
 The episodes are not bit-exact across machines: the policy (and NCL) are torch networks, and
 torch's CPU kernels pick their vector width from the processor (AVX2, AVX-512), so actions
@@ -59,17 +59,17 @@ RECORDED = {
             "steps": 103,
         },
     ],
-    "ncl": [
+    "ncl": [  # the shipped NCL weights of 2026-12-16 (pretrained on realistic sensors)
         {
             "seed": 0,
             "domain": "lab",
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 5.27258725403457,
-            "spl": 0.8391068474640211,
-            "interventions": 4,
-            "steps": 55,
+            "path_length": 5.300711142406206,
+            "spl": 0.834654813260316,
+            "interventions": 0,
+            "steps": 53,
         },
         {
             "seed": 1,
@@ -77,10 +77,10 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 11.90920620953409,
-            "spl": 0.8565826429905322,
+            "path_length": 11.781048306995599,
+            "spl": 0.8659008150254739,
             "interventions": 0,
-            "steps": 127,
+            "steps": 126,
         },
         {
             "seed": 2,
@@ -88,10 +88,10 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 8.715465200630307,
-            "spl": 1.0,
-            "interventions": 0,
-            "steps": 98,
+            "path_length": 9.196548926866223,
+            "spl": 0.975802076233362,
+            "interventions": 17,
+            "steps": 141,
         },
     ],
 }
