@@ -82,8 +82,8 @@ IDEAL = ImagingConfig()
 # A typical indoor robot camera (UVC USB / GigE, small-pixel CMOS, ~80° lens, images over ROS):
 # - supersample=2, columns only: chosen from benchmarks/bench_sensors.py (docs/results/sensors-bench.md):
 #   2× columns blends a leg narrower than a pixel into a partly visible column (instead of the
-#   all-or-nothing point sample) at ~1.3× the ideal camera's cost, where 2×2 costs ~3× and would
-#   take the env step with NCL in the loop past twice the ideal one.
+#   all-or-nothing point sample) at 1.95× the ideal camera's cost, where 2×2 costs 3.4× and would
+#   take the env step with NCL in the loop past twice the ideal one (measured 1.86× with columns).
 # - exposure_s=0.02: indoor auto-exposure at 300–500 lux settles at 10–33 ms (33 ms is the frame period
 #   at 30 fps, the cap most drivers use); 20 ms is mid-range.
 # - auto_exposure=True: UVC and GigE cameras (usb_cam, RealSense RGB) ship with auto exposure on.
