@@ -102,6 +102,7 @@ def per_domain_lines(res: dict, shots) -> list[str]:
             for d in domains:
                 r = (per[k].get("per_domain") or {}).get(d)
                 if r:
+                    r = {**r, "per_seed_miou": per[k].get("per_seed_miou", [])}  # the std is over these seeds
                     lines.append(
                         f"| {name} | {k} | {d} | {_pm(r, 'miou')} | {_pm(r, 'obstacle_iou')} | "
                         f"{_pm(r, 'chair_leg_recall')} | {r['queries']} |"
