@@ -104,21 +104,7 @@ class Camera:
         c = self.config
         if self.imager is not None:
             return self._render_imaged(pose, light, label_lut, ceiling_rgb, rng, motion)
-        _, _, rgba, _, seg = p.getCameraImage(
-            c.width,
-            c.height,
-            self.view_matrix(*pose),
-            self._proj,
-            renderer=p.ER_TINY_RENDERER,
-            shadow=int(light.shadows),
-            lightDirection=list(light.direction),
-            lightColor=list(light.color),
-            lightAmbientCoeff=light.ambient,
-            lightDiffuseCoeff=light.diffuse,
-            lightSpecularCoeff=light.specular,
-            flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
-            physicsClientId=self.client,
-        )
+        _, _, rgba, _, seg = self._capture(c.width, c.height, pose, light)
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(c.height, c.width, 4)[:, :, :3].copy()
         labels = decode_segmentation(np.asarray(seg).reshape(c.height, c.width), label_lut)
         # A vertical gradient on the ceiling: lit near the lamps, darker towards the walls.
@@ -133,12 +119,11 @@ class Camera:
             rgb = np.clip(img, 0, 255, out=img).astype(np.uint8)
         return np.ascontiguousarray(rgb), labels
 
-    def _render_imaged(self, pose, light, label_lut, ceiling_rgb, rng, motion):
-        c, f = self.config, self.config.imaging.factors
-        w, h = c.width * f[0], c.height * f[1]
-        _, _, rgba, zbuf, seg = p.getCameraImage(
-            w,
-            h,
+    def _capture(self, width: int, height: int, pose, light: Lighting):
+        """PyBullet's (width, height, rgba, depth buffer, segmentation) at this resolution."""
+        return p.getCameraImage(
+            width,
+            height,
             self.view_matrix(*pose),
             self._proj,
             renderer=p.ER_TINY_RENDERER,
@@ -151,6 +136,11 @@ class Camera:
             flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
             physicsClientId=self.client,
         )
+
+    def _render_imaged(self, pose, light, label_lut, ceiling_rgb, rng, motion):
+        c, f = self.config, self.config.imaging.factors
+        w, h = c.width * f[0], c.height * f[1]
+        _, _, rgba, zbuf, seg = self._capture(w, h, pose, light)
         radiance = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3].astype(np.float32)
         labels = decode_segmentation(np.asarray(seg).reshape(h, w), label_lut)
         mask = labels == sem.CEILING

@@ -120,19 +120,23 @@ def test_bam_adapts_leave_one_out_and_not_at_one_shot():
         assert torch.allclose(ncl.adaptation_loss(feat, m), ncl.episode_loss(feat[None], m[None], feat, m)[0])
 
 
+def _duck_data(root):
+    """Six easy frames in two buildings, shaped as FrameArrays is (what pretrain reads)."""
+    rgb, scan, mask = easy_frames(6)
+    buildings = {0: np.arange(3), 1: np.arange(3, 6)}
+    return SimpleNamespace(rgb=rgb, scan=scan, mask=mask, resolution=(32, 24), root=root, buildings=buildings)
+
+
+def _pretrain_changes(method):
+    """The toy model options pretrain does not take from the data."""
+    return {k: v for k, v in tiny_changes(method).items() if k not in ("width", "height", "num_beams")}
+
+
 @pytest.mark.parametrize("method", BASELINES)
 def test_pretrain_steps_and_weights_round_trip(method, tmp_path):
     """ncl.train.pretrain runs unchanged (on a duck-typed FrameArrays) and the result saves/loads."""
-    rgb, scan, mask = easy_frames(6)
-    data = SimpleNamespace(
-        rgb=rgb,
-        scan=scan,
-        mask=mask,
-        resolution=(32, 24),
-        root=tmp_path,
-        buildings={0: np.arange(3), 1: np.arange(3, 6)},
-    )
-    changes = {k: v for k, v in tiny_changes(method).items() if k not in ("width", "height", "num_beams")}
+    data = _duck_data(tmp_path)
+    changes = _pretrain_changes(method)
     torch.manual_seed(0)
     fresh = tiny_model(method)
     model, figures = pretrain(
@@ -278,16 +282,7 @@ def test_bam_base_loss_only_while_the_base_learner_trains():
 
 def test_interrupted_pretraining_resumes_to_the_same_weights(tmp_path):
     """A run stopped after a checkpoint and restarted ends bit for bit where an uninterrupted one does."""
-    rgb, scan, mask = easy_frames(6)
-    data = SimpleNamespace(
-        rgb=rgb,
-        scan=scan,
-        mask=mask,
-        resolution=(32, 24),
-        root=tmp_path,
-        buildings={0: np.arange(3), 1: np.arange(3, 6)},
-    )
-    changes = {k: v for k, v in tiny_changes("ncl").items() if k not in ("width", "height", "num_beams")}
+    data, changes = _duck_data(tmp_path), _pretrain_changes("ncl")
     config = PretrainConfig(method="ncl", steps=6, batch=2, log_every=2)
     whole, _ = pretrain(data, config, log=lambda s: None, **changes)
 
