@@ -22,7 +22,6 @@ import json
 import math
 import platform
 import shutil
-import subprocess
 import tempfile
 import time
 from datetime import date
@@ -41,6 +40,7 @@ from envs.sensor_presets import LIDAR_PRESETS, lidar_preset
 from envs.sensors import Camera, Lidar
 from envs.specs import CameraConfig
 from envs.world import World
+from ncl_nav.experiments.provenance import git_commit
 
 PAPER_PAIRS = 91_951
 LEG_RADIUS = 0.0125
@@ -167,13 +167,6 @@ def generation_rate(samples: int, workers: int) -> dict:
     return out
 
 
-def _commit() -> str:
-    try:
-        return subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], text=True).strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def markdown(r: dict, command: str) -> str:
     lines = [
         "# Sensor models: what each effect costs, and what each lidar sees of a chair leg",
@@ -232,7 +225,7 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="write OUT.json and OUT.md")
     args = ap.parse_args()
     r = {
-        "commit": _commit(),
+        "commit": git_commit(),
         "date": date.today().isoformat(),
         "machine": f"{platform.machine()}, {__import__('os').cpu_count()} CPU cores, no GPU, PyBullet TinyRenderer",
         "camera": camera_costs(args.frames),
