@@ -140,6 +140,20 @@ def effect_data(effect: Effect, run: RealismRun) -> Path:
     return out
 
 
+def _weights_key(run: RealismRun) -> dict:
+    """The sha256 of every method's weights file: a stored effect is reused only for the same weights."""
+    import hashlib
+
+    from ncl.models import canonical_name
+    from ncl.weights import shipped_path
+
+    out = {}
+    for m in map(canonical_name, run.methods):
+        path = Path(run.weights) / f"{m}.safetensors" if run.weights else shipped_path(m)
+        out[m] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+    return out
+
+
 def realism(run: RealismRun) -> dict:
     """Evaluate every effect; writes ``realism.md`` and ``realism.json``; returns the report."""
     import torch
@@ -149,22 +163,38 @@ def realism(run: RealismRun) -> dict:
 
     torch.set_num_threads(run.threads)
     models = load_models(run.methods, run.weights)
-    rows, t0 = [], time.perf_counter()
+    rows, t0, commit = [], time.perf_counter(), git_commit()  # the code that starts the run
     for effect in (e for e in EFFECTS if e.name in run.effects):
         _, _, labels = effect.configs()
+        eval_config = dataclasses.replace(run.eval, labels=labels)
+        # Each finished effect is stored beside its dataset, so an interrupted run resumes there.
+        done = Path(run.out) / "effects" / f"{_slug(effect.name)}.json"
+        key = {"methods": list(run.methods), "weights": _weights_key(run), "eval": dataclasses.asdict(eval_config)}
+        key = json.loads(json.dumps(key))  # tuples → lists, as read back
+        cached = json.loads(done.read_text()) if done.is_file() else None
+        if cached is not None and cached.get("key") == key:
+            rows += cached["rows"]
+            if not run.quiet:
+                print(f"{effect.name}: reused {done}", flush=True)
+            continue
         data = FrameArrays(effect_data(effect, run))
-        report = evaluate(models, data, dataclasses.replace(run.eval, labels=labels))
-        for method, per in report["results"].items():
-            for k, r in per.items():
-                rows.append(
-                    {
-                        "effect": effect.name,
-                        "method": method,
-                        "shots": k,
-                        **{m: r[m] for m in METRICS},
-                        **{m + "_std": r[m + "_std"] for m in METRICS},
-                    }
-                )
+        report = evaluate(models, data, eval_config)
+        effect_rows = [
+            {
+                "effect": effect.name,
+                "method": method,
+                "shots": k,
+                **{m: r[m] for m in METRICS},
+                **{m + "_std": r[m + "_std"] for m in METRICS},
+            }
+            for method, per in report["results"].items()
+            for k, r in per.items()
+        ]
+        rows += effect_rows
+        done.parent.mkdir(parents=True, exist_ok=True)
+        tmp = done.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"key": key, "rows": effect_rows}, indent=1) + "\n")
+        tmp.replace(done)
         if not run.quiet:
             print(f"{effect.name}: done ({time.perf_counter() - t0:.0f} s)", flush=True)
     result = {
@@ -176,7 +206,7 @@ def realism(run: RealismRun) -> dict:
         "frames_per_domain": run.frames_per_domain,
         "rows": rows,
         "seconds": time.perf_counter() - t0,
-        "commit": git_commit(),
+        "commit": commit,
         "date": date.today().isoformat(),
         "machine": f"{platform.machine()}, {__import__('os').cpu_count()} CPU cores",
     }
@@ -195,7 +225,13 @@ def realism_markdown(result: dict) -> str:
         return "–" if v is None else f"{v:.2f}" + (f" ± {s:.2f}" if s is not None else "")
 
     methods = result["methods"]
-    lines = []
+    lines = [
+        f"`{result['command']}` at commit `{result['commit']}` on {result['machine']}, {result['date']} "
+        f"({result['seconds'] / 60:.0f} min): weights {result['weights']}, {result['seeds']} seeds × "
+        f"{result['episodes_per_domain']} buildings per domain, {result['frames_per_domain']} frames per domain. "
+        "Each cell is the 1-shot mean ± std over seeds, scored against exact labels.",
+        "",
+    ]
     for metric, title in zip(METRICS, ("mIoU", "obstacle IoU", "chair-leg recall", "small-component recall")):
         lines += [f"**{title}**", "", "| effect | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
         by_effect: dict = {}

@@ -3,6 +3,7 @@ table has a row per effect and method."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 from ncl.evaluate import EvalConfig
@@ -32,3 +33,14 @@ def test_realism_records_each_effect_and_tabulates_it(tmp_path):
     text = (tmp_path / "out" / "realism.md").read_text()
     assert "| labels: polygon |" in text and "chair-leg recall" in text
     assert {e.name for e in EFFECTS} >= set(names) and EFFECTS[-1].sensors == "realistic"
+    assert "ncl-nav fss realism` at commit" in text
+
+    # A rerun reuses every stored effect: same rows, and no recording is touched (deleted here).
+    for d in (tmp_path / "data").iterdir():
+        for f in d.iterdir():
+            f.unlink()
+    again = realism(run)
+    assert again["rows"] == r["rows"]
+    # Other evaluation settings are not served from the store.
+    other = realism(dataclasses.replace(run, effects=("ideal",), eval=dataclasses.replace(run.eval, queries=4)))
+    assert other["rows"][0]["miou"] is not None and (tmp_path / "data" / "ideal" / "manifest.json").is_file()
