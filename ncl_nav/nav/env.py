@@ -146,7 +146,7 @@ class NCLIndoorNavEnv(gym.Env):
         self.world.reset_robot(*self.task.start, float(self.np_random.uniform(-math.pi, math.pi)))
         state = self.world.robot.state()
         self.task.begin(state.x, state.y)
-        self.shield.reset()
+        self.shield.reset((state.x, state.y, state.yaw))
         zero = np.zeros(2, np.float32)
         return self._observe(state), self._info([], zero, zero, False, {})
 

@@ -1,31 +1,36 @@
 """A post-posed safety shield (Alshiekh et al. 2018) driven by the perception mask.
 
 Before a command executes, the robot's footprint is swept along the commanded (v, ω) for a
-short horizon. Obstacles come from the mask — every non-free mask cell is projected onto
-the floor with the known camera geometry (a homography: the mask is about the floor) and
-remembered for a few steps in the world frame, since the floor right in front of the
-bumper is below the camera's view — and, outside the camera's view, from the lidar. A
-command whose swept footprint holds an obstacle point is rejected and replaced by the most
-goal-directed admissible candidate (slower, turning, stop).
+short horizon against a rolling local costmap in the world frame
+(:class:`~ncl_nav.nav.costmap.RollingCostmap`): every mask pixel is projected onto the floor with
+the known camera geometry (a homography: the mask is about the floor); a free one clears its cell,
+and an obstacle's lower edge in the image — where it stands on the floor — marks its cell (the
+pixels above the edge would land behind the obstacle). Every lidar beam clears the cells it
+crosses and marks the one it ends in.
+What is out of view is kept until it is seen again or falls out of the window — the floor right in
+front of the bumper is below the camera's view. A command whose swept footprint holds an obstacle
+cell is rejected and replaced by the most goal-directed admissible candidate (slower, turning, stop).
 
-Modes: ``mask`` (above), ``lidar`` (scan only — the classic baseline), ``none``. The verdict
-depends on the mask: a segmenter that misses a chair leg lets the robot hit it.
+Modes: ``mask`` (above; where the camera looks the mask rules, so the verdict depends on the
+segmenter: one that misses a chair leg lets the robot hit it), ``lidar`` (scan only — the classic
+baseline), ``none``.
 
-The shield takes the perception's mask at camera resolution and reduces it to its own grid
-(``ShieldConfig.cells``), whatever the policy's observation uses, so the verdict does not
-change with the observation's ``mask_size``.
+The shield takes the perception's mask at camera resolution, optionally reduces it to its own grid
+(``ShieldConfig.cells``; default every pixel), whatever the policy's observation uses, so the verdict does not
+change with the observation's ``mask_size``. The scan is read with the robot config's lidar mount
+(the calibrated one), as the observation's ``scan`` is.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from envs.config import ConfigError, check_bounds
 from envs.specs import CameraConfig, LidarConfig, RobotConfig
+from ncl_nav.nav.costmap import RollingCostmap
 from ncl_nav.nav.masks import free_cells
 
 SHIELD_MODES: tuple[str, ...] = ("mask", "lidar", "none")
@@ -33,21 +38,26 @@ SHIELD_MODES: tuple[str, ...] = ("mask", "lidar", "none")
 
 @dataclass(frozen=True)
 class ShieldConfig:
-    """Shield parameters: mode, sweep horizon, footprint margin, mask grid, memory and range."""
+    """Shield parameters: mode, sweep horizon, footprint margin, mask grid, costmap and range."""
 
     mode: str = field(default="mask", metadata={"choices": SHIELD_MODES})
     horizon: float = field(default=1.0, metadata={"min": 0.05, "max": 10.0})  # seconds of motion swept
     samples: int = field(default=11, metadata={"min": 2})  # poses along the sweep
     margin: float = field(default=0.05, metadata={"min": 0.0, "max": 1.0})  # metres added around the footprint
     # The shield's own precision: the mask is reduced to this grid (width, height) before its
-    # blocked cells are projected onto the floor; a cell is free only if all its pixels are.
-    cells: tuple[int, int] = (40, 30)
-    memory_steps: int = field(default=20, metadata={"min": 1})  # control steps mask obstacles are remembered (2 s)
+    # blocked cells are projected onto the floor; a cell is free only if all its pixels are. None:
+    # every pixel (a coarser grid marks the floor in front of an obstacle with the cell's near part,
+    # which a costmap keeps: corridors narrow and the robot freezes).
+    cells: tuple[int, int] | None = None
+    # Floor points projected per mask cell and axis: a far cell covers more floor than one costmap cell.
+    cell_samples: int = field(default=1, metadata={"min": 1, "max": 8})
     max_range: float = field(default=4.0, metadata={"min": 0.0})  # ignore projected mask points beyond (metres)
+    costmap_size: float = field(default=8.0, metadata={"min": 1.0, "max": 100.0})  # metres, square window
+    costmap_resolution: float = field(default=0.05, metadata={"min": 0.005, "max": 0.5})  # metres per cell
 
     def __post_init__(self):
         check_bounds(self)
-        if len(self.cells) != 2 or min(self.cells) < 1:
+        if self.cells is not None and (len(self.cells) != 2 or min(self.cells) < 1):
             raise ConfigError(f"shield cells = {self.cells!r} must be two positive integers (width, height)")
 
 
@@ -58,25 +68,28 @@ def _to_world(points: np.ndarray, pose) -> np.ndarray:
 
 
 class Shield:
-    """Filters (v, ω) commands against obstacles seen in the mask and the scan."""
+    """Filters (v, ω) commands against the obstacles of a rolling costmap fed by mask and scan."""
 
     def __init__(self, config: ShieldConfig, camera: CameraConfig, robot: RobotConfig, lidar: LidarConfig):
         self.config, self.camera, self.robot, self.lidar = config, camera, robot, lidar
         length, width = robot.footprint
         self.half = (length / 2 + config.margin, width / 2 + config.margin)
-        self._ground = self._mask_ground_points(config.cells)
-        self._memory: deque[np.ndarray] = deque(maxlen=config.memory_steps)
-        self._scan_points = np.zeros((0, 2))
-        self._points = self._scan_points  # memory + scan, world frame
+        self.cells = tuple(config.cells) if config.cells else (camera.width, camera.height)
+        self._ground = self._mask_ground_points(self.cells, config.cell_samples)
+        self.costmap = RollingCostmap(config.costmap_size, config.costmap_resolution)
+        # Only obstacles the longest sweep can reach matter to a verdict.
+        self._reach = config.horizon * robot.max_linear + math.hypot(*self.half) + config.costmap_resolution
+        self._points = np.zeros((0, 2))  # obstacle cell centres near the robot, world frame
         self.last_sweep: np.ndarray | None = None  # (samples, 3) poses of the last verdict
         self.last_intervened = False  # whether the last verdict replaced the command
 
-    def _mask_ground_points(self, cells) -> tuple[np.ndarray, np.ndarray]:
-        """Floor point (robot frame) of each grid cell's centre, and which cells see the floor."""
+    def _mask_ground_points(self, cells, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Floor points (robot frame) at ``k``×``k`` sample positions inside each grid cell, which
+        of them see the floor within range, and the (flat) grid cell each belongs to."""
         w, h = cells
         cam = self.camera
-        us = (np.arange(w) + 0.5) * cam.width / w - 0.5
-        vs = (np.arange(h) + 0.5) * cam.height / h - 0.5
+        us = (np.arange(w * k) + 0.5) * cam.width / (w * k) - 0.5
+        vs = (np.arange(h * k) + 0.5) * cam.height / (h * k) - 0.5
         u, v = np.meshgrid(us, vs)
         rays = np.linalg.inv(cam.intrinsics) @ np.stack([u.ravel(), v.ravel(), np.ones(u.size)])
         T = cam.extrinsics
@@ -86,13 +99,13 @@ class Shield:
             s = -t[2] / d[2]
         hits = (d[2] < 0) & (s * np.hypot(d[0], d[1]) < self.config.max_range)
         pts = (t[:2, None] + s * d[:2]).T
-        return pts, hits
+        cell = (np.arange(h * k) // k)[:, None] * w + (np.arange(w * k) // k)[None, :]
+        return pts[hits], hits, cell.ravel()[hits]
 
-    def reset(self) -> None:
-        """Forget remembered obstacles (a new episode)."""
-        self._memory.clear()
-        self._scan_points = np.zeros((0, 2))
-        self._points = self._scan_points
+    def reset(self, pose=(0.0, 0.0, 0.0)) -> None:
+        """Forget every obstacle (a new episode) and centre the costmap on ``pose``."""
+        self.costmap.reset(pose[:2])
+        self._points = np.zeros((0, 2))
         self.last_sweep, self.last_intervened = None, False
 
     def observe(self, mask: np.ndarray, scan: np.ndarray, pose) -> None:
@@ -103,18 +116,34 @@ class Shield:
                 f"the shield takes the mask at camera resolution {self.camera.height}x"
                 f"{self.camera.width}, got shape {mask.shape}"
             )
-        if self.config.mode == "mask":
-            pts, hits = self._ground
-            blocked = hits & ~free_cells(mask, self.config.cells).reshape(-1)
-            self._memory.append(_to_world(pts[blocked], pose))
+        mode = self.config.mode
+        if mode == "none":
+            return
+        costmap = self.costmap
+        costmap.follow(pose[:2])
+        # The scan first, so that where the camera looks the mask has the last word.
         angles = self.lidar.angles
-        near = scan < self.lidar.max_range - 1e-3
-        pts = np.stack([scan[near] * np.cos(angles[near]), scan[near] * np.sin(angles[near])], axis=1)
-        if self.config.mode == "mask":
-            pts = pts[~self.camera.sees(np.c_[pts, np.zeros(len(pts))])]  # the mask rules where the camera looks
-        self._scan_points = _to_world(pts, pose)
+        hit = scan < self.lidar.max_range - 1e-3
+        # A beam without a return says nothing (a dark leg may swallow it): it neither clears nor marks.
+        pts = np.stack([scan[hit] * np.cos(angles[hit]), scan[hit] * np.sin(angles[hit])], axis=1)
+        marks = np.ones(len(pts), bool)
+        if mode == "mask":
+            marks = ~self.camera.sees(np.c_[pts, np.zeros(len(pts))])  # in view, the mask marks
+        costmap.update_lidar(_to_world(np.zeros((1, 2)), pose)[0], _to_world(pts, pose), marks)
+        if mode == "mask":
+            ground, _, cell = self._ground
+            grid = mask != 0 if self.cells == (self.camera.width, self.camera.height) else free_cells(mask, self.cells)
+            # Only an obstacle's lower edge in the image (free below it, or the bottom row) is where it
+            # stands on the floor; the cells above it are its higher parts, which the floor homography
+            # would put behind it — in the room behind a wall, where the costmap would keep them.
+            edge = ~grid
+            edge[:-1] &= grid[1:]
+            state = np.where(grid, 1, np.where(edge, 0, -1)).reshape(-1)[cell]  # 1 free, 0 mark, -1 nothing
+            costmap.update_camera(_to_world(ground[state >= 0], pose), state[state >= 0] == 1)
+        # The robot stands on its footprint: nothing can be there (nav2's footprint clearing).
+        costmap.clear_box(pose, self.robot.footprint[0] / 2, self.robot.footprint[1] / 2)
         # Gathered once per observation: filter() checks up to eight candidates against it.
-        self._points = np.concatenate([*self._memory, self._scan_points])
+        self._points = costmap.obstacle_points(pose[:2], self._reach)
 
     def sweep(self, v: float, omega: float, pose) -> np.ndarray:
         """Poses (samples × 3, world frame) of the unicycle model over the horizon."""

@@ -1,4 +1,5 @@
-"""The safety shield: its verdict follows the mask in view and the lidar out of view."""
+"""The safety shield: its verdict follows the mask in view and the lidar out of view, and its
+costmap keeps what has left the view."""
 
 import numpy as np
 import pytest
@@ -7,8 +8,8 @@ from envs.config import ConfigError
 from envs.specs import CameraConfig, LidarConfig, RobotConfig
 from ncl_nav.nav.shield import Shield, ShieldConfig
 
-CAMERA = CameraConfig()  # 160x120: 4x4 pixels per cell of the shield's 40x30 grid
-CELLS = ShieldConfig().cells
+CAMERA = CameraConfig()  # 160x120: 4x4 pixels per cell of a 40x30 shield grid
+CELLS = ShieldConfig().cells  # None: every pixel
 FREE = np.ones((CAMERA.height, CAMERA.width), np.uint8)
 
 
@@ -19,12 +20,13 @@ def _shield(mode="mask", cells=CELLS):
 def _mask_with_obstacle(shield, x0, x1, half_width=0.1):
     """A free camera-resolution mask except the pixels of the cells whose floor point lies x0..x1
     ahead, |y| < half_width."""
-    pts, hits = shield._ground
-    blocked = hits & (pts[:, 0] > x0) & (pts[:, 0] < x1) & (np.abs(pts[:, 1]) < half_width)
-    assert blocked.any(), "the obstacle must be in the camera's view"
-    w, h = shield.config.cells
-    cells = (~blocked).reshape(h, w).astype(np.uint8)
-    return np.kron(cells, np.ones((CAMERA.height // h, CAMERA.width // w), np.uint8))
+    pts, _, cell = shield._ground
+    inside = (pts[:, 0] > x0) & (pts[:, 0] < x1) & (np.abs(pts[:, 1]) < half_width)
+    assert inside.any(), "the obstacle must be in the camera's view"
+    w, h = shield.cells
+    cells = np.ones(w * h, np.uint8)
+    cells[cell[inside]] = 0
+    return np.kron(cells.reshape(h, w), np.ones((CAMERA.height // h, CAMERA.width // w), np.uint8))
 
 
 CLEAR_SCAN = np.full(360, 5.0, np.float32)
@@ -96,25 +98,109 @@ def test_bad_config_values_name_the_field():
 
 
 def test_a_one_pixel_obstacle_blocks_its_whole_cell_of_the_shield_grid():
-    s = _shield()
-    pts, hits = s._ground
-    ahead = np.flatnonzero(hits & (pts[:, 0] > 1.0) & (pts[:, 0] < 1.3) & (np.abs(pts[:, 1]) < 0.05))
+    s = _shield(cells=(40, 30))
+    pts, _, cell = s._ground
+    ahead = np.flatnonzero((pts[:, 0] > 1.0) & (pts[:, 0] < 1.3) & (np.abs(pts[:, 1]) < 0.05))
     assert ahead.size
-    r, c = divmod(int(ahead[0]), CELLS[0])
+    r, c = divmod(int(cell[ahead[0]]), 40)
     mask = FREE.copy()
     mask[4 * r + 1, 4 * c + 2] = 0  # one pixel of that cell: a chair leg far away
     s.observe(mask, CLEAR_SCAN, (0.0, 0.0, 0.0))
-    assert len(s._points) == 1 and np.allclose(s._points[0], pts[ahead[0]])
+    samples = pts[cell == cell[ahead[0]]]  # the cell's floor sample, marking its costmap cell
+    assert len(s._points) == len(samples) == 1
+    assert np.abs(s._points - samples).max() <= s.costmap.resolution
     assert not s.admissible(1.0, 0.0, (0.0, 0.0, 0.0))
+
+
+def test_by_default_every_pixel_is_projected_and_a_one_pixel_leg_marks_its_floor_point():
+    s = _shield()
+    assert s.cells == (CAMERA.width, CAMERA.height)
+    pts, hits, cell = s._ground
+    i = int(np.flatnonzero((pts[:, 0] > 1.1) & (pts[:, 0] < 1.2) & (np.abs(pts[:, 1]) < 0.02))[0])
+    r, c = divmod(int(cell[i]), CAMERA.width)
+    mask = FREE.copy()
+    mask[r, c] = 0
+    s.observe(mask, CLEAR_SCAN, (0.0, 0.0, 0.0))
+    assert len(s._points) == 1 and np.abs(s._points[0] - pts[i]).max() <= s.costmap.resolution
+    assert not s.admissible(1.0, 0.0, (0.0, 0.0, 0.0))
+
+
+def test_only_an_obstacles_lower_edge_is_marked_not_its_projection_behind_it():
+    """A wall fills the image above a row: its pixels' floor points lie behind it (in the next room);
+    only the row where it meets the floor marks the costmap."""
+    s = _shield()
+    pts, _, cell = s._ground
+    rows = cell // CAMERA.width
+    mask = FREE.copy()
+    mask[:70] = 0  # a wall from row 69 up
+    s.observe(mask, CLEAR_SCAN, (0.0, 0.0, 0.0))
+    edge = pts[rows == 69]
+    assert len(s._points) and np.abs(np.hypot(*s._points.T)[:, None] - np.hypot(*edge.T)[None]).min(axis=1).max() < 0.1
+    behind = pts[rows < 60]  # where the wall's higher pixels would project
+    far = s.costmap.obstacle_points()
+    assert np.hypot(*far.T).max() < np.hypot(*behind.T).min()
 
 
 def test_the_shield_grid_is_its_own_precision():
     """A finer grid projects more, smaller cells; either way an obstacle ahead blocks."""
-    coarse, fine = _shield(cells=(20, 15)), _shield(cells=(80, 60))
-    assert len(fine._ground[0]) == 16 * len(coarse._ground[0])
+    coarse, fine = _shield(cells=(20, 15)), _shield(cells=(80, 60))  # 8x8 and 2x2 pixels per cell
+    assert len(fine._ground[0]) == pytest.approx(16 * len(coarse._ground[0]), rel=0.02)
     for s in (coarse, fine):
         s.observe(_mask_with_obstacle(s, 1.2, 1.6, half_width=0.2), CLEAR_SCAN, (0.0, 0.0, 0.0))
         assert not s.admissible(1.0, 0.0, (0.0, 0.0, 0.0))
+
+
+def test_a_low_box_below_the_scan_plane_is_kept_until_the_camera_sees_it_free():
+    """The 2-s memory's failure: a box under the lidar plane that left the camera's lower field of
+    view was forgotten. The costmap keeps it however long the robot waits, while lidar beams pass
+    over it, and only the camera clears it."""
+    s = _shield()
+    s.observe(_mask_with_obstacle(s, 1.0, 1.2), CLEAR_SCAN, (0.0, 0.0, 0.0))
+    for _ in range(200):  # 20 s in the blind zone, the scan seeing nothing there
+        s.observe(FREE, CLEAR_SCAN, (0.6, 0.0, 0.0))
+    assert not s.admissible(0.5, 0.0, (0.6, 0.0, 0.0))
+    s.observe(FREE, CLEAR_SCAN, (-0.5, 0.0, 0.0))  # backed off: the box's floor is in view, free
+    assert s.admissible(1.0, 0.0, (-0.5, 0.0, 0.0))
+    s.reset((0.6, 0.0, 0.0))
+    assert s.admissible(0.5, 0.0, (0.6, 0.0, 0.0))
+
+
+def test_lidar_marks_are_cleared_by_later_beams_not_by_missing_returns():
+    s = _shield("lidar")
+    scan = CLEAR_SCAN.copy()
+    scan[180] = 0.7  # something 0.7 m behind
+    s.observe(FREE, scan, (0.0, 0.0, 0.0))
+    dropped = CLEAR_SCAN.copy()
+    dropped[:] = s.lidar.max_range  # no return at all (a dark leg swallows the beam): says nothing
+    s.observe(FREE, dropped, (0.0, 0.0, 0.0))
+    assert not s.admissible(-0.5, 0.0, (0.0, 0.0, 0.0))
+    assert CLEAR_SCAN[0] >= s.lidar.max_range - 1e-3  # the clear scan is no return either
+    walls = np.full(360, 3.0, np.float32)  # returns from 3 m: every beam passes where it was
+    s.observe(FREE, walls, (0.0, 0.0, 0.0))
+    assert s.admissible(-0.5, 0.0, (0.0, 0.0, 0.0))
+
+
+def test_the_costmap_rolls_with_the_robot_and_keeps_world_positions():
+    s = _shield()
+    s.observe(_mask_with_obstacle(s, 1.0, 1.2), CLEAR_SCAN, (0.0, 0.0, 0.0))
+    before = s.costmap.obstacle_points()
+    origin = s.costmap.origin.copy()
+    s.observe(FREE, CLEAR_SCAN, (2.5, 0.0, 0.0))  # a quarter window on, the box behind
+    assert (s.costmap.origin != origin).any()
+    after = s.costmap.obstacle_points()
+    assert len(after) == len(before) and np.allclose(np.sort(after, axis=0), np.sort(before, axis=0))
+    for x in (5.0, 7.5, 10.0):  # far beyond the window: forgotten
+        s.observe(FREE, CLEAR_SCAN, (x, 0.0, 0.0))
+    assert len(s.costmap.obstacle_points()) == 0
+
+
+def test_the_footprint_is_cleared_so_a_false_mark_cannot_freeze_the_robot():
+    s = _shield()
+    s.observe(_mask_with_obstacle(s, 1.0, 1.2), CLEAR_SCAN, (0.0, 0.0, 0.0))
+    s.observe(FREE, CLEAR_SCAN, (1.1, 0.0, np.pi))  # standing where the mark was (facing away)
+    camera, lidar = s.costmap.value_at((1.1, 0.0))
+    assert camera != 1 and lidar != 1
+    assert s.admissible(0.0, 1.0, (1.1, 0.0, np.pi))
 
 
 def test_verdict_does_not_depend_on_the_observation_mask_size():
