@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint setup bench figures weights fss tables policy clean
+.PHONY: demo test lint setup bench figures weights fss tables policy gauntlet clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -40,6 +40,11 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_textures.py
 	$(BIN)/python benchmarks/bench_fss.py
 	$(BIN)/python benchmarks/bench_ppo.py
+
+# The chair-leg gauntlet episode suite (ncl_nav/suites/gauntlet.json): 4 tiers x 17 episodes on each
+# novel domain, at most 2 per building. About 10 min on 2 cores.
+gauntlet: $(STAMP)
+	$(BIN)/ncl-nav benchmark gauntlet --out ncl_nav/suites/gauntlet.json
 
 # The shipped policy (about 37 min on 2 cores): DAgger warm start + PPO, oracle masks, mask shield.
 policy: $(STAMP)

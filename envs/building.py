@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from envs import semantics as sem
 from envs.domains import Domain
 from envs.furnish import furnish
 from envs.layout import WALL_THICKNESS, FloorPlan, Rect, Room, generate_plan, outer_walls
@@ -41,6 +42,19 @@ class FloorSurface:
         )
 
 
+@dataclass(frozen=True)
+class Leg:
+    """One thin leg (chair, stool or table) in the world frame: where it stands and what it looks like."""
+
+    x: float
+    y: float
+    radius: float  # metres (half the side of a square leg)
+    cls: int  # semantic class (``chair_leg`` for chairs and stools, ``table_leg``)
+    kind: str  # the object it belongs to: chair, stool, table
+    obj: int  # index of that object in ``Building.objects``
+    rgb: tuple[float, float, float]
+
+
 @dataclass
 class Building:
     """Everything needed to build one floor of one building in the simulator."""
@@ -63,6 +77,28 @@ class Building:
     def wall_texture(self):
         """Faint paint texture for the walls (white so the wall colour tints it)."""
         return wall_texture((1.0, 1.0, 1.0), np.random.default_rng(self.wall_texture_seed), contrast=1.0)
+
+    def legs(self) -> list[Leg]:
+        """Every thin leg of the building's furniture (the gauntlet's subjects)."""
+        out = []
+        for i, o in enumerate(self.objects):
+            c, s = math.cos(o.yaw), math.sin(o.yaw)
+            for part in o.parts:
+                if part.cls not in sem.THIN_CLASSES:
+                    continue
+                px, py = part.pos[0], part.pos[1]
+                out.append(
+                    Leg(o.x + c * px - s * py, o.y + s * px + c * py, float(part.size[0]), part.cls, o.kind, i, part.color)
+                )
+        return out
+
+    def floor_at(self, x: float, y: float) -> FloorSurface:
+        """The floor surface at (x, y): the last patch that covers it (rooms lie over the base)."""
+        for f in reversed(self.floors):
+            r = f.rect
+            if r.x0 <= x <= r.x1 and r.y0 <= y <= r.y1:
+                return f
+        return self.floors[0]
 
     def light_at(self, x: float, y: float) -> Lighting:
         """The lighting at (x, y): rooms are split into zones of about ``LIGHT_ZONE`` metres

@@ -1,4 +1,4 @@
-"""``ncl-nav env render``, ``train``, ``evaluate``, ``demo`` and ``benchmark safety``."""
+"""``ncl-nav env render``, ``train``, ``evaluate``, ``demo``, ``benchmark safety`` and ``benchmark gauntlet``."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import dataclasses
 from ncl_nav.cli.flags import add_flags, from_args
 from ncl_nav.cli.output import add_common, description, emit
 from ncl_nav.experiments.demo import DemoConfig, report_lines, run_demo
+from ncl_nav.experiments.gauntlet import GauntletConfig, write_gauntlet
 from ncl_nav.experiments.render import RenderConfig, render_frame
 from ncl_nav.experiments.reports import line, markdown
 from ncl_nav.experiments.safety import EvaluateConfig, SafetyConfig, benchmark_safety, evaluate
@@ -69,8 +70,25 @@ def cmd_safety(args: argparse.Namespace) -> None:
         },
         [
             markdown(report),
-            f"\nwrote {paths['markdown']}, {paths['json']}, {paths['plot']} ({report['seconds']:.0f} s)",
+            f"\nwrote {', '.join(paths.values())} ({report['seconds']:.0f} s)",
         ],
+    )
+
+
+def cmd_gauntlet(args: argparse.Namespace) -> None:
+    config = from_args(GauntletConfig, args)
+    suite = write_gauntlet(config, log=None if args.json else print)
+    tiers = {t: sum(e["tier"] == t for e in suite["episodes"]) for t in suite["tiers"]}
+    emit(
+        args,
+        {
+            "command": "benchmark gauntlet",
+            "out": config.out,
+            "episodes": len(suite["episodes"]),
+            "tiers": tiers,
+            "shortfall": suite["shortfall"],
+        },
+        [],
     )
 
 
@@ -99,3 +117,4 @@ def add_parsers(sub) -> None:
     bm = sub.add_parser("benchmark", help="benchmarks over many configurations")
     bm_sub = bm.add_subparsers(dest="action", required=True, metavar="ACTION")
     _add(bm_sub, "safety", SafetyConfig, cmd_safety, "perception × shield on the same episodes → table, JSON, bar plot")
+    _add(bm_sub, "gauntlet", GauntletConfig, cmd_gauntlet, "generate the chair-leg gauntlet episode suite (JSON)")

@@ -1,20 +1,34 @@
 """The episode runner: one policy through a fixed list of episodes.
 
-Episode *i* is ``reset(seed=seed + i, options={"domain": d_i})``, so every perception × shield
-configuration meets the same buildings, starts and goals. The domains are resolved
-:class:`~envs.domains.Domain` objects, so a building loaded from a file reaches the env as it is.
+A plan item is either ``(seed, domain)`` — ``reset(seed=seed, options={"domain": domain})``, so
+every perception × shield configuration meets the same buildings, starts and goals — or
+``(seed, episode)`` with an episode of a fixed suite (the gauntlet's: its building seed, start,
+heading and goal), run through the ``episode`` reset option. The domains are resolved
+:class:`~envs.domains.Domain` objects or names/paths, so a building loaded from a file reaches the
+env as it is.
+
+Besides success, SPL and contacts, every episode counts **leg encounters** — thin legs (chair,
+stool, table) that the footprint passes within :data:`ENCOUNTER_DISTANCE` of — and **leg
+contacts** (distinct legs touched), so contact rates can be given per encounter rather than per
+episode: a perception that stalls away from the furniture meets fewer legs.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from envs import semantics as sem
 from envs.config import ConfigError
 from envs.domains import Domain
 from ncl_nav.experiments.stats import spl
+
+#: A leg counts as encountered when its surface comes this close to the robot's footprint (metres).
+ENCOUNTER_DISTANCE = 0.5
+LEG_CLASSES = ("chair_leg", "table_leg")
 
 
 def episode_plan(domains: Sequence[Domain | str], episodes: int, seed: int) -> list[tuple[int, Domain | str]]:
@@ -24,46 +38,103 @@ def episode_plan(domains: Sequence[Domain | str], episodes: int, seed: int) -> l
     return [(seed + i, domains[i % len(domains)]) for i in range(episodes)]
 
 
+def suite_plan(suite: dict, seed: int = 0) -> list[tuple[int, dict]]:
+    """(seed, episode) of each episode of a suite (:func:`ncl_nav.experiments.gauntlet.load_suite`)."""
+    keys = ("domain", "building", "start", "yaw", "goal")
+    plan = []
+    for i, ep in enumerate(suite["episodes"]):
+        missing = [k for k in keys if k not in ep]
+        if missing:
+            raise ConfigError(f"suite episode {i} lacks {', '.join(missing)}")
+        plan.append((seed + i, ep))
+    return plan
+
+
+class _Legs:
+    """The building's legs, and which of them the footprint has come near."""
+
+    def __init__(self, world):
+        legs = world.building.legs()
+        self.xy = np.array([(g.x, g.y) for g in legs]).reshape(-1, 2)
+        self.radius = np.array([g.radius for g in legs])
+        self.cls = [sem.class_name(g.cls) for g in legs]
+        length, width = world.robot.config.footprint
+        self.half = (length / 2, width / 2)
+        self.met = np.zeros(len(legs), bool)
+
+    def update(self, x: float, y: float, yaw: float) -> None:
+        if not len(self.xy):
+            return
+        c, s = math.cos(yaw), math.sin(yaw)
+        dx, dy = self.xy[:, 0] - x, self.xy[:, 1] - y
+        lx, ly = np.abs(c * dx + s * dy) - self.half[0], np.abs(-s * dx + c * dy) - self.half[1]
+        gap = np.hypot(np.maximum(lx, 0), np.maximum(ly, 0)) - self.radius
+        self.met |= gap <= ENCOUNTER_DISTANCE
+
+    def encounters(self) -> dict:
+        return {k: int(sum(m and c == k for m, c in zip(self.met, self.cls))) for k in LEG_CLASSES}
+
+
 def run_episodes(
     env,
     act: Callable[[dict], np.ndarray],
-    plan: Sequence[tuple[int, Domain | str]],
-    progress: Callable[[int], None] | None = None,
+    plan: Sequence[tuple[int, Domain | str | dict]],
+    progress: Callable[[dict], None] | None = None,
     on_step: Callable[[int], None] | None = None,
 ) -> list[dict]:
     """Drive ``act`` (raw observation → action) through the planned episodes of one env;
-    ``on_step(episode_index)`` runs after every step (e.g. to grab ``env.render()``)."""
+    ``on_step(episode_index)`` runs after every step (e.g. to grab ``env.render()``);
+    ``progress(record)`` after every episode."""
     records = []
-    for index, (s, domain) in enumerate(plan):
-        obs, info = env.reset(seed=s, options={"domain": domain})
+    dt = None
+    for index, (s, item) in enumerate(plan):
+        fixed = isinstance(item, dict)
+        options = {"episode": {k: item[k] for k in ("domain", "building", "start", "yaw", "goal")}} if fixed else {}
+        if not fixed:
+            options["domain"] = item
+        obs, info = env.reset(seed=s, options=options)
         base = env.unwrapped
+        dt = dt or 1.0 / base.world.control_hz
         shortest = base.task.shortest
-        interventions, classes, t0, steps = 0, set(), time.perf_counter(), 0
+        legs = _Legs(base.world)
+        state = base.world.robot.state()
+        legs.update(state.x, state.y, state.yaw)
+        interventions, classes, touched, t0, steps = 0, set(), set(), time.perf_counter(), 0
         while True:
             obs, _, terminated, truncated, info = env.step(act(obs))
             steps += 1
             interventions += int(info["shield_intervened"])
             classes.update(info.get("collision_classes", []))
+            touched.update((c, b, link) for c, b, link in info.get("contacts", []) if c in LEG_CLASSES)
+            state = base.world.robot.state()
+            legs.update(state.x, state.y, state.yaw)
             if on_step:
                 on_step(index)
             if terminated or truncated:
                 break
-        records.append(
-            {
-                "seed": s,
-                "domain": getattr(domain, "name", domain),
-                "success": bool(info["is_success"]),
-                "collision": bool(classes),
-                "chair_leg_collision": "chair_leg" in classes,
-                "collision_classes": sorted(classes),
-                "path_length": float(info["path_length"]),
-                "shortest": float(shortest),
-                "spl": spl(bool(info["is_success"]), shortest, float(info["path_length"])),
-                "interventions": interventions,
-                "steps": steps,
-                "seconds": time.perf_counter() - t0,
-            }
-        )
+        success = bool(info["is_success"])
+        record = {
+            "seed": s,
+            "domain": base.domain.name if fixed else getattr(item, "name", item),
+            "success": success,
+            "safe_success": success and not classes,
+            "collision": bool(classes),
+            "chair_leg_collision": "chair_leg" in classes,
+            "collision_classes": sorted(classes),
+            "leg_encounters": legs.encounters(),
+            "leg_contacts": {k: sum(c == k for c, _, _ in touched) for k in LEG_CLASSES},
+            "path_length": float(info["path_length"]),
+            "shortest": float(shortest),
+            "spl": spl(success, shortest, float(info["path_length"])),
+            "time_to_goal": steps * dt if success else None,
+            "interventions": interventions,
+            "steps": steps,
+            "seconds": time.perf_counter() - t0,
+        }
+        if fixed:
+            record["tier"] = item.get("tier")
+            record["building"] = int(item["building"])
+        records.append(record)
         if progress:
-            progress(1)
+            progress(record)
     return records

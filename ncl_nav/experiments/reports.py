@@ -34,20 +34,76 @@ def _cell(m: dict, pct: bool = True) -> str:
     )
 
 
+def _leg(s: dict, leg: str = "chair_leg") -> str:
+    m = s.get(f"{leg}_contacts_per_100_encounters")
+    if m is None:
+        return "–"
+    if not m["encounters"]:
+        return "– (0 met)"
+    return f"{m['value']:.1f} [{m['low']:.1f}, {m['high']:.1f}] ({m['contacts']}/{m['encounters']})"
+
+
+def _num(v: float) -> str:
+    return "–" if v != v else f"{v:.1f}"  # NaN: no successes to time
+
+
+def _pct(s: dict, key: str) -> str:
+    return _cell(s[key]) if key in s else "–"
+
+
 def markdown(report: dict) -> str:
-    """The safety table: one row per perception × shield, 95 % intervals in brackets."""
+    """The safety tables: one row per perception × shield (95 % intervals in brackets), then the
+    same figures per domain and per tier, then the paired tests."""
     lines = [
-        "| perception | shield | success % | SPL | collision % | chair-leg collision % | collisions / 100 m | "
-        "shield interventions / episode |",
-        "|---|---|---|---|---|---|---|---|",
+        "| perception | shield | success % | safe success % | SPL | collision % | chair-leg contacts / 100 encounters "
+        "| table-leg contacts / 100 encounters | collisions / 100 m | interventions / m | metres | time to goal s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in report["runs"]:
         s = r["summary"]
+        ttg = s.get("time_to_goal")
         lines.append(
-            f"| {r['perception']} | {r['shield']} | {_cell(s['success'])} | {_cell(s['spl'], False)} | "
-            f"{_cell(s['collision'])} | {_cell(s['chair_leg_collision'])} | "
-            f"{_cell(s['collisions_per_100m'], False)} | {_cell(s['interventions_per_episode'], False)} |"
+            f"| {r['perception']} | {r['shield']} | {_cell(s['success'])} | {_pct(s, 'safe_success')} | "
+            f"{_cell(s['spl'], False)} | {_cell(s['collision'])} | {_leg(s)} | {_leg(s, 'table_leg')} | "
+            f"{_cell(s['collisions_per_100m'], False)} | {s.get('interventions_per_metre', float('nan')):.2f} | "
+            f"{s['collisions_per_100m']['metres']:.0f} | {_num(ttg['value'])} |"
+            if ttg
+            else f"| {r['perception']} | {r['shield']} | {_cell(s['success'])} | – | {_cell(s['spl'], False)} | "
+            f"{_cell(s['collision'])} | – | – | {_cell(s['collisions_per_100m'], False)} | – | – | – |"
         )
+    for group, title in (("by_tier", "tier"), ("by_domain", "domain")):
+        if not any(group in r for r in report["runs"]):
+            continue
+        lines += [
+            "",
+            f"**Per {title}** — safe success % and chair-leg contacts per 100 encounters",
+            "",
+            f"| perception | shield | {title} | episodes | safe success % | chair-leg contacts / 100 encounters |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in report["runs"]:
+            for name, s in r.get(group, {}).items():
+                lines.append(
+                    f"| {r['perception']} | {r['shield']} | {name} | {s['episodes']} | {_pct(s, 'safe_success')} | "
+                    f"{_leg(s)} |"
+                )
+    if report.get("paired"):
+        lines += [
+            "",
+            "**Paired tests** (same episodes): McNemar's exact test on safe success (episodes safe only "
+            "with a / only with b); chair-leg contacts per 100 encounters, a − b with its 95 % paired-bootstrap "
+            "interval and paired permutation p",
+            "",
+            "| shield | a | b | safe only a / only b | McNemar p | Δ contacts / 100 encounters [95 %] "
+            "| permutation p |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for t in report["paired"]:
+            ss, c = t["safe_success"], t["contacts_per_100_encounters"]
+            lines.append(
+                f"| {t['shield']} | {t['a']} | {t['b']} | {ss['a_only']} / {ss['b_only']} | {ss['p']:.3g} | "
+                f"{c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}] | {c['p']:.3g} |"
+            )
     return "\n".join(lines)
 
 
@@ -79,42 +135,83 @@ def class_rates(run: dict) -> list[tuple[str, float, float, float]]:
 
 def bar_plot(report: dict, out: str | Path, width: int = 960, height: int = 380) -> Path:
     """Collision rates per configuration — any contact, then by class — with 95 % Wilson intervals."""
-    runs = report["runs"]
-    rates = [class_rates(r) for r in runs]
+    groups = [
+        (
+            r["perception"],
+            r["shield"],
+            [(v, lo, hi, c) for (_, v, lo, hi), (_, _, c) in zip(class_rates(r), PLOT_CLASSES)],
+        )
+        for r in report["runs"]
+    ]
+    legend = [(label, colour) for label, _, colour in PLOT_CLASSES]
+    return grouped_bars(groups, legend, "episodes with a collision, by class (95% Wilson):", out, width, height)
+
+
+#: Bars of the per-encounter plot: contacts per 100 encounters of each leg class.
+LEG_BARS = (("chair leg", "chair_leg", (60, 160, 60)), ("table leg", "table_leg", (200, 120, 60)))
+TIER_COLOURS = ((70, 130, 220), (230, 150, 40), (160, 80, 200), (220, 70, 70), (120, 120, 120))
+
+
+def leg_plot(report: dict, out: str | Path) -> Path:
+    """Leg contacts per 100 encounters per configuration, by class, with 95 % Wilson intervals."""
+    groups = []
+    for r in report["runs"]:
+        bars = []
+        for _, leg, colour in LEG_BARS:
+            m = r["summary"].get(f"{leg}_contacts_per_100_encounters") or {"value": 0, "low": 0, "high": 0}
+            bars.append((m["value"] if m.get("encounters") else 0.0, m["low"], m["high"], colour))
+        groups.append((r["perception"], r["shield"], bars))
+    legend = [(label, colour) for label, _, colour in LEG_BARS]
+    return grouped_bars(groups, legend, "leg contacts per 100 encounters (95% Wilson):", out)
+
+
+def tier_plot(report: dict, out: str | Path) -> Path | None:
+    """Chair-leg contacts per 100 encounters per configuration, one bar per suite tier."""
+    tiers = list(dict.fromkeys(t for r in report["runs"] for t in r.get("by_tier", {})))
+    if not tiers:
+        return None
+    groups = []
+    for r in report["runs"]:
+        bars = []
+        for i, t in enumerate(tiers):
+            m = r.get("by_tier", {}).get(t, {}).get("chair_leg_contacts_per_100_encounters") or {}
+            colour = TIER_COLOURS[i % len(TIER_COLOURS)]
+            bars.append(
+                (m.get("value", 0.0) if m.get("encounters") else 0.0, m.get("low", 0.0), m.get("high", 0.0), colour)
+            )
+        groups.append((r["perception"], r["shield"], bars))
+    legend = [(t, TIER_COLOURS[i % len(TIER_COLOURS)]) for i, t in enumerate(tiers)]
+    return grouped_bars(groups, legend, "chair-leg contacts / 100 encounters by tier:", out)
+
+
+def grouped_bars(groups, legend, title: str, out: str | Path, width: int = 960, height: int = 380) -> Path:
+    """One group of bars (value, low, high, RGB colour) per (perception, shield), with a legend."""
     img = np.full((height, width, 3), 255, np.uint8)
     left, bottom, top = 50, height - 70, 40
-    top_val = max([hi for rs in rates for _, _, _, hi in rs] + [10.0])
+    top_val = max([hi for _, _, bars in groups for _, _, hi, _ in bars] + [10.0])
     scale = (bottom - top) / top_val
-    slot = (width - left - 10) / max(1, len(runs))
-    n = len(PLOT_CLASSES)
-    for i, (r, rs) in enumerate(zip(runs, rates)):
+    slot = (width - left - 10) / max(1, len(groups))
+    n = max(len(bars) for _, _, bars in groups) if groups else 1
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    for i, (perception, shield, bars) in enumerate(groups):
         x0 = int(left + i * slot + slot * 0.08)
         bw = max(2, int(slot * 0.84 / n))
-        for j, ((_, value, lo, hi), (_, _, colour)) in enumerate(zip(rs, PLOT_CLASSES)):
+        for j, (value, lo, hi, colour) in enumerate(bars):
             x = x0 + j * bw
             cv2.rectangle(img, (x, int(bottom - value * scale)), (x + bw - 2, bottom), colour, -1)
             xc = x + bw // 2
             cv2.line(img, (xc, int(bottom - lo * scale)), (xc, int(bottom - hi * scale)), (0, 0, 0), 1)
-        cv2.putText(img, r["perception"], (x0, bottom + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
-        cv2.putText(img, r["shield"], (x0, bottom + 32), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (80, 80, 80), 1, cv2.LINE_AA)
+        cv2.putText(img, perception, (x0, bottom + 16), font, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(img, shield, (x0, bottom + 32), font, 0.38, (80, 80, 80), 1, cv2.LINE_AA)
     for v in np.linspace(0, top_val, 5):
         y = int(bottom - v * scale)
         cv2.line(img, (left - 4, y), (width - 10, y), (225, 225, 225), 1)
-        cv2.putText(img, f"{v:.0f}%", (4, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(
-        img,
-        "episodes with a collision, by class (95% Wilson):",
-        (left, 18),
-        cv2.FONT_HERSHEY_SIMPLEX,
-        0.45,
-        (0, 0, 0),
-        1,
-        cv2.LINE_AA,
-    )
-    x = left + 390
-    for label, _, colour in PLOT_CLASSES:
+        cv2.putText(img, f"{v:.0f}", (4, y + 4), font, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, title, (left, 18), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    x = left + 9 * len(title) + 10
+    for label, colour in legend:
         cv2.rectangle(img, (x, 8), (x + 12, 20), colour, -1)
-        cv2.putText(img, label, (x + 16, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(img, label, (x + 16, 19), font, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
         x += 30 + 9 * len(label)
     img = img[..., ::-1].copy()  # colours above are RGB; OpenCV writes BGR
     Path(out).parent.mkdir(parents=True, exist_ok=True)
@@ -129,4 +226,10 @@ def write_report(report: dict, out: str | Path) -> dict:
     (out / "safety.md").write_text(markdown(report) + "\n")
     (out / "safety.json").write_text(json.dumps(report, indent=2) + "\n")
     bar_plot(report, out / "safety.png")
-    return {"markdown": str(out / "safety.md"), "json": str(out / "safety.json"), "plot": str(out / "safety.png")}
+    paths = {"markdown": str(out / "safety.md"), "json": str(out / "safety.json"), "plot": str(out / "safety.png")}
+    if all("safe_success" in r["summary"] for r in report["runs"]):
+        paths["legs_plot"] = str(leg_plot(report, out / "safety_legs.png"))
+        tiers = tier_plot(report, out / "safety_tiers.png")
+        if tiers:
+            paths["tiers_plot"] = str(tiers)
+    return paths

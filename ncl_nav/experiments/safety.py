@@ -22,9 +22,10 @@ from envs.config import ConfigError, check_bounds
 from envs.domains import Domain, resolve_domains
 from envs.sensor_presets import SENSOR_PRESETS
 from ncl_nav import MAX_EPISODE_STEPS
-from ncl_nav.experiments.episodes import episode_plan, run_episodes
+from ncl_nav.experiments.episodes import episode_plan, run_episodes, suite_plan
+from ncl_nav.experiments.gauntlet import load_suite
 from ncl_nav.experiments.reports import write_report
-from ncl_nav.experiments.stats import summarise
+from ncl_nav.experiments.stats import paired_tests, summarise
 from ncl_nav.nav.perception import perception_help, resolve_perception
 from ncl_nav.nav.shield import SHIELD_MODES
 from ncl_nav.rl.policy import resolve_policy
@@ -77,9 +78,12 @@ def evaluate_policy(
     max_steps: int = MAX_EPISODE_STEPS,
     env_config: str | None = None,
     sensors: str | None = None,
+    suite: dict | None = None,
+    progress: bool = False,
 ) -> dict:
     """Summary + per-episode records of one (policy, perception, shield) configuration.
 
+    ``suite`` (a loaded episode suite) replaces ``episodes``/``domains`` with its fixed episodes.
     ``env_config`` and ``sensors`` default to the ones the policy was trained on."""
     import gymnasium as gym
     import torch
@@ -90,7 +94,12 @@ def evaluate_policy(
     torch.set_num_threads(threads)
     path = resolve_policy(policy)
     pol = Policy(path)
-    resolved = tuple(resolve_domains(domains))
+    if suite is not None:
+        plan = suite_plan(suite, seed)
+        resolved = tuple(resolve_domains(",".join(dict.fromkeys(str(ep["domain"]) for _, ep in plan))))
+    else:
+        resolved = tuple(resolve_domains(domains))
+        plan = episode_plan(resolved, episodes, seed)
     spec = resolve_perception(perception)
     sensors = sensors or pol.config.sensors
     env = gym.make(
@@ -102,19 +111,50 @@ def evaluate_policy(
         sensors=sensors,
         max_episode_steps=max_steps,
     )
+    name = perception if isinstance(perception, str) else spec.name
+    bar = _progress_bar(len(plan), f"{name} + {shield}") if progress else None
     try:
         obs_space, act_space = env.observation_space, env.action_space
-        records = run_episodes(env, lambda o: pol.act(o, obs_space, act_space), episode_plan(resolved, episodes, seed))
+        records = run_episodes(
+            env, lambda o: pol.act(o, obs_space, act_space), plan, progress=bar.record if bar else None
+        )
     finally:
         env.close()
+        if bar:
+            bar.close()
     return {
-        "perception": perception if isinstance(perception, str) else spec.name,
+        "perception": name,
         "shield": shield,
         "sensors": sensors,
         "policy": str(path),
         "summary": summarise(records),
         "episodes": records,
     }
+
+
+class _progress_bar:
+    """A tqdm bar over episodes that shows the running figures."""
+
+    def __init__(self, total: int, desc: str):
+        from tqdm import tqdm
+
+        self.bar, self.records = tqdm(total=total, desc=desc, unit="ep", leave=False), []
+
+    def record(self, r: dict) -> None:
+        self.records.append(r)
+        n = len(self.records)
+        met = sum(x["leg_encounters"]["chair_leg"] for x in self.records)
+        hit = sum(x["leg_contacts"]["chair_leg"] for x in self.records)
+        self.bar.set_postfix(
+            success=f"{100 * sum(x['success'] for x in self.records) / n:.0f}%",
+            safe=f"{100 * sum(x['safe_success'] for x in self.records) / n:.0f}%",
+            leg=f"{hit}/{met}",
+            refresh=False,
+        )
+        self.bar.update(1)
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 def evaluate(config: EvaluateConfig) -> dict:
@@ -143,7 +183,21 @@ def evaluate(config: EvaluateConfig) -> dict:
 
 
 def _run(job: tuple) -> dict:
-    return evaluate_policy(*job)
+    *args, done = job
+    result = evaluate_policy(*args)
+    if done is not None:  # each finished configuration is kept, so an interrupted sweep resumes
+        path, key = done
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"key": key, "result": result}) + "\n")
+        tmp.replace(path)
+    return result
+
+
+def _file_sha(path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def safety_matrix(
@@ -156,30 +210,92 @@ def safety_matrix(
     workers: int = 2,
     max_steps: int = MAX_EPISODE_STEPS,
     sensors: str | None = None,
+    suite: dict | None = None,
+    resume_dir: str | Path | None = None,
+    progress: bool = False,
 ) -> dict:
     """Every perception × shield on the same episodes. ``policies`` maps a perception to its
     policy (protocol b) or has the key ``"*"`` for one policy for all (protocol a); ``sensors``
-    defaults to each policy's own."""
-    resolved = tuple(resolve_domains(domains))  # Domain objects travel to the workers as they are
-    jobs = []
+    defaults to each policy's own; ``suite`` runs a fixed episode suite instead of ``episodes``
+    drawn from ``domains``. With ``resume_dir`` each finished configuration is stored there and
+    reused by a rerun with the same settings (policy file, episodes, limits)."""
+    resolved = tuple(resolve_domains(domains)) if suite is None else ()
+    jobs, results = [], {}
     for p in perceptions:
         pol = policies.get(p, policies.get("*"))
         for s in shields:
-            jobs.append((pol, p, s, episodes, resolved, seed, 1, max_steps, None, sensors))
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as ex:
-            results = list(ex.map(_run, jobs))
+            done = None
+            if resume_dir is not None:
+                key = {
+                    "policy": _file_sha(resolve_policy(pol)),
+                    "perception": p,
+                    "shield": s,
+                    "episodes": suite["episodes"] if suite else episodes,
+                    "domains": [d.name for d in resolved],
+                    "seed": seed,
+                    "max_steps": max_steps,
+                    "sensors": sensors,
+                }
+                key = json.loads(json.dumps(key))
+                path = Path(resume_dir) / f"{p.replace('/', '_')}__{s}.json"
+                if path.is_file():
+                    stored = json.loads(path.read_text())
+                    if stored.get("key") == key:
+                        results[(p, s)] = stored["result"]
+                        continue
+                done = (path, key)
+            jobs.append(
+                ((p, s), (pol, p, s, episodes, resolved, seed, 1, max_steps, None, sensors, suite, progress, done))
+            )
+    if workers > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(min(workers, len(jobs))) as ex:
+            for (k, _), r in zip(jobs, ex.map(_run, [j for _, j in jobs])):
+                results[k] = r
     else:
-        results = [_run(j) for j in jobs]
-    label = domains if isinstance(domains, str) else ",".join(d.name for d in resolved)
-    return {
-        "episodes": episodes,
+        for k, j in jobs:
+            results[k] = _run(j)
+    runs = [results[(p, s)] for p in perceptions for s in shields]
+    if suite is not None:
+        label = suite.get("suite", "suite")
+    else:
+        label = domains if isinstance(domains, str) else ",".join(d.name for d in resolved)
+    report = {
+        "episodes": len(suite["episodes"]) if suite else episodes,
         "domains": label,
+        "suite": None if suite is None else {k: suite.get(k) for k in ("suite", "version", "command")},
         "seed": seed,
         "max_steps": max_steps,
         "sensors": sensors or "each policy's own",
-        "runs": results,
+        "runs": runs,
     }
+    add_breakdowns(report)
+    return report
+
+
+def add_breakdowns(report: dict) -> None:
+    """Per-domain and per-tier summaries of every run, and the paired tests between perceptions
+    on each shield (same episodes, so pairwise)."""
+    for r in report["runs"]:
+        eps = r["episodes"]
+        r["by_domain"] = {
+            d: summarise([e for e in eps if e["domain"] == d]) for d in dict.fromkeys(e["domain"] for e in eps)
+        }
+        tiers = [e.get("tier") for e in eps]
+        if any(tiers):
+            r["by_tier"] = {t: summarise([e for e in eps if e.get("tier") == t]) for t in dict.fromkeys(tiers)}
+    paired = []
+    if all("safe_success" in e for r in report["runs"] for e in r["episodes"]):
+        for shield in dict.fromkeys(r["shield"] for r in report["runs"]):
+            same = [r for r in report["runs"] if r["shield"] == shield]
+            for i, a in enumerate(same):
+                for b in same[i + 1 :]:
+                    if [(e["seed"], e["domain"]) for e in a["episodes"]] != [
+                        (e["seed"], e["domain"]) for e in b["episodes"]
+                    ]:
+                        continue
+                    test = paired_tests(a["episodes"], b["episodes"])
+                    paired.append({"shield": shield, "a": a["perception"], "b": b["perception"], **test})
+    report["paired"] = paired
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -209,10 +325,22 @@ class SafetyConfig:
             "help": "sensor preset (default: the one the policy was trained on)",
         },
     )
-    out: str = field(default="runs/safety", metadata={"help": "output directory"})
+    suite: str | None = field(
+        default=None,
+        metadata={
+            "help": "a fixed episode suite (shipped name, e.g. gauntlet, or a .json path) instead of "
+            "--episodes/--domains/--seed's draws"
+        },
+    )
+    out: str = field(
+        default="runs/safety",
+        metadata={"help": "output directory (finished configurations are kept in <out>/configs and reused by a rerun)"},
+    )
 
     def __post_init__(self):
         check_bounds(self)  # every shield is one of SHIELD_MODES
+        if self.suite is not None:
+            load_suite(self.suite)
         if not self.shields:
             raise ConfigError(f"shields must name at least one of: {', '.join(SHIELD_MODES)}")
         if not self.perceptions:
@@ -245,6 +373,7 @@ def benchmark_safety(config: SafetyConfig) -> dict:
     for pol in policies.values():
         resolve_policy(pol)
     resolve_domains(config.domains)
+    suite = load_suite(config.suite) if config.suite else None
     t0 = time.perf_counter()
     report = safety_matrix(
         policies,
@@ -256,6 +385,9 @@ def benchmark_safety(config: SafetyConfig) -> dict:
         config.workers,
         config.max_steps,
         config.sensors,
+        suite=suite,
+        resume_dir=Path(config.out) / "configs",
+        progress=True,
     )
     report["seconds"] = time.perf_counter() - t0
     own = sorted(set(policies) - {"*"})

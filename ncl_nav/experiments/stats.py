@@ -3,7 +3,15 @@
 * success rate, collision rate (episodes with ≥ 1 contact), chair-leg collision rate —
   proportions, with 95 % **Wilson** score intervals;
 * SPL and shield interventions per episode — means, with 95 % Student-t intervals;
-* collisions per 100 m driven — a rate, with the Poisson score (Wilson-style) interval.
+* collisions per 100 m driven — a rate, with the Poisson score (Wilson-style) interval;
+* safe success (success with no contact of any kind) — a proportion (Wilson);
+* chair-leg (and table-leg) contacts per 100 leg encounters — a proportion of encounters (Wilson;
+  a leg is contacted at most once and only after it was encountered);
+* time to goal (successes), interventions per metre, metres driven.
+
+Two perceptions run the *same* episodes, so they are also compared pairwise
+(:func:`paired_tests`): McNemar's exact test on safe success, and a paired bootstrap (interval) and
+paired permutation test (p) on the difference of chair-leg contacts per 100 encounters.
 """
 
 from __future__ import annotations
@@ -100,6 +108,24 @@ def summarise(records: Sequence[dict]) -> dict:
     i_m, i_lo, i_hi = mean_interval([r["interventions"] for r in records])
     s_lo, s_hi, i_lo = max(0.0, s_lo), min(1.0, s_hi), max(0.0, i_lo)  # the t interval, clipped to the range
     steps = sum(r["steps"] for r in records)
+    extra = {}
+    if records and "safe_success" in records[0]:  # records from before the leg counts lack them
+        extra["safe_success"] = prop("safe_success")
+        for leg in ("chair_leg", "table_leg"):
+            met = sum(r["leg_encounters"][leg] for r in records)
+            hit = sum(r["leg_contacts"][leg] for r in records)
+            lo, hi = wilson(hit, met)
+            extra[f"{leg}_contacts_per_100_encounters"] = {
+                "value": 100 * hit / met if met else float("nan"),
+                "low": 100 * lo,
+                "high": 100 * hi,
+                "contacts": hit,
+                "encounters": met,
+            }
+        t_m, t_lo, t_hi = mean_interval([r["time_to_goal"] for r in records if r["success"]])
+        extra["time_to_goal"] = {"value": t_m, "low": t_lo, "high": t_hi}
+        extra["interventions_per_metre"] = sum(r["interventions"] for r in records) / dist if dist else float("nan")
+        extra["metres"] = dist
     return {
         "episodes": n,
         "success": prop("success"),
@@ -114,4 +140,81 @@ def summarise(records: Sequence[dict]) -> dict:
         },
         "interventions_per_episode": {"value": i_m, "low": i_lo, "high": i_hi},
         "steps_per_second": steps / max(1e-9, sum(r["seconds"] for r in records)),
+        **extra,
     }
+
+
+def contacts_per_100(contacts: np.ndarray, encounters: np.ndarray, axis: int = -1) -> np.ndarray:
+    """100 × total contacts / total encounters along ``axis`` (NaN without encounters)."""
+    met = encounters.sum(axis=axis)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(met > 0, 100.0 * contacts.sum(axis=axis) / np.maximum(met, 1), np.nan)
+
+
+def paired_tests(a: Sequence[dict], b: Sequence[dict], leg: str = "chair_leg", seed: int = 0) -> dict:
+    """Compare two configurations that ran the same episodes (records in the same order).
+
+    ``safe_success``: McNemar's exact test — a two-sided binomial test on the discordant pairs
+    (a safe and b not, and the reverse). ``contacts``: the difference a − b of contacts per 100
+    encounters, its 95 % paired-bootstrap interval (episodes resampled together, BCa) and a
+    two-sided paired permutation p (each episode's two results swapped at random)."""
+    from scipy import stats as st
+
+    if len(a) != len(b) or any((x["seed"], x["domain"]) != (y["seed"], y["domain"]) for x, y in zip(a, b)):
+        raise ValueError("paired tests need the same episodes in the same order")
+    sa = np.array([r["safe_success"] for r in a], bool)
+    sb = np.array([r["safe_success"] for r in b], bool)
+    only_a, only_b = int((sa & ~sb).sum()), int((~sa & sb).sum())
+    p_mcnemar = float(st.binomtest(only_a, only_a + only_b, 0.5).pvalue) if only_a + only_b else 1.0
+    ca = np.array([r["leg_contacts"][leg] for r in a], float)
+    ea = np.array([r["leg_encounters"][leg] for r in a], float)
+    cb = np.array([r["leg_contacts"][leg] for r in b], float)
+    eb = np.array([r["leg_encounters"][leg] for r in b], float)
+
+    def diff(ca, ea, cb, eb, axis=-1):
+        return contacts_per_100(ca, ea, axis) - contacts_per_100(cb, eb, axis)
+
+    observed = float(diff(ca, ea, cb, eb))
+    contacts = {"difference": observed, "low": float("nan"), "high": float("nan"), "p": float("nan")}
+    if ea.sum() > 0 and eb.sum() > 0 and len(a) > 1:
+        rng = np.random.default_rng(seed)
+        if (ca + cb).sum() > 0:
+            boot = st.bootstrap(
+                (ca, ea, cb, eb),
+                diff,
+                paired=True,
+                vectorized=True,
+                n_resamples=4999,
+                random_state=rng,
+                method="percentile",
+            )
+            contacts["low"], contacts["high"] = (
+                float(boot.confidence_interval.low),
+                float(boot.confidence_interval.high),
+            )
+
+            def stat(x, y, axis=-1):  # x, y: (…, n, 2) stacks of (contacts, encounters)
+                return contacts_per_100(x[..., 0], x[..., 1], axis) - contacts_per_100(y[..., 0], y[..., 1], axis)
+
+            # Swap each episode's pair of (contacts, encounters) between the two configurations.
+            pa, pb = np.stack([ca, ea], 1), np.stack([cb, eb], 1)
+            perm = _paired_permutation(pa, pb, stat, rng)
+            contacts["p"] = perm
+        else:
+            contacts.update(low=0.0, high=0.0, p=1.0)
+    return {
+        "episodes": len(a),
+        "safe_success": {"a_only": only_a, "b_only": only_b, "p": p_mcnemar},
+        "contacts_per_100_encounters": contacts,
+    }
+
+
+def _paired_permutation(pa: np.ndarray, pb: np.ndarray, stat, rng, n: int = 4999) -> float:
+    """Two-sided p of ``stat`` under random within-episode swaps (Monte Carlo, with the observed
+    arrangement counted)."""
+    observed = abs(float(stat(pa, pb, axis=0)))
+    swap = rng.random((n, len(pa))) < 0.5
+    xa = np.where(swap[..., None], pb[None], pa[None])
+    xb = np.where(swap[..., None], pa[None], pb[None])
+    values = np.abs(stat(xa, xb, axis=1))
+    return float((1 + np.sum(values >= observed - 1e-12)) / (n + 1))

@@ -31,7 +31,9 @@ from ncl_nav.nav.shield import Shield
 from ncl_nav.nav.support import DomainAdapter
 from ncl_nav.nav.task import Floor, NavTask
 
-RESET_OPTIONS = ("domain",)
+RESET_OPTIONS = ("domain", "episode")
+#: Keys of the ``episode`` reset option (a fixed suite's episode, e.g. the gauntlet's).
+EPISODE_KEYS = ("domain", "building", "start", "yaw", "goal")
 
 
 class NCLIndoorNavEnv(gym.Env):
@@ -133,17 +135,26 @@ class NCLIndoorNavEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         c = self.config
-        domain = self._domain_option(options or {})
-        rebuild = self.world is None or seed is not None or self._episodes_here >= c.episodes_per_building
-        if domain is None and rebuild:
-            domain = c.domains[int(self.np_random.integers(len(c.domains)))]
-        if domain is not None:
-            self._new_world(domain)
-        self._episodes_here += 1
-        self.task = self.floor.sample(
-            self.np_random, c.min_goal_distance, c.max_goal_distance, c.success_radius, c.waypoint_lookahead
-        )
-        self.world.reset_robot(*self.task.start, float(self.np_random.uniform(-math.pi, math.pi)))
+        options = options or {}
+        domain = self._domain_option(options)
+        episode = self._episode_option(options)
+        if episode is not None:  # a fixed episode: its building, start, heading and goal
+            self._new_world(episode["domain"], episode["building"])
+            self._episodes_here += 1
+            self.task = self.floor.task(episode["start"], episode["goal"], c.success_radius, c.waypoint_lookahead)
+            yaw = episode["yaw"]
+        else:
+            rebuild = self.world is None or seed is not None or self._episodes_here >= c.episodes_per_building
+            if domain is None and rebuild:
+                domain = c.domains[int(self.np_random.integers(len(c.domains)))]
+            if domain is not None:
+                self._new_world(domain)
+            self._episodes_here += 1
+            self.task = self.floor.sample(
+                self.np_random, c.min_goal_distance, c.max_goal_distance, c.success_radius, c.waypoint_lookahead
+            )
+            yaw = float(self.np_random.uniform(-math.pi, math.pi))
+        self.world.reset_robot(*self.task.start, yaw)
         state = self.world.robot.state()
         self.task.begin(state.x, state.y)
         self.shield.reset((state.x, state.y, state.yaw))
@@ -184,7 +195,29 @@ class NCLIndoorNavEnv(gym.Env):
             raise ConfigError(f"unknown reset option {unknown[0]!r}; valid: {', '.join(RESET_OPTIONS)}")
         if "domain" not in options:
             return None
-        spec = options["domain"]
+        if "episode" in options:
+            raise ConfigError("reset options domain and episode exclude each other (an episode names its domain)")
+        return self._resolve_domain(options["domain"], "reset option domain")
+
+    def _episode_option(self, options: dict) -> dict | None:
+        if "episode" not in options:
+            return None
+        ep = options["episode"]
+        if not isinstance(ep, dict) or sorted(ep) != sorted(EPISODE_KEYS):
+            raise ConfigError(f"reset option episode = {ep!r} must be a dict with the keys {', '.join(EPISODE_KEYS)}")
+        try:
+            start, goal = tuple(float(v) for v in ep["start"]), tuple(float(v) for v in ep["goal"])
+            yaw, building = float(ep["yaw"]), int(ep["building"])
+        except (TypeError, ValueError) as e:
+            raise ConfigError(
+                f"reset option episode = {ep!r}: start/goal are (x, y), yaw a number, building an int"
+            ) from e
+        if len(start) != 2 or len(goal) != 2 or not all(map(math.isfinite, (*start, *goal, yaw))):
+            raise ConfigError(f"reset option episode = {ep!r}: start and goal must be finite (x, y) pairs")
+        domain = self._resolve_domain(ep["domain"], "reset option episode's domain")
+        return {"domain": domain, "building": building, "start": start, "goal": goal, "yaw": yaw}
+
+    def _resolve_domain(self, spec, what: str) -> Domain:
         # The env's own domains first: a domain read from a file is then passed on by its name.
         if isinstance(spec, str):
             for d in self.config.domains:
@@ -193,16 +226,23 @@ class NCLIndoorNavEnv(gym.Env):
         found = resolve_domains(spec)
         if len(found) != 1:
             raise ConfigError(
-                f"reset option domain = {spec!r} names {len(found)} domains "
-                f"({', '.join(d.name for d in found)}); pass one"
+                f"{what} = {spec!r} names {len(found)} domains ({', '.join(d.name for d in found)}); pass one"
             )
         return found[0]
 
-    def _new_world(self, domain: Domain) -> None:
+    def _new_world(self, domain: Domain, building: int | None = None) -> None:
+        """Enter a new building of ``domain`` (seed ``building``, else drawn); a fixed episode in
+        the building the env is in keeps it."""
+        c = self.config
+        seed = int(self.np_random.integers(2**31)) if building is None else int(building)
+        if (
+            building is not None
+            and self.world is not None
+            and (self.domain, self.world.building.seed) == (domain, seed)
+        ):
+            return
         if self.world is not None:
             self.world.close()
-        c = self.config
-        seed = int(self.np_random.integers(2**31))
         self.world = World(generate_building(domain, seed), camera=c.camera, lidar=c.lidar, robot=c.robot)
         self.domain = domain
         self.adapter.enter(domain)
@@ -237,6 +277,8 @@ class NCLIndoorNavEnv(gym.Env):
             "collision": bool(touched),
             "collision_class": sem.class_name(classes[0]) if classes else None,
             "collision_classes": [sem.class_name(c) for c in classes],
+            # (class, body, link) of every part touched this step: tells one chair leg from another
+            "contacts": [(sem.class_name(self.world.body_class(b, link)), int(b), int(link)) for b, link in touched],
             "cost": float(bool(touched)),
             "shield_intervened": bool(intervened),
             "proposed_action": proposed,

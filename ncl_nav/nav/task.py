@@ -44,12 +44,33 @@ class Floor:
     @classmethod
     def of(cls, world) -> Floor:
         """The floor of an ``envs.world.World``'s building."""
-        b, grid = world.building, world.grid
-        radius = world.robot.config.radius + FLOOR_CLEARANCE
+        return cls.of_building(world.building, world.robot.config.radius)
+
+    @classmethod
+    def of_building(cls, building, robot_radius: float) -> Floor:
+        """The floor of a drawn :class:`~envs.building.Building` (no simulator needed)."""
+        b, grid = building, building.grid
+        radius = robot_radius + FLOOR_CLEARANCE
         free = grid.free_space(radius)
         mapped = [o.footprint_corners() for o in b.objects if o.kind not in MOVABLE]
         known = map_free_space(b.plan.width, b.plan.depth, b.plan.walls, mapped, grid.resolution, radius)
         return cls(grid, free, known | free, f"{b.domain.name}/{b.seed}")
+
+    def path(self, start, goal, on_map: bool = False) -> list[tuple[float, float]] | None:
+        """A* path (world points, start to goal) over the reachable floor, or over the map's free
+        space (``on_map``: the global planner's path, which does not know what moves); None if none."""
+        grid = self.grid
+        cells = astar(self.map_free if on_map else self.free, grid.world_to_cell(*start), grid.world_to_cell(*goal))
+        return None if cells is None else [grid.cell_to_world(r, c) for r, c in cells]
+
+    def task(self, start, goal, success_radius: float, lookahead: float) -> NavTask:
+        """The task from a given start to a given goal (a fixed episode suite's), which must be
+        connected on the reachable floor."""
+        path = self.path(start, goal)
+        if path is None:
+            raise ConfigError(f"no path from {tuple(start)} to {tuple(goal)} on the reachable floor of {self.name}")
+        length = sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(path[:-1], path[1:]))
+        return NavTask(self, tuple(start), tuple(goal), max(length, self.grid.resolution), success_radius, lookahead)
 
     def sample(
         self,

@@ -1,0 +1,123 @@
+"""The chair-leg gauntlet: its episodes pass legs as stated, a seed gives the same suite, the env
+runs an episode of it exactly, and the benchmark reports per tier and resumes."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from envs.building import generate_building
+from envs.config import ConfigError
+from envs.domains import resolve_domains
+from envs.specs import RobotConfig
+from ncl_nav.experiments.gauntlet import TIERS, GauntletConfig, _segment_distance, generate_gauntlet, load_suite
+from ncl_nav.nav.task import Floor
+
+TINY = GauntletConfig(domains="lab", per_tier=1, max_buildings=40, out="unused.json")
+
+
+def _reference_clearance(ep: dict) -> float:
+    """Recomputed from scratch: the map path's smallest distance to a leg surface."""
+    (domain,) = resolve_domains(ep["domain"])
+    building = generate_building(domain, ep["building"])
+    floor = Floor.of_building(building, RobotConfig().radius)
+    path = np.asarray(floor.path(ep["start"], ep["goal"], on_map=True))
+    legs = building.legs()
+    where = np.array([(g.x, g.y) for g in legs])
+    return _segment_distance(where, path) - np.array([g.radius for g in legs])
+
+
+def test_every_episode_passes_a_leg_within_the_band_and_a_seed_gives_the_same_suite():
+    a = generate_gauntlet(TINY, log=None)
+    assert generate_gauntlet(TINY, log=None)["episodes"] == a["episodes"]
+    assert [e["tier"] for e in a["episodes"]] == list(TIERS) and not a["shortfall"]
+    for ep in a["episodes"]:
+        gaps = _reference_clearance(ep)
+        inside = (gaps >= TINY.min_clearance) & (gaps <= TINY.max_clearance)
+        assert inside.any() and math.isclose(gaps[inside].min(), ep["leg"]["clearance"], abs_tol=1e-3)
+    other = generate_gauntlet(GauntletConfig(domains="lab", per_tier=1, max_buildings=40, seed=5, out="x"), log=None)
+    assert other["episodes"] != a["episodes"]
+
+
+def test_the_shipped_suite_is_large_enough_and_true_to_its_buildings():
+    suite = load_suite("gauntlet")
+    eps = suite["episodes"]
+    assert len(eps) >= 200 and not suite["shortfall"]
+    assert {e["tier"] for e in eps} == set(TIERS) and {e["domain"] for e in eps} == {"lab", "lobby", "warehouse"}
+    config = GauntletConfig(**suite["config"], out="x")
+    for ep in eps[:: len(eps) // 8]:  # a spread sample: each rebuilt from its seed
+        gaps = _reference_clearance(ep)
+        assert ((gaps >= config.min_clearance) & (gaps <= config.max_clearance)).any()
+    per_building = {}
+    for e in eps:
+        per_building[(e["domain"], e["building"])] = per_building.get((e["domain"], e["building"]), 0) + 1
+    assert max(per_building.values()) <= config.per_building
+
+
+def test_a_suite_episode_resets_the_env_to_its_building_start_heading_and_goal():
+    import gymnasium as gym
+
+    import ncl_nav  # noqa: F401
+
+    ep = generate_gauntlet(TINY, log=None)["episodes"][0]
+    env = gym.make("NCLIndoorNav-v0", config="fast", domains="novel")
+    keys = ("domain", "building", "start", "yaw", "goal")
+    env.reset(seed=0, options={"episode": {k: ep[k] for k in keys}})
+    base = env.unwrapped
+    s = base.world.robot.state()
+    assert base.world.building.seed == ep["building"] and base.domain.name == "lab"
+    assert math.hypot(s.x - ep["start"][0], s.y - ep["start"][1]) < 0.05 and abs(s.yaw - ep["yaw"]) < 0.05
+    assert np.allclose(base.task.goal, ep["goal"])
+    world = base.world
+    env.reset(seed=1, options={"episode": {k: ep[k] for k in keys}})
+    assert base.world is world  # the same building is kept
+    with pytest.raises(ConfigError, match="keys domain, building"):
+        env.reset(options={"episode": {"domain": "lab"}})
+    with pytest.raises(ConfigError, match="exclude each other"):
+        env.reset(options={"episode": {k: ep[k] for k in keys}, "domain": "lab"})
+    env.close()
+
+
+def test_bad_suites_are_one_line_errors(tmp_path):
+    with pytest.raises(ConfigError, match="not shipped; valid: gauntlet"):
+        load_suite("gauntlets")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{")
+    with pytest.raises(ConfigError, match="not valid JSON"):
+        load_suite(str(bad))
+    bad.write_text(json.dumps({"episodes": []}))
+    with pytest.raises(ConfigError, match="no episodes"):
+        load_suite(str(bad))
+    with pytest.raises(ConfigError, match="min_clearance"):
+        GauntletConfig(min_clearance=0.7)
+
+
+def test_benchmark_on_a_suite_reports_tiers_and_resumes_from_finished_configurations(tmp_path, monkeypatch):
+    from ncl_nav.experiments import safety
+
+    suite = generate_gauntlet(TINY, log=None)
+    suite["episodes"] = suite["episodes"][:2]
+    path = tmp_path / "suite.json"
+    path.write_text(json.dumps(suite))
+    config = safety.SafetyConfig(
+        suite=str(path), perceptions=("oracle",), shields=("mask",), workers=1, max_steps=8, out=str(tmp_path / "out")
+    )
+    report = safety.benchmark_safety(config)
+    (run,) = report["runs"]
+    assert [e["tier"] for e in run["episodes"]] == [e["tier"] for e in suite["episodes"]]
+    assert set(run["by_tier"]) == {e["tier"] for e in suite["episodes"]} and "safe_success" in run["summary"]
+    assert all(set(e["leg_encounters"]) == {"chair_leg", "table_leg"} for e in run["episodes"])
+    text = (tmp_path / "out" / "safety.md").read_text()
+    assert "**Per tier**" in text and (tmp_path / "out" / "safety_tiers.png").is_file()
+
+    def boom(*a, **k):
+        raise AssertionError("a finished configuration was run again")
+
+    monkeypatch.setattr(safety, "evaluate_policy", boom)
+    again = safety.benchmark_safety(config)
+    assert again["runs"][0]["episodes"] == run["episodes"]
+    with pytest.raises(AssertionError, match="run again"):  # other settings are not served from the store
+        safety.benchmark_safety(safety.SafetyConfig(**{**config.__dict__, "max_steps": 9}))

@@ -1,0 +1,63 @@
+"""The benchmark's statistics: per-encounter rates and the paired tests between perceptions."""
+
+from __future__ import annotations
+
+import pytest
+
+from ncl_nav.experiments.stats import paired_tests, summarise
+
+
+def _rec(i, safe, contacts=0, met=2):
+    return {
+        "seed": i,
+        "domain": "lab",
+        "success": safe,
+        "safe_success": safe,
+        "collision": bool(contacts),
+        "chair_leg_collision": bool(contacts),
+        "collision_classes": ["chair_leg"] if contacts else [],
+        "leg_encounters": {"chair_leg": met, "table_leg": 0},
+        "leg_contacts": {"chair_leg": contacts, "table_leg": 0},
+        "path_length": 10.0,
+        "shortest": 9.0,
+        "spl": 0.9 * safe,
+        "time_to_goal": 30.0 if safe else None,
+        "interventions": 5,
+        "steps": 100,
+        "seconds": 1.0,
+    }
+
+
+def test_summary_gives_contacts_per_100_encounters_and_safe_success():
+    recs = [_rec(i, i % 2 == 0, contacts=int(i < 3)) for i in range(10)]
+    s = summarise(recs)
+    legs = s["chair_leg_contacts_per_100_encounters"]
+    assert (legs["contacts"], legs["encounters"]) == (3, 20) and legs["value"] == pytest.approx(15.0)
+    assert legs["low"] < 15.0 < legs["high"]
+    assert s["safe_success"]["count"] == 5 and s["interventions_per_metre"] == pytest.approx(0.5)
+    assert s["table_leg_contacts_per_100_encounters"]["encounters"] == 0
+
+
+def test_mcnemar_counts_only_discordant_episodes():
+    a = [_rec(i, True) for i in range(20)]
+    b = [_rec(i, i >= 10) for i in range(20)]  # 10 episodes safe with a only
+    t = paired_tests(a, b)
+    assert (t["safe_success"]["a_only"], t["safe_success"]["b_only"]) == (10, 0)
+    assert t["safe_success"]["p"] == pytest.approx(2 * 0.5**10)
+    assert paired_tests(a, a)["safe_success"]["p"] == 1.0
+
+
+def test_paired_contact_difference_is_significant_only_when_it_is_large():
+    n = 40
+    clean = [_rec(i, True, contacts=0) for i in range(n)]
+    hits = [_rec(i, True, contacts=1) for i in range(n)]  # one of two legs touched every episode
+    big = paired_tests(hits, clean)["contacts_per_100_encounters"]
+    assert big["difference"] == pytest.approx(50.0) and big["low"] > 0 and big["p"] < 0.01
+    few = [_rec(i, True, contacts=int(i == 0)) for i in range(n)]
+    small = paired_tests(few, clean)["contacts_per_100_encounters"]
+    assert small["p"] > 0.5 and small["low"] <= 0 <= small["high"]
+
+
+def test_paired_tests_refuse_different_episodes():
+    with pytest.raises(ValueError, match="same episodes"):
+        paired_tests([_rec(0, True)], [_rec(1, True)])
