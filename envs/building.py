@@ -87,9 +87,8 @@ class Building:
                 if part.cls not in sem.THIN_CLASSES:
                     continue
                 px, py = part.pos[0], part.pos[1]
-                out.append(
-                    Leg(o.x + c * px - s * py, o.y + s * px + c * py, float(part.size[0]), part.cls, o.kind, i, part.color)
-                )
+                x, y = o.x + c * px - s * py, o.y + s * px + c * py
+                out.append(Leg(x, y, float(part.size[0]), part.cls, o.kind, i, part.color))
         return out
 
     def floor_at(self, x: float, y: float) -> FloorSurface:
