@@ -71,6 +71,11 @@ class NavConfig:
     episodes_per_building: int = field(default=20, metadata={"min": 1})  # then a fresh building and client
     support_shots: int = field(default=1, metadata={"min": 1})  # K labelled frames per domain to adapt from
     waypoint_lookahead: float = field(default=1.5, metadata={"min": 0.0})  # metres along the map's path
+    # How the shield and the observation's ``scan`` read the lidar: "calibrated" with the robot's
+    # calibrated mount (the building's true lidar yaw and offset: a deployed robot is calibrated),
+    # "nominal" as if mounted exactly as designed (the misregistration experiments). The segmenters
+    # always get the raw scan: registering it is their job (the paper's learned registration).
+    lidar_calibration: str = field(default="calibrated", metadata={"choices": ("calibrated", "nominal")})
     reward: RewardWeights = field(default_factory=RewardWeights)
 
     def __post_init__(self):

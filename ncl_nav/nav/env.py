@@ -24,7 +24,7 @@ from envs.config import ConfigError
 from envs.domains import Domain, resolve_domains
 from envs.world import World
 from ncl_nav.nav.config import NavConfig, make_config
-from ncl_nav.nav.observation import observation_space, observe
+from ncl_nav.nav.observation import observation_space, observe, registered_scan
 from ncl_nav.nav.perception import Perception, make_perception
 from ncl_nav.nav.render import composite
 from ncl_nav.nav.shield import Shield
@@ -247,6 +247,10 @@ class NCLIndoorNavEnv(gym.Env):
         self.domain = domain
         self.adapter.enter(domain)
         self.floor = Floor.of(self.world)
+        if c.lidar_calibration == "calibrated":  # the robot knows its lidar's true mount
+            self.shield.set_mount(self.world.lidar.yaw_offset, self.world.lidar.offset_xy)
+        else:
+            self.shield.set_mount(0.0)
         self._episodes_here = 0
 
     @staticmethod
@@ -264,7 +268,8 @@ class NCLIndoorNavEnv(gym.Env):
         frame = self.world.observe(self.np_random)
         truth = frame.labels if self.perception.needs_truth else None
         mask = self.perception.predict(frame.rgb, frame.scan, truth=truth)
-        obs = observe(self.config, frame, mask, self.task, state)
+        yaw = self.shield.mount_yaw
+        obs = observe(self.config, frame, mask, self.task, state, registered_scan(frame.scan, yaw, self.config))
         self.shield.observe(mask, frame.scan, (state.x, state.y, state.yaw))
         self._shown = (frame, obs["freespace"][0])
         return obs

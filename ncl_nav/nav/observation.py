@@ -46,12 +46,34 @@ def observation_space(config: NavConfig) -> spaces.Dict:
     return spaces.Dict(obs)
 
 
-def observe(config: NavConfig, frame: Frame, mask: np.ndarray, task: NavTask, state: RobotState) -> dict:
+def registered_scan(scan: np.ndarray, yaw: float, config: NavConfig) -> np.ndarray:
+    """The scan in the base frame: beam ``i`` reads the bearing ``angles[i]`` of the robot, not of a
+    lidar mounted ``yaw`` radians off (to the nearest beam; a 360° scan wraps, a narrower one reads
+    no return where it did not look)."""
+    step = math.radians(config.lidar.increment_deg)
+    shift = int(round(yaw / step))
+    if shift == 0:
+        return scan
+    if abs(config.lidar.increment_deg) * len(scan) >= 360.0 - 1e-6:
+        return np.roll(scan, shift)
+    out = np.full_like(scan, config.lidar.max_range)
+    if shift > 0:
+        out[shift:] = scan[:-shift]
+    else:
+        out[:shift] = scan[-shift:]
+    return out
+
+
+def observe(
+    config: NavConfig, frame: Frame, mask: np.ndarray, task: NavTask, state: RobotState, scan: np.ndarray | None = None
+) -> dict:
     """The observation dict: ``mask`` is the perception's output for ``frame`` (camera H×W, 0/1),
-    ``task`` already updated to robot state ``state``."""
+    ``task`` already updated to robot state ``state``; ``scan`` the frame's scan as the observation
+    reads it (default the raw ``frame.scan``; the env passes it registered by the calibrated mount)."""
     s = state
     small = free_cells(mask, config.mask_size)
-    bins = frame.scan.reshape(config.scan_bins, -1).min(axis=1) / config.lidar.max_range
+    scan = frame.scan if scan is None else scan
+    bins = scan.reshape(config.scan_bins, -1).min(axis=1) / config.lidar.max_range
     gx, gy = task.goal
     bearing = math.atan2(gy - s.y, gx - s.x) - s.yaw
     wx, wy = task.waypoint

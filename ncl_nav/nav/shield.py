@@ -80,6 +80,7 @@ class Shield:
         # Only obstacles the longest sweep can reach matter to a verdict.
         self._reach = config.horizon * robot.max_linear + math.hypot(*self.half) + config.costmap_resolution
         self._points = np.zeros((0, 2))  # obstacle cell centres near the robot, world frame
+        self.mount_yaw, self.mount_xy = 0.0, np.zeros(2)  # the lidar's calibrated mount (base frame)
         self.last_sweep: np.ndarray | None = None  # (samples, 3) poses of the last verdict
         self.last_intervened = False  # whether the last verdict replaced the command
 
@@ -102,6 +103,10 @@ class Shield:
         cell = (np.arange(h * k) // k)[:, None] * w + (np.arange(w * k) // k)[None, :]
         return pts[hits], hits, cell.ravel()[hits]
 
+    def set_mount(self, yaw: float, xy=(0.0, 0.0)) -> None:
+        """The lidar's calibrated mount: its yaw (radians) and position on the base (metres)."""
+        self.mount_yaw, self.mount_xy = float(yaw), np.asarray(xy, float)
+
     def reset(self, pose=(0.0, 0.0, 0.0)) -> None:
         """Forget every obstacle (a new episode) and centre the costmap on ``pose``."""
         self.costmap.reset(pose[:2])
@@ -122,14 +127,14 @@ class Shield:
         costmap = self.costmap
         costmap.follow(pose[:2])
         # The scan first, so that where the camera looks the mask has the last word.
-        angles = self.lidar.angles
+        angles = self.lidar.angles + self.mount_yaw
         hit = scan < self.lidar.max_range - 1e-3
         # A beam without a return says nothing (a dark leg may swallow it): it neither clears nor marks.
-        pts = np.stack([scan[hit] * np.cos(angles[hit]), scan[hit] * np.sin(angles[hit])], axis=1)
+        pts = np.stack([scan[hit] * np.cos(angles[hit]), scan[hit] * np.sin(angles[hit])], axis=1) + self.mount_xy
         marks = np.ones(len(pts), bool)
         if mode == "mask":
             marks = ~self.camera.sees(np.c_[pts, np.zeros(len(pts))])  # in view, the mask marks
-        costmap.update_lidar(_to_world(np.zeros((1, 2)), pose)[0], _to_world(pts, pose), marks)
+        costmap.update_lidar(_to_world(self.mount_xy[None], pose)[0], _to_world(pts, pose), marks)
         if mode == "mask":
             ground, _, cell = self._ground
             grid = mask != 0 if self.cells == (self.camera.width, self.camera.height) else free_cells(mask, self.cells)

@@ -403,3 +403,21 @@ def test_sensor_presets_combine_with_explicit_sensors_in_any_order():
     c = make_config("fast", sensors="ideal", resolution=(64, 48))
     assert (c.camera.width, c.camera.imaging, c.lidar) == (64, IDEAL, lidar_preset("ideal"))
     assert make_config().lidar == lidar_preset("rplidar-a1")  # realistic by default
+
+
+def test_the_shield_and_the_scan_observation_use_the_calibrated_lidar_mount():
+    from envs.domains import domain_from_dict
+
+    skewed = domain_from_dict({"extends": "lab", "name": "lab-skewed", "lidar": {"yaw_offset_deg": [15.0, 15.0]}})
+    for calibration, expected in (("calibrated", 15.0), ("nominal", 0.0)):
+        env = gym.make("NCLIndoorNav-v0", config="fast", domains=(skewed,), lidar_calibration=calibration)
+        obs, _ = env.reset(seed=0)
+        base = env.unwrapped
+        assert np.degrees(base.world.lidar.yaw_offset) == pytest.approx(15.0)
+        assert np.degrees(base.shield.mount_yaw) == pytest.approx(expected)
+        frame = base._shown[0]
+        raw = frame.scan.reshape(base.config.scan_bins, -1).min(axis=1) / base.config.lidar.max_range
+        assert np.array_equal(obs["scan"], np.clip(raw, 0, 1)) == (calibration == "nominal")
+        env.close()
+    with pytest.raises(ConfigError, match="lidar_calibration"):
+        gym.make("NCLIndoorNav-v0", config="fast", lidar_calibration="guess")

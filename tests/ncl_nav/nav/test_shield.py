@@ -243,3 +243,33 @@ def test_random_policy_with_oracle_and_shield_does_not_collide():
                 break
     env.close()
     assert collisions == 0
+
+
+def test_a_calibrated_mount_puts_a_misregistered_scan_where_it_belongs():
+    """A lidar mounted 15° to the left reports a wall straight ahead at -15° (nominal bearings); the
+    calibrated mount turns it back, the nominal one leaves it 15° off."""
+    scan = np.full(360, 12.0, np.float32)  # no return (the A1's max range)
+    scan[-15] = 1.0  # nominal bearing -15°: physically 0°
+    for yaw, bearing in ((np.radians(15.0), 0.0), (0.0, -15.0)):
+        s = _shield("lidar")
+        s.set_mount(yaw)
+        s.observe(FREE, scan, (0.0, 0.0, 0.0))
+        (x, y) = s._points.mean(axis=0)
+        assert np.degrees(np.arctan2(y, x)) == pytest.approx(bearing, abs=2.0) and np.hypot(x, y) == pytest.approx(
+            1.0, abs=0.06
+        )
+
+
+def test_registered_scan_rolls_a_full_scan_and_pads_a_partial_one():
+    from ncl_nav.nav.config import NavConfig
+    from ncl_nav.nav.observation import registered_scan
+
+    config = NavConfig()
+    scan = np.arange(360, dtype=np.float32)
+    out = registered_scan(scan, np.radians(15.0), config)
+    assert out[15] == scan[0] and out[0] == scan[345]  # beam i reads bearing i of the robot
+    assert registered_scan(scan, 0.0, config) is scan
+    partial = NavConfig(lidar="authors-front90")
+    n = partial.lidar.num_beams
+    out = registered_scan(np.arange(n, dtype=np.float32), np.radians(partial.lidar.increment_deg) * 4, partial)
+    assert (out[:4] == partial.lidar.max_range).all() and out[4] == 0
