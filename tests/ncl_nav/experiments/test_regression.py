@@ -1,11 +1,11 @@
 """Fixed-seed regression: the same seeds give the same numbers.
 
 The shipped policy drives three novel-building episodes on the ``ideal`` sensors (the ones it
-was trained on) with oracle and with NCL perception behind the mask shield. The oracle values
-were recorded before the codebase was reorganised into layered packages (commit 72c6d6d,
-2026-12-16, this project's 2-core x86_64 CI machine, torch 2.13.0 CPU, one torch thread); the
-NCL ones with the NCL weights re-shipped on 2026-12-16 (pretrained on realistic sensors). A
-refactor that changes any step of the env, the shield, the perception or the policy changes them.
+was trained on) with oracle and with NCL perception behind the mask shield. Recorded on
+2026-12-16 (this project's 2-core x86_64 CI machine, torch 2.13.0 CPU, one torch thread) after the
+shield became a rolling costmap and the scan observation the calibrated mount's (step 3), with the
+NCL weights re-shipped that day (pretrained on realistic sensors). A refactor that changes any step
+of the env, the shield, the perception or the policy changes them.
 
 The episodes are not bit-exact across machines: the policy (and NCL) are torch networks, and
 torch's CPU kernels pick their vector width from the processor (AVX2, AVX-512), so actions
@@ -31,8 +31,8 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 5.286107323348654,
-            "spl": 0.8369606968004645,
+            "path_length": 5.300536841276988,
+            "spl": 0.8346822597776811,
             "interventions": 0,
             "steps": 53,
         },
@@ -42,8 +42,8 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 11.67305318781049,
-            "spl": 0.873911834954588,
+            "path_length": 11.759279916539672,
+            "spl": 0.8675037420049625,
             "interventions": 0,
             "steps": 125,
         },
@@ -53,7 +53,7 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 8.737125657976708,
+            "path_length": 8.736851790420227,
             "spl": 1.0,
             "interventions": 0,
             "steps": 103,
@@ -66,8 +66,8 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 5.300711142406206,
-            "spl": 0.834654813260316,
+            "path_length": 5.307910589511815,
+            "spl": 0.8335227193642011,
             "interventions": 0,
             "steps": 53,
         },
@@ -77,8 +77,8 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 11.781048306995599,
-            "spl": 0.8659008150254739,
+            "path_length": 11.781893642264725,
+            "spl": 0.8658386877884837,
             "interventions": 0,
             "steps": 126,
         },
@@ -88,10 +88,10 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 9.196548926866223,
-            "spl": 0.975802076233362,
-            "interventions": 17,
-            "steps": 141,
+            "path_length": 9.174286274336168,
+            "spl": 0.9781699925934672,
+            "interventions": 0,
+            "steps": 131,
         },
     ],
 }
