@@ -23,7 +23,7 @@ demo: $(STAMP)
 	$(BIN)/ncl-nav dataset preview runs/demo/dataset --out runs/demo/preview.png
 	@echo "preview written to runs/demo/preview.png"
 	$(BIN)/ncl-nav fss eval --methods ncl,vision,panet --shots 1 --seeds 1 --out runs/demo/fss
-	$(BIN)/ncl-nav demo --episodes 3 --out runs/demo
+	$(BIN)/ncl-nav demo --out runs/demo
 
 # Lint (ruff) and the import contract (import-linter, see pyproject.toml).
 lint: $(STAMP)

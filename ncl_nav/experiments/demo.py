@@ -1,10 +1,11 @@
 """``ncl-nav demo``: the main job on shipped defaults, no training.
 
-Novel buildings; NCL and vision-only each adapted from one labelled support frame per
-domain; the shipped policy drives a few shielded episodes with each perception on the same
-episodes; the comparison (success, collisions, chair-leg collisions) is printed; one episode
-of the first perception is written as an MP4 of composite renders (camera + mask + lidar +
-top-down path) and a PNG of its last frame.
+The chair-leg gauntlet (:mod:`ncl_nav.experiments.gauntlet`), on novel buildings: NCL and
+vision-only, each adapted from one labelled support frame per domain, drive the same gauntlet
+episodes with the shipped policy behind the mask shield; safe success and chair-leg contacts per
+100 encounters are printed side by side; then one episode on which the two differ is driven again
+by both and written as one MP4 with the two runs side by side (camera + mask + shield sweep +
+lidar + map) and a PNG of its last frame.
 """
 
 from __future__ import annotations
@@ -14,21 +15,28 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from envs.config import ConfigError, check_bounds
 from envs.domains import resolve_domains
 from ncl_nav import MAX_EPISODE_STEPS
+from ncl_nav.experiments.episodes import episode_plan, run_episodes, suite_plan
+from ncl_nav.experiments.gauntlet import load_suite
 from ncl_nav.nav.perception import perception_help, resolve_perception
 from ncl_nav.nav.shield import SHIELD_MODES
 
 
 @dataclass(frozen=True, kw_only=True)
 class DemoConfig:
-    """``ncl-nav demo``: the shipped policy with NCL and vision-only on novel buildings → table, video, PNG."""
+    """``ncl-nav demo``: the shipped policy with NCL and vision-only on the gauntlet → table, video, PNG."""
 
-    episodes: int = field(default=4, metadata={"min": 1, "help": "episodes per perception"})
+    episodes: int = field(default=12, metadata={"min": 1, "help": "episodes per perception"})
+    suite: str | None = field(
+        default="gauntlet",
+        metadata={"help": "episode suite (spread over its tiers); empty: --episodes drawn from --domains"},
+    )
     seed: int = field(default=100, metadata={"help": "first episode seed"})
-    domains: str = field(default="novel", metadata={"help": "names, groups or domain files"})
+    domains: str = field(default="novel", metadata={"help": "names, groups or domain files (without a suite)"})
     perceptions: tuple[str, ...] = field(default=("ncl", "vision"), metadata={"help": perception_help})
     shield: str = field(default="mask", metadata={"choices": SHIELD_MODES, "help": "safety shield"})
     threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads"})
@@ -42,6 +50,27 @@ class DemoConfig:
             raise ConfigError(f"perceptions must name at least one; {perception_help()}")
         for p in self.perceptions:
             resolve_perception(p)
+        if self.suite:
+            load_suite(self.suite)
+
+
+def demo_plan(config: DemoConfig) -> list:
+    """The demo's episodes: ``episodes`` of the suite spread evenly over it (its tiers and domains
+    are stored in blocks), or drawn from the domains."""
+    if not config.suite:
+        return episode_plan(tuple(resolve_domains(config.domains)), config.episodes, config.seed)
+    plan = suite_plan(load_suite(config.suite), config.seed)
+    idx = np.linspace(0, len(plan) - 1, min(config.episodes, len(plan))).round().astype(int)
+    return [plan[i] for i in dict.fromkeys(idx.tolist())]
+
+
+def _differs(a: dict, b: dict) -> float:
+    """How much two records of one episode differ (0: alike): safety first, then success."""
+    return (
+        2.0 * (a["safe_success"] != b["safe_success"])
+        + (a["success"] != b["success"])
+        + 0.01 * abs(a["steps"] - b["steps"])
+    )
 
 
 def run_demo(config: DemoConfig) -> dict:
@@ -50,7 +79,6 @@ def run_demo(config: DemoConfig) -> dict:
     import torch
 
     import ncl_nav  # noqa: F401
-    from ncl_nav.experiments.episodes import episode_plan, run_episodes
     from ncl_nav.experiments.stats import summarise
     from ncl_nav.rl.policy import Policy, resolve_policy
 
@@ -58,13 +86,15 @@ def run_demo(config: DemoConfig) -> dict:
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     pol = Policy(resolve_policy(config.policy))
-    domains = tuple(resolve_domains(config.domains))
-    plan = episode_plan(domains, config.episodes, config.seed)
-    results, frames = {}, []
+    plan = demo_plan(config)
+    if config.suite:
+        domains = tuple(resolve_domains(",".join(dict.fromkeys(str(ep["domain"]) for _, ep in plan))))
+    else:
+        domains = tuple(resolve_domains(config.domains))
     t0 = time.perf_counter()
-    first = config.perceptions[0]
+    envs = {}
     for p in config.perceptions:
-        env = gym.make(
+        envs[p] = gym.make(
             "NCLIndoorNav-v0",
             config=pol.config.env_config,
             sensors=pol.config.sensors,  # the sensors the policy was trained on
@@ -74,42 +104,74 @@ def run_demo(config: DemoConfig) -> dict:
             render_mode="rgb_array",
             max_episode_steps=config.max_steps,
         )
-        grab = (lambda i, env=env: frames.append(env.render()) if i == 0 else None) if p == first else None
-        try:
-            recs = run_episodes(
-                env, lambda o, env=env: pol.act(o, env.observation_space, env.action_space), plan, on_step=grab
+    results, frames = {}, {p: [] for p in config.perceptions}
+    try:
+        for p, env in envs.items():
+            recs = run_episodes(env, lambda o, env=env: pol.act(o, env.observation_space, env.action_space), plan)
+            results[p] = {"summary": summarise(recs), "episodes": recs}
+        # The episode the perceptions disagree on most, driven again (same seed: same run) on camera.
+        first, *rest = config.perceptions
+        pick = max(
+            range(len(plan)),
+            key=lambda i: sum(_differs(results[first]["episodes"][i], results[q]["episodes"][i]) for q in rest),
+        )
+        for p, env in envs.items():
+            run_episodes(
+                env,
+                lambda o, env=env: pol.act(o, env.observation_space, env.action_space),
+                [plan[pick]],
+                on_step=lambda i, env=env, p=p: frames[p].append(_label(env.render(), p)),
             )
-        finally:
+    finally:
+        for env in envs.values():
             env.close()
-        results[p] = {"summary": summarise(recs), "episodes": recs}
     video = out / "episode.mp4"
-    if frames:
-        h, w = frames[0].shape[:2]
+    n = max(len(f) for f in frames.values())
+    side = [np.concatenate([fs[min(i, len(fs) - 1)] for fs in frames.values()], axis=1) for i in range(n)] if n else []
+    if side:
+        h, w = side[0].shape[:2]
         writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 10, (w, h))
-        for f in frames:
+        for f in side:
             writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
         writer.release()
-        cv2.imwrite(str(out / "episode.png"), cv2.cvtColor(frames[-1], cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(out / "episode.png"), cv2.cvtColor(side[-1], cv2.COLOR_RGB2BGR))
+    seed, item = plan[pick]
     return {
         "results": results,
         "seconds": time.perf_counter() - t0,
         "video": str(video),
         "png": str(out / "episode.png"),
-        "frames": len(frames),
-        "plan": [(s, d.name) for s, d in plan],
+        "frames": len(side),
+        "filmed": {"index": pick, "seed": seed, "tier": item.get("tier") if isinstance(item, dict) else None},
+        "plan": [(s, d.get("domain") if isinstance(d, dict) else getattr(d, "name", d)) for s, d in plan],
     }
+
+
+def _label(frame: np.ndarray, text: str) -> np.ndarray:
+    frame = frame.copy()
+    cv2.putText(frame, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 0), 1, cv2.LINE_AA)
+    return frame
 
 
 def report_lines(result: dict) -> list[str]:
     """The demo's comparison table, one line per perception."""
-    lines = [f"{'perception':<10} {'success':>8} {'collisions':>11} {'chair-leg collisions':>21} {'SPL':>6}"]
+    lines = [
+        f"{'perception':<10} {'success':>8} {'safe success':>13} {'chair-leg contacts / 100 encounters':>36} "
+        f"{'collisions':>11} {'SPL':>6}"
+    ]
     for p, r in result["results"].items():
         s = r["summary"]
+        n = s["episodes"]
+        legs = s["chair_leg_contacts_per_100_encounters"]
+        per = f"{legs['value']:.1f} ({legs['contacts']}/{legs['encounters']})" if legs["encounters"] else "– (0 met)"
         lines.append(
-            f"{p:<10} {s['success']['count']:>4}/{s['episodes']:<3} {s['collision']['count']:>7}/{s['episodes']:<3}"
-            f" {s['chair_leg_collision']['count']:>17}/{s['episodes']:<3} {s['spl']['value']:>6.3f}"
+            f"{p:<10} {s['success']['count']:>4}/{n:<3} {s['safe_success']['count']:>9}/{n:<3} {per:>36} "
+            f"{s['collision']['count']:>7}/{n:<3} {s['spl']['value']:>6.3f}"
         )
+    f = result["filmed"]
     lines.append(
-        f"wrote {result['video']} ({result['frames']} frames) and {result['png']} in {result['seconds']:.0f} s"
+        f"wrote {result['video']} ({result['frames']} frames, episode {f['index']}"
+        + (f", tier {f['tier']}" if f["tier"] else "")
+        + f", side by side) and {result['png']} in {result['seconds']:.0f} s"
     )
     return lines

@@ -13,6 +13,7 @@ used and trained.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import platform
@@ -435,15 +436,36 @@ def run_tables(run: TablesRun) -> dict:
     cache: dict[tuple, dict] = {}  # (method, support, yaw, yaw_frames) → {shot: row}
     episodes_per_seed = len(sample_episodes(data, base_eval, 0))
 
+    # Every evaluated row is also stored under <out>/.rows (keyed by the model's weights, the data
+    # and the evaluation settings), so an interrupted run resumes and two runs can share the work.
+    row_dir = Path(run.out) / ".rows"
+    shas = {m: hashlib.sha256(Path(store.used[m]["path"]).read_bytes()).hexdigest() for m in s.methods}
+    data_key = json.loads(json.dumps({"root": str(root), "domains": names, "record": data_record(root)}))
+
+    def stored(name: str, k: int, support: str, yaw: float) -> Path:
+        key = [shas[name], data_key, dataclasses.asdict(base_eval), name, k, support, yaw, base_eval.yaw_frames]
+        digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:24]
+        return row_dir / f"{name.replace('/', '_')}-{digest}.json"
+
     def rows_for(name: str, shots, support: str = "same", yaw: float = 0.0) -> dict:
         key = (name, support, yaw, base_eval.yaw_frames if yaw else "all")
         have = cache.setdefault(key, {})
+        for k in shots:
+            path = stored(name, k, support, yaw)
+            if k not in have and path.is_file():
+                have[k] = json.loads(path.read_text())
         missing = tuple(k for k in shots if k not in have)
         if missing:
             config = dataclasses.replace(base_eval, shots=missing, support=support, yaw_offset_deg=yaw)
             log(f"evaluating {name}: {','.join(map(str, missing))}-shot, support {support}, yaw {yaw:g}°")
             rep = evaluate({name: models[name]}, data, config, log=log)
             have.update(rep["results"][name])
+            row_dir.mkdir(parents=True, exist_ok=True)
+            for k in missing:
+                path = stored(name, k, support, yaw)
+                tmp = path.with_suffix(".tmp")
+                tmp.write_text(json.dumps(have[k]) + "\n")
+                tmp.replace(path)
         return {str(k): have[k] for k in shots}
 
     machine = f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.system()} {platform.release()}"

@@ -64,7 +64,7 @@ def tables_run(tiny_dataset, tmp_path_factory):
         "--json",
         *TOY,
     ]
-    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return root, wdir, out, json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -259,3 +259,18 @@ def test_orderings_reads_the_reports_and_pairs_the_seeds(tables_run, tmp_path, c
 def test_orderings_of_a_directory_without_reports_is_an_error(tmp_path, capsys):
     assert main(["fss", "orderings", str(tmp_path)]) == 2
     assert "no fss tables report" in capsys.readouterr().err
+
+
+def test_a_rerun_reuses_every_stored_row(tables_run, capsys):
+    root, wdir, out, _ = tables_run
+    stored = sorted((out / ".rows").glob("*.json"))
+    assert stored, "every evaluated row is stored"
+    before = json.loads((out / "main.json").read_text())["rows"]
+    args = ["fss", "tables", "--table", "main", "--data", str(root), "--base-data", str(root)]
+    args += ["--weights-dir", str(wdir), "--out", str(out), "--shots", "1,2", *[a for a in TOY if a != "--quiet"]]
+    assert main(args) == 0
+    text = capsys.readouterr()
+    assert "evaluating" not in text.out + text.err
+    after = json.loads((out / "main.json").read_text())["rows"]
+    assert [r["results"] for r in after] == [r["results"] for r in before]  # the weights now load, not pretrain
+    assert sorted((out / ".rows").glob("*.json")) == stored

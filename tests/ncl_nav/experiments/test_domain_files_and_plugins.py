@@ -96,6 +96,8 @@ def test_demo_runs_a_domain_file(building, tmp_path, capsys):
         main(
             [
                 "demo",
+                "--suite",
+                "",
                 "--domains",
                 str(building),
                 "--episodes",

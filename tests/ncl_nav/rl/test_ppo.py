@@ -167,6 +167,7 @@ def test_demo_at_toy_scale(tiny_policy, tmp_path):
         DemoConfig(
             out=str(tmp_path),
             episodes=1,
+            suite=None,
             domains="lab",
             policy=str(tiny_policy),
             max_steps=8,
@@ -175,7 +176,21 @@ def test_demo_at_toy_scale(tiny_policy, tmp_path):
     )
     assert set(result["results"]) == {"vision", "oracle"} and result["frames"] == 8
     assert (tmp_path / "episode.mp4").stat().st_size > 1000 and (tmp_path / "episode.png").is_file()
-    assert "chair-leg collisions" in report_lines(result)[0]
+    png = __import__("cv2").imread(str(tmp_path / "episode.png"))
+    left, right = np.split(png, 2, axis=1)  # two runs side by side: vision's mask is not oracle's
+    assert left.shape == right.shape and (left != right).any()
+    assert "safe success" in report_lines(result)[0] and "chair-leg contacts" in report_lines(result)[0]
+
+
+def test_demo_drives_gauntlet_episodes_spread_over_the_suite(tiny_policy, tmp_path):
+    from ncl_nav.experiments.demo import DemoConfig, demo_plan, run_demo
+
+    config = DemoConfig(out=str(tmp_path), episodes=3, policy=str(tiny_policy), max_steps=4, perceptions=("oracle",))
+    plan = demo_plan(config)
+    assert len(plan) == 3 and plan[0][1]["domain"] == "lab" and plan[-1][1]["domain"] == "warehouse"
+    result = run_demo(config)
+    assert [r["seed"] for r in result["results"]["oracle"]["episodes"]] == [s for s, _ in plan]
+    assert result["filmed"]["tier"] in {e["tier"] for _, e in plan}
 
 
 def test_shipped_policy_reaches_goals_with_oracle_masks():
