@@ -224,7 +224,20 @@ def _flags(config: GauntletConfig) -> str:
 
 def write_gauntlet(config: GauntletConfig, log=print) -> dict:
     """Generate the suite and write it as JSON (atomically); returns it."""
+    import platform
+    import time
+    from datetime import date
+
+    from ncl_nav.experiments.provenance import git_commit
+
+    t0, commit = time.perf_counter(), git_commit()
     suite = generate_gauntlet(config, log)
+    suite["provenance"] = {
+        "commit": commit,
+        "date": date.today().isoformat(),
+        "machine": f"{platform.machine()}, {__import__('os').cpu_count()} CPU cores",
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
     out = Path(config.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".tmp")
