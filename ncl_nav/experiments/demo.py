@@ -115,13 +115,20 @@ def run_demo(config: DemoConfig) -> dict:
             range(len(plan)),
             key=lambda i: sum(_differs(results[first]["episodes"][i], results[q]["episodes"][i]) for q in rest),
         )
+        replay = {}
         for p, env in envs.items():
-            run_episodes(
+            (replay[p],) = run_episodes(
                 env,
                 lambda o, env=env: pol.act(o, env.observation_space, env.action_space),
                 [plan[pick]],
                 on_step=lambda i, env=env, p=p: frames[p].append(_label(env.render(), p)),
             )
+        # The filmed drive should be the measured one; a physics state carried over could differ.
+        same = all(
+            (replay[p]["steps"], replay[p]["safe_success"])
+            == (results[p]["episodes"][pick]["steps"], results[p]["episodes"][pick]["safe_success"])
+            for p in envs
+        )
     finally:
         for env in envs.values():
             env.close()
@@ -142,7 +149,12 @@ def run_demo(config: DemoConfig) -> dict:
         "video": str(video),
         "png": str(out / "episode.png"),
         "frames": len(side),
-        "filmed": {"index": pick, "seed": seed, "tier": item.get("tier") if isinstance(item, dict) else None},
+        "filmed": {
+            "index": pick,
+            "seed": seed,
+            "tier": item.get("tier") if isinstance(item, dict) else None,
+            "replay_matches": same,
+        },
         "plan": [(s, d.get("domain") if isinstance(d, dict) else getattr(d, "name", d)) for s, d in plan],
     }
 
@@ -174,4 +186,6 @@ def report_lines(result: dict) -> list[str]:
         + (f", tier {f['tier']}" if f["tier"] else "")
         + f", side by side) and {result['png']} in {result['seconds']:.0f} s"
     )
+    if not f["replay_matches"]:
+        lines.append("note: the filmed drive differs from the measured one (steps or outcome)")
     return lines

@@ -12,6 +12,7 @@ trained with that perception in the loop (``own_policies=("ncl=path", ...)``).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -194,10 +195,27 @@ def _run(job: tuple) -> dict:
     return result
 
 
+#: Bumped when the benchmark's behaviour changes, so that stored configurations of an older
+#: benchmark are not reused (2: costmap shield, calibrated lidar mount, leg encounters).
+RESULTS_VERSION = 2
+
+
 def _file_sha(path) -> str:
     import hashlib
 
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _perception_key(name: str) -> str:
+    """A perception's identity for the resume store: its weights' sha256 where it has weights
+    (a .safetensors path, or a method's shipped file), else its name."""
+    from ncl.weights import shipped_path
+
+    path = Path(name)
+    if path.suffix == ".safetensors" and path.is_file():
+        return _file_sha(path)
+    ship = shipped_path(name)  # none for oracle, none, a plug-in path: the name is the identity
+    return _file_sha(ship) if ship.is_file() else name
 
 
 def safety_matrix(
@@ -227,16 +245,18 @@ def safety_matrix(
             done = None
             if resume_dir is not None:
                 key = {
+                    "version": RESULTS_VERSION,
                     "policy": _file_sha(resolve_policy(pol)),
                     "perception": p,
+                    "perception_weights": _perception_key(p),
                     "shield": s,
                     "episodes": suite["episodes"] if suite else episodes,
-                    "domains": [d.name for d in resolved],
+                    "domains": [dataclasses.asdict(d) for d in resolved],
                     "seed": seed,
                     "max_steps": max_steps,
                     "sensors": sensors,
                 }
-                key = json.loads(json.dumps(key))
+                key = json.loads(json.dumps(key, default=str))
                 path = Path(resume_dir) / f"{p.replace('/', '_')}__{s}.json"
                 if path.is_file():
                     stored = json.loads(path.read_text())

@@ -17,6 +17,7 @@ paired permutation test (p) on the difference of chair-leg contacts per 100 enco
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -156,8 +157,9 @@ def paired_tests(a: Sequence[dict], b: Sequence[dict], leg: str = "chair_leg", s
 
     ``safe_success``: McNemar's exact test — a two-sided binomial test on the discordant pairs
     (a safe and b not, and the reverse). ``contacts``: the difference a − b of contacts per 100
-    encounters, its 95 % paired-bootstrap interval (episodes resampled together, BCa) and a
-    two-sided paired permutation p (each episode's two results swapped at random)."""
+    encounters, its 95 % paired-bootstrap percentile interval (episodes resampled together;
+    resamples without encounters on one side are left out and counted) and a two-sided paired
+    permutation p (each episode's two results swapped at random; likewise)."""
     from scipy import stats as st
 
     if len(a) != len(b) or any((x["seed"], x["domain"]) != (y["seed"], y["domain"]) for x, y in zip(a, b)):
@@ -179,19 +181,22 @@ def paired_tests(a: Sequence[dict], b: Sequence[dict], leg: str = "chair_leg", s
     if ea.sum() > 0 and eb.sum() > 0 and len(a) > 1:
         rng = np.random.default_rng(seed)
         if (ca + cb).sum() > 0:
-            boot = st.bootstrap(
-                (ca, ea, cb, eb),
-                diff,
-                paired=True,
-                vectorized=True,
-                n_resamples=4999,
-                random_state=rng,
-                method="percentile",
-            )
-            contacts["low"], contacts["high"] = (
-                float(boot.confidence_interval.low),
-                float(boot.confidence_interval.high),
-            )
+            # The resampled distribution itself: a resample without encounters on one side has no rate
+            # (scipy warns about those; they are left out and counted here instead).
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", getattr(st, "DegenerateDataWarning", RuntimeWarning))
+                boot = st.bootstrap(
+                    (ca, ea, cb, eb),
+                    diff,
+                    paired=True,
+                    vectorized=True,
+                    n_resamples=4999,
+                    random_state=rng,
+                    method="percentile",
+                ).bootstrap_distribution
+            finite = boot[np.isfinite(boot)]
+            contacts["low"], contacts["high"] = (float(v) for v in np.percentile(finite, [2.5, 97.5]))
+            contacts["resamples_without_encounters"] = int(len(boot) - len(finite))
 
             def stat(x, y, axis=-1):  # x, y: (…, n, 2) stacks of (contacts, encounters)
                 return contacts_per_100(x[..., 0], x[..., 1], axis) - contacts_per_100(y[..., 0], y[..., 1], axis)
@@ -217,4 +222,5 @@ def _paired_permutation(pa: np.ndarray, pb: np.ndarray, stat, rng, n: int = 4999
     xa = np.where(swap[..., None], pb[None], pa[None])
     xb = np.where(swap[..., None], pa[None], pb[None])
     values = np.abs(stat(xa, xb, axis=1))
-    return float((1 + np.sum(values >= observed - 1e-12)) / (n + 1))
+    values = values[np.isfinite(values)]  # an arrangement without encounters on one side has no rate
+    return float((1 + np.sum(values >= observed - 1e-12)) / (len(values) + 1))

@@ -53,6 +53,11 @@ class RollingCostmap:
         shift = centre - self.origin
         if np.abs(shift).max() < self.cells // 4:
             return
+        if np.abs(shift).max() >= self.cells:  # jumped past the whole window: nothing carries over
+            self.camera.fill(UNKNOWN)
+            self.lidar.fill(UNKNOWN)
+            self.origin = centre
+            return
         for layer in (self.camera, self.lidar):
             moved = np.full_like(layer, UNKNOWN)
             sx, sy = int(shift[0]), int(shift[1])

@@ -247,10 +247,11 @@ class NCLIndoorNavEnv(gym.Env):
         self.domain = domain
         self.adapter.enter(domain)
         self.floor = Floor.of(self.world)
+        mount = np.asarray(c.lidar.mount_xy, float)
         if c.lidar_calibration == "calibrated":  # the robot knows its lidar's true mount
-            self.shield.set_mount(self.world.lidar.yaw_offset, self.world.lidar.offset_xy)
+            self.shield.set_mount(self.world.lidar.yaw_offset, mount + self.world.lidar.offset_xy)
         else:
-            self.shield.set_mount(0.0)
+            self.shield.set_mount(0.0, mount)
         self._episodes_here = 0
 
     @staticmethod

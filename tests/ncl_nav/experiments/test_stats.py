@@ -61,3 +61,12 @@ def test_paired_contact_difference_is_significant_only_when_it_is_large():
 def test_paired_tests_refuse_different_episodes():
     with pytest.raises(ValueError, match="same episodes"):
         paired_tests([_rec(0, True)], [_rec(1, True)])
+
+
+def test_resamples_without_encounters_are_left_out_of_the_interval():
+    a = [_rec(i, True, contacts=int(i < 2), met=2 if i < 3 else 0) for i in range(20)]  # 3 episodes meet legs
+    b = [_rec(i, True, contacts=0, met=2 if i < 3 else 0) for i in range(20)]
+    c = paired_tests(a, b)["contacts_per_100_encounters"]
+    assert c["resamples_without_encounters"] > 0
+    assert c["low"] == c["low"] and c["high"] == c["high"] and c["low"] <= c["difference"] <= c["high"]
+    assert 0 < c["p"] <= 1

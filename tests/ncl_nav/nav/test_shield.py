@@ -273,3 +273,16 @@ def test_registered_scan_rolls_a_full_scan_and_pads_a_partial_one():
     n = partial.lidar.num_beams
     out = registered_scan(np.arange(n, dtype=np.float32), np.radians(partial.lidar.increment_deg) * 4, partial)
     assert (out[:4] == partial.lidar.max_range).all() and out[4] == 0
+
+
+def test_a_jump_past_the_whole_costmap_window_forgets_everything():
+    from ncl_nav.nav.costmap import RollingCostmap
+
+    c = RollingCostmap(8.0, 0.05)
+    c.reset((0.0, 0.0))
+    c.update_lidar((0.0, 0.0), np.array([[1.0, 0.0]]), np.array([True]))
+    for xy in ((-10.0, 0.0), (0.0, 13.0), (-30.0, -30.0)):  # more than a window in one step, any direction
+        c.follow(xy)
+        assert len(c.obstacle_points()) == 0
+        c.update_lidar(xy, np.array([[xy[0] + 1.0, xy[1]]]), np.array([True]))
+        assert np.allclose(c.obstacle_points(), [[xy[0] + 1.025, xy[1] + 0.025]], atol=0.03)
