@@ -25,7 +25,7 @@ from envs.config import ConfigError, to_dict
 from ncl.evaluate import EvalConfig
 from ncl.train import PretrainConfig
 from ncl_nav.experiments.fss import DEFAULT_WEIGHTS_DIR, FIG5_METHODS, STANDARD_DATA, eval_data, logger, standard_data
-from ncl_nav.experiments.provenance import data_record, pretrain_record
+from ncl_nav.experiments.provenance import data_record, file_sha256, pretrain_record
 
 #: PretrainConfig fields that must agree for weights to be reused in a table (not method / log_every).
 _PRETRAIN_KEYS = ("steps", "batch", "shots", "lr", "weight_decay", "warmup", "flip", "jitter", "seed")
@@ -439,7 +439,7 @@ def run_tables(run: TablesRun) -> dict:
     # Every evaluated row is also stored under <out>/.rows (keyed by the model's weights, the data
     # and the evaluation settings), so an interrupted run resumes and two runs can share the work.
     row_dir = Path(run.out) / ".rows"
-    shas = {m: hashlib.sha256(Path(store.used[m]["path"]).read_bytes()).hexdigest() for m in s.methods}
+    shas = {m: file_sha256(store.used[m]["path"]) for m in s.methods}
     data_key = json.loads(json.dumps({"root": str(root), "domains": names, "record": data_record(root)}))
 
     def stored(name: str, k: int, support: str, yaw: float) -> Path:

@@ -36,6 +36,13 @@ def git_commit() -> str:
     return out.stdout.strip()
 
 
+def file_sha256(path) -> str:
+    """The sha256 (hex) of a file's bytes: the identity of weights and policies in resume stores."""
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 def data_record(root: Path) -> dict:
     """What a provenance record says about a dataset: its generation config and size."""
     manifest = json.loads((Path(root) / "manifest.json").read_text())

@@ -25,7 +25,7 @@ from envs.sensor_presets import LIDAR_PRESETS, imaging_preset, lidar_preset
 from envs.specs import CameraConfig
 from ncl.evaluate import EvalConfig
 from ncl_nav.experiments.fss import _EVAL_FIELDS, EVAL_FRAMES_PER_DOMAIN, STANDARD_DATA, load_models
-from ncl_nav.experiments.provenance import git_commit
+from ncl_nav.experiments.provenance import file_sha256, git_commit
 
 
 @dataclass(frozen=True)
@@ -142,15 +142,13 @@ def effect_data(effect: Effect, run: RealismRun) -> Path:
 
 def _weights_key(run: RealismRun) -> dict:
     """The sha256 of every method's weights file: a stored effect is reused only for the same weights."""
-    import hashlib
-
     from ncl.models import canonical_name
     from ncl.weights import shipped_path
 
     out = {}
     for m in map(canonical_name, run.methods):
         path = Path(run.weights) / f"{m}.safetensors" if run.weights else shipped_path(m)
-        out[m] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+        out[m] = file_sha256(path) if path.is_file() else None
     return out
 
 

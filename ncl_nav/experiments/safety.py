@@ -25,6 +25,7 @@ from envs.sensor_presets import SENSOR_PRESETS
 from ncl_nav import MAX_EPISODE_STEPS
 from ncl_nav.experiments.episodes import episode_plan, run_episodes, suite_plan
 from ncl_nav.experiments.gauntlet import load_suite
+from ncl_nav.experiments.provenance import file_sha256
 from ncl_nav.experiments.reports import write_report
 from ncl_nav.experiments.stats import paired_tests, summarise
 from ncl_nav.nav.perception import perception_help, resolve_perception
@@ -200,12 +201,6 @@ def _run(job: tuple) -> dict:
 RESULTS_VERSION = 2
 
 
-def _file_sha(path) -> str:
-    import hashlib
-
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 def _perception_key(name: str) -> str:
     """A perception's identity for the resume store: its weights' sha256 where it has weights
     (a .safetensors path, or a method's shipped file), else its name."""
@@ -213,9 +208,9 @@ def _perception_key(name: str) -> str:
 
     path = Path(name)
     if path.suffix == ".safetensors" and path.is_file():
-        return _file_sha(path)
+        return file_sha256(path)
     ship = shipped_path(name)  # none for oracle, none, a plug-in path: the name is the identity
-    return _file_sha(ship) if ship.is_file() else name
+    return file_sha256(ship) if ship.is_file() else name
 
 
 def safety_matrix(
@@ -246,7 +241,7 @@ def safety_matrix(
             if resume_dir is not None:
                 key = {
                     "version": RESULTS_VERSION,
-                    "policy": _file_sha(resolve_policy(pol)),
+                    "policy": file_sha256(resolve_policy(pol)),
                     "perception": p,
                     "perception_weights": _perception_key(p),
                     "shield": s,
