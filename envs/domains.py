@@ -7,7 +7,9 @@ is named here and nowhere else.
 
 Wherever domains are chosen, a spec may be a built-in name, a group (``base``, ``novel``,
 ``all``), or a path to a ``.toml``/``.json`` domain file, comma-separated. A domain file may
-start from a built-in with ``extends = "office"`` and override only some keys.
+start from a built-in with ``extends = "office"`` and override only some keys. ``randomized``,
+``randomized:N`` or ``randomized:N:SEED`` stands for N domains drawn from wide ranges
+(:mod:`envs.randomization`), for training that carries to unseen buildings.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from functools import cache
 from importlib import resources
 from pathlib import Path
 
+from envs import randomization
 from envs.config import ConfigError, from_dict, to_dict
 from envs.sensor_presets import LIDAR_PRESETS
 from envs.textures import MATERIALS
@@ -235,7 +238,7 @@ def builtin_domain(name: str) -> Domain:
     if name not in GROUPS["all"]:
         raise ConfigError(
             f"unknown domain {name!r}; built-in domains: {', '.join(GROUPS['all'])}; "
-            f"groups: {', '.join(GROUPS)}; or pass a .toml/.json domain file"
+            f"groups: {', '.join(GROUPS)}; randomized[:N[:SEED]]; or pass a .toml/.json domain file"
         )
     return domain_from_dict(_builtin_document(name), source="builtin")
 
@@ -264,6 +267,8 @@ def resolve_domains(spec: str | Domain | Iterable[str | Domain]) -> list[Domain]
                 continue
             if token in GROUPS:
                 out.extend(builtin_domain(n) for n in GROUPS[token])
+            elif (drawn := randomization.parse_token(token)) is not None:
+                out.extend(randomization.randomized_domains(*drawn))
             elif token.endswith((".toml", ".json")) or "/" in token:
                 out.append(load_domain_file(token))
             else:

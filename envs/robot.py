@@ -188,3 +188,9 @@ class Robot:
         """(body, link) pairs the robot touches, excluding floor bodies."""
         pts = p.getContactPoints(bodyA=self.body, physicsClientId=self.client)
         return sorted({(pt[2], pt[4]) for pt in pts if pt[2] not in floor_bodies})
+
+    def contact_points(self, floor_bodies: set[int]) -> list[tuple[int, int, float, float]]:
+        """(body, link, x, y) of each point where the robot touches something now (world frame,
+        on the other body's surface; floor bodies excluded)."""
+        pts = p.getContactPoints(bodyA=self.body, physicsClientId=self.client)
+        return [(pt[2], pt[4], float(pt[6][0]), float(pt[6][1])) for pt in pts if pt[2] not in floor_bodies]

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -29,6 +30,9 @@ from ncl_nav.experiments.stats import spl
 #: A leg counts as encountered when its surface comes this close to the robot's footprint (metres).
 ENCOUNTER_DISTANCE = 0.5
 LEG_CLASSES = ("chair_leg", "table_leg")
+#: A timed-out episode is *frozen* when the robot moved less than FREEZE_METRES in its last
+#: FREEZE_STEPS steps (10 s at 10 Hz): stuck or dithering, not merely slow.
+FREEZE_STEPS, FREEZE_METRES = 100, 0.5
 
 
 def episode_plan(domains: Sequence[Domain | str], episodes: int, seed: int) -> list[tuple[int, Domain | str]]:
@@ -75,6 +79,36 @@ class _Legs:
         return {k: int(sum(m and c == k for m, c in zip(self.met, self.cls))) for k in LEG_CLASSES}
 
 
+#: How near a lethal costmap cell must be to a contact point for the costmap to have "held" it.
+HELD_RADIUS = 0.1
+
+
+def _contact_record(base, info: dict, step: int, speed: float) -> dict:
+    """What a collision looked like: class, step, the robot's speed, whether the shield stepped in,
+    and what the shield's costmap held where the robot touched (the lethal cells within
+    :data:`HELD_RADIUS` of the contact, and the camera/lidar layer states of its cell) — a
+    contact with nothing held is perception's (or the costmap's) miss; one with the obstacle held
+    is the shield's."""
+    world, shield = base.world, base.shield
+    points = world.robot.contact_points(world.floor_bodies)
+    state = world.robot.state()
+    xy = (points[0][2], points[0][3]) if points else (state.x, state.y)
+    costmap = shield.costmap
+    camera, lidar = costmap.value_at(xy)
+    return {
+        "class": info["collision_class"],
+        "step": step,
+        "speed": round(float(speed), 3),  # m/s, forward, at the start of the step that touched
+        "executed": [round(float(v), 3) for v in info["executed_action"]],  # (v, ω) / their limits
+        "shield_intervened": bool(info["shield_intervened"]),
+        "xy": [round(float(xy[0]), 3), round(float(xy[1]), 3)],
+        "located": bool(points),
+        "held_cells": int(len(costmap.obstacle_points(xy, HELD_RADIUS))) if shield.config.mode != "none" else 0,
+        "cell_camera": camera,
+        "cell_lidar": lidar,
+    }
+
+
 def run_episodes(
     env,
     act: Callable[[dict], np.ndarray],
@@ -100,19 +134,27 @@ def run_episodes(
         state = base.world.robot.state()
         legs.update(state.x, state.y, state.yaw)
         interventions, classes, touched, t0, steps = 0, set(), set(), time.perf_counter(), 0
+        trail = deque([(state.x, state.y)], maxlen=FREEZE_STEPS + 1)
+        first_contact = None
         while True:
+            speed = state.v
             obs, _, terminated, truncated, info = env.step(act(obs))
             steps += 1
             interventions += int(info["shield_intervened"])
+            if info["collision"] and first_contact is None:
+                first_contact = _contact_record(base, info, steps, speed)
             classes.update(info.get("collision_classes", []))
             touched.update((c, b, link) for c, b, link in info.get("contacts", []) if c in LEG_CLASSES)
             state = base.world.robot.state()
             legs.update(state.x, state.y, state.yaw)
+            trail.append((state.x, state.y))
             if on_step:
                 on_step(index)
             if terminated or truncated:
                 break
         success = bool(info["is_success"])
+        timed_out = bool(truncated and not terminated and not success)
+        moved = math.hypot(trail[-1][0] - trail[0][0], trail[-1][1] - trail[0][1])
         record = {
             "seed": s,
             "domain": base.domain.name if fixed else getattr(item, "name", item),
@@ -127,6 +169,9 @@ def run_episodes(
             "shortest": float(shortest),
             "spl": spl(success, shortest, float(info["path_length"])),
             "time_to_goal": steps * dt if success else None,
+            "timed_out": timed_out,
+            "first_contact": first_contact,
+            "frozen": timed_out and moved < FREEZE_METRES,
             "interventions": interventions,
             "steps": steps,
             "seconds": time.perf_counter() - t0,

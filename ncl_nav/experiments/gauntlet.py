@@ -40,7 +40,7 @@ from envs.domains import resolve_domains
 from envs.specs import LidarConfig, RobotConfig
 
 TIERS = ("open", "camouflage", "between-beams", "low-and-legs")
-SUITE_VERSION = 1
+SUITE_VERSION = 2  # 2: a low obstacle is near when its outline is (1: corners and centre)
 SHIPPED = Path(__file__).resolve().parent.parent / "suites"
 
 
@@ -87,6 +87,18 @@ def _segment_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
     return np.hypot(*(points[:, None, :] - closest).transpose(2, 0, 1)).min(axis=1)
 
 
+def _outline(obj, spacing: float = 0.02) -> np.ndarray:
+    """Points every ``spacing`` metres along an object's footprint outline: a path that passes
+    a long box's side is near it although far from its corners and centre, and a path that
+    crosses the box crosses this outline."""
+    corners = obj.footprint_corners()
+    pts = []
+    for a, b in zip(corners, np.roll(corners, -1, axis=0)):
+        n = max(1, math.ceil(float(np.hypot(*(b - a))) / spacing))
+        pts.append(a + np.linspace(0.0, 1.0, n, endpoint=False)[:, None] * (b - a))
+    return np.concatenate(pts)
+
+
 def _light_level(light) -> float:
     return float(np.mean(light.color)) * (light.ambient + light.diffuse)
 
@@ -104,12 +116,9 @@ def classify(building, path: list, config: GauntletConfig, beam_step_rad: float)
     if not near:
         return None
     lows = [o for o in building.objects if o.kind == "low_obstacle"]
-    if lows:
-        corners = np.concatenate([o.footprint_corners() for o in lows])
-        centres = np.array([(o.x, o.y) for o in lows])
-        low_near = bool((_segment_distance(np.concatenate([corners, centres]), line) <= config.max_clearance).any())
-    else:
-        low_near = False
+    low_near = bool(lows) and bool(
+        (_segment_distance(np.concatenate([_outline(o) for o in lows]), line) <= config.max_clearance).any()
+    )
     levels = [_light_level(light) for light in building.room_lights.values()] + [_light_level(building.hall_light)]
     median = float(np.median(levels))
 

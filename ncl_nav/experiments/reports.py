@@ -56,36 +56,46 @@ def markdown(report: dict) -> str:
     same figures per domain and per tier, then the paired tests."""
     lines = [
         "| perception | shield | success % | safe success % | SPL | collision % | chair-leg contacts / 100 encounters "
-        "| table-leg contacts / 100 encounters | collisions / 100 m | interventions / m | metres | time to goal s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| table-leg contacts / 100 encounters | collisions / 100 m | interventions / m | metres | time to goal s "
+        "| timed out % | frozen % |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in report["runs"]:
         s = r["summary"]
-        ttg = s.get("time_to_goal")
-        lines.append(
-            f"| {r['perception']} | {r['shield']} | {_cell(s['success'])} | {_pct(s, 'safe_success')} | "
-            f"{_cell(s['spl'], False)} | {_cell(s['collision'])} | {_leg(s)} | {_leg(s, 'table_leg')} | "
-            f"{_cell(s['collisions_per_100m'], False)} | {s.get('interventions_per_metre', float('nan')):.2f} | "
-            f"{s['collisions_per_100m']['metres']:.0f} | {_num(ttg['value'])} |"
-            if ttg
-            else f"| {r['perception']} | {r['shield']} | {_cell(s['success'])} | – | {_cell(s['spl'], False)} | "
-            f"{_cell(s['collision'])} | – | – | {_cell(s['collisions_per_100m'], False)} | – | – | – |"
-        )
+        ttg = s.get("time_to_goal")  # absent from records made before the leg counts: dashes
+        cells = [
+            r["perception"],
+            r["shield"],
+            _cell(s["success"]),
+            _pct(s, "safe_success"),
+            _cell(s["spl"], False),
+            _cell(s["collision"]),
+            _leg(s) if ttg else "–",
+            _leg(s, "table_leg") if ttg else "–",
+            _cell(s["collisions_per_100m"], False),
+            f"{s['interventions_per_metre']:.2f}" if ttg else "–",
+            f"{s['collisions_per_100m']['metres']:.0f}",
+            _num(ttg["value"]) if ttg else "–",
+            _pct(s, "timed_out"),
+            _pct(s, "frozen"),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
     for group, title in (("by_tier", "tier"), ("by_domain", "domain")):
         if not any(group in r for r in report["runs"]):
             continue
         lines += [
             "",
-            f"**Per {title}** — safe success % and chair-leg contacts per 100 encounters",
+            f"**Per {title}**",
             "",
-            f"| perception | shield | {title} | episodes | safe success % | chair-leg contacts / 100 encounters |",
-            "|---|---|---|---|---|---|",
+            f"| perception | shield | {title} | episodes | success % | safe success % | collision % "
+            "| chair-leg contacts / 100 encounters | frozen % |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for r in report["runs"]:
             for name, s in r.get(group, {}).items():
                 lines.append(
-                    f"| {r['perception']} | {r['shield']} | {name} | {s['episodes']} | {_pct(s, 'safe_success')} | "
-                    f"{_leg(s)} |"
+                    f"| {r['perception']} | {r['shield']} | {name} | {s['episodes']} | {_cell(s['success'])} | "
+                    f"{_pct(s, 'safe_success')} | {_cell(s['collision'])} | {_leg(s)} | {_pct(s, 'frozen')} |"
                 )
     if report.get("paired"):
         lines += [

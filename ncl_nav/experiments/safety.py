@@ -30,7 +30,7 @@ from ncl_nav.experiments.reports import write_report
 from ncl_nav.experiments.stats import paired_tests, summarise
 from ncl_nav.nav.perception import perception_help, resolve_perception
 from ncl_nav.nav.shield import SHIELD_MODES
-from ncl_nav.rl.policy import resolve_policy
+from ncl_nav.rl.policy import RANDOM, resolve_policy
 
 #: The perceptions the safety matrix compares by default.
 DEFAULT_PERCEPTIONS = ("ncl", "vision", "panet", "oracle")
@@ -42,7 +42,7 @@ class EvaluateConfig:
     """``ncl-nav evaluate``: success, SPL and collision rates of a policy with one perception + shield."""
 
     policy: str | None = field(
-        default=None, metadata={"help": "policy.safetensors or run folder (default: the shipped policy)"}
+        default=None, metadata={"help": "policy.safetensors or run folder (default: the shipped policy), or random"}
     )
     perception: str = field(default="ncl", metadata={"help": perception_help})
     shield: str = field(default="mask", metadata={"choices": SHIELD_MODES, "help": "safety shield"})
@@ -91,11 +91,11 @@ def evaluate_policy(
     import torch
 
     import ncl_nav  # noqa: F401
-    from ncl_nav.rl.policy import Policy
+    from ncl_nav.rl.policy import load_policy
 
     torch.set_num_threads(threads)
-    path = resolve_policy(policy)
-    pol = Policy(path)
+    pol = load_policy(policy, seed)
+    path = pol.path
     if suite is not None:
         plan = suite_plan(suite, seed)
         resolved = tuple(resolve_domains(",".join(dict.fromkeys(str(ep["domain"]) for _, ep in plan))))
@@ -198,7 +198,12 @@ def _run(job: tuple) -> dict:
 
 #: Bumped when the benchmark's behaviour changes, so that stored configurations of an older
 #: benchmark are not reused (2: costmap shield, calibrated lidar mount, leg encounters).
-RESULTS_VERSION = 2
+RESULTS_VERSION = 3  # 3: records hold timed_out, frozen and first_contact
+
+
+def policy_identity(spec: str | Path | None) -> str:
+    """What the result store keys a policy by: its file's sha256, or ``random``."""
+    return RANDOM if spec is not None and str(spec) == RANDOM else file_sha256(resolve_policy(spec))
 
 
 def _perception_key(name: str) -> str:
@@ -241,7 +246,7 @@ def safety_matrix(
             if resume_dir is not None:
                 key = {
                     "version": RESULTS_VERSION,
-                    "policy": file_sha256(resolve_policy(pol)),
+                    "policy": policy_identity(pol),
                     "perception": p,
                     "perception_weights": _perception_key(p),
                     "shield": s,
@@ -318,7 +323,11 @@ class SafetyConfig:
     """``ncl-nav benchmark safety``: perception × shield on the same episodes → table, JSON, bar plot."""
 
     policy: str | None = field(
-        default=None, metadata={"help": "the policy for all perceptions (protocol a; default: shipped)"}
+        default=None,
+        metadata={
+            "help": "the policy for all perceptions (protocol a; default: shipped; random: held random actions, "
+            "the shield-soundness adversary)"
+        },
     )
     own_policies: tuple[str, ...] = field(
         default=(), metadata={"help": "protocol b: PERCEPTION=PATH,... (the others use --policy)"}

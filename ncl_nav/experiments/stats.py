@@ -125,6 +125,8 @@ def summarise(records: Sequence[dict]) -> dict:
             }
         t_m, t_lo, t_hi = mean_interval([r["time_to_goal"] for r in records if r["success"]])
         extra["time_to_goal"] = {"value": t_m, "low": t_lo, "high": t_hi}
+        if "timed_out" in records[0]:  # records from before the freeze count lack it
+            extra["timed_out"], extra["frozen"] = prop("timed_out"), prop("frozen")
         extra["interventions_per_metre"] = sum(r["interventions"] for r in records) / dist if dist else float("nan")
         extra["metres"] = dist
     return {

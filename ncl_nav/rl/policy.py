@@ -24,9 +24,14 @@ VECTOR_KEYS = ("scan", "goal", "waypoint", "velocity")
 SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "policies" / "oracle-mask.safetensors"
 
 
+#: The policy spec of :class:`RandomPolicy` (``--policy random``).
+RANDOM = "random"
+
+
 def resolve_policy(path: str | Path | None) -> Path:
-    """The policy file (default: the shipped one); a missing file is a clear error."""
-    p = Path(path) if path else SHIPPED_POLICY
+    """The policy file (default: the shipped one); a missing file is a clear error.
+    ``random`` (:data:`RANDOM`) resolves to the shipped file, whose config it borrows."""
+    p = Path(path) if path and str(path) != RANDOM else SHIPPED_POLICY
     if p.is_dir():
         p = p / "policy.safetensors"
     if not p.is_file():
@@ -188,3 +193,33 @@ class Policy:
             self._build(observation_space, action_space)
         action, _ = self.policy.predict(self.normalise(obs), deterministic=deterministic)
         return action
+
+
+class RandomPolicy:
+    """Random actions held for ``hold`` steps each: the shield-soundness adversary.
+
+    A uniform draw every step jitters in place and meets nothing; held actions drive arcs and
+    straight runs at full speed into whatever is there, as a bad policy would. ``config`` is the
+    shipped policy's (env preset, sensors), so it runs in the same env as the trained policies.
+    """
+
+    def __init__(self, seed: int = 0, hold: int = 10):
+        if hold < 1:
+            raise ConfigError(f"hold = {hold} must be at least 1 step")
+        self.path, self.hold = Path(RANDOM), hold
+        self.config = Policy(SHIPPED_POLICY).config
+        self.rng = np.random.default_rng(seed)
+        self._action, self._left = None, 0
+
+    def act(self, obs: dict, observation_space: spaces.Dict, action_space: spaces.Box, **_) -> np.ndarray:
+        """A uniform action in ``action_space``, redrawn every ``hold`` calls."""
+        if self._left == 0:
+            self._action = self.rng.uniform(action_space.low, action_space.high).astype(action_space.dtype)
+            self._left = self.hold
+        self._left -= 1
+        return self._action.copy()
+
+
+def load_policy(spec: str | Path | None, seed: int = 0) -> Policy | RandomPolicy:
+    """A :class:`Policy` from a file or run folder (default: shipped), or ``random``."""
+    return RandomPolicy(seed) if spec is not None and str(spec) == RANDOM else Policy(resolve_policy(spec))

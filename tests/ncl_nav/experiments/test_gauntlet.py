@@ -13,7 +13,14 @@ from envs.building import generate_building
 from envs.config import ConfigError
 from envs.domains import resolve_domains
 from envs.specs import RobotConfig
-from ncl_nav.experiments.gauntlet import TIERS, GauntletConfig, _segment_distance, generate_gauntlet, load_suite
+from ncl_nav.experiments.gauntlet import (
+    TIERS,
+    GauntletConfig,
+    _outline,
+    _segment_distance,
+    generate_gauntlet,
+    load_suite,
+)
 from ncl_nav.nav.task import Floor
 
 TINY = GauntletConfig(domains="lab", per_tier=1, max_buildings=40, out="unused.json")
@@ -55,6 +62,18 @@ def test_the_shipped_suite_is_large_enough_and_true_to_its_buildings():
     for e in eps:
         per_building[(e["domain"], e["building"])] = per_building.get((e["domain"], e["building"]), 0) + 1
     assert max(per_building.values()) <= config.per_building
+
+
+def test_a_path_along_a_long_low_obstacle_is_near_it_though_far_from_its_corners_and_centre():
+    from envs.objects import ObjectSpec
+
+    box = ObjectSpec("low_obstacle", [], half_extents=(2.0, 0.1), x=0.0, y=0.0, yaw=0.0)
+    path = np.array([[-0.5, 0.5], [0.5, 0.5]])  # 0.4 m beside the long side, 1.5 m from any corner
+    corners_and_centre = np.concatenate([box.footprint_corners(), [[0.0, 0.0]]])
+    assert _segment_distance(corners_and_centre, path).min() > 0.45
+    assert math.isclose(_segment_distance(_outline(box), path).min(), 0.4, abs_tol=0.011)
+    crossing = np.array([[0.3, -1.0], [0.3, 1.0]])  # straight through the box
+    assert _segment_distance(_outline(box), crossing).min() < 0.011
 
 
 def test_a_suite_episode_resets_the_env_to_its_building_start_heading_and_goal():
