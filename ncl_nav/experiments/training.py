@@ -28,14 +28,34 @@ class TrainRun:
 
 
 def train_run(run: TrainRun) -> dict:
-    """Train, then write ``provenance.json`` into the run folder; returns a summary."""
-    from ncl_nav.rl.ppo import provenance, train
+    """Train (or resume: :func:`ncl_nav.rl.ppo.train`), then write ``provenance.json`` into the
+    run folder; returns a summary. The seconds are summed over the sessions that trained it
+    (``sessions.json``), so a resumed run reports its whole training time."""
+    from ncl_nav.rl.ppo import provenance, resume_point, train
 
+    out = Path(run.out)
+    sessions_path = out / "sessions.json"
+    point = resume_point(run.train, out)  # a folder with another config's run fails here
+    finished = point == "finished" and (out / "provenance.json").is_file()
+    resumed = point is not None and not finished and sessions_path.is_file()
+    sessions = json.loads(sessions_path.read_text()) if resumed else []
+    if not finished:  # an entry now, its seconds at the end: an interrupted session keeps None
+        out.mkdir(parents=True, exist_ok=True)
+        sessions.append({"started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "seconds": None})
+        sessions_path.write_text(json.dumps(sessions, indent=2) + "\n")
     t0 = time.perf_counter()
     train(run.train, run.out, progress_bar=run.progress, verbose=1 if run.verbose else 0)
-    wall = time.perf_counter() - t0
-    record = provenance(run.out, command_line() or f"train {run.train}", wall)
-    (Path(run.out) / "provenance.json").write_text(json.dumps(record, indent=2) + "\n")
+    if finished:
+        wall = json.loads((out / "provenance.json").read_text())["seconds"]
+    else:
+        sessions[-1]["seconds"] = round(time.perf_counter() - t0, 1)
+        sessions_path.write_text(json.dumps(sessions, indent=2) + "\n")
+        wall = sum(x["seconds"] or 0.0 for x in sessions)
+        record = provenance(run.out, command_line() or f"train {run.train}", wall)
+        if len(sessions) > 1:  # resumed: the seconds count only the sessions that finished
+            record["sessions"] = sessions
+            record["interrupted_sessions"] = sum(x["seconds"] is None for x in sessions)
+        (out / "provenance.json").write_text(json.dumps(record, indent=2) + "\n")
     return {
         "command": "train",
         "out": run.out,

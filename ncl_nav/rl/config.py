@@ -59,7 +59,9 @@ class TrainConfig:
     ent_coef: float = field(default=0.0, metadata={"min": 0.0, "help": "entropy bonus"})
     eval_every: int = field(default=50_000, metadata={"min": 1, "help": "timesteps between evaluations"})
     eval_episodes: int = field(default=10, metadata={"min": 1, "help": "episodes per evaluation"})
-    checkpoint_every: int = field(default=100_000, metadata={"min": 1, "help": "timesteps between checkpoints"})
+    checkpoint_every: int = field(
+        default=25_000, metadata={"min": 1, "help": "timesteps between checkpoints (a rerun resumes from the latest)"}
+    )
     torch_threads: int = field(default=1, metadata={"min": 1, "help": "torch CPU threads of the learner"})
     target_kl: float | None = field(default=None, metadata={"help": "stop an update's epochs early past this KL"})
     bc_episodes: int = field(

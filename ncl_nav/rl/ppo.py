@@ -8,6 +8,12 @@ logs and SB3's progress bar come with it. A run folder holds ``config.json``, SB
 ``model.zip`` + ``vecnormalize.pkl`` (to resume training), and ``policy.safetensors``, the
 pickle-free export that ``ncl-nav evaluate`` and the shipped policy use. With
 ``bc_episodes > 0`` the policy starts from a DAgger warm start (:mod:`ncl_nav.rl.imitation`).
+
+A run resumes: the warm start is saved as ``checkpoints/warm_start.zip`` (+ its
+``VecNormalize``) when it ends, PPO every ``checkpoint_every`` steps, and :func:`train` on a
+folder that holds a run of the same config continues from the latest of them (a finished run
+is not trained again). A resumed run continues the same recipe but is not bit-identical to an
+uninterrupted one: the envs restart their episodes and the rollout buffer starts empty.
 """
 
 from __future__ import annotations
@@ -68,6 +74,11 @@ def train(
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    resume = resume_point(config, out)
+    if resume == "finished":
+        if verbose:
+            print(f"{out}: already trained (policy.safetensors of this config); nothing to do")
+        return PPO.load(out / "model.zip")
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
     torch.set_num_threads(config.torch_threads)
     kwargs = env_kwargs(config)
@@ -98,7 +109,14 @@ def train(
         seed=config.seed,
         verbose=verbose,
     )
-    if config.bc_episodes:
+    done = 0
+    if resume is not None:
+        model_path, stats_path, done = resume
+        venv = VecNormalize.load(str(stats_path), venv.venv)
+        model = PPO.load(model_path, env=venv, tensorboard_log=str(out / "tb"), verbose=verbose)
+        if verbose:
+            print(f"{out}: resuming from {model_path.name} ({done} PPO steps done)")
+    elif config.bc_episodes:
         imitation = ImitationConfig(
             episodes=config.bc_episodes, rounds=config.dagger_rounds, round_episodes=config.dagger_episodes
         )
@@ -112,28 +130,86 @@ def train(
             log=print if verbose else lambda *_: None,
         )
         (out / "imitation.json").write_text(json.dumps(history, indent=2) + "\n")
+        (out / "checkpoints").mkdir(exist_ok=True)
+        model.save(out / "checkpoints" / WARM_START)
+        venv.save(str(out / "checkpoints" / WARM_START_STATS))
     per_env = max(1, config.n_envs)
+    evaluation = EvalCallback(
+        eval_env,
+        n_eval_episodes=config.eval_episodes,
+        eval_freq=max(1, config.eval_every // per_env),
+        best_model_save_path=None,
+        log_path=str(out / "eval"),
+        deterministic=True,
+        verbose=verbose,
+    )
+    _keep_eval_history(evaluation, out / "eval" / "evaluations.npz", done)
     callbacks = list(callbacks or []) + [
-        EvalCallback(
-            eval_env,
-            n_eval_episodes=config.eval_episodes,
-            eval_freq=max(1, config.eval_every // per_env),
-            best_model_save_path=None,
-            log_path=str(out / "eval"),
-            deterministic=True,
-            verbose=verbose,
-        ),
+        evaluation,
         CheckpointCallback(
             max(1, config.checkpoint_every // per_env), str(out / "checkpoints"), save_vecnormalize=True
         ),
     ]
-    model.learn(config.timesteps, callback=callbacks, progress_bar=progress_bar)
+    model.learn(
+        max(0, config.timesteps - done), callback=callbacks, progress_bar=progress_bar, reset_num_timesteps=done == 0
+    )
     model.save(out / "model.zip")
     venv.save(str(out / "vecnormalize.pkl"))
     export(model, venv, out / "policy.safetensors", config)
     venv.close()
     eval_env.close()
     return model
+
+
+WARM_START, WARM_START_STATS = "warm_start.zip", "warm_start_vecnormalize.pkl"
+
+
+def resume_point(config: TrainConfig, out: Path):
+    """Where a run folder stands: None (start afresh), ``"finished"``, or (model zip,
+    VecNormalize pickle, PPO steps done) of its latest checkpoint. A folder holding a run of
+    another config is an error (a resumed run must not mix recipes)."""
+    from envs.config import ConfigError
+
+    stored = out / "config.json"
+    if not stored.is_file():
+        return None
+    try:
+        same = json.loads(stored.read_text()) == json.loads(json.dumps(dataclasses.asdict(config)))
+    except json.JSONDecodeError:
+        same = False
+    ckpt = out / "checkpoints"
+    has_work = (out / "policy.safetensors").is_file() or (ckpt.is_dir() and any(ckpt.iterdir()))
+    if not same:
+        if has_work:
+            raise ConfigError(
+                f"{out} holds a run of another config (its config.json differs); pass another --out to train this one"
+            )
+        return None
+    if (out / "policy.safetensors").is_file() and (out / "model.zip").is_file():
+        return "finished"
+    latest = None
+    for zip_path in ckpt.glob("rl_model_*_steps.zip") if ckpt.is_dir() else ():
+        steps = int(zip_path.stem.split("_")[2])
+        stats = ckpt / f"rl_model_vecnormalize_{steps}_steps.pkl"
+        if stats.is_file() and (latest is None or steps > latest[2]):
+            latest = (zip_path, stats, steps)
+    if latest is None and (ckpt / WARM_START).is_file() and (ckpt / WARM_START_STATS).is_file():
+        latest = (ckpt / WARM_START, ckpt / WARM_START_STATS, 0)
+    return latest
+
+
+def _keep_eval_history(callback, path: Path, done: int) -> None:
+    """Seed a fresh EvalCallback with the evaluations of the run's first ``done`` steps, which it
+    would otherwise overwrite in ``evaluations.npz``."""
+    if not done or not path.is_file():
+        return
+    d = np.load(path)
+    keep = d["timesteps"] <= done
+    callback.evaluations_timesteps = [int(t) for t in d["timesteps"][keep]]
+    callback.evaluations_results = [list(r) for r in d["results"][keep]]
+    callback.evaluations_length = [list(r) for r in d["ep_lengths"][keep]]
+    if "successes" in d:
+        callback.evaluations_successes = [list(r) for r in d["successes"][keep]]
 
 
 def provenance(run: str | Path, command: str, seconds: float | None = None) -> dict:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -203,3 +204,40 @@ def test_shipped_policy_reaches_goals_with_oracle_masks():
     assert record["command"].startswith("ncl-nav train") and record["seconds"] > 0
     result = evaluate_policy(None, "oracle", "mask", episodes=4, domains="novel", seed=1000)
     assert result["summary"]["success"]["count"] >= 3, result["episodes"]
+
+
+def test_an_interrupted_run_resumes_from_its_latest_checkpoint_and_a_finished_one_is_kept(tmp_path):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from envs.config import ConfigError
+    from ncl_nav.experiments.training import TrainRun, train_run
+    from ncl_nav.rl.ppo import resume_point
+
+    class Count(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.first = None
+
+        def _on_step(self):
+            self.first = self.first if self.first is not None else self.num_timesteps
+            return True
+
+    config = TrainConfig(
+        timesteps=96, n_envs=1, n_steps=32, batch_size=32, n_epochs=1, eval_every=64, eval_episodes=1,
+        checkpoint_every=64, domains="office",
+    )  # fmt: skip
+    train(config, tmp_path, progress_bar=False, verbose=0)
+    evals = np.load(tmp_path / "eval" / "evaluations.npz")["timesteps"].tolist()
+    # "Interrupt" it after the 64-step checkpoint: drop what came later.
+    for f in ("policy.safetensors", "model.zip"):
+        (tmp_path / f).unlink()
+    assert resume_point(config, tmp_path)[2] == 64
+    counter = Count()
+    train(config, tmp_path, progress_bar=False, verbose=0, callbacks=[counter])
+    assert counter.first == 65 and (tmp_path / "policy.safetensors").is_file()  # only the last 32 steps ran
+    assert np.load(tmp_path / "eval" / "evaluations.npz")["timesteps"].tolist() == evals  # history kept
+    assert resume_point(config, tmp_path) == "finished"
+    summary = train_run(TrainRun(train=config, out=str(tmp_path), progress=False, verbose=False))
+    assert summary["policy"].endswith("policy.safetensors")
+    with pytest.raises(ConfigError, match="holds a run of another config"):
+        train(dataclasses.replace(config, timesteps=256), tmp_path, progress_bar=False, verbose=0)
