@@ -1,4 +1,5 @@
-"""``ncl-nav env render``, ``train``, ``evaluate``, ``demo``, ``benchmark safety`` and ``benchmark gauntlet``."""
+"""``ncl-nav env render``, ``train``, ``evaluate``, ``demo``, ``benchmark safety``, ``benchmark seeds`` and
+``benchmark gauntlet``."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from ncl_nav.experiments.gauntlet import GauntletConfig, write_gauntlet
 from ncl_nav.experiments.render import RenderConfig, render_frame
 from ncl_nav.experiments.reports import line, markdown
 from ncl_nav.experiments.safety import EvaluateConfig, SafetyConfig, benchmark_safety, evaluate
+from ncl_nav.experiments.seeds import SeedsConfig, run_seeds, seeds_markdown
 from ncl_nav.experiments.training import TrainRun, train_run
 
 
@@ -75,6 +77,20 @@ def cmd_safety(args: argparse.Namespace) -> None:
     )
 
 
+def cmd_seeds(args: argparse.Namespace) -> None:
+    report = run_seeds(from_args(SeedsConfig, args))
+    emit(
+        args,
+        {
+            "command": "benchmark seeds",
+            "seconds": report["seconds"],
+            **report["paths"],
+            "aggregates": report["aggregates"],
+        },
+        [seeds_markdown(report), f"\nwrote {', '.join(report['paths'].values())} ({report['seconds']:.0f} s)"],
+    )
+
+
 def cmd_gauntlet(args: argparse.Namespace) -> None:
     config = from_args(GauntletConfig, args)
     suite = write_gauntlet(config, log=None if args.json else print)
@@ -117,4 +133,5 @@ def add_parsers(sub) -> None:
     bm = sub.add_parser("benchmark", help="benchmarks over many configurations")
     bm_sub = bm.add_subparsers(dest="action", required=True, metavar="ACTION")
     _add(bm_sub, "safety", SafetyConfig, cmd_safety, "perception × shield on the same episodes → table, JSON, bar plot")
+    _add(bm_sub, "seeds", SeedsConfig, cmd_seeds, "the safety benchmark over PPO training seeds: per-seed rows, IQM")
     _add(bm_sub, "gauntlet", GauntletConfig, cmd_gauntlet, "generate the chair-leg gauntlet episode suite (JSON)")

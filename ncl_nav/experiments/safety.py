@@ -13,6 +13,7 @@ trained with that perception in the loop (``own_policies=("ncl=path", ...)``).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -257,7 +258,9 @@ def safety_matrix(
                     "sensors": sensors,
                 }
                 key = json.loads(json.dumps(key, default=str))
-                path = Path(resume_dir) / f"{p.replace('/', '_')}__{s}.json"
+                # The digest in the name: several policies (training seeds) share one store.
+                digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+                path = Path(resume_dir) / f"{p.replace('/', '_')}__{s}-{digest}.json"
                 if path.is_file():
                     stored = json.loads(path.read_text())
                     if stored.get("key") == key:

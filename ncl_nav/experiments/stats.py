@@ -12,6 +12,11 @@
 Two perceptions run the *same* episodes, so they are also compared pairwise
 (:func:`paired_tests`): McNemar's exact test on safe success, and a paired bootstrap (interval) and
 paired permutation test (p) on the difference of chair-leg contacts per 100 encounters.
+
+Across **training seeds** (:func:`seed_aggregate`), a figure is aggregated as rliable does
+(Agarwal et al., NeurIPS 2021): the interquartile mean of the seeds × strata scores (strata:
+domains or tiers), with a percentile interval from the stratified bootstrap (seeds resampled
+with replacement within each stratum).
 """
 
 from __future__ import annotations
@@ -226,3 +231,37 @@ def _paired_permutation(pa: np.ndarray, pb: np.ndarray, stat, rng, n: int = 4999
     values = np.abs(stat(xa, xb, axis=1))
     values = values[np.isfinite(values)]  # an arrangement without encounters on one side has no rate
     return float((1 + np.sum(values >= observed - 1e-12)) / (len(values) + 1))
+
+
+def iqm(scores) -> float:
+    """Interquartile mean: the mean of the middle 50 % of the scores (25 % trimmed each side)."""
+    from scipy.stats import trim_mean
+
+    flat = np.asarray(scores, float).ravel()
+    flat = flat[~np.isnan(flat)]
+    return float(trim_mean(flat, 0.25)) if len(flat) else float("nan")
+
+
+def seed_aggregate(scores, reps: int = 2000, seed: int = 0, confidence: float = 0.95) -> dict:
+    """IQM of a seeds × strata score matrix and its stratified-bootstrap percentile interval
+    (each stratum's column resampled over seeds independently). NaN cells (a stratum where a
+    seed met no leg) are left out of every IQM."""
+    m = np.asarray(scores, float)
+    if m.ndim != 2 or m.shape[0] < 1:
+        raise ValueError(f"scores must be a seeds x strata matrix, got shape {m.shape}")
+    rng = np.random.default_rng(seed)
+    n, k = m.shape
+    picks = rng.integers(0, n, size=(reps, n, k))
+    boot = m[picks, np.arange(k)[None, None, :]]
+    values = np.array([iqm(b) for b in boot])
+    values = values[~np.isnan(values)]
+    a = (1.0 - confidence) / 2
+    lo, hi = np.quantile(values, [a, 1 - a]) if len(values) else (float("nan"),) * 2
+    return {
+        "iqm": iqm(m),
+        "mean": float(np.nanmean(m)) if not np.isnan(m).all() else float("nan"),
+        "low": float(lo),
+        "high": float(hi),
+        "seeds": n,
+        "strata": k,
+    }

@@ -70,3 +70,27 @@ def test_resamples_without_encounters_are_left_out_of_the_interval():
     assert c["resamples_without_encounters"] > 0
     assert c["low"] == c["low"] and c["high"] == c["high"] and c["low"] <= c["difference"] <= c["high"]
     assert 0 < c["p"] <= 1
+
+
+def test_iqm_trims_a_quarter_each_side_and_ignores_missing_cells():
+    from ncl_nav.experiments.stats import iqm
+
+    assert iqm([0, 1, 2, 3, 4, 5, 6, 100]) == pytest.approx(3.5)  # the outlier is trimmed
+    assert iqm([[1.0, float("nan")], [3.0, 5.0]]) == pytest.approx(3.0)
+
+
+def test_the_stratified_bootstrap_interval_covers_the_iqm_and_widens_with_seed_spread():
+    import numpy as np
+
+    from ncl_nav.experiments.stats import seed_aggregate
+
+    tight = seed_aggregate(np.array([[80, 60, 70], [81, 61, 71], [79, 59, 69]], float))
+    loose = seed_aggregate(np.array([[95, 75, 85], [65, 45, 55], [80, 60, 70]], float))
+    assert tight["low"] <= tight["iqm"] <= tight["high"] and loose["low"] <= loose["iqm"] <= loose["high"]
+    assert loose["high"] - loose["low"] > 3 * (tight["high"] - tight["low"])
+    assert (tight["seeds"], tight["strata"]) == (3, 3)
+    # Strata are resampled separately: a seed's good domain never stands in for another domain.
+    one = seed_aggregate(np.array([[100.0, 0.0]] * 4))
+    assert one["low"] == one["high"] == pytest.approx(50.0)
+    with pytest.raises(ValueError, match="seeds x strata"):
+        seed_aggregate(np.array([1.0, 2.0]))

@@ -1,0 +1,199 @@
+"""``ncl-nav benchmark seeds``: the safety benchmark replicated over PPO training seeds.
+
+One trained policy is one sample of a training recipe; a difference between two perceptions
+that one seed shows and another does not is not a result. This runs every training seed's
+policy through the *same* episodes (a suite such as the gauntlet, or drawn episodes), in both
+protocols —
+
+* **(a)** ``policies``: one policy per seed (trained with oracle masks), every perception
+  swapped in under it;
+* **(b)** ``own_policies``: ``PERCEPTION=PATH`` items, one per seed, each perception under the
+  policies trained with it —
+
+and reports one row per seed, then, per perception × shield, the interquartile mean across
+seeds × strata (domains or tiers) with a stratified-bootstrap 95 % interval
+(:func:`~ncl_nav.experiments.stats.seed_aggregate`). Finished configurations are stored by
+:func:`~ncl_nav.experiments.safety.safety_matrix` in ``<out>/configs`` (keyed by the policy
+file's hash), so a rerun, or a run with one more seed, redoes nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from envs.config import ConfigError, check_bounds
+from envs.sensor_presets import SENSOR_PRESETS
+from ncl_nav import MAX_EPISODE_STEPS
+from ncl_nav.experiments.gauntlet import load_suite
+from ncl_nav.experiments.provenance import command_line, git_commit
+from ncl_nav.experiments.stats import seed_aggregate
+from ncl_nav.nav.perception import perception_help, resolve_perception
+from ncl_nav.nav.shield import SHIELD_MODES
+from ncl_nav.rl.policy import resolve_policy
+
+#: Figures aggregated across seeds: (summary key, label, what a higher value means).
+METRICS = (
+    ("safe_success", "safe success %"),
+    ("success", "success %"),
+    ("collision", "collision %"),
+    ("chair_leg_contacts_per_100_encounters", "chair-leg contacts / 100 encounters"),
+    ("frozen", "frozen %"),
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SeedsConfig:
+    """``ncl-nav benchmark seeds``: each training seed's policy on the same episodes → per-seed rows,
+    IQM across seeds with stratified-bootstrap intervals."""
+
+    policies: tuple[str, ...] = field(
+        default=(), metadata={"help": "protocol a: one policy (file or run folder) per training seed, comma-separated"}
+    )
+    own_policies: tuple[str, ...] = field(
+        default=(), metadata={"help": "protocol b: PERCEPTION=PATH,... with one item per perception and seed"}
+    )
+    perceptions: tuple[str, ...] = field(
+        default=("ncl", "vision", "panet", "oracle"),
+        metadata={"help": f"protocol a's perceptions; {perception_help()}"},
+    )
+    shields: tuple[str, ...] = field(
+        default=("mask",),
+        metadata={"choices": SHIELD_MODES, "help": f"shield modes, comma-separated: {', '.join(SHIELD_MODES)}"},
+    )
+    suite: str | None = field(default="gauntlet", metadata={"help": "episode suite (name or .json); none: drawn"})
+    episodes: int = field(default=200, metadata={"min": 1, "help": "drawn episodes per configuration (no suite)"})
+    domains: str = field(default="novel", metadata={"help": "domains of the drawn episodes (no suite)"})
+    seed: int = field(default=0, metadata={"help": "first episode seed"})
+    strata: str = field(default="domain", metadata={"choices": ("domain", "tier"), "help": "the bootstrap's strata"})
+    workers: int = field(default=2, metadata={"min": 1, "help": "configurations run in parallel"})
+    max_steps: int = field(default=MAX_EPISODE_STEPS, metadata={"min": 1, "help": "episode step limit"})
+    sensors: str | None = field(
+        default=None, metadata={"choices": tuple(SENSOR_PRESETS), "help": "sensor preset (default: the policy's)"}
+    )
+    out: str = field(default="runs/seeds", metadata={"help": "output directory (finished configurations kept)"})
+
+    def __post_init__(self):
+        check_bounds(self)
+        if not self.policies and not self.own_policies:
+            raise ConfigError("give --policies (protocol a), --own-policies (protocol b) or both")
+        if self.suite is not None and self.suite != "none":
+            load_suite(self.suite)
+        if self.strata == "tier" and (self.suite is None or self.suite == "none"):
+            raise ConfigError("strata = 'tier' needs a suite with tiers; drawn episodes have domains only")
+        for p in self.perceptions:
+            resolve_perception(p)
+        self.own_map()
+
+    def own_map(self) -> dict[str, list[str]]:
+        """Protocol b's ``{perception: [policy per seed]}``."""
+        own: dict[str, list[str]] = {}
+        for item in self.own_policies:
+            name, _, path = item.partition("=")
+            if not path:
+                raise ConfigError(f"--own-policies item {item!r} must be PERCEPTION=PATH")
+            resolve_perception(name)
+            own.setdefault(name, []).append(path)
+        return own
+
+
+def _strata(run: dict, by: str) -> dict:
+    return run["by_tier"] if by == "tier" else run["by_domain"]
+
+
+def _value(summary: dict, key: str) -> float:
+    m = summary.get(key)
+    return float("nan") if m is None else float(m["value"])
+
+
+def run_seeds(config: SeedsConfig) -> dict:
+    """Run every seed's configurations, then aggregate; writes ``seeds.md`` and ``seeds.json``."""
+    from ncl_nav.experiments.safety import safety_matrix
+
+    suite = load_suite(config.suite) if config.suite not in (None, "none") else None
+    for pol in (*config.policies, *(p for ps in config.own_map().values() for p in ps)):
+        resolve_policy(pol)  # a missing policy fails before anything runs
+    common = dict(
+        shields=config.shields,
+        episodes=config.episodes,
+        domains=config.domains,
+        seed=config.seed,
+        workers=config.workers,
+        max_steps=config.max_steps,
+        sensors=config.sensors,
+        suite=suite,
+        resume_dir=Path(config.out) / "configs",
+        progress=True,
+    )
+    t0 = time.perf_counter()
+    rows = []
+    for i, pol in enumerate(config.policies):
+        report = safety_matrix({"*": pol}, config.perceptions, **common)
+        rows += [{"protocol": "a", "seed_index": i, "policy": str(pol), **r} for r in report["runs"]]
+    for perception, pols in config.own_map().items():
+        for i, pol in enumerate(pols):
+            report = safety_matrix({perception: pol}, (perception,), **common)
+            rows += [{"protocol": "b", "seed_index": i, "policy": str(pol), **r} for r in report["runs"]]
+    aggregates = []
+    groups = dict.fromkeys((r["protocol"], r["perception"], r["shield"]) for r in rows)
+    for protocol, perception, shield in groups:
+        same = [r for r in rows if (r["protocol"], r["perception"], r["shield"]) == (protocol, perception, shield)]
+        strata = list(dict.fromkeys(name for r in same for name in _strata(r, config.strata)))
+        figures = {}
+        for key, _ in METRICS:
+            matrix = [[_value(_strata(r, config.strata).get(s, {}), key) for s in strata] for r in same]
+            figures[key] = seed_aggregate(matrix)
+        aggregates.append(
+            {"protocol": protocol, "perception": perception, "shield": shield, "strata": strata, **figures}
+        )
+    report = {
+        "command": command_line() or "benchmark seeds",
+        "commit": git_commit(),
+        "date": time.strftime("%Y-%m-%d", time.gmtime()),
+        "seconds": time.perf_counter() - t0,
+        "suite": None if suite is None else {k: suite.get(k) for k in ("suite", "version", "command")},
+        "strata_by": config.strata,
+        "rows": [{k: v for k, v in r.items() if k != "episodes"} for r in rows],
+        "aggregates": aggregates,
+        "episodes": {f"{r['protocol']}/{r['perception']}/{r['shield']}/{r['seed_index']}": r["episodes"] for r in rows},
+    }
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "seeds.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
+    (out / "seeds.md").write_text(seeds_markdown(report) + "\n")
+    report["paths"] = {"markdown": str(out / "seeds.md"), "json": str(out / "seeds.json")}
+    return report
+
+
+def _fmt(m: dict) -> str:
+    return "–" if m["iqm"] != m["iqm"] else f"{m['iqm']:.1f} [{m['low']:.1f}, {m['high']:.1f}]"
+
+
+def seeds_markdown(report: dict) -> str:
+    """Per-seed rows, then the across-seed IQM table."""
+    head = " | ".join(label for _, label in METRICS)
+    lines = [
+        f"| protocol | perception | shield | seed | {head} |",
+        "|---|---|---|---|" + "---|" * len(METRICS),
+    ]
+    for r in report["rows"]:
+        s = r["summary"]
+        cells = [f"{_value(s, k):.1f}" if _value(s, k) == _value(s, k) else "–" for k, _ in METRICS]
+        lines.append(
+            f"| {r['protocol']} | {r['perception']} | {r['shield']} | {r['seed_index']} | {' | '.join(cells)} |"
+        )
+    lines += [
+        "",
+        f"**Across seeds**: interquartile mean over seeds × {report['strata_by']}s, 95 % stratified-bootstrap "
+        "interval in brackets",
+        "",
+        f"| protocol | perception | shield | seeds | {head} |",
+        "|---|---|---|---|" + "---|" * len(METRICS),
+    ]
+    for a in report["aggregates"]:
+        cells = [_fmt(a[k]) for k, _ in METRICS]
+        seeds = a[METRICS[0][0]]["seeds"]
+        lines.append(f"| {a['protocol']} | {a['perception']} | {a['shield']} | {seeds} | {' | '.join(cells)} |")
+    return "\n".join(lines)

@@ -1,0 +1,54 @@
+"""The benchmark over training seeds: one row per seed and protocol, IQM across seeds, a store
+shared by the seeds, and clear errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from envs.config import ConfigError
+from ncl_nav.experiments import safety
+from ncl_nav.experiments.seeds import SeedsConfig, run_seeds
+
+
+def test_two_seeds_in_both_protocols_give_per_seed_rows_and_an_aggregate(tmp_path, monkeypatch):
+    config = SeedsConfig(
+        policies=("random", ""),  # two "seeds": the random adversary and the shipped policy
+        own_policies=("vision=random",),
+        perceptions=("oracle",),
+        shields=("mask",),
+        suite="none",
+        episodes=2,
+        domains="lab,lobby",
+        max_steps=8,
+        workers=1,
+        out=str(tmp_path),
+    )
+    report = run_seeds(config)
+    rows = [(r["protocol"], r["perception"], r["seed_index"]) for r in report["rows"]]
+    assert rows == [("a", "oracle", 0), ("a", "oracle", 1), ("b", "vision", 0)]
+    (a, b) = report["aggregates"]
+    assert a["strata"] == ["lab", "lobby"] and a["safe_success"]["seeds"] == 2 and b["frozen"]["seeds"] == 1
+    assert a["collision"]["low"] <= a["collision"]["iqm"] <= a["collision"]["high"]
+    text = (tmp_path / "seeds.md").read_text()
+    assert "**Across seeds**" in text and "| b | vision | mask | 1 |" in text
+    assert json.loads((tmp_path / "seeds.json").read_text())["rows"][0]["policy"] == "random"
+    # Each seed's configuration was stored apart (the policy is in the key): a rerun runs none.
+    assert len(list((tmp_path / "configs").glob("*.json"))) == 3
+
+    def boom(*a, **k):
+        raise AssertionError("a stored configuration was run again")
+
+    monkeypatch.setattr(safety, "evaluate_policy", boom)
+    again = run_seeds(config)["aggregates"]
+    assert json.dumps(again) == json.dumps(report["aggregates"])  # NaN-safe: NaN where no leg was met
+
+
+def test_bad_seed_configs_are_one_line_errors():
+    with pytest.raises(ConfigError, match="give --policies"):
+        SeedsConfig()
+    with pytest.raises(ConfigError, match="must be PERCEPTION=PATH"):
+        SeedsConfig(own_policies=("ncl",))
+    with pytest.raises(ConfigError, match="strata = 'tier' needs a suite"):
+        SeedsConfig(policies=("random",), suite="none", strata="tier")
