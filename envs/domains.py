@@ -251,6 +251,22 @@ def load_domain_file(path: str | Path) -> Domain:
     return domain_from_dict(_read_document(path), source=str(path))
 
 
+def randomized_domains(
+    count: int = randomization.DEFAULT_COUNT,
+    seed: int = 0,
+    ranges: randomization.RandomizationRanges = randomization.RANGES,
+) -> list[Domain]:
+    """``count`` randomised domains of ``seed`` (:mod:`envs.randomization`), as the spec
+    ``randomized:<count>:<seed>`` resolves them."""
+    return [
+        domain_from_dict(
+            randomization.sample_domain_document(seed, i, LAYOUT_STYLES, FURNITURE_KINDS, MATERIALS, ranges),
+            source=f"randomized:{count}:{seed}",
+        )
+        for i in range(count)
+    ]
+
+
 def resolve_domains(spec: str | Domain | Iterable[str | Domain]) -> list[Domain]:
     """Expand a domain spec (names, groups, files, Domain objects; commas allowed) in order.
 
@@ -268,7 +284,7 @@ def resolve_domains(spec: str | Domain | Iterable[str | Domain]) -> list[Domain]
             if token in GROUPS:
                 out.extend(builtin_domain(n) for n in GROUPS[token])
             elif (drawn := randomization.parse_token(token)) is not None:
-                out.extend(randomization.randomized_domains(*drawn))
+                out.extend(randomized_domains(*drawn))
             elif token.endswith((".toml", ".json")) or "/" in token:
                 out.append(load_domain_file(token))
             else:

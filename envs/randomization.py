@@ -7,9 +7,11 @@ span the built-ins and go beyond them: layout style and size, furniture mix and 
 lighting from dim to sunlit, floor and wall appearance, and the lidar mount's misregistration.
 
 ``randomized`` (or ``randomized:N`` or ``randomized:N:SEED``) is accepted wherever a domain spec
-is (:func:`envs.domains.resolve_domains`): N domains (default :data:`DEFAULT_COUNT`) named
-``rand<SEED>-<i>``, the same for the same N and SEED. Each is an ordinary :class:`Domain`; write
-one out with ``Domain.to_dict`` to see or edit it as a file.
+is (:func:`envs.domains.resolve_domains`, which builds them with
+:func:`envs.domains.randomized_domains`): N domains (default :data:`DEFAULT_COUNT`) named
+``rand<SEED>-<i>``, the same for the same N and SEED. Each is an ordinary ``Domain``; write one
+out with ``Domain.to_dict`` to see or edit it as a file. This module draws the documents only,
+and sits below :mod:`envs.domains` (which passes it the schema's names).
 """
 
 from __future__ import annotations
@@ -21,8 +23,8 @@ import numpy as np
 from envs.config import ConfigError
 
 DEFAULT_COUNT = 32
-_KINDS_WITH_LEGS = ("desk_set", "dining_set", "chair", "stool", "table")
-_OTHER_KINDS = ("low_obstacle", "cabinet", "shelf", "person")
+#: Furniture with thin legs; every draw has one to four of these and one to four other kinds.
+LEGGED = frozenset({"desk_set", "dining_set", "chair", "stool", "table"})
 
 
 @dataclass(frozen=True)
@@ -63,13 +65,19 @@ def _weights(rng, names: tuple[str, ...], k_min: int, k_max: int) -> dict[str, f
     return {names[i]: round(float(rng.uniform(0.3, 3.0)), 2) for i in sorted(chosen)}
 
 
-def sample_domain_document(seed: int, index: int, ranges: RandomizationRanges = RANGES) -> dict:
-    """The domain file (as a dict) of randomised domain ``index`` of ``seed``."""
-    from envs.domains import FURNITURE_KINDS, LAYOUT_STYLES
-    from envs.textures import MATERIALS
-
+def sample_domain_document(
+    seed: int,
+    index: int,
+    styles: tuple[str, ...],
+    kinds: tuple[str, ...],
+    materials: tuple[str, ...],
+    ranges: RandomizationRanges = RANGES,
+) -> dict:
+    """The domain file (as a dict) of randomised domain ``index`` of ``seed``; ``styles``,
+    ``kinds`` and ``materials`` are the schema's layout styles, furniture kinds and floor
+    materials."""
     rng = np.random.default_rng([seed, index, 0x5EED])
-    style = LAYOUT_STYLES[int(rng.integers(len(LAYOUT_STYLES)))]
+    style = styles[int(rng.integers(len(styles)))]
     room = _span(rng, ranges.room_size, (1.0, 3.5), 30.0)
     door = [round(float(rng.uniform(1.3, 1.6)), 2), round(float(rng.uniform(1.7, 2.6)), 2)]
     door[1] = min(door[1], room[0] - 0.7)
@@ -82,7 +90,8 @@ def sample_domain_document(seed: int, index: int, ranges: RandomizationRanges = 
     ambient_lo = float(rng.uniform(*ranges.ambient))
     bright_lo = float(rng.uniform(*ranges.brightness))
     yaw = float(rng.uniform(*ranges.lidar_yaw_deg))
-    mix = _weights(rng, _KINDS_WITH_LEGS, 1, 4) | _weights(rng, _OTHER_KINDS, 1, 4)
+    legged = tuple(k for k in kinds if k in LEGGED)
+    mix = _weights(rng, legged, 1, 4) | _weights(rng, tuple(k for k in kinds if k not in LEGGED), 1, 4)
     leg_dark = float(rng.random()) < 0.5
     return {
         "name": f"rand{seed}-{index}",
@@ -99,7 +108,7 @@ def sample_domain_document(seed: int, index: int, ranges: RandomizationRanges = 
             "pillars": bool(style == "hall" and rng.random() < 0.5),
         },
         "floor": {
-            "materials": _weights(rng, MATERIALS, 1, 3),
+            "materials": _weights(rng, materials, 1, 3),
             "colors": _colors(rng, 3, 0.2, 0.85),
             "color_jitter": round(float(rng.uniform(0.02, 0.1)), 3),
             "contrast": _span(rng, (0.2, 0.9), (0.3, 0.8), 3.0),
@@ -121,7 +130,7 @@ def sample_domain_document(seed: int, index: int, ranges: RandomizationRanges = 
             "tint": round(float(rng.uniform(0.0, 0.15)), 3),
         },
         "furniture": {
-            "mix": {k: mix[k] for k in FURNITURE_KINDS if k in mix},
+            "mix": {k: mix[k] for k in kinds if k in mix},
             "density": _span(rng, ranges.density, (0.2, 0.7), 5.0),
             "arrangement": "rows" if rng.random() < 0.3 else "scatter",
             "leg_colors": _colors(rng, 3, 0.08, 0.35) if leg_dark else _colors(rng, 3, 0.5, 0.85),
@@ -154,13 +163,3 @@ def parse_token(token: str) -> tuple[int, int] | None:
             "(N >= 1 domains, SEED >= 0)"
         ) from None
     return count, seed
-
-
-def randomized_domains(count: int = DEFAULT_COUNT, seed: int = 0, ranges: RandomizationRanges = RANGES) -> list:
-    """``count`` randomised :class:`~envs.domains.Domain` objects of ``seed``."""
-    from envs.domains import domain_from_dict
-
-    return [
-        domain_from_dict(sample_domain_document(seed, i, ranges), source=f"randomized:{count}:{seed}")
-        for i in range(count)
-    ]

@@ -10,8 +10,8 @@ import pytest
 
 from envs.building import generate_building
 from envs.config import ConfigError
-from envs.domains import GROUPS, domain_from_dict, resolve_domains
-from envs.randomization import parse_token, randomized_domains
+from envs.domains import GROUPS, domain_from_dict, randomized_domains, resolve_domains
+from envs.randomization import parse_token
 
 UNSEEN = sorted((Path(__file__).resolve().parents[2] / "benchmarks" / "domains" / "unseen").glob("*.toml"))
 
