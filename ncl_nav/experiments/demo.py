@@ -3,9 +3,10 @@
 The chair-leg gauntlet (:mod:`ncl_nav.experiments.gauntlet`), on novel buildings: NCL and
 vision-only, each adapted from one labelled support frame per domain, drive the same gauntlet
 episodes with the shipped policy behind the mask shield; safe success and chair-leg contacts per
-100 encounters are printed side by side; then one episode on which the two differ is driven again
-by both and written as one MP4 with the two runs side by side (camera + mask + shield sweep +
-lidar + map) and a PNG of its last frame.
+100 encounters are printed side by side; then the episode on which the two differ most is written
+as one MP4 with the two runs side by side (camera + mask + shield sweep + lidar + map) and a PNG
+of its last frame. Every episode is filmed while it is measured (``films/``), so the video is the
+measured drive, not a replay; the perceptions run in parallel processes.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from ncl_nav.nav.shield import SHIELD_MODES
 class DemoConfig:
     """``ncl-nav demo``: the shipped policy with NCL and vision-only on the gauntlet → table, video, PNG."""
 
-    episodes: int = field(default=12, metadata={"min": 1, "help": "episodes per perception"})
+    episodes: int = field(default=10, metadata={"min": 1, "help": "episodes per perception"})
     suite: str | None = field(
         default="gauntlet",
         metadata={"help": "episode suite (spread over its tiers); empty: --episodes drawn from --domains"},
@@ -39,7 +40,8 @@ class DemoConfig:
     domains: str = field(default="novel", metadata={"help": "names, groups or domain files (without a suite)"})
     perceptions: tuple[str, ...] = field(default=("ncl", "vision"), metadata={"help": perception_help})
     shield: str = field(default="mask", metadata={"choices": SHIELD_MODES, "help": "safety shield"})
-    threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads"})
+    threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads, shared by the workers"})
+    workers: int = field(default=2, metadata={"min": 1, "help": "perceptions driven in parallel processes"})
     policy: str | None = field(default=None, metadata={"help": "policy (default: shipped)"})
     max_steps: int = field(default=MAX_EPISODE_STEPS, metadata={"min": 1, "help": "episode step limit"})
     out: str = field(default="runs/demo", metadata={"help": "output directory"})
@@ -73,75 +75,107 @@ def _differs(a: dict, b: dict) -> float:
     )
 
 
-def run_demo(config: DemoConfig) -> dict:
-    """Run the demo; writes ``episode.mp4`` and ``episode.png`` under ``config.out``."""
+def _drive(job: tuple) -> list[dict]:
+    """One perception through the plan (a worker process): the records, and every episode filmed
+    to ``<films>/<perception>-<index>.mp4`` as it is measured (so the video is the measured run)."""
     import gymnasium as gym
     import torch
 
     import ncl_nav  # noqa: F401
-    from ncl_nav.experiments.stats import summarise
     from ncl_nav.rl.policy import Policy, resolve_policy
 
-    torch.set_num_threads(config.threads)
+    perception, policy, plan, domains, shield, max_steps, threads, films = job
+    torch.set_num_threads(threads)
+    pol = Policy(resolve_policy(policy))
+    env = gym.make(
+        "NCLIndoorNav-v0",
+        config=pol.config.env_config,
+        sensors=pol.config.sensors,  # the sensors the policy was trained on
+        perception=resolve_perception(perception),
+        shield=shield,
+        domains=domains,
+        render_mode="rgb_array",
+        max_episode_steps=max_steps,
+    )
+    writer = {}
+
+    def film(index: int) -> None:
+        frame = _label(env.render(), perception)
+        if index not in writer:
+            writer.clear()
+            h, w = frame.shape[:2]
+            path = str(Path(films) / f"{perception}-{index}.mp4")
+            writer[index] = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), 10, (w, h))
+        writer[index].write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+
+    def close(_record) -> None:
+        for w in writer.values():
+            w.release()
+        writer.clear()
+
+    try:
+        return run_episodes(env, lambda o: pol.act(o, env.observation_space, env.action_space), plan, close, film)
+    finally:
+        close(None)
+        env.close()
+
+
+def _frames(path: Path) -> list[np.ndarray]:
+    cap, out = cv2.VideoCapture(str(path)), []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        out.append(frame)
+    cap.release()
+    return out
+
+
+def run_demo(config: DemoConfig) -> dict:
+    """Run the demo; writes ``episode.mp4`` and ``episode.png`` under ``config.out`` (and each
+    perception's episodes under ``films/``). The perceptions run in parallel processes."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from ncl_nav.experiments.stats import summarise
+
     out = Path(config.out)
-    out.mkdir(parents=True, exist_ok=True)
-    pol = Policy(resolve_policy(config.policy))
+    films = out / "films"
+    films.mkdir(parents=True, exist_ok=True)
     plan = demo_plan(config)
     if config.suite:
         domains = tuple(resolve_domains(",".join(dict.fromkeys(str(ep["domain"]) for _, ep in plan))))
     else:
         domains = tuple(resolve_domains(config.domains))
     t0 = time.perf_counter()
-    envs = {}
-    for p in config.perceptions:
-        envs[p] = gym.make(
-            "NCLIndoorNav-v0",
-            config=pol.config.env_config,
-            sensors=pol.config.sensors,  # the sensors the policy was trained on
-            perception=resolve_perception(p),
-            shield=config.shield,
-            domains=domains,
-            render_mode="rgb_array",
-            max_episode_steps=config.max_steps,
-        )
-    results, frames = {}, {p: [] for p in config.perceptions}
-    try:
-        for p, env in envs.items():
-            recs = run_episodes(env, lambda o, env=env: pol.act(o, env.observation_space, env.action_space), plan)
-            results[p] = {"summary": summarise(recs), "episodes": recs}
-        # The episode the perceptions disagree on most, driven again (same seed: same run) on camera.
-        first, *rest = config.perceptions
-        pick = max(
-            range(len(plan)),
-            key=lambda i: sum(_differs(results[first]["episodes"][i], results[q]["episodes"][i]) for q in rest),
-        )
-        replay = {}
-        for p, env in envs.items():
-            (replay[p],) = run_episodes(
-                env,
-                lambda o, env=env: pol.act(o, env.observation_space, env.action_space),
-                [plan[pick]],
-                on_step=lambda i, env=env, p=p: frames[p].append(_label(env.render(), p)),
-            )
-        # The filmed drive should be the measured one; a physics state carried over could differ.
-        same = all(
-            (replay[p]["steps"], replay[p]["safe_success"])
-            == (results[p]["episodes"][pick]["steps"], results[p]["episodes"][pick]["safe_success"])
-            for p in envs
-        )
-    finally:
-        for env in envs.values():
-            env.close()
+    workers = min(config.workers, len(config.perceptions))
+    threads = max(1, config.threads // workers)
+    jobs = [
+        (p, config.policy, plan, domains, config.shield, config.max_steps, threads, str(films))
+        for p in config.perceptions
+    ]
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as ex:
+            records = list(ex.map(_drive, jobs))
+    else:
+        records = [_drive(j) for j in jobs]
+    results = {p: {"summary": summarise(r), "episodes": r} for p, r in zip(config.perceptions, records)}
+    # The episode the perceptions disagree on most, side by side.
+    first, *rest = config.perceptions
+    pick = max(
+        range(len(plan)),
+        key=lambda i: sum(_differs(results[first]["episodes"][i], results[q]["episodes"][i]) for q in rest),
+    )
+    clips = [_frames(films / f"{p}-{pick}.mp4") for p in config.perceptions]
+    n = max(len(c) for c in clips)
+    side = [np.concatenate([c[min(i, len(c) - 1)] for c in clips], axis=1) for i in range(n)] if n else []
     video = out / "episode.mp4"
-    n = max(len(f) for f in frames.values())
-    side = [np.concatenate([fs[min(i, len(fs) - 1)] for fs in frames.values()], axis=1) for i in range(n)] if n else []
     if side:
         h, w = side[0].shape[:2]
         writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 10, (w, h))
         for f in side:
-            writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+            writer.write(f)
         writer.release()
-        cv2.imwrite(str(out / "episode.png"), cv2.cvtColor(side[-1], cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(out / "episode.png"), side[-1])
     seed, item = plan[pick]
     return {
         "results": results,
@@ -149,12 +183,7 @@ def run_demo(config: DemoConfig) -> dict:
         "video": str(video),
         "png": str(out / "episode.png"),
         "frames": len(side),
-        "filmed": {
-            "index": pick,
-            "seed": seed,
-            "tier": item.get("tier") if isinstance(item, dict) else None,
-            "replay_matches": same,
-        },
+        "filmed": {"index": pick, "seed": seed, "tier": item.get("tier") if isinstance(item, dict) else None},
         "plan": [(s, d.get("domain") if isinstance(d, dict) else getattr(d, "name", d)) for s, d in plan],
     }
 
@@ -186,6 +215,4 @@ def report_lines(result: dict) -> list[str]:
         + (f", tier {f['tier']}" if f["tier"] else "")
         + f", side by side) and {result['png']} in {result['seconds']:.0f} s"
     )
-    if not f["replay_matches"]:
-        lines.append("note: the filmed drive differs from the measured one (steps or outcome)")
     return lines

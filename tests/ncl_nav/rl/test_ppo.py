@@ -181,6 +181,9 @@ def test_demo_at_toy_scale(tiny_policy, tmp_path):
     left, right = np.split(png, 2, axis=1)  # two runs side by side: vision's mask is not oracle's
     assert left.shape == right.shape and (left != right).any()
     assert "safe success" in report_lines(result)[0] and "chair-leg contacts" in report_lines(result)[0]
+    # The film is the measured drive: one frame per measured step, from each perception's own clip.
+    assert result["frames"] == max(r["episodes"][0]["steps"] for r in result["results"].values())
+    assert (tmp_path / "films" / "vision-0.mp4").is_file() and (tmp_path / "films" / "oracle-0.mp4").is_file()
 
 
 def test_demo_drives_gauntlet_episodes_spread_over_the_suite(tiny_policy, tmp_path):
