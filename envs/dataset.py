@@ -49,7 +49,10 @@ class DatasetConfig:
 
     domains: str = field(
         default="office,lab",
-        metadata={"help": "built-in names, groups (base, novel, all) or .toml/.json domain files, comma-separated"},
+        metadata={
+            "help": "built-in names, groups (base, novel, all), .toml/.json domain files or "
+            "randomized[:N[:SEED]], comma-separated"
+        },
     )
     samples: int = field(default=1000, metadata={"min": 1, "help": "total frames (split evenly over domains)"})
     resolution: tuple[int, int] = field(

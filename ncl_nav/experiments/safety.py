@@ -35,7 +35,7 @@ from ncl_nav.rl.policy import RANDOM, resolve_policy
 
 #: The perceptions the safety matrix compares by default.
 DEFAULT_PERCEPTIONS = ("ncl", "vision", "panet", "oracle")
-_DOMAINS_HELP = "names, groups (base, novel, all) or .toml/.json domain files, comma-separated"
+_DOMAINS_HELP = "names, groups (base, novel, all), .toml/.json domain files or randomized[:N[:SEED]], comma-separated"
 
 
 @dataclass(frozen=True, kw_only=True)

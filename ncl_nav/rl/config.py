@@ -42,7 +42,10 @@ class TrainConfig:
     env_config: str = field(
         default="fast", metadata={"flag": "--config", "choices": lambda: tuple(PRESETS), "help": "env preset"}
     )
-    domains: str = field(default="base", metadata={"help": "training domains (names, groups or domain files)"})
+    domains: str = field(
+        default="base",
+        metadata={"help": "training domains (names, groups, domain files, or randomized[:N[:SEED]]: N drawn domains)"},
+    )
     sensors: str = field(
         default=DEFAULT_SENSORS, metadata={"choices": tuple(SENSOR_PRESETS), "help": "sensor preset of the env"}
     )
