@@ -137,6 +137,13 @@ class TablesRun:
         metadata={"help": "also write the Fig. 5 layout (vision_p2p, ncl_p2p, ncl on the ablation fusion) to this PNG"},
     )
     figure_rows: int = field(default=4, metadata={"min": 1, "help": "rows of --figure"})
+    methods: tuple[str, ...] = field(
+        default=(),
+        metadata={
+            "help": "evaluate only these methods' rows (e.g. bam,ncl; default: all), so that processes can share "
+            "a table; a table is written once every row is evaluated or stored in <out>/.rows"
+        },
+    )
     threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads"})
     out: str = field(default="runs/fss/tables", metadata={"help": "directory for <table>.md and <table>.json"})
     quiet: bool = field(default=False, metadata={"help": "no progress output"})
@@ -476,8 +483,19 @@ def run_tables(run: TablesRun) -> dict:
     for t in s.tables:
         spec = TABLES[t]
         settings = ["same"] if spec.kind == "plain" else yaw_offsets if spec.kind == "yaw" else list(SUPPORTS)
-        rows, table_start = [], time.perf_counter()
+        rows, table_start, left = [], time.perf_counter(), []
         for name, label in s.rows_of[t]:
+            if run.methods and name not in run.methods and name.split("@")[0] not in run.methods:
+                wanted = (
+                    [(k, "same", 0.0) for k in s.shots_of[t]]
+                    if spec.kind == "plain"
+                    else [(1, "same", y) for y in yaw_offsets]
+                    if spec.kind == "yaw"
+                    else [(1, sup, 0.0) for sup in SUPPORTS]
+                )
+                if not all(stored(name, *w).is_file() for w in wanted):
+                    left.append(name)  # another process's row, not stored yet
+                    continue
             if spec.kind == "plain":
                 results = {"same": rows_for(name, s.shots_of[t])}
             elif spec.kind == "yaw":
@@ -493,6 +511,9 @@ def run_tables(run: TablesRun) -> dict:
                     "weights": store.used[name],
                 }
             )
+        if left:
+            log(f"{t}: not written; rows {', '.join(left)} are outside --methods and not stored yet")
+            continue
         report = {
             "table": t,
             "spec": {**dataclasses.asdict(spec), "shots": list(s.shots_of[t])},

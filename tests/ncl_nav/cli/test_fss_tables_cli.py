@@ -274,3 +274,19 @@ def test_a_rerun_reuses_every_stored_row(tables_run, capsys):
     after = json.loads((out / "main.json").read_text())["rows"]
     assert [r["results"] for r in after] == [r["results"] for r in before]  # the weights now load, not pretrain
     assert sorted((out / ".rows").glob("*.json")) == stored
+
+
+def test_methods_splits_a_table_between_processes_and_it_is_written_once_complete(tables_run, tmp_path, capsys):
+    root, wdir, _, _ = tables_run
+    out = tmp_path / "split"
+    base = ["fss", "tables", "--table", "contrastive", "--data", str(root), "--base-data", str(root)]
+    base += ["--weights-dir", str(wdir), "--out", str(out), *[a for a in TOY if a != "--quiet"]]
+    assert main([*base, "--methods", "ncl"]) == 0  # one process: NCL's row only
+    text = capsys.readouterr()
+    assert "evaluating ncl@dformer" in text.err and "ncl_p2p" not in text.err.split("not written")[0]
+    assert "contrastive: not written" in text.err and not (out / "contrastive.md").exists()
+    assert main([*base, "--methods", "ncl_p2p"]) == 0  # the other: its row, then NCL's from the store
+    text = capsys.readouterr()
+    assert "evaluating ncl_p2p@dformer" in text.err and "evaluating ncl@dformer" not in text.err
+    rows = json.loads((out / "contrastive.json").read_text())["rows"]
+    assert [r["method"] for r in rows] == ["ncl_p2p@dformer", "ncl@dformer"]
