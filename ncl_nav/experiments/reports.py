@@ -97,6 +97,7 @@ def markdown(report: dict) -> str:
                     f"| {r['perception']} | {r['shield']} | {name} | {s['episodes']} | {_cell(s['success'])} | "
                     f"{_pct(s, 'safe_success')} | {_cell(s['collision'])} | {_leg(s)} | {_pct(s, 'frozen')} |"
                 )
+    lines += collision_lines(report)
     if report.get("paired"):
         lines += [
             "",
@@ -115,6 +116,41 @@ def markdown(report: dict) -> str:
                 f"{c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}] | {c['p']:.3g} |"
             )
     return "\n".join(lines)
+
+
+_CELL = {-1: "unknown", 0: "free", 1: "obstacle"}
+
+
+def collision_lines(report: dict, limit: int = 40) -> list[str]:
+    """Each collision's first contact (runs with a shield; at most ``limit`` rows): where, what,
+    how fast, and what the shield's costmap held there — the remaining-collision analysis."""
+    rows = []
+    for r in report["runs"]:
+        if r["shield"] == "none":
+            continue
+        for e in r["episodes"]:
+            c = e.get("first_contact")
+            if c:
+                rows.append((r, e, c))
+    if not rows:
+        return []
+    lines = [
+        "",
+        f"**Collisions** — the first contact of each collision episode with a shield ({len(rows)}"
+        + (f", the first {limit} shown" if len(rows) > limit else "")
+        + "): the costmap *held* the obstacle when a lethal cell lay within 0.1 m of the contact point",
+        "",
+        "| perception | shield | domain | tier | seed | class | step | speed m/s | shield stepped in | held cells "
+        "| camera / lidar cell |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r, e, c in rows[:limit]:
+        lines.append(
+            f"| {r['perception']} | {r['shield']} | {e['domain']} | {e.get('tier') or '–'} | {e['seed']} | "
+            f"{c['class']} | {c['step']} | {c['speed']:.2f} | {'yes' if c['shield_intervened'] else 'no'} | "
+            f"{c['held_cells']} | {_CELL.get(c['cell_camera'], '?')} / {_CELL.get(c['cell_lidar'], '?')} |"
+        )
+    return lines
 
 
 #: Bar groups of the plot: every contact, then contacts by class (an episode counts once per class).

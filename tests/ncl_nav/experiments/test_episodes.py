@@ -72,3 +72,16 @@ def test_the_safety_benchmark_takes_the_random_policy(tmp_path):
     assert run["policy"] == "random" and len(run["episodes"]) == 2
     assert {"timed_out", "frozen"} <= set(run["summary"])
     assert "frozen %" in (tmp_path / "safety.md").read_text()
+
+
+def test_the_report_lists_each_shielded_collision_with_what_the_costmap_held():
+    from ncl_nav.experiments.reports import collision_lines
+
+    contact = {"class": "chair_leg", "step": 40, "speed": 0.31, "shield_intervened": True, "held_cells": 0}
+    contact |= {"cell_camera": -1, "cell_lidar": 0}
+    episodes = [{"domain": "lab", "seed": 3, "tier": "open", "first_contact": contact}, {"first_contact": None}]
+    report = {"runs": [{"perception": "oracle", "shield": "mask", "episodes": episodes}]}
+    lines = collision_lines(report)
+    assert "(1)" in lines[1] and lines[-1].endswith("| chair_leg | 40 | 0.31 | yes | 0 | unknown / free |")
+    report["runs"][0]["shield"] = "none"  # without a shield nothing was meant to stop it
+    assert collision_lines(report) == []
