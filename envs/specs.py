@@ -225,8 +225,16 @@ class RobotConfig:
 
     @property
     def footprint(self) -> tuple[float, float]:
-        """(length, width) of the outer footprint, wheels included."""
+        """(length, width) of the outer footprint, wheels included (as drawn: wheel width)."""
         return (max(self.chassis_size[0], self.wheel_base + 2 * self.wheel_radius), self.track + self.wheel_width)
+
+    @property
+    def collision_footprint(self) -> tuple[float, float]:
+        """(length, width) of what the physics can touch: the wheels' collision shapes are spheres
+        (a stable skid-steer contact in Bullet), which bulge ``wheel_radius`` sideways from each
+        wheel centre, past the drawn wheel width. The shield sweeps this."""
+        length, width = self.footprint
+        return (length, max(width, self.chassis_size[1], self.track + 2 * self.wheel_radius))
 
     @property
     def radius(self) -> float:

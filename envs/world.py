@@ -82,6 +82,7 @@ class World:
         configure_physics(self.client, physics_hz)
         self._classes: dict[int, list[int]] = {}
         self.floor_bodies: set[int] = set()
+        self.last_contacts: dict[tuple[int, int], tuple[float, float]] = {}  # of the last step()
         self._build_floors()
         self._build_walls()
         self.object_bodies = [self._add(*spawn(self.client, o)) for o in building.objects]
@@ -251,14 +252,18 @@ class World:
         Returns the (body, link) pairs the robot touched during the period (floor excluded).
         """
         self.robot.command(v, omega)
-        touched: set[tuple[int, int]] = set()
+        touched: dict[tuple[int, int], tuple[float, float]] = {}
         dt = 1.0 / self.physics_hz
         for _ in range(self.physics_hz // self.control_hz):
             self.robot.update(dt)
             p.stepSimulation(physicsClientId=self.client)
-            touched.update(self.robot.contacts(self.floor_bodies))
+            for body, link, x, y in self.robot.contact_points(self.floor_bodies):
+                touched.setdefault((body, link), (x, y))
             self.time += dt
             self._record_pose()
+        # Where each part was first touched (world xy, on its surface): a contact that ended
+        # within the period is gone from the simulator by its end.
+        self.last_contacts = touched
         return sorted(touched)
 
     def latest_scan(self, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray, float]:

@@ -83,16 +83,17 @@ class _Legs:
 HELD_RADIUS = 0.1
 
 
-def _contact_record(base, info: dict, step: int, speed: float) -> dict:
+def _contact_record(base, info: dict, step: int, speed: float, held_before: np.ndarray) -> dict:
     """What a collision looked like: class, step, the robot's speed, whether the shield stepped in,
-    and what the shield's costmap held where the robot touched (the lethal cells within
-    :data:`HELD_RADIUS` of the contact, and the camera/lidar layer states of its cell) — a
-    contact with nothing held is perception's (or the costmap's) miss; one with the obstacle held
-    is the shield's."""
+    and what the shield's costmap held where the robot touched: the lethal cells within
+    :data:`HELD_RADIUS` of the contact before the step (``held_before``: what the verdict was
+    made on) and after it, and the camera/lidar layer states of its cell after it. A contact with
+    nothing held before is the perception's (or the costmap's) miss; one held before and let
+    through is the sweep's."""
     world, shield = base.world, base.shield
-    points = world.robot.contact_points(world.floor_bodies)
+    points = list(world.last_contacts.values())  # where each part was first touched in the step
     state = world.robot.state()
-    xy = (points[0][2], points[0][3]) if points else (state.x, state.y)
+    xy = points[0] if points else (state.x, state.y)
     costmap = shield.costmap
     camera, lidar = costmap.value_at(xy)
     return {
@@ -103,6 +104,7 @@ def _contact_record(base, info: dict, step: int, speed: float) -> dict:
         "shield_intervened": bool(info["shield_intervened"]),
         "xy": [round(float(xy[0]), 3), round(float(xy[1]), 3)],
         "located": bool(points),
+        "held_before": int((np.hypot(*(held_before - np.asarray(xy)).T) <= HELD_RADIUS).sum()),
         "held_cells": int(len(costmap.obstacle_points(xy, HELD_RADIUS))) if shield.config.mode != "none" else 0,
         "cell_camera": camera,
         "cell_lidar": lidar,
@@ -136,13 +138,16 @@ def run_episodes(
         interventions, classes, touched, t0, steps = 0, set(), set(), time.perf_counter(), 0
         trail = deque([(state.x, state.y)], maxlen=FREEZE_STEPS + 1)
         first_contact = None
+        shielded = base.shield.config.mode != "none"
         while True:
             speed = state.v
+            # What the shield's verdict this step is made on, near the robot (for a contact's record).
+            before = base.shield.costmap.obstacle_points((state.x, state.y), 1.5) if shielded else np.zeros((0, 2))
             obs, _, terminated, truncated, info = env.step(act(obs))
             steps += 1
             interventions += int(info["shield_intervened"])
             if info["collision"] and first_contact is None:
-                first_contact = _contact_record(base, info, steps, speed)
+                first_contact = _contact_record(base, info, steps, speed, before)
             classes.update(info.get("collision_classes", []))
             touched.update((c, b, link) for c, b, link in info.get("contacts", []) if c in LEG_CLASSES)
             state = base.world.robot.state()

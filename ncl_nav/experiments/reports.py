@@ -138,17 +138,19 @@ def collision_lines(report: dict, limit: int = 40) -> list[str]:
         "",
         f"**Collisions** — the first contact of each collision episode with a shield ({len(rows)}"
         + (f", the first {limit} shown" if len(rows) > limit else "")
-        + "): the costmap *held* the obstacle when a lethal cell lay within 0.1 m of the contact point",
+        + "): the costmap *held* the obstacle when a lethal cell lay within 0.1 m of the contact point, "
+        "before the step (what the shield judged) and after it",
         "",
-        "| perception | shield | domain | tier | seed | class | step | speed m/s | shield stepped in | held cells "
-        "| camera / lidar cell |",
+        "| perception | shield | domain | tier | seed | class | step | speed m/s | shield stepped in "
+        "| held before / after | camera / lidar cell |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r, e, c in rows[:limit]:
         lines.append(
             f"| {r['perception']} | {r['shield']} | {e['domain']} | {e.get('tier') or '–'} | {e['seed']} | "
             f"{c['class']} | {c['step']} | {c['speed']:.2f} | {'yes' if c['shield_intervened'] else 'no'} | "
-            f"{c['held_cells']} | {_CELL.get(c['cell_camera'], '?')} / {_CELL.get(c['cell_lidar'], '?')} |"
+            f"{c.get('held_before', '?')} / {c['held_cells']} | "
+            f"{_CELL.get(c['cell_camera'], '?')} / {_CELL.get(c['cell_lidar'], '?')} |"
         )
     return lines
 

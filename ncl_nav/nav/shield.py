@@ -44,6 +44,10 @@ class ShieldConfig:
     horizon: float = field(default=1.0, metadata={"min": 0.05, "max": 10.0})  # seconds of motion swept
     samples: int = field(default=11, metadata={"min": 2})  # poses along the sweep
     margin: float = field(default=0.05, metadata={"min": 0.0, "max": 1.0})  # metres added around the footprint
+    # Seconds the robot keeps its current (v, ω) before a new command takes hold (its velocity
+    # loop needs about one 0.1 s control period to reach a command, e.g. 9 cm to stop from 1 m/s):
+    # every sweep starts with it, so "turn in place" at speed is judged with the drift it has.
+    latency: float = field(default=0.1, metadata={"min": 0.0, "max": 1.0})
     # The shield's own precision: the mask is reduced to this grid (width, height) before its
     # blocked cells are projected onto the floor; a cell is free only if all its pixels are. None:
     # every pixel (a coarser grid marks the floor in front of an obstacle with the cell's near part,
@@ -72,13 +76,17 @@ class Shield:
 
     def __init__(self, config: ShieldConfig, camera: CameraConfig, robot: RobotConfig, lidar: LidarConfig):
         self.config, self.camera, self.robot, self.lidar = config, camera, robot, lidar
-        length, width = robot.footprint
+        # What the physics can touch (the wheels' sphere shapes included), not the drawn footprint.
+        length, width = robot.collision_footprint
         self.half = (length / 2 + config.margin, width / 2 + config.margin)
         self.cells = tuple(config.cells) if config.cells else (camera.width, camera.height)
         self._ground = self._mask_ground_points(self.cells, config.cell_samples)
         self.costmap = RollingCostmap(config.costmap_size, config.costmap_resolution)
         # Only obstacles the longest sweep can reach matter to a verdict.
-        self._reach = config.horizon * robot.max_linear + math.hypot(*self.half) + config.costmap_resolution
+        # (The velocity loop overshoots max_linear by up to ~15 %.)
+        travel = (config.horizon + config.latency) * 1.2 * robot.max_linear
+        self._reach = travel + math.hypot(*self.half) + config.costmap_resolution
+        self.velocity = (0.0, 0.0)  # the robot's measured (v, ω) when the next verdict is made
         self._points = np.zeros((0, 2))  # obstacle cell centres near the robot, world frame
         self.mount_yaw, self.mount_xy = 0.0, np.zeros(2)  # the lidar's calibrated mount (base frame)
         self.last_sweep: np.ndarray | None = None  # (samples, 3) poses of the last verdict
@@ -146,13 +154,12 @@ class Shield:
             state = np.where(grid, 1, np.where(edge, 0, -1)).reshape(-1)[cell]  # 1 free, 0 mark, -1 nothing
             costmap.update_camera(_to_world(ground[state >= 0], pose), state[state >= 0] == 1)
         # The robot stands on its footprint: nothing can be there (nav2's footprint clearing).
-        costmap.clear_box(pose, self.robot.footprint[0] / 2, self.robot.footprint[1] / 2)
+        costmap.clear_box(pose, *(v / 2 for v in self.robot.collision_footprint))
         # Gathered once per observation: filter() checks up to eight candidates against it.
         self._points = costmap.obstacle_points(pose[:2], self._reach)
 
-    def sweep(self, v: float, omega: float, pose) -> np.ndarray:
-        """Poses (samples × 3, world frame) of the unicycle model over the horizon."""
-        t = np.linspace(0.0, self.config.horizon, self.config.samples)
+    @staticmethod
+    def _arc(v: float, omega: float, pose, t: np.ndarray) -> np.ndarray:
         x, y, yaw = pose
         th = yaw + omega * t
         if abs(omega) < 1e-6:
@@ -161,6 +168,19 @@ class Shield:
             px = x + v / omega * (np.sin(th) - math.sin(yaw))
             py = y - v / omega * (np.cos(th) - math.cos(yaw))
         return np.stack([px, py, th], axis=1)
+
+    def sweep(self, v: float, omega: float, pose) -> np.ndarray:
+        """Poses (samples × 3, world frame) of the unicycle model: the robot's current velocity
+        (:attr:`velocity`) for ``latency`` seconds, then (v, ω) over the horizon."""
+        c = self.config
+        first = pose
+        parts = []
+        if c.latency > 0:
+            lag = self._arc(*self.velocity, pose, np.linspace(0.0, c.latency, 3))
+            parts.append(lag[:-1])
+            first = tuple(lag[-1])
+        parts.append(self._arc(v, omega, first, np.linspace(0.0, c.horizon, c.samples)))
+        return np.concatenate(parts)
 
     def admissible(self, v: float, omega: float, pose) -> bool:
         """True if no obstacle point lies in the footprint swept by (v, ω)."""
@@ -176,9 +196,11 @@ class Shield:
         lx, ly = c * dx + s * dy, -s * dx + c * dy
         return not bool(((np.abs(lx) <= self.half[0]) & (np.abs(ly) <= self.half[1])).any())
 
-    def filter(self, v: float, omega: float, pose, goal_xy) -> tuple[float, float, bool]:
+    def filter(self, v: float, omega: float, pose, goal_xy, velocity=None) -> tuple[float, float, bool]:
         """(v, ω, intervened): the command if admissible, else the most goal-directed
-        admissible candidate (ending nearest the goal), else stop."""
+        admissible candidate (ending nearest the goal), else stop. ``velocity``: the robot's
+        measured (v, ω) now (default: at rest)."""
+        self.velocity = (0.0, 0.0) if velocity is None else (float(velocity[0]), float(velocity[1]))
         self.last_sweep = self.sweep(v, omega, pose)
         self.last_intervened = not self.admissible(v, omega, pose)
         if not self.last_intervened:

@@ -28,7 +28,7 @@ def test_full_speed_ahead_without_a_shield_hits_something_and_the_contact_is_des
     for r in hits:
         c = r["first_contact"]
         assert c["class"] in r["collision_classes"] and c["speed"] > 0.2 and c["located"]
-        assert c["held_cells"] == 0 and not c["shield_intervened"]  # no shield: nothing is held
+        assert c["held_cells"] == c["held_before"] == 0 and not c["shield_intervened"]  # no shield: nothing held
         assert not r["timed_out"] and not r["frozen"]
     assert all(r["first_contact"] is None for r in records if not r["collision"])
 
@@ -78,10 +78,11 @@ def test_the_report_lists_each_shielded_collision_with_what_the_costmap_held():
     from ncl_nav.experiments.reports import collision_lines
 
     contact = {"class": "chair_leg", "step": 40, "speed": 0.31, "shield_intervened": True, "held_cells": 0}
+    contact["held_before"] = 2
     contact |= {"cell_camera": -1, "cell_lidar": 0}
     episodes = [{"domain": "lab", "seed": 3, "tier": "open", "first_contact": contact}, {"first_contact": None}]
     report = {"runs": [{"perception": "oracle", "shield": "mask", "episodes": episodes}]}
     lines = collision_lines(report)
-    assert "(1)" in lines[1] and lines[-1].endswith("| chair_leg | 40 | 0.31 | yes | 0 | unknown / free |")
+    assert "(1)" in lines[1] and lines[-1].endswith("| chair_leg | 40 | 0.31 | yes | 2 / 0 | unknown / free |")
     report["runs"][0]["shield"] = "none"  # without a shield nothing was meant to stop it
     assert collision_lines(report) == []

@@ -286,3 +286,25 @@ def test_a_jump_past_the_whole_costmap_window_forgets_everything():
         assert len(c.obstacle_points()) == 0
         c.update_lidar(xy, np.array([[xy[0] + 1.0, xy[1]]]), np.array([True]))
         assert np.allclose(c.obstacle_points(), [[xy[0] + 1.025, xy[1] + 0.025]], atol=0.03)
+
+
+def test_the_sweep_covers_what_the_physics_can_touch_the_wheels_spheres_included():
+    robot = RobotConfig()
+    length, width = robot.collision_footprint
+    assert width == pytest.approx(robot.track + 2 * robot.wheel_radius) and width > robot.footprint[1]
+    s = _shield()
+    side = np.full(360, 5.0, np.float32)
+    side[90] = width / 2 + 0.02 - LidarConfig().mount_xy[1]  # a post 2 cm beside the wheel spheres' bulge
+    s.observe(FREE, side, (0.0, 0.0, 0.0))
+    assert not s.admissible(0.5, 0.0, (0.0, 0.0, 0.0))  # the drawn footprint alone would pass it
+
+
+def test_a_turn_in_place_at_speed_is_judged_with_the_drift_before_the_turn_takes_hold():
+    s = _shield("lidar")
+    half = np.hypot(*(np.array(RobotConfig().collision_footprint) / 2 + ShieldConfig().margin))
+    scan = CLEAR_SCAN.copy()
+    scan[0] = half + 0.04 - LidarConfig().mount_xy[0]  # a leg 4 cm beyond the turning footprint's reach
+    s.observe(FREE, scan, (0.0, 0.0, 0.0))
+    assert s.admissible(0.0, 1.0, (0.0, 0.0, 0.0))  # at rest, turning in place is fine
+    v, w, stepped_in = s.filter(0.0, 1.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0), velocity=(1.0, 0.0))
+    assert stepped_in  # at 1 m/s the robot drifts 10 cm into the leg before the turn takes hold
