@@ -183,7 +183,10 @@ class Shield:
         return np.concatenate(parts)
 
     def admissible(self, v: float, omega: float, pose) -> bool:
-        """True if no obstacle point lies in the footprint swept by (v, ω)."""
+        """True if no obstacle point lies in the footprint swept by (v, ω). An obstacle already
+        inside the margin now is checked against the bare footprint only, so the robot may turn or
+        back away from it (with the margin everywhere, every candidate, even stopping, would
+        fail, and the robot would freeze for good)."""
         if self.config.mode == "none":
             return True
         points = self._points
@@ -193,8 +196,16 @@ class Shield:
         dx = points[None, :, 0] - poses[:, None, 0]
         dy = points[None, :, 1] - poses[:, None, 1]
         c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
-        lx, ly = c * dx + s * dy, -s * dx + c * dy
-        return not bool(((np.abs(lx) <= self.half[0]) & (np.abs(ly) <= self.half[1])).any())
+        lx, ly = np.abs(c * dx + s * dy), np.abs(-s * dx + c * dy)
+        hx, hy = self.half
+        m = self.config.margin
+        x0, y0, yaw0 = pose
+        c0, s0 = math.cos(yaw0), math.sin(yaw0)
+        px, py = points[:, 0] - x0, points[:, 1] - y0
+        close = (np.abs(c0 * px + s0 * py) <= hx) & (np.abs(-s0 * px + c0 * py) <= hy)  # in the margin now
+        limit_x = np.where(close, hx - m, hx)[None, :]
+        limit_y = np.where(close, hy - m, hy)[None, :]
+        return not bool(((lx <= limit_x) & (ly <= limit_y)).any())
 
     def filter(self, v: float, omega: float, pose, goal_xy, velocity=None) -> tuple[float, float, bool]:
         """(v, ω, intervened): the command if admissible, else the most goal-directed
@@ -215,13 +226,23 @@ class Shield:
             (0.0, rc.max_angular),
             (0.0, -rc.max_angular),
         ]
+        # Standing still is the last resort: a policy that keeps pushing into an obstacle would stand
+        # there for good. Backing up comes before it, and only when nothing ahead or in place is
+        # admissible (the camera does not see behind; the costmap's lidar layer and memory do):
+        # nav2's back-up recovery.
+        moving = [(cv, cw) for cv, cw in candidates if abs(cv) > 1e-6 or abs(cw) > 1e-6]
+        back = -0.25 * rc.max_linear
+        reverse = [(back, 0.0), (back, 0.5 * rc.max_angular), (back, -0.5 * rc.max_angular)]
         best, best_d = (0.0, 0.0), math.inf
-        for cv, cw in candidates:
-            if self.admissible(cv, cw, pose):
-                end = self.sweep(cv, cw, pose)[-1]
-                d = math.hypot(goal_xy[0] - end[0], goal_xy[1] - end[1]) - 0.1 * math.cos(
-                    math.atan2(goal_xy[1] - end[1], goal_xy[0] - end[0]) - end[2]
-                )
-                if d < best_d:
-                    best, best_d = (cv, cw), d
+        for group in (moving, reverse):
+            for cv, cw in group:
+                if self.admissible(cv, cw, pose):
+                    end = self.sweep(cv, cw, pose)[-1]
+                    d = math.hypot(goal_xy[0] - end[0], goal_xy[1] - end[1]) - 0.1 * math.cos(
+                        math.atan2(goal_xy[1] - end[1], goal_xy[0] - end[0]) - end[2]
+                    )
+                    if d < best_d:
+                        best, best_d = (cv, cw), d
+            if best_d < math.inf:
+                break
         return best[0], best[1], True

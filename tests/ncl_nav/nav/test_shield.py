@@ -289,14 +289,29 @@ def test_a_jump_past_the_whole_costmap_window_forgets_everything():
 
 
 def test_the_sweep_covers_what_the_physics_can_touch_the_wheels_spheres_included():
-    robot = RobotConfig()
+    robot, margin = RobotConfig(), ShieldConfig().margin
     length, width = robot.collision_footprint
     assert width == pytest.approx(robot.track + 2 * robot.wheel_radius) and width > robot.footprint[1]
-    s = _shield()
-    side = np.full(360, 5.0, np.float32)
-    side[90] = width / 2 + 0.02 - LidarConfig().mount_xy[1]  # a post 2 cm beside the wheel spheres' bulge
-    s.observe(FREE, side, (0.0, 0.0, 0.0))
-    assert not s.admissible(0.5, 0.0, (0.0, 0.0, 0.0))  # the drawn footprint alone would pass it
+    # A post ahead-left, outside the drawn footprint and its margin but inside the wheels' spheres.
+    lateral = robot.footprint[1] / 2 + margin + 0.015
+    assert lateral < width / 2
+    s = _shield("lidar")
+    scan = CLEAR_SCAN.copy()
+    scan[30] = lateral / np.sin(np.deg2rad(30.0))  # beam 30 points 30° left (mount at the base centre)
+    s.observe(FREE, scan, (0.0, 0.0, 0.0))
+    assert not s.admissible(0.6, 0.0, (0.0, 0.0, 0.0))  # the drawn footprint alone would pass it
+
+
+def test_an_obstacle_in_the_margin_does_not_freeze_the_robot_it_may_back_away_or_turn():
+    s = _shield("lidar")
+    half = np.array(RobotConfig().collision_footprint) / 2
+    scan = CLEAR_SCAN.copy()
+    scan[0] = half[0] + 0.03  # 3 cm ahead of the bumper: inside the 5 cm margin now
+    s.observe(FREE, scan, (0.0, 0.0, 0.0))
+    assert not s.admissible(0.5, 0.0, (0.0, 0.0, 0.0))  # forward still hits it
+    assert s.admissible(-0.25, 0.0, (0.0, 0.0, 0.0))  # backing away is allowed, margin or not
+    v, w, stepped_in = s.filter(0.5, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0))
+    assert stepped_in and (v, w) != (0.0, 0.0)  # a way out, not a standstill
 
 
 def test_a_turn_in_place_at_speed_is_judged_with_the_drift_before_the_turn_takes_hold():
