@@ -230,7 +230,9 @@ class Shield:
         # there for good. Backing up comes before it, and only when nothing ahead or in place is
         # admissible (the camera does not see behind; the costmap's lidar layer and memory do):
         # nav2's back-up recovery.
-        moving = [(cv, cw) for cv, cw in candidates if abs(cv) > 1e-6 or abs(cw) > 1e-6]
+        # (Turning in place slower than a quarter of the top rate is standing still: a policy's
+        # small heading corrections would otherwise pin the robot turning on the spot.)
+        moving = [(cv, cw) for cv, cw in candidates if abs(cv) > 1e-6 or abs(cw) >= 0.25 * rc.max_angular]
         back = -0.25 * rc.max_linear
         reverse = [(back, 0.0), (back, 0.5 * rc.max_angular), (back, -0.5 * rc.max_angular)]
         best, best_d = (0.0, 0.0), math.inf

@@ -323,3 +323,12 @@ def test_a_turn_in_place_at_speed_is_judged_with_the_drift_before_the_turn_takes
     assert s.admissible(0.0, 1.0, (0.0, 0.0, 0.0))  # at rest, turning in place is fine
     v, w, stepped_in = s.filter(0.0, 1.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0), velocity=(1.0, 0.0))
     assert stepped_in  # at 1 m/s the robot drifts 10 cm into the leg before the turn takes hold
+
+
+def test_a_blocked_push_with_a_tiny_heading_correction_turns_the_robot_rather_than_pinning_it():
+    s = _shield("lidar")
+    scan = CLEAR_SCAN.copy()
+    scan[0] = 0.62  # an obstacle 0.62 m ahead: forward is blocked, turning in place is not
+    s.observe(FREE, scan, (0.0, 0.0, 0.0))
+    v, w, stepped_in = s.filter(1.0, 0.02, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0))
+    assert stepped_in and v == 0.0 and abs(w) >= 0.25 * RobotConfig().max_angular
