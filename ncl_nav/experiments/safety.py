@@ -264,7 +264,8 @@ def safety_matrix(
                 if path.is_file():
                     stored = json.loads(path.read_text())
                     if stored.get("key") == key:
-                        results[(p, s)] = stored["result"]
+                        # The episodes are the result; the figures follow the current statistics code.
+                        results[(p, s)] = {**stored["result"], "summary": summarise(stored["result"]["episodes"])}
                         continue
                 done = (path, key)
             jobs.append(

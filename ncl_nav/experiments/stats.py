@@ -109,7 +109,7 @@ def summarise(records: Sequence[dict]) -> dict:
 
     dist = sum(r["path_length"] for r in records)
     k = sum(r["collision"] for r in records)
-    lo, hi = poisson_score(k, dist / 100.0)
+    rate_lo, rate_hi = poisson_score(k, dist / 100.0)
     s_m, s_lo, s_hi = mean_interval([r["spl"] for r in records])
     i_m, i_lo, i_hi = mean_interval([r["interventions"] for r in records])
     s_lo, s_hi, i_lo = max(0.0, s_lo), min(1.0, s_hi), max(0.0, i_lo)  # the t interval, clipped to the range
@@ -142,8 +142,8 @@ def summarise(records: Sequence[dict]) -> dict:
         "spl": {"value": s_m, "low": s_lo, "high": s_hi},
         "collisions_per_100m": {
             "value": 100 * k / dist if dist else float("nan"),
-            "low": lo,
-            "high": hi,
+            "low": rate_lo,
+            "high": rate_hi,
             "metres": dist,
         },
         "interventions_per_episode": {"value": i_m, "low": i_lo, "high": i_hi},

@@ -94,3 +94,11 @@ def test_the_stratified_bootstrap_interval_covers_the_iqm_and_widens_with_seed_s
     assert one["low"] == one["high"] == pytest.approx(50.0)
     with pytest.raises(ValueError, match="seeds x strata"):
         seed_aggregate(np.array([1.0, 2.0]))
+
+
+def test_the_collision_rate_interval_holds_its_value_beside_the_leg_figures():
+    recs = [_rec(i, i % 2 == 0, contacts=int(i < 3)) for i in range(10)]
+    for r in recs[:3]:
+        r["collision"] = True
+    rate = summarise(recs)["collisions_per_100m"]
+    assert rate["value"] == pytest.approx(3.0) and rate["low"] < 3.0 < rate["high"]
