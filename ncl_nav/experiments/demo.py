@@ -166,7 +166,7 @@ def run_demo(config: DemoConfig) -> dict:
         key=lambda i: sum(_differs(results[first]["episodes"][i], results[q]["episodes"][i]) for q in rest),
     )
     clips = [_frames(films / f"{p}-{pick}.mp4") for p in config.perceptions]
-    n = max(len(c) for c in clips)
+    n = max(len(c) for c in clips) if all(clips) else 0  # an unreadable clip: no video, not a crash
     side = [np.concatenate([c[min(i, len(c) - 1)] for c in clips], axis=1) for i in range(n)] if n else []
     video = out / "episode.mp4"
     if side:

@@ -91,7 +91,12 @@ def _contact_record(base, info: dict, step: int, speed: float, held_before: np.n
     nothing held before is the perception's (or the costmap's) miss; one held before and let
     through is the sweep's."""
     world, shield = base.world, base.shield
-    points = list(world.last_contacts.values())  # where each part was first touched in the step
+    # Where the part of the reported class was first touched in the step.
+    points = [
+        xy
+        for (b, link), xy in world.last_contacts.items()
+        if sem.class_name(world.body_class(b, link)) == info["collision_class"]
+    ]
     state = world.robot.state()
     xy = points[0] if points else (state.x, state.y)
     costmap = shield.costmap

@@ -438,6 +438,21 @@ def run_tables(run: TablesRun) -> dict:
         log,
         run.quiet,
     )
+
+    def chosen(name: str) -> bool:
+        return not run.methods or name in run.methods or name.split("@")[0] in run.methods
+
+    unknown = [m for m in run.methods if not any(m in (n, n.split("@")[0]) for n in s.methods)]
+    if unknown:
+        raise ConfigError(f"--methods {', '.join(unknown)} names no row of these tables; rows: {', '.join(s.methods)}")
+    # Outside --methods a method is another process's: its weights must exist, never pretrained here
+    # (two processes pretraining one file would give rows keyed to different weights).
+    for m in s.methods:
+        if not chosen(m) and store.plan(m)["source"] == "pretrain":
+            raise ConfigError(
+                f"{m} is outside --methods but has no weights in {run.weights_dir}; pretrain it first "
+                "(a run without --methods, or with it among --methods)"
+            )
     models = {m: store.get(m) for m in s.methods}
     base_eval = s.base_eval
     cache: dict[tuple, dict] = {}  # (method, support, yaw, yaw_frames) → {shot: row}
@@ -485,7 +500,7 @@ def run_tables(run: TablesRun) -> dict:
         settings = ["same"] if spec.kind == "plain" else yaw_offsets if spec.kind == "yaw" else list(SUPPORTS)
         rows, table_start, left = [], time.perf_counter(), []
         for name, label in s.rows_of[t]:
-            if run.methods and name not in run.methods and name.split("@")[0] not in run.methods:
+            if not chosen(name):
                 wanted = (
                     [(k, "same", 0.0) for k in s.shots_of[t]]
                     if spec.kind == "plain"

@@ -34,7 +34,7 @@ from ncl_nav.nav.perception import perception_help, resolve_perception
 from ncl_nav.nav.shield import SHIELD_MODES
 from ncl_nav.rl.policy import resolve_policy
 
-#: Figures aggregated across seeds: (summary key, label, what a higher value means).
+#: Figures aggregated across seeds: (summary key, column label).
 METRICS = (
     ("safe_success", "safe success %"),
     ("success", "success %"),

@@ -30,7 +30,8 @@ class TrainRun:
 def train_run(run: TrainRun) -> dict:
     """Train (or resume: :func:`ncl_nav.rl.ppo.train`), then write ``provenance.json`` into the
     run folder; returns a summary. The seconds are summed over the sessions that trained it
-    (``sessions.json``), so a resumed run reports its whole training time."""
+    (``sessions.json``); a session that was interrupted has no end and counts 0, so a resumed
+    run's seconds are a lower bound (provenance says how many sessions were interrupted)."""
     from ncl_nav.rl.ppo import provenance, resume_point, train
 
     out = Path(run.out)

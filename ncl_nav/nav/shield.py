@@ -89,7 +89,7 @@ class Shield:
         self.velocity = (0.0, 0.0)  # the robot's measured (v, ω) when the next verdict is made
         self._points = np.zeros((0, 2))  # obstacle cell centres near the robot, world frame
         self.mount_yaw, self.mount_xy = 0.0, np.zeros(2)  # the lidar's calibrated mount (base frame)
-        self.last_sweep: np.ndarray | None = None  # (samples, 3) poses of the last verdict
+        self.last_sweep: np.ndarray | None = None  # (n, 3) poses of the last verdict (latency, then horizon)
         self.last_intervened = False  # whether the last verdict replaced the command
 
     def _mask_ground_points(self, cells, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -144,12 +144,12 @@ def train(
         verbose=verbose,
     )
     _keep_eval_history(evaluation, out / "eval" / "evaluations.npz", done)
-    callbacks = list(callbacks or []) + [
-        evaluation,
-        CheckpointCallback(
-            max(1, config.checkpoint_every // per_env), str(out / "checkpoints"), save_vecnormalize=True
-        ),
-    ]
+    checkpoint = CheckpointCallback(
+        max(1, config.checkpoint_every // per_env), str(out / "checkpoints"), save_vecnormalize=True
+    )
+    # A resumed run keeps the evaluation and checkpoint grid of the uninterrupted one.
+    evaluation.n_calls = checkpoint.n_calls = done // per_env
+    callbacks = list(callbacks or []) + [evaluation, checkpoint]
     model.learn(
         max(0, config.timesteps - done), callback=callbacks, progress_bar=progress_bar, reset_num_timesteps=done == 0
     )
@@ -208,7 +208,7 @@ def _keep_eval_history(callback, path: Path, done: int) -> None:
     callback.evaluations_timesteps = [int(t) for t in d["timesteps"][keep]]
     callback.evaluations_results = [list(r) for r in d["results"][keep]]
     callback.evaluations_length = [list(r) for r in d["ep_lengths"][keep]]
-    if "successes" in d:
+    if "successes" in d and len(d["successes"]) == len(keep):  # saved only when episodes report success
         callback.evaluations_successes = [list(r) for r in d["successes"][keep]]
 
 

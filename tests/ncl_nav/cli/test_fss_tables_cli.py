@@ -290,3 +290,11 @@ def test_methods_splits_a_table_between_processes_and_it_is_written_once_complet
     assert "evaluating ncl_p2p@dformer" in text.err and "evaluating ncl@dformer" not in text.err
     rows = json.loads((out / "contrastive.json").read_text())["rows"]
     assert [r["method"] for r in rows] == ["ncl_p2p@dformer", "ncl@dformer"]
+
+
+def test_methods_that_name_no_row_are_a_one_line_error(tables_run, tmp_path, capsys):
+    root, wdir, _, _ = tables_run
+    args = ["fss", "tables", "--table", "contrastive", "--data", str(root), "--base-data", str(root)]
+    args += ["--weights-dir", str(wdir), "--out", str(tmp_path), "--methods", "nlc", *TOY]
+    assert main(args) == 2
+    assert "--methods nlc names no row of these tables" in capsys.readouterr().err
