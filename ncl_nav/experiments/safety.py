@@ -322,6 +322,17 @@ def add_breakdowns(report: dict) -> None:
     report["paired"] = paired
 
 
+def parse_own_policies(items) -> list[tuple[str, str]]:
+    """(perception, policy path) of each ``PERCEPTION=PATH`` item of ``--own-policies``."""
+    pairs = []
+    for item in items:
+        name, _, path = item.partition("=")
+        if not path:
+            raise ConfigError(f"--own-policies item {item!r} must be PERCEPTION=PATH")
+        pairs.append((name, path))
+    return pairs
+
+
 @dataclass(frozen=True, kw_only=True)
 class SafetyConfig:
     """``ncl-nav benchmark safety``: perception × shield on the same episodes → table, JSON, bar plot."""
@@ -381,10 +392,7 @@ class SafetyConfig:
         """``{"*": policy, perception: own policy, ...}``; every own policy names one of
         ``perceptions``."""
         policies: dict[str, str | None] = {"*": self.policy}
-        for item in self.own_policies:
-            name, _, path = item.partition("=")
-            if not path:
-                raise ConfigError(f"--own-policies item {item!r} must be PERCEPTION=PATH")
+        for name, path in parse_own_policies(self.own_policies):
             if name not in self.perceptions:
                 raise ConfigError(
                     f"--own-policies names {name!r}, which is not among the perceptions ({', '.join(self.perceptions)})"

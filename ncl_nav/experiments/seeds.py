@@ -89,11 +89,10 @@ class SeedsConfig:
 
     def own_map(self) -> dict[str, list[str]]:
         """Protocol b's ``{perception: [policy per seed]}``."""
+        from ncl_nav.experiments.safety import parse_own_policies
+
         own: dict[str, list[str]] = {}
-        for item in self.own_policies:
-            name, _, path = item.partition("=")
-            if not path:
-                raise ConfigError(f"--own-policies item {item!r} must be PERCEPTION=PATH")
+        for name, path in parse_own_policies(self.own_policies):
             resolve_perception(name)
             own.setdefault(name, []).append(path)
         return own

@@ -92,31 +92,32 @@ def train(
         training=False,
         norm_reward=False,
     )
-    model = PPO(
-        "MultiInputPolicy",
-        venv,
-        n_steps=config.n_steps,
-        batch_size=config.batch_size,
-        n_epochs=config.n_epochs,
-        learning_rate=config.learning_rate,
-        gamma=config.gamma,
-        gae_lambda=config.gae_lambda,
-        clip_range=config.clip_range,
-        ent_coef=config.ent_coef,
-        target_kl=config.target_kl,
-        policy_kwargs=POLICY_KWARGS | {"features_extractor_class": _sb3_extractor()},
-        tensorboard_log=str(out / "tb"),
-        seed=config.seed,
-        verbose=verbose,
-    )
     done = 0
-    if resume is not None:
+    if resume is not None:  # the checkpoint's model and statistics, not a fresh model
         model_path, stats_path, done = resume
         venv = VecNormalize.load(str(stats_path), venv.venv)
         model = PPO.load(model_path, env=venv, tensorboard_log=str(out / "tb"), verbose=verbose)
         if verbose:
             print(f"{out}: resuming from {model_path.name} ({done} PPO steps done)")
-    elif config.bc_episodes:
+    else:
+        model = PPO(
+            "MultiInputPolicy",
+            venv,
+            n_steps=config.n_steps,
+            batch_size=config.batch_size,
+            n_epochs=config.n_epochs,
+            learning_rate=config.learning_rate,
+            gamma=config.gamma,
+            gae_lambda=config.gae_lambda,
+            clip_range=config.clip_range,
+            ent_coef=config.ent_coef,
+            target_kl=config.target_kl,
+            policy_kwargs=POLICY_KWARGS | {"features_extractor_class": _sb3_extractor()},
+            tensorboard_log=str(out / "tb"),
+            seed=config.seed,
+            verbose=verbose,
+        )
+    if resume is None and config.bc_episodes:
         imitation = ImitationConfig(
             episodes=config.bc_episodes, rounds=config.dagger_rounds, round_episodes=config.dagger_episodes
         )
