@@ -62,6 +62,7 @@ def train_run(run: TrainRun) -> dict:
         "out": run.out,
         "seconds": wall,
         "timesteps": run.train.timesteps,
-        "steps_per_second": run.train.timesteps / wall,
+        # NaN when no session's time is known (a run finished by train() alone, found finished here).
+        "steps_per_second": run.train.timesteps / wall if wall else float("nan"),
         "policy": str(Path(run.out) / "policy.safetensors"),
     }
