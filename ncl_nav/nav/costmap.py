@@ -135,6 +135,16 @@ class RollingCostmap:
             pts = pts[np.hypot(*(pts - np.asarray(near_xy, float)).T) <= radius]
         return pts
 
+    def floor_known_free(self, xy: np.ndarray) -> np.ndarray:
+        """Bool per world point (N×2): the camera layer holds its cell as free floor — seen free by
+        the camera or driven over by the footprint. The lidar's free says nothing about a box below
+        its scan plane, so it does not count; outside the window nothing is known."""
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        r, c, inside = self._index(xy)
+        known = np.zeros(len(xy), bool)
+        known[inside] = self.camera[r, c] == FREE
+        return known
+
     def value_at(self, xy) -> tuple[int, int]:
         """(camera, lidar) state of the cell holding world point ``xy`` (UNKNOWN outside)."""
         r, c, inside = self._index(np.asarray(xy, float)[None])

@@ -9,7 +9,9 @@ pixels above the edge would land behind the obstacle). Every lidar beam clears t
 crosses and marks the one it ends in.
 What is out of view is kept until it is seen again or falls out of the window — the floor right in
 front of the bumper is below the camera's view. A command whose swept footprint holds an obstacle
-cell is rejected and replaced by the most goal-directed admissible candidate (slower, turning, stop).
+cell is rejected and replaced by the most goal-directed admissible candidate (slower, turning,
+backing up, stop). Nothing looks behind the robot but the lidar, whose plane passes over low boxes,
+so a reverse is admitted only onto floor the camera saw free or the robot drove over.
 
 Modes: ``mask`` (above; where the camera looks the mask rules, so the verdict depends on the
 segmenter: one that misses a chair leg lets the robot hit it), ``lidar`` (scan only — the classic
@@ -183,29 +185,69 @@ class Shield:
         return np.concatenate(parts)
 
     def admissible(self, v: float, omega: float, pose) -> bool:
-        """True if no obstacle point lies in the footprint swept by (v, ω). An obstacle already
-        inside the margin now is checked against the bare footprint only, so the robot may turn or
-        back away from it (with the margin everywhere, every candidate, even stopping, would
-        fail, and the robot would freeze for good)."""
+        """True if the footprint swept by (v, ω) stays clear of every obstacle point, and a reverse
+        only backs onto floor known to be free.
+
+        An obstacle already inside the margin now (the robot cannot always keep it out: the
+        costmap's cells are 5 cm) would make every candidate fail, stopping included, and freeze
+        the robot for good; for such a point a motion is admissible only if it never brings the
+        point closer to the bare footprint than it is now — the robot may turn or back away from
+        it, never close on it.
+
+        Backing up: the camera looks forward and the lidar's plane passes over low boxes, so the
+        floor behind the robot is known only where the camera saw it free or the footprint drove
+        over it (:meth:`~ncl_nav.nav.costmap.RollingCostmap.floor_known_free`). A reverse whose
+        rear edge (margin included) would cross any other cell is refused."""
         if self.config.mode == "none":
             return True
+        poses = None
+        if v < 0.0:
+            poses = self.sweep(v, omega, pose)
+            if not self._rear_known(poses):
+                return False
         points = self._points
         if len(points) == 0:
             return True
-        poses = self.sweep(v, omega, pose)
+        if poses is None:
+            poses = self.sweep(v, omega, pose)
+        hx, hy = self.half
+        m = self.config.margin
+        bx, by = hx - m, hy - m  # the bare footprint
+        lx, ly = self._local(points, poses)
+        lx0, ly0 = self._local(points, np.asarray(pose, float)[None])
+        close = ((lx0 <= hx) & (ly0 <= hy))[0]  # inside the margin now
+        far = ~close
+        if ((lx[:, far] <= hx) & (ly[:, far] <= hy)).any():
+            return False
+        if not close.any():
+            return True
+        gap = np.hypot(np.maximum(lx[:, close] - bx, 0.0), np.maximum(ly[:, close] - by, 0.0))
+        gap0 = np.hypot(np.maximum(lx0[:, close] - bx, 0.0), np.maximum(ly0[:, close] - by, 0.0))
+        # A millimetre of slack: the sweep's samples of a motion that keeps its distance (an arc
+        # around the point) would otherwise fail on rounding.
+        return bool((gap >= gap0 - 1e-3).all() and (gap > 0.0).all())
+
+    @staticmethod
+    def _local(points: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """|x|, |y| (poses × points) of world points in each pose's body frame."""
         dx = points[None, :, 0] - poses[:, None, 0]
         dy = points[None, :, 1] - poses[:, None, 1]
         c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
-        lx, ly = np.abs(c * dx + s * dy), np.abs(-s * dx + c * dy)
-        hx, hy = self.half
-        m = self.config.margin
-        x0, y0, yaw0 = pose
-        c0, s0 = math.cos(yaw0), math.sin(yaw0)
-        px, py = points[:, 0] - x0, points[:, 1] - y0
-        close = (np.abs(c0 * px + s0 * py) <= hx) & (np.abs(-s0 * px + c0 * py) <= hy)  # in the margin now
-        limit_x = np.where(close, hx - m, hx)[None, :]
-        limit_y = np.where(close, hy - m, hy)[None, :]
-        return not bool(((lx <= limit_x) & (ly <= limit_y)).any())
+        return np.abs(c * dx + s * dy), np.abs(-s * dx + c * dy)
+
+    def _rear_known(self, poses: np.ndarray) -> bool:
+        """Whether the rear edge of the footprint, at every pose of a sweep, lies on floor known to be
+        free. The edge is the margin's behind the robot, but the bare footprint's wide, less half a
+        cell: driving forward clears the cells whose centres the bare footprint covers, so the
+        margin's sides and the outermost half cell are never known from the robot's own track."""
+        hx = self.half[0]
+        res = self.config.costmap_resolution
+        hy = self.robot.collision_footprint[1] / 2 - res / 2
+        edge_y = np.linspace(-hy, hy, int(math.ceil(2 * hy / (res / 2))) + 1)
+        c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
+        wx = poses[:, 0:1] + c * -hx - s * edge_y[None, :]
+        wy = poses[:, 1:2] + s * -hx + c * edge_y[None, :]
+        return bool(self.costmap.floor_known_free(np.stack([wx.ravel(), wy.ravel()], axis=1)).all())
 
     def filter(self, v: float, omega: float, pose, goal_xy, velocity=None) -> tuple[float, float, bool]:
         """(v, ω, intervened): the command if admissible, else the most goal-directed
@@ -228,8 +270,7 @@ class Shield:
         ]
         # Standing still is the last resort: a policy that keeps pushing into an obstacle would stand
         # there for good. Backing up comes before it, and only when nothing ahead or in place is
-        # admissible (the camera does not see behind; the costmap's lidar layer and memory do):
-        # nav2's back-up recovery.
+        # admissible (nav2's back-up recovery) — onto floor the robot knows is free (admissible()).
         # (Turning in place slower than a quarter of the top rate is standing still: a policy's
         # small heading corrections would otherwise pin the robot turning on the spot.)
         moving = [(cv, cw) for cv, cw in candidates if abs(cv) > 1e-6 or abs(cw) >= 0.25 * rc.max_angular]

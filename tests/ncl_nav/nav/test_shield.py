@@ -167,6 +167,8 @@ def test_a_low_box_below_the_scan_plane_is_kept_until_the_camera_sees_it_free():
 
 def test_lidar_marks_are_cleared_by_later_beams_not_by_missing_returns():
     s = _shield("lidar")
+    s.reset((0.0, 0.0, 0.0))
+    s.costmap.clear_box((-0.6, 0.0, 0.0), 0.8, 0.5)  # floor behind known free (as if driven over)
     scan = CLEAR_SCAN.copy()
     scan[180] = 0.7  # something 0.7 m behind
     s.observe(FREE, scan, (0.0, 0.0, 0.0))
@@ -302,16 +304,50 @@ def test_the_sweep_covers_what_the_physics_can_touch_the_wheels_spheres_included
     assert not s.admissible(0.6, 0.0, (0.0, 0.0, 0.0))  # the drawn footprint alone would pass it
 
 
+def _drive_in(s, scan, to_x=0.0, frm=-0.6):
+    """Observe at poses along the x axis up to ``to_x``: the footprint clears the floor behind."""
+    if s.costmap.origin.any() or frm < 0:
+        s.reset((frm, 0.0, 0.0))
+    for x in np.linspace(frm, to_x, 13):
+        s.observe(FREE, scan, (x, 0.0, 0.0))
+
+
 def test_an_obstacle_in_the_margin_does_not_freeze_the_robot_it_may_back_away_or_turn():
     s = _shield("lidar")
     half = np.array(RobotConfig().collision_footprint) / 2
     scan = CLEAR_SCAN.copy()
-    scan[0] = half[0] + 0.03  # 3 cm ahead of the bumper: inside the 5 cm margin now
-    s.observe(FREE, scan, (0.0, 0.0, 0.0))
+    scan[0] = half[0] + 0.03 - LidarConfig().mount_xy[0]  # 3 cm ahead of the bumper: inside the 5 cm margin
+    _drive_in(s, scan)
     assert not s.admissible(0.5, 0.0, (0.0, 0.0, 0.0))  # forward still hits it
     assert s.admissible(-0.25, 0.0, (0.0, 0.0, 0.0))  # backing away is allowed, margin or not
     v, w, stepped_in = s.filter(0.5, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0))
     assert stepped_in and (v, w) != (0.0, 0.0)  # a way out, not a standstill
+
+
+def test_inside_the_margin_the_robot_may_not_creep_closer():
+    s = _shield("lidar")
+    half = np.array(RobotConfig().collision_footprint) / 2
+    scan = CLEAR_SCAN.copy()
+    scan[0] = half[0] + 0.03 - LidarConfig().mount_xy[0]
+    _drive_in(s, scan)
+    # 2 cm in 1.1 s would still miss the bare footprint, but it closes on a point already too near.
+    assert not s.admissible(0.02, 0.0, (0.0, 0.0, 0.0))
+    assert s.admissible(0.0, 0.0, (0.0, 0.0, 0.0))  # standing still keeps the distance
+
+
+def test_a_reverse_backs_only_onto_floor_known_to_be_free():
+    s = _shield("mask")
+    s.reset((0.0, 0.0, 0.0))
+    s.observe(FREE, CLEAR_SCAN, (0.0, 0.0, 0.0))
+    # Just placed: the lidar clears the floor behind, but a box below its plane would be invisible.
+    assert not s.admissible(-0.5, 0.0, (0.0, 0.0, 0.0))
+    v, w, stepped_in = s.filter(-0.5, 0.0, (0.0, 0.0, 0.0), goal_xy=(-5.0, 0.0))
+    assert stepped_in and v >= 0.0
+    # Driven forward 0.6 m: the footprint has been over the floor behind, so backing onto it is fine
+    # — and no further than it has been.
+    _drive_in(s, CLEAR_SCAN, to_x=0.6, frm=0.0)
+    assert s.admissible(-0.25, 0.0, (0.6, 0.0, 0.0))
+    assert not s.admissible(-1.0, 0.0, (0.6, 0.0, 0.0))  # 1.1 m back: past where it started
 
 
 def test_a_turn_in_place_at_speed_is_judged_with_the_drift_before_the_turn_takes_hold():
