@@ -98,6 +98,51 @@ MIXED_PIXELS = ("none", "blend", "drop")
 
 
 @dataclass(frozen=True)
+class CalibratedCamera(CameraConfig):
+    """A camera known by its calibration (a real robot's): pinhole matrix ``K`` (9 numbers, row
+    major) and the 4×4 ``base_from_camera`` transform (16 numbers, OpenCV camera axes: x right,
+    y down, z forward) in place of the simulated camera's field of view and mount. Use
+    :meth:`from_matrices`; everything that projects (the shield) reads :attr:`intrinsics` and
+    :attr:`extrinsics`, so it works unchanged."""
+
+    K: tuple[float, ...] = ()
+    base_from_camera: tuple[float, ...] = ()
+
+    def __post_init__(self):
+        super().__post_init__()
+        if len(self.K) != 9 or len(self.base_from_camera) != 16:
+            raise ConfigError(
+                f"a calibrated camera needs K (9 numbers, got {len(self.K)}) and base_from_camera "
+                f"(16 numbers, got {len(self.base_from_camera)})"
+            )
+        if not np.isfinite(np.r_[self.K, self.base_from_camera]).all():
+            raise ConfigError("a calibrated camera's K and base_from_camera must be finite")
+
+    @classmethod
+    def from_matrices(cls, width: int, height: int, K, base_from_camera) -> CalibratedCamera:
+        """The camera of a ``width``×``height`` image with pinhole ``K`` (3×3) and ``base_from_camera`` (4×4)."""
+        K = np.asarray(K, float).reshape(3, 3)
+        T = np.asarray(base_from_camera, float).reshape(4, 4)
+        hfov = math.degrees(2 * math.atan(width / (2 * K[0, 0]))) if K[0, 0] > 0 else 0.0
+        return cls(
+            width=int(width),
+            height=int(height),
+            hfov_deg=min(max(hfov, 20.0), 150.0),  # informative only: K is what projects
+            mount_xyz=tuple(float(v) for v in T[:3, 3]),
+            K=tuple(float(v) for v in K.ravel()),
+            base_from_camera=tuple(float(v) for v in T.ravel()),
+        )
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        return np.asarray(self.K, float).reshape(3, 3)
+
+    @property
+    def extrinsics(self) -> np.ndarray:
+        return np.asarray(self.base_from_camera, float).reshape(4, 4)
+
+
+@dataclass(frozen=True)
 class LidarConfig:
     """A planar 1D lidar: the scan it reports, and the scanner that measures it.
 

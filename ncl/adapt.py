@@ -74,12 +74,21 @@ class Adapted:
     """A model adapted to one building: ``predict`` gives freespace masks, ``logits`` the raw logits.
 
     ``support`` is the head's summary of the K support frames (one support set), shared by
-    every query batch.
+    every query batch; ``frames`` the support frames themselves (uint8 images [K, H, W, 3], scans
+    [K, beams], masks [K, H, W]), which is what :func:`ncl.weights.save_adapted` stores beside the
+    adapted weights so that the summary can be rebuilt.
     """
 
     def __init__(
-        self, model: FewShotSegmenter, s_feat: torch.Tensor, s_mask: torch.Tensor, seconds: float, losses: list[float]
+        self,
+        model: FewShotSegmenter,
+        s_feat: torch.Tensor,
+        s_mask: torch.Tensor,
+        seconds: float,
+        losses: list[float],
+        frames: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ):
+        self.frames = frames
         self.model = model.eval()
         with torch.no_grad():
             self.support: Support = model.head.summarise(s_feat.unsqueeze(0), s_mask.unsqueeze(0))
@@ -156,4 +165,15 @@ def adapt(
                 )
     with torch.no_grad():
         feat = net.fuse(rgb_feat, s)
-    return Adapted(net, feat, m, time.perf_counter() - start, losses)
+    frames = (np.asarray(rgb, np.uint8), np.asarray(scan, np.float32), np.asarray(mask, np.uint8))
+    return Adapted(net, feat, m, time.perf_counter() - start, losses, frames)
+
+
+def rebuild(model: FewShotSegmenter, rgb: np.ndarray, scan: np.ndarray, mask: np.ndarray) -> Adapted:
+    """An :class:`Adapted` from an already adapted model and its support frames (no training)."""
+    r, s, m = to_tensors(rgb, scan, mask)
+    model.check_inputs(r, s)
+    with torch.no_grad():
+        feat = model.fuse(model.rgb_features(r), s)
+    frames = (np.asarray(rgb, np.uint8), np.asarray(scan, np.float32), np.asarray(mask, np.uint8))
+    return Adapted(model, feat, m, 0.0, [], frames)

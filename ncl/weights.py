@@ -14,8 +14,11 @@ renames them (:data:`FLAT_KEYS`), so they load unchanged.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
+import numpy as np
+import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
@@ -53,6 +56,62 @@ def save(model: FewShotSegmenter, path: str | Path, provenance: dict | None = No
     if provenance is not None:
         path.with_suffix(".json").write_text(json.dumps(provenance, indent=2) + "\n")
     return path
+
+
+def save_adapted(adapted, path: str | Path, provenance: dict | None = None) -> Path:
+    """Write an adapted model (:class:`ncl.adapt.Adapted`) with its support frames: the model's
+    tensors as :func:`save` writes them plus ``support.rgb``, ``support.scan`` and ``support.mask``,
+    so :func:`load_adapted` rebuilds the exact segmenter. A few support frames at the model's
+    resolution add a few hundred kB."""
+    if adapted.frames is None:
+        raise ValueError("this Adapted has no support frames to store; build it with ncl.adapt.adapt")
+    path = Path(path)
+    if path.suffix != ".safetensors":
+        raise ConfigError(f"adapted weights path {path} must end in .safetensors")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rgb, scan, mask = adapted.frames
+    tensors = {k: v.detach().contiguous().clone() for k, v in adapted.model.state_dict().items()}
+    tensors.update(
+        {
+            "support.rgb": torch.from_numpy(np.ascontiguousarray(rgb)),
+            "support.scan": torch.from_numpy(np.ascontiguousarray(scan)),
+            "support.mask": torch.from_numpy(np.ascontiguousarray(mask)),
+        }
+    )
+    meta = {"config": json.dumps(adapted.model.config.to_dict()), "format": "ncl-nav/1", "kind": "adapted"}
+    tmp = path.with_name(f".{path.name}.tmp")
+    save_file(tensors, str(tmp), metadata=meta)
+    os.replace(tmp, path)
+    if provenance is not None:
+        path.with_suffix(".json").write_text(json.dumps(provenance, indent=2) + "\n")
+    return path
+
+
+def load_adapted(path: str | Path):
+    """The :class:`ncl.adapt.Adapted` segmenter stored by :func:`save_adapted`."""
+    from ncl.adapt import rebuild
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"adapted weights file {path} does not exist")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ConfigError(f"{path} is not a valid safetensors weights file ({exc})") from None
+    if meta.get("kind") != "adapted" or "config" not in meta:
+        raise ConfigError(f"{path} holds no adapted model; write one with `ncl-nav fss adapt`")
+    support = {k.removeprefix("support."): tensors.pop(k) for k in [k for k in tensors if k.startswith("support.")]}
+    if set(support) != {"rgb", "scan", "mask"}:
+        raise ConfigError(f"{path} lacks its support frames (has {sorted(support)})")
+    model = FewShotSegmenter.from_config(ModelConfig.from_dict(json.loads(meta["config"])))
+    try:
+        model.load_state_dict(tensors, strict=True)
+    except RuntimeError as exc:
+        raise ConfigError(f"{path} does not match its config: {str(exc).splitlines()[-1].strip()}") from None
+    model.eval()
+    return rebuild(model, support["rgb"].numpy(), support["scan"].numpy(), support["mask"].numpy())
 
 
 def resolve(name_or_path: str | Path) -> Path:

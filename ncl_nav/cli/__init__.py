@@ -26,7 +26,7 @@ class Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for docs and tests)."""
-    from ncl_nav.cli import dataset, fss, nav
+    from ncl_nav.cli import dataset, fss, nav, real
 
     parser = Parser(
         prog="ncl-nav", description="NCL few-shot traversability segmentation and indoor navigation benchmark."
@@ -35,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     dataset.add_parsers(sub)
     nav.add_parsers(sub)
     fss.add_parsers(sub)
+    real.add_parsers(sub)
     return parser
 
 

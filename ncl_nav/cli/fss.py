@@ -19,6 +19,7 @@ from ncl_nav.experiments.fss import (
     pretrain_method,
 )
 from ncl_nav.experiments.fss_tables import TablesRun, plan_tables, run_tables
+from ncl_nav.experiments.real import AdaptRun, adapt_run
 from ncl_nav.experiments.realism import RealismRun, realism, realism_markdown
 
 
@@ -91,6 +92,18 @@ def cmd_orderings(args: argparse.Namespace) -> None:
     )
 
 
+def cmd_adapt(args: argparse.Namespace) -> None:
+    r = adapt_run(from_args(AdaptRun, args))
+    emit(
+        args,
+        r,
+        [
+            f"adapted {r['method']} to frames {r['support']} in {r['seconds']:.1f} s "
+            f"(final loss {r['final_loss'] if r['final_loss'] is None else round(r['final_loss'], 4)}) -> {r['out']}"
+        ],
+    )
+
+
 def cmd_realism(args: argparse.Namespace) -> None:
     run = from_args(RealismRun, args)
     r = realism(run)
@@ -108,6 +121,7 @@ COMMANDS = (
         "cross): pretrain what is missing, evaluate, Markdown + JSON beside the paper's numbers",
     ),
     ("table", TableRun, cmd_table, "print the Markdown tables of a saved fss_eval.json"),
+    ("adapt", AdaptRun, cmd_adapt, "adapt a segmenter to labelled support frames of a dataset (real or simulated)"),
     ("realism", RealismRun, cmd_realism, "each sensor and label effect alone and all together → realism.md + JSON"),
     ("figure", FssFigure, cmd_figure, "qualitative PNG: RGB | scan | predictions | ground truth"),
     (

@@ -1,0 +1,94 @@
+"""Real-data path on a small simulated dataset: label template → import → adapt → segment gives
+masks for every frame, the mIoU the same adapted model scores when called directly, an overlay
+video and a shield replay; bad input is a one-line error."""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from envs.config import ConfigError
+from envs.shards import read_shard
+from ncl.metrics import SegMetrics
+from ncl.weights import load_adapted
+from ncl_nav.cli import main
+from ncl_nav.experiments.real import (
+    AdaptRun,
+    Frames,
+    LabelsImportRun,
+    LabelsTemplateRun,
+    SegmentRun,
+    adapt_run,
+    labels_import,
+    labels_template,
+    segment_run,
+)
+
+
+@pytest.fixture(scope="module")
+def labelled(tiny_dataset, tmp_path_factory):
+    """A copy of the tiny dataset with frames 0 and 20 labelled from their own ground truth (PNG)."""
+    root = tmp_path_factory.mktemp("real") / "ds"
+    shutil.copytree(tiny_dataset[0], root)
+    masks = tmp_path_factory.mktemp("masks")
+    frames = Frames(root)
+    for i in (0, 20):
+        cv2.imwrite(str(masks / f"frame-{i:06d}.png"), frames.get(i, "freespace"))
+    result = labels_import(LabelsImportRun(sources=(str(masks),), data=str(root)))
+    assert result["frames"] == [0, 20]
+    return root
+
+
+def test_a_template_writes_the_chosen_frames_ready_for_labelme(labelled, tmp_path):
+    r = labels_template(LabelsTemplateRun(data=str(labelled), frames=(3, 7), out=str(tmp_path / "todo")))
+    assert [p.split("/")[-1] for p in r["files"]] == ["frame-000003.json", "frame-000007.json"]
+    doc = json.loads((tmp_path / "todo" / "frame-000003.json").read_text())
+    img = cv2.imread(str(tmp_path / "todo" / doc["imagePath"]))[..., ::-1]
+    np.testing.assert_array_equal(img, Frames(labelled).get(3, "rgb"))
+    with pytest.raises(ConfigError, match="frame 999 is not in .* frames 0..59"):
+        labels_template(LabelsTemplateRun(data=str(labelled), frames=(999,), out=str(tmp_path / "x")))
+
+
+def test_adapt_then_segment_scores_every_frame_as_the_adapted_model_does(labelled, tmp_path):
+    out = tmp_path / "adapted.safetensors"
+    a = adapt_run(AdaptRun(data=str(labelled), support=(0, 20), method="ncl", epochs=3, out=str(out)))
+    assert a["support"] == [0, 20] and out.is_file() and out.with_suffix(".json").is_file()
+    seg = segment_run(SegmentRun(data=str(labelled), adapted=str(out), out=str(tmp_path / "seg")))
+    assert seg["frames"] == 60 and len(list((tmp_path / "seg" / "masks").glob("*.png"))) == 60
+    assert (tmp_path / "seg" / "overlay.mp4").stat().st_size > 0
+    assert seg["support"] == [0, 20]
+    # The same model called directly on the same frames, resized the same way, scores the same.
+    adapted = load_adapted(out)
+    size = (adapted.model.config.width, adapted.model.config.height)
+    metrics = SegMetrics()
+    for shard in sorted((labelled).glob("shard-*.npz")):
+        arrays, _ = read_shard(shard)
+        small = np.stack([cv2.resize(r, size, interpolation=cv2.INTER_AREA) for r in arrays["rgb"]])
+        pred = adapted.predict(small, arrays["scan"].astype(np.float32))
+        native = arrays["rgb"].shape[2:0:-1]
+        pred = np.stack([cv2.resize(p, native, interpolation=cv2.INTER_NEAREST) for p in pred])
+        metrics.update(pred, arrays["freespace"], arrays["labels"])
+    assert seg["miou"] == pytest.approx(metrics.result()["miou"], abs=1e-9)
+    assert 50.0 < seg["miou"] <= 100.0
+    # A simulated drive has the camera's geometry and poses, but no recorded commands to replay.
+    assert seg["shield"] == {"frames": 60, "commanded": 0, "vetoed": 0}
+    png = cv2.imread(str(tmp_path / "seg" / "masks" / "frame-000005.png"), cv2.IMREAD_UNCHANGED)
+    assert png.shape == (48, 64) and set(np.unique(png)) <= {0, 1}
+
+
+def test_adapting_on_an_unlabelled_frame_names_the_labelled_ones(labelled, tmp_path):
+    with pytest.raises(ConfigError, match=r"frame 5 has no support label .* \(labelled frames: 0, 20\)"):
+        adapt_run(AdaptRun(data=str(labelled), support=(5,), out=str(tmp_path / "a.safetensors")))
+    with pytest.raises(ConfigError, match="must end in .safetensors"):
+        AdaptRun(data=str(labelled), support=(0,), out=str(tmp_path / "a.pt"))
+
+
+def test_the_cli_exits_2_with_one_line_on_bad_labels(labelled, tmp_path, capsys):
+    bad = tmp_path / "frame-000001.png"
+    cv2.imwrite(str(bad), np.full((48, 64), 7, np.uint8))
+    assert main(["labels", "import", str(bad), "--data", str(labelled)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "holds values [7]" in err[0]
+    assert json.loads((labelled / "labels" / "index.json").read_text()).keys() == {"0", "20"}  # nothing lost
