@@ -1,4 +1,4 @@
-"""``ncl-nav dataset generate|preview|info`` and ``ncl-nav domains``."""
+"""``ncl-nav dataset generate|preview|info|export-bag`` and ``ncl-nav domains``."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 from ncl_nav.cli.flags import add_flags, from_args
 from ncl_nav.cli.output import add_common, description, emit
+from ncl_nav.experiments.bags import BagExportRun, export_bag_run, export_lines
 from ncl_nav.experiments.datasets import GenerateRun, dataset_info, generate_dataset, generate_lines, list_domains
 
 
@@ -37,6 +38,12 @@ def cmd_info(args: argparse.Namespace) -> None:
     emit(args, {k: v for k, v in info.items() if k != "lines"}, info["lines"])
 
 
+def cmd_export_bag(args: argparse.Namespace) -> None:
+    s = export_bag_run(from_args(BagExportRun, args))
+    # The per-frame ground truth is for tests and scripts calling the library, not for the terminal.
+    emit(args, {k: v for k, v in s.items() if k != "true_scan_offsets"}, export_lines(s))
+
+
 def cmd_domains(args: argparse.Namespace) -> None:
     listing = list_domains()
     emit(args, {k: v for k, v in listing.items() if k != "lines"}, listing["lines"])
@@ -49,6 +56,7 @@ def add_parsers(sub) -> None:
     for name, cls, func, text in (
         ("generate", GenerateRun, cmd_generate, "drive robots through buildings and record shards"),
         ("preview", PreviewRun, cmd_preview, "write a PNG grid: RGB | label overlay | lidar polar plot"),
+        ("export-bag", BagExportRun, cmd_export_bag, "write a dataset as a ROS 1 / ROS 2 bag"),
     ):
         p = ds_sub.add_parser(name, help=text, description=description(cls))
         add_flags(p, cls)

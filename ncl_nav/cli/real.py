@@ -8,10 +8,12 @@ from ncl_nav.cli.flags import add_flags, from_args
 from ncl_nav.cli.output import add_common, description, emit
 from ncl_nav.experiments.real import (
     LabelsImportRun,
+    LabelsSimulateRun,
     LabelsTemplateRun,
     SegmentRun,
     labels_import,
     labels_lines,
+    labels_simulate,
     labels_template,
     segment_lines,
     segment_run,
@@ -28,6 +30,11 @@ def cmd_import(args: argparse.Namespace) -> None:
     emit(args, r, labels_lines(r))
 
 
+def cmd_simulate(args: argparse.Namespace) -> None:
+    r = labels_simulate(from_args(LabelsSimulateRun, args))
+    emit(args, r, [f"wrote {len(r['frames'])} {r['model']} support masks to {r['out']}"])
+
+
 def cmd_segment(args: argparse.Namespace) -> None:
     r = segment_run(from_args(SegmentRun, args))
     emit(args, r, segment_lines(r))
@@ -40,6 +47,7 @@ def add_parsers(sub) -> None:
     for name, cls, func, text in (
         ("template", LabelsTemplateRun, cmd_template, "write chosen frames as PNGs with empty LabelMe files"),
         ("import", LabelsImportRun, cmd_import, "read LabelMe / CVAT / PNG masks into the dataset's labels/"),
+        ("simulate", LabelsSimulateRun, cmd_simulate, "the masks an annotator would draw for simulated frames (PNG)"),
     ):
         p = labels_sub.add_parser(name, help=text, description=description(cls))
         add_flags(p, cls)

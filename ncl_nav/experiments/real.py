@@ -169,6 +169,36 @@ def labels_import(run: LabelsImportRun) -> dict:
     return {"command": "labels import", "out": str(out), "frames": sorted(per), "labels": per}
 
 
+@dataclass(frozen=True, kw_only=True)
+class LabelsSimulateRun:
+    """``ncl-nav labels simulate``: for a simulated dataset, the PNG support masks a person with a
+    polygon tool would draw (:mod:`envs.annotation`'s label models), named so that ``labels import``
+    matches them — a stand-in for the labelling step in demos and tests."""
+
+    data: str = field(metadata={"positional": True, "help": "simulated dataset directory (with ground truth)"})
+    frames: tuple[int, ...] = field(default=(0,), metadata={"help": "frame indices, comma-separated"})
+    model: str = field(default="polygon", metadata={"choices": ("exact", "polygon"), "help": "label model"})
+    seed: int = field(default=0, metadata={"min": 0, "help": "the annotator's seed"})
+    out: str = field(metadata={"help": "folder for the PNG masks"})
+
+
+def labels_simulate(run: LabelsSimulateRun) -> dict:
+    from envs.annotation import LabelModelConfig, annotate
+    from envs.label_files import frame_file
+
+    frames = Frames(run.data)
+    chosen = _frame_list(run.frames, frames)
+    out = Path(run.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(run.seed)
+    for i in chosen:
+        labels = frames.get(i, "labels")
+        if (labels == 255).all():
+            raise ConfigError(f"frame {i} of {run.data} has no ground truth to draw labels from (a real recording?)")
+        cv2.imwrite(str(out / f"{frame_file(i)}.png"), annotate(labels, LabelModelConfig(run.model), rng))
+    return {"command": "labels simulate", "out": str(out), "frames": chosen, "model": run.model}
+
+
 def labels_lines(result: dict) -> list[str]:
     lines = [f"wrote {len(result['frames'])} support masks to {result['out']}"]
     for f in result["frames"]:
@@ -272,6 +302,12 @@ class SegmentRun:
     format: str = field(default="png", metadata={"choices": ("png", "npz"), "help": "masks as PNGs or one .npz"})
     video: bool = field(default=True, metadata={"help": "write overlay.mp4 (RGB | mask | scan)"})
     shield: bool = field(default=True, metadata={"help": "replay the recorded commands through the mask shield"})
+    truth: str | None = field(
+        default=None,
+        metadata={
+            "help": "a dataset with ground truth for the same frames (the simulated drive a bag was exported from)"
+        },
+    )
     batch: int = field(default=32, metadata={"min": 1, "help": "frames per forward pass"})
     threads: int = field(default=1, metadata={"min": 1, "help": "torch threads"})
 
@@ -365,6 +401,12 @@ def segment_run(run: SegmentRun) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     if run.format == "png":
         (out / "masks").mkdir(exist_ok=True)
+    truth = Frames(run.truth) if run.truth else frames
+    if run.truth and (len(truth) != len(frames) or truth.size != native):
+        raise ConfigError(
+            f"--truth {run.truth} has {len(truth)} frames of {truth.size[0]}x{truth.size[1]}, "
+            f"the data {len(frames)} of {native[0]}x{native[1]}"
+        )
     metrics, labelled = SegMetrics(), 0
     masks: list[np.ndarray] = []
     writer = None
@@ -378,9 +420,9 @@ def segment_run(run: SegmentRun) -> dict:
         for i, r, s, p in zip(idx, rgb, scan, pred):
             m = p if p.shape[::-1] == native else cv2.resize(p, native, interpolation=cv2.INTER_NEAREST)
             masks.append(m)
-            truth = frames.get(i, "freespace")
-            if (truth != 255).all():  # ground truth (a simulated or fully labelled frame)
-                metrics.update(m, truth, frames.get(i, "labels"))
+            gt = truth.get(i, "freespace")
+            if (gt != 255).all():  # ground truth (a simulated or fully labelled frame)
+                metrics.update(m, gt, truth.get(i, "labels"))
                 labelled += 1
             if run.format == "png":
                 cv2.imwrite(str(out / "masks" / f"frame-{i:06d}.png"), m)

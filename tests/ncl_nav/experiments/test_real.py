@@ -91,4 +91,17 @@ def test_the_cli_exits_2_with_one_line_on_bad_labels(labelled, tmp_path, capsys)
     assert main(["labels", "import", str(bad), "--data", str(labelled)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "holds values [7]" in err[0]
-    assert json.loads((labelled / "labels" / "index.json").read_text()).keys() == {"0", "20"}  # nothing lost
+    assert {"0", "20"} <= json.loads((labelled / "labels" / "index.json").read_text()).keys()  # nothing lost
+
+
+def test_simulated_labels_are_what_a_polygon_annotator_draws_and_import_by_name(labelled, tmp_path):
+    from ncl_nav.experiments.real import LabelsSimulateRun, labels_simulate
+
+    r = labels_simulate(LabelsSimulateRun(data=str(labelled), frames=(4,), out=str(tmp_path / "sim")))
+    mask = cv2.imread(str(tmp_path / "sim" / "frame-000004.png"), cv2.IMREAD_UNCHANGED)
+    truth = Frames(labelled).get(4, "freespace")
+    drawn = mask != 255
+    assert r["frames"] == [4] and 0 < (~drawn).mean() < 0.3  # an ignore band along the boundaries
+    assert (mask[drawn] == truth[drawn]).mean() > 0.9
+    labels_import(LabelsImportRun(sources=(str(tmp_path / "sim"),), data=str(labelled)))
+    assert json.loads((labelled / "labels" / "index.json").read_text()).keys() == {"0", "4", "20"}
