@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint setup bench figures weights fss tables policy gauntlet clean
+.PHONY: demo test lint setup bench figures weights fss tables policy gauntlet clean bag-demo
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -83,3 +83,21 @@ figures: $(STAMP)
 
 clean:
 	rm -rf runs .pytest_cache
+
+# Real-data walkthrough (docs/real-data.md) on a simulated bag: drive -> ROS 1 bag (JPEG images,
+# jittered scans with decoys at 15 Hz) -> bag import -> a polygon annotator's label of frame 0 ->
+# NCL adapted to it -> masks, overlay video and shield replay for the whole drive. Under 3 minutes.
+BAG_DEMO := runs/bag-demo
+bag-demo: $(STAMP)
+	$(BIN)/ncl-nav dataset generate --domains office --samples 150 --samples-per-shard 150 \
+		--resolution 160x120 --seed 3 --workers 1 --out $(BAG_DEMO)/sim
+	$(BIN)/ncl-nav dataset export-bag $(BAG_DEMO)/sim --out $(BAG_DEMO)/drive.bag --image-encoding jpeg \
+		--scan-jitter 0.005 --scan-rate 15
+	$(BIN)/ncl-nav bag import $(BAG_DEMO)/drive.bag --image-topic /camera/image_raw/compressed --scan-topic /scan \
+		--camera-info-topic /camera/camera_info --odom-topic /odom --slop 0.2 --out $(BAG_DEMO)/drive
+	$(BIN)/ncl-nav labels simulate $(BAG_DEMO)/sim --frames 0 --name stamp --out $(BAG_DEMO)/labels
+	$(BIN)/ncl-nav labels import $(BAG_DEMO)/labels --data $(BAG_DEMO)/drive
+	$(BIN)/ncl-nav fss adapt --data $(BAG_DEMO)/drive --support 0 --method ncl --out $(BAG_DEMO)/adapted.safetensors
+	$(BIN)/ncl-nav segment --data $(BAG_DEMO)/drive --adapted $(BAG_DEMO)/adapted.safetensors \
+		--truth $(BAG_DEMO)/sim --out $(BAG_DEMO)/segment
+	@echo "overlay video: $(BAG_DEMO)/segment/overlay.mp4"

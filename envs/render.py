@@ -17,9 +17,12 @@ from envs.config import ConfigError
 
 
 def label_overlay(rgb: np.ndarray, labels: np.ndarray, alpha: float = 0.55) -> np.ndarray:
-    """Blend the class palette over ``rgb``; freespace stays green, thin legs stay vivid."""
-    colors = sem.PALETTE[labels].astype(np.float32)
+    """Blend the class palette over ``rgb``; freespace stays green, thin legs stay vivid. Pixels of no
+    class (255: not labelled, as recorded data holds) show the image as it is."""
+    known = labels < len(sem.PALETTE)
+    colors = sem.PALETTE[np.where(known, labels, 0)].astype(np.float32)
     out = (1 - alpha) * rgb.astype(np.float32) + alpha * colors
+    out[~known] = rgb[~known]
     thin = np.isin(labels, sem.THIN_CLASSES)
     out[thin] = colors[thin]  # legs are 1-2 px: blending would hide them
     return out.astype(np.uint8)

@@ -2,8 +2,10 @@
 
 A shard is a zip of ``.npy`` arrays (``rgb`` N×H×W×3 uint8, ``scan`` N×B float32,
 ``scan_class`` N×B uint8, ``labels`` N×H×W uint8, ``freespace`` N×H×W uint8, ``pose`` N×3
-float32, ``scan_age`` N float32: seconds since the scan's last beam) plus ``meta.json``.
-Zip entries carry a fixed timestamp so the same data gives
+float32, ``scan_age`` N float32: seconds since the scan's last beam) plus ``meta.json``, and
+optionally (:data:`OPTIONAL`, written only when given, so simulated shards stay byte-identical)
+``stamp`` N float64 (the image's header stamp, seconds) and ``velocity`` N×2 float32 (the
+recorded (v, ω)) that shards imported from a bag carry. Zip entries carry a fixed timestamp so the same data gives
 byte-identical files, and shards are written to a temporary name and renamed into place,
 so a shard that exists under its final name is complete.
 """
@@ -22,8 +24,15 @@ import numpy as np
 from envs.config import ConfigError
 
 ARRAYS: tuple[str, ...] = ("rgb", "scan", "scan_class", "labels", "freespace", "pose", "scan_age")
-# Arrays that shards written before they existed lack, with the value they implied.
-_IMPLIED = {"scan_age": lambda meta: np.zeros(meta["count"], dtype=np.float32)}
+#: Arrays a shard may hold besides :data:`ARRAYS` (recorded data only); read from a shard without
+#: them, they read as NaN (unknown), so a reader need not ask which kind of dataset it has.
+OPTIONAL: tuple[str, ...] = ("stamp", "velocity")
+# Arrays a shard may lack (written before they existed, or optional), with the value they imply.
+_IMPLIED = {
+    "scan_age": lambda meta: np.zeros(meta["count"], dtype=np.float32),
+    "stamp": lambda meta: np.full(meta["count"], np.nan, dtype=np.float64),
+    "velocity": lambda meta: np.full((meta["count"], 2), np.nan, dtype=np.float32),
+}
 MANIFEST = "manifest.json"
 _EPOCH = (1980, 1, 1, 0, 0, 0)  # the zip format's earliest date: no wall clock in the bytes
 
@@ -34,16 +43,19 @@ def shard_name(index: int) -> str:
 
 
 def write_shard(path: str | Path, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
-    """Write one shard atomically (temporary file, fsync, rename) and deterministically."""
+    """Write one shard atomically (temporary file, fsync, rename) and deterministically.
+
+    ``arrays`` holds every array of :data:`ARRAYS` and any of :data:`OPTIONAL`; other keys are ignored."""
     path = Path(path)
     missing = [k for k in ARRAYS if k not in arrays]
     if missing:
         raise ValueError(f"shard is missing arrays {missing}; a shard holds {', '.join(ARRAYS)}")
+    names = ARRAYS + tuple(k for k in OPTIONAL if k in arrays)  # fixed order: same data, same bytes
     tmp = path.with_name(f".{path.name}.tmp")
     try:
         with open(tmp, "wb") as fh:
             with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=6) as zf:
-                for name in ARRAYS:
+                for name in names:
                     buf = io.BytesIO()
                     np.lib.format.write_array(buf, np.ascontiguousarray(arrays[name]), allow_pickle=False)
                     zf.writestr(
@@ -62,11 +74,12 @@ def write_shard(path: str | Path, arrays: dict[str, np.ndarray], meta: dict[str,
 
 
 def read_shard(path: str | Path, arrays: tuple[str, ...] = ARRAYS) -> tuple[dict[str, np.ndarray], dict]:
-    """Read the named arrays and the meta of one shard."""
+    """Read the named arrays (of :data:`ARRAYS` and :data:`OPTIONAL`) and the meta of one shard; an
+    optional array the shard lacks reads as NaN of its shape (``stamp`` N, ``velocity`` N×2)."""
     path = Path(path)
-    unknown = [a for a in arrays if a not in ARRAYS]
+    unknown = [a for a in arrays if a not in ARRAYS + OPTIONAL]
     if unknown:
-        raise KeyError(f"unknown shard arrays {unknown}; valid: {', '.join(ARRAYS)}")
+        raise KeyError(f"unknown shard arrays {unknown}; valid: {', '.join(ARRAYS + OPTIONAL)}")
     try:
         with zipfile.ZipFile(path) as zf:
             meta = json.loads(zf.read("meta.json"))

@@ -30,7 +30,7 @@ import numpy as np
 
 from envs.config import ConfigError
 from envs.render import caption, polar_plot
-from envs.shards import load_manifest, read_shard
+from envs.shards import ARRAYS, OPTIONAL, load_manifest, read_shard
 
 # -- frames of a dataset -------------------------------------------------------------------
 
@@ -58,8 +58,7 @@ class Frames:
     def shard(self, k: int) -> dict:
         """Every array of shard ``k`` (the optional ones where the shard has them)."""
         if self._cache is None or self._cache[0] != k:
-            arrays, _ = read_shard(self.root / self.shards[k]["file"])
-            arrays.update(_optional_arrays(self.root / self.shards[k]["file"]))
+            arrays, _ = read_shard(self.root / self.shards[k]["file"], ARRAYS + OPTIONAL)
             self._cache = (k, arrays)
         return self._cache[1]
 
@@ -74,29 +73,17 @@ class Frames:
         k, i = self.locate(index)
         return self.shard(k)[name][i]
 
-    def stamps(self) -> np.ndarray | None:
-        """Every frame's image stamp (seconds), or None if the dataset records none."""
-        out = []
-        for k in range(len(self.shards)):
-            a = self.shard(k)
-            if "stamp" not in a:
-                return None
-            out.append(np.asarray(a["stamp"], np.float64))
-        return np.concatenate(out)
+    def stamps(self) -> np.ndarray:
+        """Every frame's image stamp (seconds): as recorded (an imported bag), else the clock
+        ``dataset export-bag`` gives a simulated drive, so a simulated dataset and the bag exported
+        from it name the same frame by the same stamp."""
+        from envs.bagfiles import EXPORT_START_NS, SIM_CONTROL_HZ
 
-
-def _optional_arrays(path: Path) -> dict:
-    """The optional per-frame arrays (image stamps, recorded velocities) of a shard, if present."""
-    import io
-    import zipfile
-
-    out = {}
-    with zipfile.ZipFile(path) as zf:
-        names = set(zf.namelist())
-        for name in ("stamp", "velocity"):
-            if f"{name}.npy" in names:
-                out[name] = np.load(io.BytesIO(zf.read(f"{name}.npy")), allow_pickle=False)
-    return out
+        out = np.concatenate([np.asarray(self.shard(k)["stamp"], np.float64) for k in range(len(self.shards))])
+        if np.isfinite(out).all():
+            return out
+        dt = int(self.manifest.get("config", {}).get("frame_every", 1)) / SIM_CONTROL_HZ
+        return EXPORT_START_NS * 1e-9 + np.arange(len(self)) * dt
 
 
 def _frame_list(text: tuple[int, ...], frames: Frames) -> list[int]:
@@ -179,6 +166,13 @@ class LabelsSimulateRun:
     frames: tuple[int, ...] = field(default=(0,), metadata={"help": "frame indices, comma-separated"})
     model: str = field(default="polygon", metadata={"choices": ("exact", "polygon"), "help": "label model"})
     seed: int = field(default=0, metadata={"min": 0, "help": "the annotator's seed"})
+    name: str = field(
+        default="frame",
+        metadata={
+            "choices": ("frame", "stamp"),
+            "help": "name the files by frame number, or by stamp (to label the bag exported from this dataset)",
+        },
+    )
     out: str = field(metadata={"help": "folder for the PNG masks"})
 
 
@@ -191,11 +185,13 @@ def labels_simulate(run: LabelsSimulateRun) -> dict:
     out = Path(run.out)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(run.seed)
+    stamps = frames.stamps()
     for i in chosen:
         labels = frames.get(i, "labels")
         if (labels == 255).all():
             raise ConfigError(f"frame {i} of {run.data} has no ground truth to draw labels from (a real recording?)")
-        cv2.imwrite(str(out / f"{frame_file(i)}.png"), annotate(labels, LabelModelConfig(run.model), rng))
+        stem = frame_file(i) if run.name == "frame" else f"{stamps[i]:.3f}"
+        cv2.imwrite(str(out / f"{stem}.png"), annotate(labels, LabelModelConfig(run.model), rng))
     return {"command": "labels simulate", "out": str(out), "frames": chosen, "model": run.model}
 
 
@@ -347,8 +343,7 @@ def _replay(frames: Frames, masks: list[np.ndarray], geometry) -> list[dict]:
     rows = []
     for i, mask in enumerate(masks):
         pose = tuple(float(v) for v in frames.get(i, "pose"))
-        vel = frames.shard(frames.locate(i)[0]).get("velocity")
-        v, w = (float(x) for x in vel[frames.locate(i)[1]]) if vel is not None else (float("nan"),) * 2
+        v, w = (float(x) for x in frames.get(i, "velocity"))
         if i == 0:
             shield.reset(pose)
         shield.observe(mask, frames.get(i, "scan"), pose)
@@ -401,12 +396,22 @@ def segment_run(run: SegmentRun) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     if run.format == "png":
         (out / "masks").mkdir(exist_ok=True)
-    truth = Frames(run.truth) if run.truth else frames
-    if run.truth and (len(truth) != len(frames) or truth.size != native):
-        raise ConfigError(
-            f"--truth {run.truth} has {len(truth)} frames of {truth.size[0]}x{truth.size[1]}, "
-            f"the data {len(frames)} of {native[0]}x{native[1]}"
-        )
+    truth, truth_of = frames, {i: i for i in range(len(frames))}
+    if run.truth:
+        # The frames a bag import kept are a subset of the drive's: match them by image stamp.
+        truth = Frames(run.truth)
+        if truth.size != native:
+            raise ConfigError(
+                f"--truth {run.truth} has {truth.size[0]}x{truth.size[1]} images, the data {native[0]}x{native[1]}"
+            )
+        ts, ds = truth.stamps(), frames.stamps()
+        right = np.clip(np.searchsorted(ts, ds), 0, len(ts) - 1)
+        left = np.clip(right - 1, 0, len(ts) - 1)
+        j = np.where(np.abs(ts[left] - ds) <= np.abs(ts[right] - ds), left, right)
+        truth_of = {i: int(k) for i, k in enumerate(j) if abs(ts[k] - ds[i]) < 1e-3}
+        if not truth_of:
+            raise ConfigError(f"no frame of {run.data} has the stamp of a frame of --truth {run.truth}")
+    max_range = float((frames.manifest.get("config", {}).get("lidar") or {}).get("max_range") or 5.0)
     metrics, labelled = SegMetrics(), 0
     masks: list[np.ndarray] = []
     writer = None
@@ -420,9 +425,9 @@ def segment_run(run: SegmentRun) -> dict:
         for i, r, s, p in zip(idx, rgb, scan, pred):
             m = p if p.shape[::-1] == native else cv2.resize(p, native, interpolation=cv2.INTER_NEAREST)
             masks.append(m)
-            gt = truth.get(i, "freespace")
-            if (gt != 255).all():  # ground truth (a simulated or fully labelled frame)
-                metrics.update(m, gt, truth.get(i, "labels"))
+            gt = truth.get(truth_of[i], "freespace") if i in truth_of else None
+            if gt is not None and (gt != 255).all():  # ground truth (a simulated or fully labelled frame)
+                metrics.update(m, gt, truth.get(truth_of[i], "labels"))
                 labelled += 1
             if run.format == "png":
                 cv2.imwrite(str(out / "masks" / f"frame-{i:06d}.png"), m)
@@ -430,7 +435,7 @@ def segment_run(run: SegmentRun) -> dict:
                 h = 240
                 panel_rgb = cv2.resize(r, (int(native[0] * h / native[1]), h), interpolation=cv2.INTER_AREA)
                 panel_mask = _overlay(panel_rgb, cv2.resize(m, panel_rgb.shape[1::-1], interpolation=cv2.INTER_NEAREST))
-                polar = polar_plot(s, None, float(np.max(s)) if np.max(s) > 0 else 5.0, 80.0, size=h)
+                polar = polar_plot(s, None, max_range, 80.0, size=h)
                 tag = f"frame {i}" + (" SUPPORT" if same_data and i in support else "")
                 frame = np.concatenate([caption(panel_rgb.copy(), tag), caption(panel_mask, "mask"), polar], 1)
                 if writer is None:

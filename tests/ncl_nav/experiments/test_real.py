@@ -105,3 +105,31 @@ def test_simulated_labels_are_what_a_polygon_annotator_draws_and_import_by_name(
     assert (mask[drawn] == truth[drawn]).mean() > 0.9
     labels_import(LabelsImportRun(sources=(str(tmp_path / "sim"),), data=str(labelled)))
     assert json.loads((labelled / "labels" / "index.json").read_text()).keys() == {"0", "4", "20"}
+
+
+@pytest.mark.parametrize("encoding, tolerance", [("raw", 0.5), ("jpeg", 1.5)])
+def test_a_bag_of_a_simulated_drive_segments_as_the_drive_itself(labelled, tmp_path, encoding, tolerance):
+    """export-bag → bag import → segment scores (against the drive's ground truth, frames matched by
+    stamp) what segmenting the drive itself scores, with the same adapted model."""
+    from envs.bagfiles import BagExportConfig, BagImportConfig, export_bag, import_bags
+
+    bag = tmp_path / "drive.bag"
+    export_bag(labelled, bag, BagExportConfig(image_encoding=encoding))
+    topic = "/camera/image_raw/compressed" if encoding == "jpeg" else "/camera/image_raw"
+    imported = tmp_path / "imported"
+    import_bags(
+        BagImportConfig(
+            bags=(str(bag),), image_topic=topic, camera_info_topic="/camera/camera_info", odom_topic="/odom", slop=0.2
+        ),
+        imported,
+    )
+    adapted = tmp_path / "adapted.safetensors"
+    adapt_run(AdaptRun(data=str(labelled), support=(0, 20), method="ncl", epochs=3, out=str(adapted)))
+    native = segment_run(SegmentRun(data=str(labelled), adapted=str(adapted), out=str(tmp_path / "n"), video=False))
+    via_bag = segment_run(
+        SegmentRun(data=str(imported), adapted=str(adapted), truth=str(labelled), out=str(tmp_path / "b"), video=False)
+    )
+    assert via_bag["labelled_frames"] >= 0.9 * native["labelled_frames"]
+    assert via_bag["miou"] == pytest.approx(native["miou"], abs=tolerance)
+    # The bag carries odometry and the camera's geometry: the shield replays every frame's twist.
+    assert via_bag["shield"]["commanded"] == via_bag["frames"]
