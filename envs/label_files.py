@@ -36,7 +36,9 @@ import numpy as np
 from envs.config import ConfigError
 
 FREE, OBSTACLE, IGNORE = 1, 0, 255
-FREE_NAMES = frozenset({"free", "freespace", "floor", "traversable", "ground", "drivable"})
+# Label names are compared lower-case with spaces, hyphens and underscores removed ("Free space",
+# "free_space" and "freespace" are one name).
+FREE_NAMES = frozenset({"free", "freespace", "floor", "traversable", "ground", "drivable", "drivablearea"})
 IGNORE_NAMES = frozenset({"ignore", "unknown", "void", "unlabeled", "unlabelled", "dontcare"})
 BACKGROUNDS = ("obstacle", "free", "ignore")
 LABELS_DIR = "labels"
@@ -52,7 +54,7 @@ def frame_file(index: int) -> str:
 
 def class_of(name: str) -> int:
     """The mask value a label name stands for (:data:`FREE_NAMES`, :data:`IGNORE_NAMES`, else obstacle)."""
-    key = name.strip().lower().replace(" ", "_")
+    key = re.sub(r"[\s_-]+", "", name.lower())
     if key in FREE_NAMES:
         return FREE
     if key in IGNORE_NAMES:
@@ -83,6 +85,9 @@ def read_labelme(path: str | Path, background: str = "obstacle", size: tuple[int
         shapes = doc.get("shapes") or []
     except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"{path} is not a LabelMe JSON file ({type(exc).__name__}: {exc})") from None
+    if not shapes:
+        # An unlabelled template would import as an all-background mask: a wrong support frame.
+        raise ConfigError(f"{path} has no shapes (not labelled yet?); label it or leave it out")
     mask = np.full((h, w), _background(background), np.uint8)
     for k, shape in enumerate(shapes):
         kind = shape.get("shape_type") or "polygon"
@@ -145,7 +150,11 @@ def read_cvat_zip(
         if "labelmap.txt" not in names:
             raise ConfigError(f"{path} has no labelmap.txt; export it from CVAT as 'Segmentation mask 1.1'")
         colours: dict[tuple[int, int, int], int] = {}
-        for line in zf.read("labelmap.txt").decode("utf-8").splitlines():
+        try:
+            labelmap = zf.read("labelmap.txt").decode("utf-8")
+        except (UnicodeDecodeError, zipfile.BadZipFile, OSError) as exc:
+            raise ConfigError(f"{path}: labelmap.txt is unreadable ({exc})") from None
+        for line in labelmap.splitlines():
             if not line.strip() or line.lstrip().startswith("#"):
                 continue
             label, _, rest = line.partition(":")
@@ -160,7 +169,11 @@ def read_cvat_zip(
             colours[colour] = _background(background) if name.lower() == "background" else class_of(name)
         out = {}
         for name in sorted(n for n in names if n.startswith("SegmentationClass/") and n.endswith(".png")):
-            img = cv2.imdecode(np.frombuffer(zf.read(name), np.uint8), cv2.IMREAD_COLOR)
+            try:
+                data = zf.read(name)
+            except (zipfile.BadZipFile, OSError) as exc:
+                raise ConfigError(f"{path}: {name} is unreadable ({exc})") from None
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
             if img is None:
                 raise ConfigError(f"{path}: {name} is not a readable PNG")
             rgb = img[..., ::-1].astype(np.int32)
@@ -290,7 +303,15 @@ def write_labels(root: str | Path, labels: list[ImportedLabel]) -> Path:
 def load_label_index(root: str | Path) -> dict:
     """``root/labels/index.json`` ({} if no labels were imported)."""
     p = Path(root) / LABELS_DIR / INDEX
-    return json.loads(p.read_text()) if p.is_file() else {}
+    if not p.is_file():
+        return {}
+    try:
+        index = json.loads(p.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{p} is corrupt ({exc}); rerun `ncl-nav labels import` for every labelled frame") from None
+    if not isinstance(index, dict):
+        raise ConfigError(f"{p} is corrupt (not a mapping); rerun `ncl-nav labels import`")
+    return index
 
 
 def load_support_mask(root: str | Path, frame: int) -> np.ndarray:

@@ -73,13 +73,17 @@ class Frames:
         k, i = self.locate(index)
         return self.shard(k)[name][i]
 
+    def column(self, name: str) -> np.ndarray:
+        """One array over every frame, read from each shard alone (no images decompressed)."""
+        return np.concatenate([read_shard(self.root / s["file"], (name,))[0][name] for s in self.shards])
+
     def stamps(self) -> np.ndarray:
         """Every frame's image stamp (seconds): as recorded (an imported bag), else the clock
         ``dataset export-bag`` gives a simulated drive, so a simulated dataset and the bag exported
         from it name the same frame by the same stamp."""
         from envs.bagfiles import EXPORT_START_NS, SIM_CONTROL_HZ
 
-        out = np.concatenate([np.asarray(self.shard(k)["stamp"], np.float64) for k in range(len(self.shards))])
+        out = self.column("stamp").astype(np.float64)
         if np.isfinite(out).all():
             return out
         dt = int(self.manifest.get("config", {}).get("frame_every", 1)) / SIM_CONTROL_HZ
@@ -215,6 +219,13 @@ def _to_model(rgb: np.ndarray, size: tuple[int, int], mask: np.ndarray | None = 
     return rgb, mask
 
 
+def _model_scans(scans: np.ndarray, model) -> np.ndarray:
+    """Scans on the segmenter's range scale: a recorded scanner's no-return value (its own
+    ``range_max``, e.g. 12 m) and returns beyond the segmenter's processing range read as its
+    no return, as the simulated scans it was trained on do."""
+    return np.minimum(np.asarray(scans, np.float32), np.float32(model.config.max_range))
+
+
 def _check_beams(frames: Frames, model) -> None:
     beams = int(frames.get(0, "scan").shape[0])
     if beams != model.config.num_beams:
@@ -258,7 +269,7 @@ def adapt_run(run: AdaptRun) -> dict:
     _check_beams(frames, model)
     size = (model.config.width, model.config.height)
     rgb, mask = zip(*(_to_model(frames.get(i, "rgb"), size, m) for i, m in zip(chosen, masks)))
-    scan = np.stack([frames.get(i, "scan") for i in chosen]).astype(np.float32)
+    scan = _model_scans(np.stack([frames.get(i, "scan") for i in chosen]), model)
     torch.manual_seed(0)
     adapted = adapt(model, np.stack(rgb), scan, np.stack(mask), AdaptConfig(epochs=run.epochs))
     provenance = {
@@ -319,6 +330,9 @@ def _geometry(manifest: dict, size: tuple[int, int]):
     T = cam.get("extrinsics_base_from_camera") or cam.get("base_from_camera")
     if K is None or T is None:
         return None, "the camera's intrinsics or its mount on the robot are unknown (give --camera-yaml at import)"
+    frame = str(lid.get("bearings_frame", "base"))
+    if frame != "base":
+        return None, f"the lidar's mount on the robot is unknown (scan bearings are in the frame: {frame})"
     camera = CalibratedCamera.from_matrices(size[0], size[1], K, T)
     names = {f for f in LidarConfig.__dataclass_fields__}
     lidar = LidarConfig(
@@ -332,25 +346,57 @@ def _geometry(manifest: dict, size: tuple[int, int]):
     return (camera, lidar, np.radians(yaw)), None
 
 
-def _replay(frames: Frames, masks: list[np.ndarray], geometry) -> list[dict]:
-    """Per frame: the recorded (v, ω) and whether the mask shield would have vetoed it."""
-    from envs.specs import RobotConfig
-    from ncl_nav.nav.shield import Shield, ShieldConfig
+class Replay:
+    """The mask shield fed a recorded drive frame by frame: for each frame, whether it would have
+    vetoed the recorded (v, ω). The robot's footprint and limits are the simulated Summit-XL's
+    (:class:`~envs.specs.RobotConfig`); the previous frame's recorded velocity stands for the
+    measured one the shield starts each sweep with. A frame without a pose (odometry that started
+    late or has a gap) is skipped, and the costmap starts afresh after it."""
 
-    camera, lidar, yaw = geometry
-    shield = Shield(ShieldConfig("mask"), camera, RobotConfig(), lidar)
-    shield.set_mount(yaw, lidar.mount_xy)
-    rows = []
-    for i, mask in enumerate(masks):
-        pose = tuple(float(v) for v in frames.get(i, "pose"))
-        v, w = (float(x) for x in frames.get(i, "velocity"))
-        if i == 0:
-            shield.reset(pose)
-        shield.observe(mask, frames.get(i, "scan"), pose)
-        ok = np.isfinite([v, w]).all()
-        vetoed = bool(ok and not shield.admissible(v, w, pose))
-        rows.append({"frame": i, "v": v, "omega": w, "vetoed": vetoed, "free": float((mask != 0).mean())})
-    return rows
+    def __init__(self, geometry):
+        from envs.specs import RobotConfig
+        from ncl_nav.nav.shield import Shield, ShieldConfig
+
+        camera, lidar, yaw = geometry
+        self.shield = Shield(ShieldConfig("mask"), camera, RobotConfig(), lidar)
+        self.shield.set_mount(yaw, lidar.mount_xy)
+        self.rows: list[dict] = []
+        self.skipped = 0
+        self._fresh, self._previous = True, (0.0, 0.0)
+
+    def step(self, index: int, mask: np.ndarray, scan: np.ndarray, pose, velocity) -> None:
+        pose = tuple(float(v) for v in pose)
+        v, w = (float(x) for x in velocity)
+        if not np.isfinite(pose).all():
+            self.skipped += 1
+            self._fresh = True
+            return
+        if self._fresh:
+            self.shield.reset(pose)
+            self._fresh = False
+        self.shield.observe(mask, scan, pose)
+        commanded = bool(np.isfinite([v, w]).all())
+        self.shield.velocity = self._previous
+        vetoed = commanded and not self.shield.admissible(v, w, pose)
+        self._previous = (v, w) if commanded else (0.0, 0.0)
+        self.rows.append(
+            {"frame": index, "v": v, "omega": w, "vetoed": bool(vetoed), "free": float((mask != 0).mean())}
+        )
+
+    def write(self, out: Path) -> dict:
+        """``shield.csv`` and ``shield_timeline.png`` under ``out``; the summary."""
+        if self.rows:
+            with open(out / "shield.csv", "w", newline="") as fh:
+                w = csv.DictWriter(fh, fieldnames=list(self.rows[0]))
+                w.writeheader()
+                w.writerows(self.rows)
+            _timeline(self.rows, out / "shield_timeline.png")
+        return {
+            "frames": len(self.rows),
+            "skipped_no_pose": self.skipped,
+            "commanded": int(sum(np.isfinite([r["v"], r["omega"]]).all() for r in self.rows)),
+            "vetoed": int(sum(r["vetoed"] for r in self.rows)),
+        }
 
 
 def _timeline(rows: list[dict], path: Path, width: int = 900, height: int = 200) -> None:
@@ -378,6 +424,50 @@ def _overlay(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return (0.55 * rgb.astype(np.float32) + 0.45 * colour).astype(np.uint8)
 
 
+def _truth_index(frames: Frames, truth_dir: str | None) -> tuple[Frames, dict[int, int]]:
+    """The dataset holding the ground truth and, per frame, its frame there. A bag import keeps a
+    subset of the drive's frames, so frames are matched by image stamp (within 1 ms)."""
+    if not truth_dir:
+        return frames, {i: i for i in range(len(frames))}
+    truth = Frames(truth_dir)
+    if truth.size != frames.size:
+        raise ConfigError(
+            f"--truth {truth_dir} has {truth.size[0]}x{truth.size[1]} images, "
+            f"the data {frames.size[0]}x{frames.size[1]}"
+        )
+    ts, ds = truth.stamps(), frames.stamps()
+    right = np.clip(np.searchsorted(ts, ds), 0, len(ts) - 1)
+    left = np.clip(right - 1, 0, len(ts) - 1)
+    j = np.where(np.abs(ts[left] - ds) <= np.abs(ts[right] - ds), left, right)
+    index = {i: int(k) for i, k in enumerate(j) if abs(ts[k] - ds[i]) < 1e-3}
+    if not index:
+        raise ConfigError(f"no frame of {frames.root} has the stamp of a frame of --truth {truth_dir}")
+    return truth, index
+
+
+class _Video:
+    """overlay.mp4: RGB | mask | scan per frame, the support frames marked."""
+
+    def __init__(self, path: Path, max_range: float, hfov_deg: float, height: int = 240):
+        self.path, self.max_range, self.hfov, self.h = path, max_range, hfov_deg, height
+        self.writer = None
+
+    def add(self, index: int, rgb: np.ndarray, mask: np.ndarray, scan: np.ndarray, support: bool) -> None:
+        h = self.h
+        panel = cv2.resize(rgb, (int(rgb.shape[1] * h / rgb.shape[0]), h), interpolation=cv2.INTER_AREA)
+        masked = _overlay(panel, cv2.resize(mask, panel.shape[1::-1], interpolation=cv2.INTER_NEAREST))
+        polar = polar_plot(scan, None, self.max_range, self.hfov, size=h)
+        tag = f"frame {index}" + (" SUPPORT" if support else "")
+        frame = np.concatenate([caption(panel.copy(), tag), caption(masked, "mask"), polar], 1)
+        if self.writer is None:
+            self.writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), 10, frame.shape[1::-1])
+        self.writer.write(np.ascontiguousarray(frame[..., ::-1]))
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.release()
+
+
 def segment_run(run: SegmentRun) -> dict:
     import torch
 
@@ -390,95 +480,73 @@ def segment_run(run: SegmentRun) -> dict:
     _check_beams(frames, adapted.model)
     size = (adapted.model.config.width, adapted.model.config.height)
     native = frames.size
-    support = set(provenance(run.adapted).get("support", []))
-    same_data = Path(provenance(run.adapted).get("data", "")) == Path(run.data).resolve()
+    prov = provenance(run.adapted)
+    same_data = Path(prov.get("data", "")) == Path(run.data).resolve()
+    support = set(prov.get("support", [])) if same_data else set()
+    truth, truth_of = _truth_index(frames, run.truth)
     out = Path(run.out)
     out.mkdir(parents=True, exist_ok=True)
     if run.format == "png":
         (out / "masks").mkdir(exist_ok=True)
-    truth, truth_of = frames, {i: i for i in range(len(frames))}
-    if run.truth:
-        # The frames a bag import kept are a subset of the drive's: match them by image stamp.
-        truth = Frames(run.truth)
-        if truth.size != native:
-            raise ConfigError(
-                f"--truth {run.truth} has {truth.size[0]}x{truth.size[1]} images, the data {native[0]}x{native[1]}"
-            )
-        ts, ds = truth.stamps(), frames.stamps()
-        right = np.clip(np.searchsorted(ts, ds), 0, len(ts) - 1)
-        left = np.clip(right - 1, 0, len(ts) - 1)
-        j = np.where(np.abs(ts[left] - ds) <= np.abs(ts[right] - ds), left, right)
-        truth_of = {i: int(k) for i, k in enumerate(j) if abs(ts[k] - ds[i]) < 1e-3}
-        if not truth_of:
-            raise ConfigError(f"no frame of {run.data} has the stamp of a frame of --truth {run.truth}")
-    max_range = float((frames.manifest.get("config", {}).get("lidar") or {}).get("max_range") or 5.0)
-    metrics, labelled = SegMetrics(), 0
-    masks: list[np.ndarray] = []
-    writer = None
-    start = time.perf_counter()
-    for lo in range(0, len(frames), run.batch):
-        idx = list(range(lo, min(lo + run.batch, len(frames))))
-        rgb = np.stack([frames.get(i, "rgb") for i in idx])
-        scan = np.stack([frames.get(i, "scan") for i in idx]).astype(np.float32)
-        small = np.stack([_to_model(r, size)[0] for r in rgb])
-        pred = adapted.predict(small, scan)
-        for i, r, s, p in zip(idx, rgb, scan, pred):
-            m = p if p.shape[::-1] == native else cv2.resize(p, native, interpolation=cv2.INTER_NEAREST)
-            masks.append(m)
-            gt = truth.get(truth_of[i], "freespace") if i in truth_of else None
-            if gt is not None and (gt != 255).all():  # ground truth (a simulated or fully labelled frame)
-                metrics.update(m, gt, truth.get(truth_of[i], "labels"))
-                labelled += 1
-            if run.format == "png":
-                cv2.imwrite(str(out / "masks" / f"frame-{i:06d}.png"), m)
-            if run.video:
-                h = 240
-                panel_rgb = cv2.resize(r, (int(native[0] * h / native[1]), h), interpolation=cv2.INTER_AREA)
-                panel_mask = _overlay(panel_rgb, cv2.resize(m, panel_rgb.shape[1::-1], interpolation=cv2.INTER_NEAREST))
-                polar = polar_plot(s, None, max_range, 80.0, size=h)
-                tag = f"frame {i}" + (" SUPPORT" if same_data and i in support else "")
-                frame = np.concatenate([caption(panel_rgb.copy(), tag), caption(panel_mask, "mask"), polar], 1)
-                if writer is None:
-                    writer = cv2.VideoWriter(
-                        str(out / "overlay.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10, frame.shape[1::-1]
-                    )
-                writer.write(np.ascontiguousarray(frame[..., ::-1]))
-    if writer is not None:
-        writer.release()
-    seconds = time.perf_counter() - start
+    cfg = frames.manifest.get("config", {})
+    lidar_cfg = cfg.get("lidar") or {}
+    replay, why = None, None
+    if run.shield:
+        geometry, why = _geometry(frames.manifest, native)
+        if geometry is not None and not np.isfinite(frames.column("pose")).any():
+            geometry, why = None, "the dataset has no odometry (import the bag with --odom-topic)"
+        replay = Replay(geometry) if geometry is not None else None
+    video = None
+    if run.video:
+        hfov = float((cfg.get("camera") or {}).get("hfov_deg") or 0.0)
+        video = _Video(out / "overlay.mp4", float(lidar_cfg.get("max_range") or 5.0), hfov)
+    # Masks of a long drive do not fit in memory (640x480 x 50k frames is 15 GB): an .npz is
+    # filled through a memory-mapped .npy and compressed at the end.
+    stack = None
     if run.format == "npz":
-        np.savez_compressed(out / "masks.npz", masks=np.stack(masks))
+        stack = np.lib.format.open_memmap(out / ".masks.npy", "w+", np.uint8, (len(frames), native[1], native[0]))
+    metrics, labelled = SegMetrics(), 0
+    start = time.perf_counter()
+    try:
+        for lo in range(0, len(frames), run.batch):
+            idx = list(range(lo, min(lo + run.batch, len(frames))))
+            rgb = np.stack([frames.get(i, "rgb") for i in idx])
+            scan = np.stack([frames.get(i, "scan") for i in idx]).astype(np.float32)
+            pred = adapted.predict(np.stack([_to_model(r, size)[0] for r in rgb]), _model_scans(scan, adapted.model))
+            for i, r, sc, p in zip(idx, rgb, scan, pred):
+                m = p if p.shape[::-1] == native else cv2.resize(p, native, interpolation=cv2.INTER_NEAREST)
+                gt = truth.get(truth_of[i], "freespace") if i in truth_of else None
+                if gt is not None and (gt != 255).all():  # ground truth (a simulated or fully labelled frame)
+                    metrics.update(m, gt, truth.get(truth_of[i], "labels"))
+                    labelled += 1
+                if stack is not None:
+                    stack[i] = m
+                else:
+                    cv2.imwrite(str(out / "masks" / f"frame-{i:06d}.png"), m)
+                if video is not None:
+                    video.add(i, r, m, sc, i in support)
+                if replay is not None:
+                    replay.step(i, m, sc, frames.get(i, "pose"), frames.get(i, "velocity"))
+    finally:
+        if video is not None:
+            video.close()
+    seconds = time.perf_counter() - start
+    if stack is not None:
+        stack.flush()
+        np.savez_compressed(out / "masks.npz", masks=stack)
+        del stack
+        (out / ".masks.npy").unlink()
     result = {
         "command": "segment",
         "out": str(out),
         "frames": len(frames),
         "seconds": seconds,
         "frames_per_s": len(frames) / seconds if seconds > 0 else float("nan"),
-        "support": sorted(support) if same_data else [],
+        "support": sorted(support),
         "labelled_frames": labelled,
         "miou": float(metrics.result()["miou"]) if labelled else None,
-        "shield": None,
+        "shield": None if not run.shield else (replay.write(out) if replay is not None else {"disabled": why}),
     }
-    if run.shield:
-        geometry, why = _geometry(frames.manifest, native)
-        poses = np.array([frames.get(i, "pose") for i in range(len(frames))], float)
-        if geometry is not None and not np.isfinite(poses).all():
-            geometry, why = None, "the dataset has no odometry (import the bag with --odom-topic)"
-        if geometry is None:
-            result["shield"] = {"disabled": why}
-        else:
-            rows = _replay(frames, masks, geometry)
-            with open(out / "shield.csv", "w", newline="") as fh:
-                w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-                w.writeheader()
-                w.writerows(rows)
-            _timeline(rows, out / "shield_timeline.png")
-            commanded = sum(np.isfinite([r["v"], r["omega"]]).all() for r in rows)
-            result["shield"] = {
-                "frames": len(rows),
-                "commanded": int(commanded),
-                "vetoed": int(sum(r["vetoed"] for r in rows)),
-            }
     (out / "segment.json").write_text(json.dumps(result, indent=2) + "\n")
     return result
 
@@ -495,4 +563,6 @@ def segment_lines(result: dict) -> list[str]:
         lines.append(f"shield replay disabled: {sh['disabled']}")
     elif sh:
         lines.append(f"shield replay: {sh['vetoed']} of {sh['commanded']} recorded commands vetoed (shield.csv)")
+        if sh["skipped_no_pose"]:
+            lines.append(f"  {sh['skipped_no_pose']} frames without odometry were not replayed")
     return lines

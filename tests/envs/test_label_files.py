@@ -56,10 +56,14 @@ def test_labelme_errors_name_the_file_and_the_problem(tmp_path):
     with pytest.raises(ConfigError, match="not a LabelMe"):
         (tmp_path / "c.json").write_text("{")
         read_labelme(tmp_path / "c.json")
+    floor = [{"label": "Free space", "points": [[0, 0], [3, 0], [3, 3]]}]
     with pytest.raises(ConfigError, match="16x12, the dataset's images are 32x24"):
-        read_labelme(_labelme(tmp_path / "d.json", []), size=(32, 24))
+        read_labelme(_labelme(tmp_path / "d.json", floor), size=(32, 24))
     with pytest.raises(ConfigError, match="background = 'wall'"):
-        read_labelme(_labelme(tmp_path / "e.json", []), background="wall")
+        read_labelme(_labelme(tmp_path / "e.json", floor), background="wall")
+    with pytest.raises(ConfigError, match="has no shapes"):  # an untouched template is not a label
+        read_labelme(_labelme(tmp_path / "f.json", []))
+    assert read_labelme(_labelme(tmp_path / "g.json", floor))[1, 2] == 1  # "Free space" is free
 
 
 def _cvat(path, masks, labelmap="# label:color_rgb:parts:actions\nbackground:0,0,0::\nfloor:0,255,0::\n"):
@@ -81,6 +85,8 @@ def test_a_cvat_zip_maps_each_colour_through_its_labelmap(tmp_path):
     rgb[0, 0] = (9, 9, 9)
     with pytest.raises(ConfigError, match=r"colours \[\(9, 9, 9\)\] that labelmap.txt does not list"):
         read_cvat_zip(_cvat(tmp_path / "bad.zip", {"frame-000003": rgb}))
+    with pytest.raises(ConfigError, match="labelmap.txt is unreadable"):
+        read_cvat_zip(_cvat(tmp_path / "latin.zip", {}, labelmap=b"floor\xff:0,255,0::\n"))
     with pytest.raises(ConfigError, match="not a CVAT zip"):
         (tmp_path / "x.zip").write_bytes(b"PK truncated")
         read_cvat_zip(tmp_path / "x.zip")
@@ -127,10 +133,13 @@ def test_a_template_round_trip_imports_the_drawn_polygon_and_skips_the_photo(tmp
     np.testing.assert_array_equal(load_support_mask(root, 5), lab.mask)
     with pytest.raises(ConfigError, match=r"frame 4 has no support label .* \(labelled frames: 5\)"):
         load_support_mask(root, 4)
+    (root / "labels" / "index.json").write_text("{ truncated")
+    with pytest.raises(ConfigError, match="index.json is corrupt"):
+        load_support_mask(root, 5)
 
 
 def test_a_frame_labelled_twice_is_an_error(tmp_path):
-    _labelme(tmp_path / "frame-000001.json", [])
+    _labelme(tmp_path / "frame-000001.json", [{"label": "floor", "points": [[0, 0], [3, 0], [3, 3]]}])
     cv2.imwrite(str(tmp_path / "1.png"), np.zeros((H, W), np.uint8))
     with pytest.raises(ConfigError, match="frame 1 is labelled twice"):
         read_label_sources([tmp_path / "frame-000001.json", tmp_path / "1.png"], count=3, size=(W, H))

@@ -73,7 +73,7 @@ def test_adapt_then_segment_scores_every_frame_as_the_adapted_model_does(labelle
     assert seg["miou"] == pytest.approx(metrics.result()["miou"], abs=1e-9)
     assert 50.0 < seg["miou"] <= 100.0
     # A simulated drive has the camera's geometry and poses, but no recorded commands to replay.
-    assert seg["shield"] == {"frames": 60, "commanded": 0, "vetoed": 0}
+    assert seg["shield"] == {"frames": 60, "skipped_no_pose": 0, "commanded": 0, "vetoed": 0}
     png = cv2.imread(str(tmp_path / "seg" / "masks" / "frame-000005.png"), cv2.IMREAD_UNCHANGED)
     assert png.shape == (48, 64) and set(np.unique(png)) <= {0, 1}
 
@@ -133,3 +133,41 @@ def test_a_bag_of_a_simulated_drive_segments_as_the_drive_itself(labelled, tmp_p
     assert via_bag["miou"] == pytest.approx(native["miou"], abs=tolerance)
     # The bag carries odometry and the camera's geometry: the shield replays every frame's twist.
     assert via_bag["shield"]["commanded"] == via_bag["frames"]
+
+
+def _replay():
+    from envs.specs import CalibratedCamera, CameraConfig, LidarConfig
+    from ncl_nav.experiments.real import Replay
+
+    cam = CameraConfig()
+    return Replay(
+        (CalibratedCamera.from_matrices(cam.width, cam.height, cam.intrinsics, cam.extrinsics), LidarConfig(), 0.0)
+    ), cam
+
+
+def test_the_shield_replay_vetoes_driving_into_what_the_mask_and_scan_show():
+    replay, cam = _replay()
+    free = np.ones((cam.height, cam.width), np.uint8)
+    blocked = free.copy()
+    blocked[-cam.height // 3 :] = 0  # the floor right ahead is an obstacle
+    scan = np.full(360, 5.0, np.float32)
+    scan[0] = 0.6  # and the lidar sees it 0.6 m ahead
+    replay.step(0, free, np.full(360, 5.0, np.float32), (0.0, 0.0, 0.0), (0.5, 0.0))
+    replay.step(1, blocked, scan, (0.05, 0.0, 0.0), (1.0, 0.0))
+    replay.step(2, blocked, scan, (float("nan"),) * 3, (1.0, 0.0))  # odometry gap: not replayed
+    replay.step(3, blocked, scan, (0.05, 0.0, 0.0), (0.0, 0.0))  # standing still
+    replay.step(4, blocked, scan, (0.05, 0.0, 0.0), (0.0, 1.0))  # then turning in place from rest is fine
+    assert [r["vetoed"] for r in replay.rows] == [False, True, False, False]
+    assert replay.skipped == 1
+
+
+def test_the_replay_is_disabled_without_the_lidar_mount_and_scans_read_on_the_models_scale():
+    from ncl.weights import load
+    from ncl_nav.experiments.real import _geometry, _model_scans
+
+    cam = {"intrinsics": np.eye(3).tolist(), "extrinsics_base_from_camera": np.eye(4).tolist()}
+    manifest = {"config": {"camera": cam, "lidar": {"num_beams": 360, "max_range": 12.0, "bearings_frame": "laser"}}}
+    geometry, why = _geometry(manifest, (160, 120))
+    assert geometry is None and "lidar's mount on the robot is unknown" in why
+    scans = _model_scans(np.array([[0.5, 7.0, 12.0]]), load("ncl"))
+    np.testing.assert_array_equal(scans, [[0.5, 5.0, 5.0]])  # a 12-m scanner's no return is the model's
