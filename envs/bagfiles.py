@@ -10,10 +10,14 @@ read it as they read a generated one:
   ``sensor_msgs/msg/CompressedImage`` (JPEG or PNG, decoded by OpenCV); ``rgb`` is RGB.
 - scans: ``sensor_msgs/msg/LaserScan``, resampled to the project's beam convention (:func:`resample_scan`:
   beam ``i`` at bearing 2πi/N counter-clockwise from the base's forward axis, rotated into the base
-  frame by the base→laser transform when it is known); no return reads ``max_range``.
+  frame by the base→laser transform when it is known — ``config["lidar"]["bearings_frame"]`` is then
+  ``"base"``, else ``"laser"``, the scanner's own); a scan finer than N beams keeps each beam's nearest
+  return, as the simulator does; no return reads ``max_range``, which must be finite (a scanner whose
+  ``range_max`` is inf needs ``--max-range``).
 - pairing: like ``message_filters.ApproximateTimeSynchronizer`` on ``header.stamp`` (:func:`pair_stamps`):
   each image takes the scan nearest in stamp within ``slop`` seconds, each scan used once, the
-  closer pair winning a conflict; ``scan_age`` = image stamp − scan stamp. (ROS stamps a scan at its
+  closer pair winning a conflict, pairs never crossing in time; ``scan_age`` = image stamp − scan
+  stamp; header stamps must be set (bag receive time is not used). (ROS stamps a scan at its
   first beam, the simulator's ``scan_age`` counts from the last: for a rotating scanner the two differ
   by the sweep, ``scan_time``; the export stamps by ``scan_age`` so that a round trip recovers it.)
 - optional: ``sensor_msgs/msg/CameraInfo`` (K), ``tf2_msgs/msg/TFMessage`` on ``/tf_static``
@@ -70,6 +74,7 @@ names are complete and kept).
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import hashlib
 import heapq
@@ -183,8 +188,10 @@ class BagImportConfig:
         check_bounds(self)
         if self.slop <= 0:
             raise ConfigError(f"slop = {self.slop} must be positive (seconds)")
-        if self.max_range is not None and self.max_range <= 0:
-            raise ConfigError(f"max_range = {self.max_range} must be positive (metres)")
+        if self.max_range is not None and not (math.isfinite(self.max_range) and self.max_range > 0):
+            raise ConfigError(
+                f"max_range = {self.max_range} must be a positive number of metres (e.g. 5.0, the segmenter's)"
+            )
         if self.start is not None and self.end is not None and self.end <= self.start:
             raise ConfigError(f"end = {self.end} must be after start = {self.start} (seconds after the first image)")
         for name in ("image_topic", "scan_topic", "base_frame", "tf_static_topic"):
@@ -309,7 +316,15 @@ _CALIBRATION_KEYS = (
 
 
 def _read_document(path: Path) -> Any:
-    text = path.read_text()
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"cannot read the geometry file {path}: not UTF-8 text (byte {exc.start} is {exc.object[exc.start]:#04x}); "
+            "give a YAML, JSON or TOML file"
+        ) from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read the geometry file {path}: {exc.strerror or exc}") from None
     suffix = path.suffix.lower()
     try:
         if suffix == ".json":
@@ -494,12 +509,12 @@ _JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0
 
 def compressed_size(data: bytes | np.ndarray) -> tuple[int, int] | None:
     """(width, height) from a JPEG's or PNG's header without decoding it; None if unrecognised."""
-    b = bytes(data[: 1 << 16]) if len(data) > (1 << 16) else bytes(data)
-    if b[:8] == b"\x89PNG\r\n\x1a\n" and b[12:16] == b"IHDR":
-        return int.from_bytes(b[16:20], "big"), int.from_bytes(b[20:24], "big")
-    if b[:2] != b"\xff\xd8":
+    head = bytes(data[:24])  # a PNG's size is in its first 24 bytes
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+        return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    if head[:2] != b"\xff\xd8":
         return None
-    b = bytes(data)  # a JPEG's frame header may follow a large EXIF thumbnail
+    b = bytes(data)  # a JPEG's frame header may follow a large EXIF thumbnail: walk its segments
     i = 2
     while i + 4 <= len(b):
         if b[i] != 0xFF:
@@ -522,32 +537,63 @@ def _wrap(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-def beam_map(
-    angle_min: float, angle_increment: float, count: int, beams: int, base_from_laser: np.ndarray | None = None
-) -> np.ndarray:
-    """For each of ``beams`` target beams (bearing 2πi/beams CCW from the base's forward axis) the index
-    of the source beam nearest in bearing, or -1 where the scan does not cover it.
-
-    Source beam ``k`` points at ``angle_min + k * angle_increment`` in the laser frame, rotated into the
-    base frame by ``base_from_laser`` (a yawed or upside-down scanner). A target beam is covered when a
-    source beam lies within half a step of the coarser of the two beam spacings (so a scan coarser
-    than the target fills every target beam it spans, by nearest neighbour)."""
-    k = np.arange(count)
-    a = angle_min + k * float(angle_increment)
+def _bearings(angle_min: float, angle_increment: float, count: int, base_from_laser: np.ndarray | None) -> np.ndarray:
+    """Source beam ``k``'s bearing in the base frame: ``angle_min + k * angle_increment`` in the laser
+    frame, rotated by ``base_from_laser`` (a yawed or upside-down scanner)."""
+    a = angle_min + np.arange(count) * float(angle_increment)
     if base_from_laser is not None:
         d = np.asarray(base_from_laser, float)[:3, :3] @ np.stack([np.cos(a), np.sin(a), np.zeros_like(a)])
         a = np.arctan2(d[1], d[0])
-    target = np.arange(beams) * (2 * math.pi / beams)
-    step = max(2 * math.pi / beams, abs(float(angle_increment)) if count > 1 else 0.0)
-    out = np.full(beams, -1, dtype=np.int64)
+    return a
+
+
+def beam_map(
+    angle_min: float, angle_increment: float, count: int, beams: int, base_from_laser: np.ndarray | None = None
+) -> np.ndarray:
+    """Which source beams each of ``beams`` target beams (bearing 2πi/beams CCW from the base's forward
+    axis) reads: an int64 table ``[beams, m]``, each row the source beams of one target beam, padded
+    with -1 (a row of -1 only: the scan does not cover that beam). :func:`resample_scan` takes the
+    smallest valid range of a row.
+
+    Source beam ``k`` points at ``angle_min + k * angle_increment`` in the laser frame, rotated into the
+    base frame by ``base_from_laser``. The rule depends on which scan is finer:
+
+    - a source finer than the target (``|angle_increment|`` < 2π/beams): the simulator's
+      (:func:`envs.sensors.reported_bins`) — each source beam goes to the target beam nearest its
+      bearing, and a target beam holds all of its bin's source beams, so that it reads the nearest
+      return among them (a chair leg one source beam wide survives the downsampling);
+    - otherwise (as fine or coarser): ``m`` = 1, the source beam nearest in bearing, where one lies
+      within half a step of the coarser of the two spacings (so a coarse scan fills every target beam
+      it spans, by nearest neighbour)."""
+    a = _bearings(angle_min, angle_increment, count, base_from_laser)
+    target_step = 2 * math.pi / beams
+    if count > 1 and abs(float(angle_increment)) < target_step * (1 - 1e-9):
+        k = np.rint(_wrap(a) / target_step).astype(np.int64) % beams  # the target beam of each source beam
+        order = np.argsort(k, kind="stable")  # source beams grouped by target, in beam order
+        per = np.bincount(k, minlength=beams)
+        table = np.full((beams, int(per.max())), -1, dtype=np.int64)
+        table[k[order], np.arange(count) - np.repeat(np.cumsum(per) - per, per)] = order
+        return table
+    out = np.full((beams, 1), -1, dtype=np.int64)
     if count == 0:
         return out
+    target = np.arange(beams) * target_step
+    step = max(target_step, abs(float(angle_increment)) if count > 1 else 0.0)
     for lo in range(0, beams, 64):  # blocks bound the memory of the beams × count distance table
         dist = np.abs(_wrap(target[lo : lo + 64, None] - a[None, :]))
         best = np.argmin(dist, axis=1)  # ties: the first source beam
         ok = dist[np.arange(len(best)), best] <= step / 2 + 1e-9
-        out[lo : lo + 64] = np.where(ok, best, -1)
+        out[lo : lo + 64, 0] = np.where(ok, best, -1)
     return out
+
+
+def _fill_no_return(ranges, max_range: float) -> np.ndarray:
+    """``ranges`` (float32; NaN = no return) with every no return, and every range beyond
+    ``max_range``, at ``max_range``: the dataset's convention."""
+    r = np.asarray(ranges, dtype=np.float32)
+    limit = np.float32(max_range)
+    with np.errstate(invalid="ignore"):
+        return np.where(np.isnan(r) | (r > limit), limit, r).astype(np.float32)
 
 
 def resample_scan(
@@ -560,53 +606,70 @@ def resample_scan(
     max_range: float | None = None,
     base_from_laser: np.ndarray | None = None,
 ) -> np.ndarray:
-    """A ``LaserScan``'s ranges in the project's convention (:func:`beam_map`), float32; a beam with no
-    return — none measured (inf, NaN, outside [``range_min``, ``range_max``], ≤ 0), beyond
-    ``max_range``, or not covered by the scan — reads ``max_range`` (default ``range_max``)."""
-    idx = beam_map(angle_min, angle_increment, len(ranges), beams, base_from_laser)
-    out = _resample(np.asarray(ranges, np.float32), idx, range_min, range_max)
-    limit = float(range_max if max_range is None else max_range)
-    return np.where(np.isnan(out) | (out > limit), np.float32(limit), out).astype(np.float32)
+    """A ``LaserScan``'s ranges in the project's convention (:func:`beam_map`), float32: each target
+    beam reads the nearest valid return among its source beams. A beam with no return — none measured
+    (inf, NaN, outside [``range_min``, ``range_max``], ≤ 0), beyond ``max_range``, or not covered by
+    the scan — reads ``max_range`` (default ``range_max``)."""
+    table = beam_map(angle_min, angle_increment, len(ranges), beams, base_from_laser)
+    out = _resample(np.asarray(ranges, np.float32), table, range_min, range_max)
+    return _fill_no_return(out, float(range_max if max_range is None else max_range))
 
 
-def _resample(ranges: np.ndarray, idx: np.ndarray, range_min: float, range_max: float) -> np.ndarray:
-    """Target ranges for a :func:`beam_map`; NaN marks a no return."""
-    r = ranges.astype(np.float32)
+def _resample(ranges: np.ndarray, table: np.ndarray, range_min: float, range_max: float) -> np.ndarray:
+    """Target ranges for a :func:`beam_map` table: the smallest valid range of each row; NaN marks a
+    no return."""
+    r = np.asarray(ranges, dtype=np.float32).reshape(-1)
+    lo, hi = float(range_min), float(range_max)
+    lo = lo if math.isfinite(lo) else 0.0
+    hi = hi if math.isfinite(hi) and hi > 0 else math.inf  # a driver's inf / NaN range_max bounds nothing
     with np.errstate(invalid="ignore"):
-        valid = np.isfinite(r) & (r >= max(float(range_min), 0.0)) & (r <= float(range_max)) & (r > 0)
-    r = np.where(valid, r, np.float32(np.nan))
-    if len(r) == 0:  # an empty scan covers nothing
-        return np.full(len(idx), np.nan, dtype=np.float32)
-    return np.where(idx >= 0, r[np.maximum(idx, 0)], np.float32(np.nan)).astype(np.float32)
+        valid = np.isfinite(r) & (r >= max(lo, 0.0)) & (r <= hi) & (r > 0)
+    # index -1 (padding, or a beam the scan does not cover) reads the appended inf
+    r = np.append(np.where(valid, r, np.float32(np.inf)), np.float32(np.inf))
+    out = r[table].min(axis=1)
+    return np.where(np.isfinite(out), out, np.float32(np.nan)).astype(np.float32)
 
 
 def pair_stamps(image_stamps, scan_stamps, slop: float) -> np.ndarray:
     """For each image the index of its scan, or -1: approximate-time pairing on stamps.
 
     Every (image, scan) within ``slop`` seconds is a candidate; candidates are taken closest first
-    (ties: earlier image, then earlier scan), each image and each scan at most once — so a scan two
-    images want goes to the nearer one, and the result does not depend on the input order."""
-    img = np.asarray(image_stamps, dtype=np.float64)
-    scn = np.asarray(scan_stamps, dtype=np.float64)
+    (ties: earlier image, then earlier scan, in stamp order), each image and each scan at most once —
+    so a scan two images want goes to the nearer one — and never crossing a pair already taken: the
+    pairs keep the order of time (of two images, the later one has the later scan), as
+    ``ApproximateTimeSynchronizer``'s do. A candidate that would cross is skipped, and its image may
+    still take a farther scan that does not. The result does not depend on the input order (stamps
+    that tie are ordered by index)."""
+    img = np.asarray(image_stamps, dtype=np.float64).reshape(-1)
+    scn = np.asarray(scan_stamps, dtype=np.float64).reshape(-1)
     result = np.full(len(img), -1, dtype=np.int64)
     if len(img) == 0 or len(scn) == 0:
         return result
+    img_order = np.argsort(img, kind="stable")  # positions in stamp order, for both streams
     order = np.argsort(scn, kind="stable")
-    s = scn[order]
-    lo = np.searchsorted(s, img - slop, side="left")
-    hi = np.searchsorted(s, img + slop, side="right")
+    t, s = img[img_order], scn[order]
+    lo = np.searchsorted(s, t - slop, side="left")
+    hi = np.searchsorted(s, t + slop, side="right")
     counts = hi - lo
-    cand_i = np.repeat(np.arange(len(img)), counts)
+    cand_i = np.repeat(np.arange(len(t)), counts)
     cand_j = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts - lo, counts)
-    dt = np.abs(img[cand_i] - s[cand_j])
+    dt = np.abs(t[cand_i] - s[cand_j])
     keep = dt <= slop
     cand_i, cand_j, dt = cand_i[keep], cand_j[keep], dt[keep]
+    partner = np.full(len(t), -1, dtype=np.int64)  # by image position: the scan position taken
     used = np.zeros(len(s), dtype=bool)
+    taken: list[int] = []  # image positions paired so far, sorted; their scans are sorted too
     for c in np.lexsort((cand_j, cand_i, dt)):
-        i, j = cand_i[c], cand_j[c]
-        if result[i] < 0 and not used[j]:
-            result[i], used[j] = j, True
-    return np.where(result >= 0, order[np.maximum(result, 0)], -1)
+        i, j = int(cand_i[c]), int(cand_j[c])
+        if partner[i] >= 0 or used[j]:
+            continue
+        at = bisect.bisect_left(taken, i)
+        if (at > 0 and partner[taken[at - 1]] > j) or (at < len(taken) and partner[taken[at]] < j):
+            continue  # it would cross the pair of an earlier or a later image
+        partner[i], used[j] = j, True
+        taken.insert(at, i)
+    result[img_order] = np.where(partner >= 0, order[np.maximum(partner, 0)], -1)
+    return result
 
 
 def _closest_dt(img: np.ndarray, scn: np.ndarray) -> float:
@@ -662,6 +725,15 @@ def _resolve_bag(text: str) -> _Bag:
 
 
 def _bag_errors() -> tuple[type[BaseException], ...]:
+    """What the readers raise on a truncated or damaged bag, as found by truncating and corrupting ROS 1,
+    sqlite3 and mcap bags, plain and compressed: ``rosbags``' own errors (all that a truncated bag
+    raises, with apsw's for a truncated sqlite3 database); zstd's for damaged compressed ROS 2
+    messages; bz2's OSError for a damaged compressed ROS 1 chunk (an OSError is also a read that
+    failed); and, from the readers' parsing of damaged records, a string that is not UTF-8, a length
+    too large to index with, the ROS 1 reader's ``assert`` on its index, and a short ``struct`` unpack
+    (the mcap reader unpacks reads it does not check). The lz4 and bz2 failures that arrive as plain
+    RuntimeError / ValueError are told apart by :func:`_decompressor_error`; a KeyError, an IndexError
+    or any other RuntimeError is a bug and keeps its traceback."""
     import struct
 
     from rosbags.highlevel import AnyReaderError
@@ -669,14 +741,28 @@ def _bag_errors() -> tuple[type[BaseException], ...]:
     from rosbags.rosbag2 import ReaderError as Reader2Error
     from rosbags.serde import SerdeError
 
-    errors: tuple[type[BaseException], ...] = (AnyReaderError, Reader1Error, Reader2Error, SerdeError, struct.error)
+    errors: tuple[type[BaseException], ...] = (AnyReaderError, Reader1Error, Reader2Error, SerdeError)
     with contextlib.suppress(ImportError):
         import apsw  # rosbags' sqlite3 driver
 
         errors += (apsw.Error,)
-    # Inside the readers, a damaged file surfaces as whatever the decoder hit (a short read, a bad
-    # chunk length, a failed decompression): in this scope all of those mean "unreadable bag".
-    return errors + (EOFError, OSError, ValueError, KeyError, IndexError, RuntimeError, UnicodeDecodeError)
+    with contextlib.suppress(ImportError):
+        try:
+            from compression import zstd  # Python 3.14; rosbags' choice, as here
+        except ImportError:
+            from backports import zstd
+        errors += (zstd.ZstdError,)
+    return errors + (OSError, UnicodeDecodeError, OverflowError, AssertionError, struct.error)
+
+
+def _decompressor_error(exc: BaseException) -> bool:
+    """Whether ``exc`` is a compressed ROS 1 chunk that does not decompress: lz4 raises a plain
+    RuntimeError ("LZ4F_decompress failed ...", "Frame incomplete. LZ4F_decompress returned ..."), bz2
+    a ValueError for a stream cut short. Any other RuntimeError or ValueError is a bug, not the bag."""
+    text = str(exc)
+    if isinstance(exc, RuntimeError):
+        return "LZ4F_" in text
+    return isinstance(exc, ValueError) and "end-of-stream marker" in text
 
 
 @contextlib.contextmanager
@@ -686,7 +772,9 @@ def _reading(bag: _Bag) -> Iterator[None]:
         yield
     except ConfigError:
         raise
-    except _bag_errors() as exc:
+    except Exception as exc:
+        if not isinstance(exc, _bag_errors()) and not _decompressor_error(exc):
+            raise
         text = " ".join(str(exc).split()) or type(exc).__name__
         raise ConfigError(f"cannot read bag {bag.given} (truncated or damaged?): {text}") from None
 
@@ -963,9 +1051,8 @@ def _comparable(source: dict) -> dict:
 
 
 def _check_out(out: Path, record: dict, source: dict) -> bool:
-    """Whether ``out`` resumes the same import (True), is new (False), or holds something else (error)."""
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out} is a file; give a directory for the dataset")
+    """Whether ``out`` resumes the same import (True), is new (False), or holds something else (error).
+    (That ``out`` is not a file :func:`_check_out_path` has said before the bags were read.)"""
     if not out.exists():
         return False
     manifest = out / MANIFEST
@@ -973,8 +1060,20 @@ def _check_out(out: Path, record: dict, source: dict) -> bool:
         if any(out.iterdir()):
             raise ConfigError(f"--out {out} is not empty and holds no ncl-nav dataset; choose a new or empty directory")
         return False
-    previous = json.loads(manifest.read_text())
-    old_cfg, old_src = previous.get("config", {}), _comparable(previous.get("source") or {})
+    try:
+        previous = json.loads(manifest.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        why = f"{exc.msg} at line {exc.lineno}" if isinstance(exc, json.JSONDecodeError) else type(exc).__name__
+        raise ConfigError(
+            f"{manifest} is not a readable manifest ({why}); delete {out} and import again, or choose a new --out"
+        ) from None
+    if not isinstance(previous, dict):
+        raise ConfigError(
+            f"{manifest} is not a manifest (a JSON {type(previous).__name__}, not an object); "
+            f"delete {out} and import again, or choose a new --out"
+        )
+    old_cfg = previous.get("config") if isinstance(previous.get("config"), dict) else {}
+    old_src = _comparable(previous["source"] if isinstance(previous.get("source"), dict) else {})
     new_src = _comparable(source)
     changed = [k for k in sorted(set(record) | set(old_cfg)) if old_cfg.get(k) != record.get(k)]
     changed += [f"source.{k}" for k in sorted(set(new_src) | set(old_src)) if old_src.get(k) != new_src.get(k)]
@@ -987,19 +1086,72 @@ def _check_out(out: Path, record: dict, source: dict) -> bool:
     return True
 
 
+def _check_out_path(out: Path) -> None:
+    """``out`` must be a directory or not exist (said before any bag is read)."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} is a file; give a directory for the dataset")
+
+
+@dataclass
+class _Read:
+    """What the reading pass learnt: the bags, their topics' types, the geometry and the streams."""
+
+    bags: list[_Bag]
+    file: Geometry | None  # the geometry file's, if given
+    types: dict[str, str | None]  # message type by role
+    survey: dict
+    geometry: dict
+    streams: _Streams
+
+
+@dataclass
+class _Pairing:
+    """Images in the window paired with scans, and the frames kept (every ``every``-th pair)."""
+
+    img_ns: np.ndarray  # every image's stamp (ns), in reading order
+    scan_ns: np.ndarray  # every scan's stamp (ns), in reading order
+    in_window: np.ndarray  # the images in the window, indices into img_ns, in stamp order
+    partner: np.ndarray  # for each of in_window: its scan's index into scan_ns, or -1
+    paired: np.ndarray  # positions in in_window of the images that have a scan
+    frames_img: np.ndarray  # each frame's image (index into img_ns)
+    frames_scan: np.ndarray  # each frame's scan (index into scan_ns)
+
+
+@dataclass
+class _Plan:
+    """What the import writes: the manifest's config and source, the frames' small arrays, the shards."""
+
+    record: dict
+    source: dict
+    domain: str
+    frames: dict[str, np.ndarray]  # scan, pose, scan_age, stamp, velocity: one row per frame
+    shards: list[tuple[int, int, int]]  # (index, first frame, end frame)
+    metas: list[dict]
+
+
 def import_bags(config: BagImportConfig, out: str | Path, progress: Callable[[int], None] | None = None) -> dict:
     """Import ``config.bags`` as a dataset in ``out`` (or resume an interrupted import); returns the
     manifest. ``progress`` is called with the number of frames of each shard as it is done.
 
     Nothing is written until the bags have been read and checked: a missing topic, a topic of the
-    wrong type, an unreadable bag, no image-scan pair within ``slop``, images of differing sizes and
-    an ``out`` that holds another dataset are each a one-line :class:`ConfigError`."""
+    wrong type, an unreadable bag, unset header stamps, no image-scan pair within ``slop``, images of
+    differing sizes, a no-return range that is not a positive number and an ``out`` that holds another
+    dataset are each a one-line :class:`ConfigError`."""
     if not config.bags:
         raise ConfigError("no bags given; name ROS 1 .bag files or ROS 2 bag directories")
     bags = [_resolve_bag(b) for b in config.bags]
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out} is a file; give a directory for the dataset")
+    _check_out_path(out)
+    read = _read_bags(bags, config)
+    pairing = _pair(read.streams, config)
+    plan = _plan(read, pairing, config)
+    resumed = _check_out(out, plan.record, plan.source)
+    _write(read, pairing, plan, config, out, resumed, progress)
+    return load_manifest(out)
+
+
+def _read_bags(bags: list[_Bag], config: BagImportConfig) -> _Read:
+    """Check the topics, survey the geometry and read every stream but the images' pixels."""
     file = load_geometry(config.camera_yaml) if config.camera_yaml else None
     table = _topic_table(bags)
     types = {
@@ -1014,26 +1166,37 @@ def import_bags(config: BagImportConfig, out: str | Path, progress: Callable[[in
     geometry = _resolve_geometry(config, survey, file)
     streams = _read_streams(bags, config, types, geometry)
     where = bags[0].given if len(bags) == 1 else ", ".join(b.given for b in bags)
-    if not streams.image_ns:
-        raise ConfigError(f"image topic {config.image_topic} has no messages in {where}")
-    if not streams.scan_ns:
-        raise ConfigError(f"scan topic {config.scan_topic} has no messages in {where}")
+    for what, topic, stamps in (
+        ("image", config.image_topic, streams.image_ns),
+        ("scan", config.scan_topic, streams.scan_ns),
+    ):
+        if not stamps:
+            raise ConfigError(f"{what} topic {topic} has no messages in {where}")
+        if not any(stamps):
+            raise ConfigError(
+                f"{what} topic {topic} in {where}: every header stamp is 0 (unset by the driver); pairing "
+                "images and scans needs their header stamps (pairing on bag receive time is not supported)"
+            )
+    return _Read(bags, file, types, survey, geometry, streams)
 
-    # Images in stamp order (ties: bag order), cut to the window, paired with scans.
+
+def _pair(streams: _Streams, config: BagImportConfig) -> _Pairing:
+    """Images in stamp order (ties: bag order), cut to the window, paired with scans (:func:`pair_stamps`)."""
     img_ns = np.asarray(streams.image_ns, dtype=np.int64)
     img_order = np.lexsort((np.arange(len(img_ns)), img_ns))
     t_first = int(img_ns[img_order[0]])
-    rel = (img_ns[img_order] - t_first) * 1e-9
-    window = np.ones(len(rel), dtype=bool)
+    rel_ns = img_ns[img_order] - t_first
+    # The window in integer nanoseconds: 0.3 s is 300_000_000 ns, where (ns * 1e-9) may be 0.30000000000000004.
+    window = np.ones(len(rel_ns), dtype=bool)
     if config.start is not None:
-        window &= rel >= config.start
+        window &= rel_ns >= int(round(config.start * 1e9))
     if config.end is not None:
-        window &= rel <= config.end
+        window &= rel_ns <= int(round(config.end * 1e9))
     in_window = img_order[window]
     if len(in_window) == 0:
         raise ConfigError(
             f"no image between start = {config.start} and end = {config.end} s; "
-            f"the images span {rel[-1]:.3f} s after the first"
+            f"the images span {rel_ns[-1] * 1e-9:.3f} s after the first"
         )
     scan_ns = np.asarray(streams.scan_ns, dtype=np.int64)
     # Pair on seconds relative to the first image: absolute epoch seconds in float64 keep only ~0.2 µs.
@@ -1048,20 +1211,48 @@ def import_bags(config: BagImportConfig, out: str | Path, progress: Callable[[in
         )
     paired = np.flatnonzero(partner >= 0)
     kept = paired[:: config.every]
-    frames_img = in_window[kept]  # indices into the streams' image lists
-    frames_scan = partner[kept]
+    return _Pairing(img_ns, scan_ns, in_window, partner, paired, in_window[kept], partner[kept])
+
+
+def _image_size(read: _Read, pairing: _Pairing, config: BagImportConfig) -> tuple[int, int]:
+    """(width, height) of the frames' images: one size, and the one the geometry is for."""
+    streams, frames_img = read.streams, pairing.frames_img
     sizes = sorted({streams.image_size[i] for i in frames_img})
     if len(sizes) > 1:
         first = next(i for i in frames_img if streams.image_size[i] != streams.image_size[frames_img[0]])
         raise ConfigError(
             f"images of differing sizes on {config.image_topic}: {sizes[0][0]}x{sizes[0][1]} and "
-            f"{sizes[1][0]}x{sizes[1][1]} (e.g. at stamp {img_ns[first] * 1e-9:.3f}); cut with --start/--end"
+            f"{sizes[1][0]}x{sizes[1][1]} (e.g. at stamp {pairing.img_ns[first] * 1e-9:.3f}); cut with --start/--end"
         )
     width, height = sizes[0]
-    _check_sizes(width, height, file, survey["info"], geometry, config)
+    _check_sizes(width, height, read.file, read.survey["info"], read.geometry, config)
+    return width, height
 
-    dt = (img_ns[in_window[paired]] - scan_ns[partner[paired]]) * 1e-9
-    t_frames = img_ns[frames_img]
+
+def _ranges(config: BagImportConfig, info: dict) -> tuple[float, float]:
+    """(min_range, max_range): the scanner's range_min (at least :data:`_MIN_RANGE_FLOOR`) and the
+    no-return range, ``--max-range`` or the first scan's range_max, which must be a positive number."""
+    given = config.max_range is not None
+    max_range = float(config.max_range if given else info["range_max"])
+    if not (math.isfinite(max_range) and max_range > 0):
+        where = "--max-range" if given else f"the scan topic {config.scan_topic}'s range_max"
+        raise ConfigError(
+            f"{where} is {max_range}: the no-return range must be a positive number of metres; "
+            "pass --max-range (e.g. 5.0, the segmenter's)"
+        )
+    range_min = float(info["range_min"])
+    min_range = max(range_min if math.isfinite(range_min) else 0.0, _MIN_RANGE_FLOOR)
+    if not min_range < max_range:
+        raise ConfigError(f"max_range = {max_range} must be above the scanner's range_min {min_range}")
+    return min_range, max_range
+
+
+def _plan(read: _Read, pairing: _Pairing, config: BagImportConfig) -> _Plan:
+    """The frames' arrays (all but the images), the manifest's config and source, and the shards."""
+    streams, geometry, survey, bags = read.streams, read.geometry, read.survey, read.bags
+    width, height = _image_size(read, pairing, config)
+    img_ns, scan_ns, frames_scan = pairing.img_ns, pairing.scan_ns, pairing.frames_scan
+    t_frames = img_ns[pairing.frames_img]
     pose, twist = _interp_odom(t_frames, streams.odom, int(config.slop * 1e9))
     if config.cmd_vel_topic:
         velocity, vel_src = _last_command(t_frames, streams.cmd), "cmd_vel"
@@ -1070,29 +1261,28 @@ def import_bags(config: BagImportConfig, out: str | Path, progress: Callable[[in
     else:
         velocity, vel_src = np.full((len(t_frames), 2), np.nan), "none"
     info = streams.scan_info
-    max_range = float(config.max_range if config.max_range is not None else info["range_max"])
-    min_range = max(float(info["range_min"]), _MIN_RANGE_FLOOR)
-    if not 0 < min_range < max_range:
-        raise ConfigError(f"max_range = {max_range} must be above the scanner's range_min {min_range}")
-
+    min_range, max_range = _ranges(config, info)
     domain = f"bag:{Path(bags[0].given.rstrip('/')).stem}"
+    recorded = {k: (v if not isinstance(v, float) or math.isfinite(v) else None) for k, v in info.items()}
     record = _record(
-        config, domain, width, height, geometry, survey, {**info, "rate_hz": _rate(scan_ns)}, min_range, max_range
+        config, domain, width, height, geometry, survey, {**recorded, "rate_hz": _rate(scan_ns)}, min_range, max_range
     )
+    paired = pairing.paired
+    dt = (img_ns[pairing.in_window[paired]] - scan_ns[pairing.partner[paired]]) * 1e-9
     source = {
         "kind": "rosbag",
         "importer_version": IMPORTER_VERSION,
         "bags": [{"path": b.given, "sha256": _sha256(b), "format": b.format, "storage": b.storage} for b in bags],
         "topics": {
             "image": config.image_topic,
-            "image_type": types["image"],
+            "image_type": read.types["image"],
             "image_encoding": streams.image_encoding,
             "scan": config.scan_topic,
             "camera_info": config.camera_info_topic,
             "odom": config.odom_topic,
             "cmd_vel": config.cmd_vel_topic,
-            "cmd_vel_type": types["cmd_vel"],
-            "tf_static": config.tf_static_topic if types["tf_static"] else None,
+            "cmd_vel_type": read.types["cmd_vel"],
+            "tf_static": config.tf_static_topic if read.types["tf_static"] else None,
         },
         "frames": {
             "base": config.base_frame,
@@ -1112,11 +1302,11 @@ def import_bags(config: BagImportConfig, out: str | Path, progress: Callable[[in
         },
         "sync": {
             "images": int(len(img_ns)),
-            "images_in_window": int(len(in_window)),
+            "images_in_window": int(len(pairing.in_window)),
             "scans": int(len(scan_ns)),
             "pairs": int(len(paired)),
-            "frames": int(len(kept)),
-            "dropped_images": int(len(in_window) - len(paired)),
+            "frames": int(len(t_frames)),
+            "dropped_images": int(len(pairing.in_window) - len(paired)),
             "unused_scans": int(len(scan_ns) - len(paired)),
             "first_stamp": t_frames[0] * 1e-9,
             "last_stamp": t_frames[-1] * 1e-9,
@@ -1125,42 +1315,62 @@ def import_bags(config: BagImportConfig, out: str | Path, progress: Callable[[in
         "geometry": geometry["source"],
         "velocity": vel_src,
     }
-    source = json.loads(json.dumps(source))  # as it reads back from disk
-    record = json.loads(json.dumps(record))
-    resumed = _check_out(out, record, source)
-
-    # Everything checked: write. Frames in shards of frames_per_shard, in stamp order.
-    scans = np.stack([streams.scans[j] for j in frames_scan])
-    scans = np.where(np.isnan(scans) | (scans > max_range), np.float32(max_range), scans).astype(np.float32)
     frames = {
-        "scan": scans,
+        "scan": _fill_no_return(np.stack([streams.scans[j] for j in frames_scan]), max_range),
         "pose": pose.astype(np.float32),
         "scan_age": ((t_frames - scan_ns[frames_scan]) * 1e-9).astype(np.float32),
         "stamp": t_frames * 1e-9,
         "velocity": velocity.astype(np.float32),
     }
+    # Frames in shards of frames_per_shard, in stamp order.
     n, fps = len(t_frames), config.frames_per_shard
-    plans = [(k, k * fps, min(n, (k + 1) * fps)) for k in range(math.ceil(n / fps))]
-    metas = [_shard_meta(k, a, b, domain, frames) for k, a, b in plans]
+    shards = [(k, k * fps, min(n, (k + 1) * fps)) for k in range(math.ceil(n / fps))]
+    metas = [_shard_meta(k, a, b, domain, frames) for k, a, b in shards]
+    # as they read back from disk, to compare with a previous run's
+    return _Plan(json.loads(json.dumps(record)), json.loads(json.dumps(source)), domain, frames, shards, metas)
+
+
+def _write(
+    read: _Read,
+    pairing: _Pairing,
+    plan: _Plan,
+    config: BagImportConfig,
+    out: Path,
+    resumed: bool,
+    progress: Callable[[int], None] | None,
+) -> None:
+    """Everything checked: write the shards not yet written (a rerun keeps the complete ones), then the
+    manifest."""
     made = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     if not resumed:
-        write_json_atomic(out / MANIFEST, {"status": "incomplete", "config": record, "source": source})
+        write_json_atomic(out / MANIFEST, {"status": "incomplete", "config": plan.record, "source": plan.source})
     for stale in out.glob(".shard-*.tmp"):  # left by a killed run; never a complete shard
         stale.unlink()
     done = set()
-    for k, _, _ in plans:
+    for k, _, _ in plan.shards:
         path = out / shard_name(k)
         if path.exists():
-            if read_meta(path) != json.loads(json.dumps(metas[k])):
+            if read_meta(path) != json.loads(json.dumps(plan.metas[k])):
                 raise ConfigError(f"{path} does not belong to this import; delete {out} and import again")
             done.add(k)
     if progress:
-        progress(sum(b - a for k, a, b in plans if k in done))
-    todo = [p for p in plans if p[0] not in done]
+        progress(sum(b - a for k, a, b in plan.shards if k in done))
+    todo = [p for p in plan.shards if p[0] not in done]
     try:
         if todo:
-            _write_shards(bags, config, types["image"], streams, frames_img, frames, todo, metas, out, progress)
+            _write_shards(
+                read.bags,
+                config,
+                read.types["image"],
+                read.streams,
+                pairing.frames_img,
+                plan.frames,
+                todo,
+                plan.metas,
+                out,
+                progress,
+            )
     except ConfigError:
         # Bad data met while decoding (an image that does not decode): a rerun would meet it again, so
         # a fresh import leaves nothing behind. An interruption (Ctrl-C, a full disk) keeps what is
@@ -1175,15 +1385,14 @@ def import_bags(config: BagImportConfig, out: str | Path, progress: Callable[[in
         raise
     manifest = {
         "status": "complete",
-        "config": record,
-        "source": source,
-        "domain_sources": [" ".join(b.given for b in bags)],
-        "shards": [{"file": shard_name(m["index"]), **m} for m in metas],
-        "total_samples": n,
-        "stats": _stats(domain, metas),
+        "config": plan.record,
+        "source": plan.source,
+        "domain_sources": [" ".join(b.given for b in read.bags)],
+        "shards": [{"file": shard_name(m["index"]), **m} for m in plan.metas],
+        "total_samples": len(plan.frames["stamp"]),
+        "stats": _stats(plan.domain, plan.metas),
     }
     write_json_atomic(out / MANIFEST, manifest)
-    return load_manifest(out)
 
 
 def _check_sizes(width: int, height: int, file: Geometry | None, info: Any, geometry: dict, config) -> None:
@@ -1231,10 +1440,11 @@ def _record(config, domain, width, height, geometry, survey, info, min_range, ma
         "angle_increment_deg": 0.0,
         "min_range": min_range,
         "max_range": max_range,
-        # bearings are already in the base frame (rotated by base_from_lidar where known): no mount yaw left
+        # bearings are in the base frame where base_from_lidar is known (rotated by it: no mount yaw left);
+        # else they are the scanner's own, and whatever needs the base frame (the shield replay) is off
         "mount_yaw_deg": 0.0,
         "beam_angle_convention": "beam i at 2*pi*i/num_beams CCW from forward",
-        "bearings_frame": "base" if L is not None else "laser (its mount on the base is unknown)",
+        "bearings_frame": "base" if L is not None else "laser",
         "recorded": dict(info),
     }
     if L is not None:  # only what is known: a LidarConfig built from this record keeps its defaults otherwise

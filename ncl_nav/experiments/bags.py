@@ -56,6 +56,7 @@ def import_bag_run(run: BagImportRun) -> dict:
         "slop": source["slop"],
         "geometry": source["geometry"],
         "geometry_known": manifest["config"]["geometry_known"],
+        "bearings_frame": manifest["config"]["lidar"].get("bearings_frame"),
         "velocity": source["velocity"],
         "bags": [b["path"] for b in source["bags"]],
     }
@@ -85,6 +86,8 @@ def import_lines(summary: dict) -> list[str]:
             "  the camera's K or its mount is unknown: a shield replay on this dataset will be disabled "
             "(give --camera-yaml, or record /tf_static and camera info)"
         )
+    if summary.get("bearings_frame") != "base":
+        lines.append("  lidar mount unknown: bearings are the scanner's own; a shield replay will be disabled")
     return lines
 
 

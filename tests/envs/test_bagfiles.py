@@ -88,10 +88,13 @@ def _write_bag(
     cmd: bool = False,
     laser_frame: str = "laser",
     t0: int = T0,
+    range_max: float = 8.0,
+    unstamped: tuple[str, ...] = (),
 ) -> Path:
     """A small bag: n rgb8 images at 10 Hz, a LaserScan per image ``scan_offset_s`` after it, and
     optionally /tf_static (base_link -> laser, yawed), 50 Hz odometry (x = t, yaw = 0.1 t) and plain
-    Twist commands at 5 Hz (v = command number)."""
+    Twist commands at 5 Hz (v = command number). ``unstamped``: "image" and/or "scan", whose header
+    stamps are left 0 (as a driver that does not set them writes)."""
     sizes = sizes or [(16, 12)] * n
     ranges = np.full(beams, np.inf, np.float32) if ranges is None else np.asarray(ranges, np.float32)
     with BagWriter(path, fmt) as w:
@@ -115,7 +118,7 @@ def _write_bag(
                 IMAGE,
                 t,
                 {
-                    "header": {"stamp": t, "frame_id": "cam"},
+                    "header": {"stamp": 0 if "image" in unstamped else t, "frame_id": "cam"},
                     "height": hh,
                     "width": ww,
                     "encoding": "rgb8",
@@ -125,12 +128,12 @@ def _write_bag(
             )
             ts = t + int(round(scan_offset_s * 1e9))
             scan = {
-                "header": {"stamp": ts, "frame_id": laser_frame},
+                "header": {"stamp": 0 if "scan" in unstamped else ts, "frame_id": laser_frame},
                 "angle_min": angle_min,
                 "angle_max": angle_min + (beams - 1) * increment,
                 "angle_increment": increment,
                 "range_min": 0.1,
-                "range_max": 8.0,
+                "range_max": range_max,
                 "ranges": ranges,
             }
             w.write("/scan", SCAN, ts, scan)
@@ -255,14 +258,17 @@ def test_a_270_degree_scan_leaves_the_back_without_returns_and_bad_ranges_are_no
     n = 1081  # -135 .. +135 degrees at 0.25
     ranges = np.full(n, 4.0, np.float32)
     ranges[180] = 1.5  # -135 + 45 = -90 degrees: beam 270
-    ranges[540] = np.nan  # straight ahead
-    ranges[544] = 0.05  # +1 degree, below range_min
-    ranges[548] = 9.0  # +2 degrees, beyond range_max
-    ranges[552] = -np.inf  # +3 degrees
+    # Target beam b takes the source beams within half a degree of b (540 + 4b - 2 .. 540 + 4b + 2): a bin
+    # is a no return only when none of them has a valid range.
+    ranges[538:543] = np.nan  # straight ahead (beam 0)
+    ranges[543:547] = 0.05  # +1 degree, below range_min
+    ranges[547:551] = 9.0  # +2 degrees, beyond range_max
+    ranges[551:555] = -np.inf  # +3 degrees
     out = resample_scan(ranges, math.radians(-135), math.radians(0.25), 0.1, 8.0, max_range=6.0)
     assert out[270] == 1.5 and out[90] == 4.0 and out[45] == 4.0
     assert (out[136:225] == 6.0).all() and out[135] == 4.0 and out[225] == 4.0  # behind: not covered
     assert (out[0], out[1], out[2], out[3]) == (6.0, 6.0, 6.0, 6.0)
+    assert out[359] == 4.0 and out[4] == 4.0  # their neighbours keep the valid returns in their bins
     assert resample_scan(ranges, math.radians(-135), math.radians(0.25), 0.1, 8.0, max_range=3.0)[90] == 3.0
 
 
@@ -271,14 +277,78 @@ def test_mount_rotations_and_coarse_scans():
     yawed[:3, :3] = bagfiles._rotation(0, 0, math.pi)  # scanner facing backwards
     upside_down = np.eye(4)
     upside_down[:3, :3] = bagfiles._rotation(math.pi, 0, 0)  # mounted upside down: bearings mirror
+    # As fine as the target or coarser: one source beam per target beam (column 0), the nearest.
     idx = beam_map(0.0, math.radians(1), 360, 360, yawed)
-    assert idx[180] == 0 and idx[0] == 180
-    idx = beam_map(0.0, math.radians(1), 360, 360, upside_down)
+    assert idx.shape == (360, 1) and idx[180, 0] == 0 and idx[0, 0] == 180
+    idx = beam_map(0.0, math.radians(1), 360, 360, upside_down)[:, 0]
     assert idx[30] == 330 and idx[0] == 0
-    coarse = beam_map(0.0, math.radians(2), 180, 360)  # 2 degree scan: every target beam is covered
+    coarse = beam_map(0.0, math.radians(2), 180, 360)[:, 0]  # 2 degree scan: every target beam is covered
     assert (coarse >= 0).all() and coarse[1] in (0, 1) and coarse[4] == 2
-    clockwise = beam_map(0.0, -math.radians(1), 360, 360)  # a scan sweeping clockwise
+    clockwise = beam_map(0.0, -math.radians(1), 360, 360)[:, 0]  # a scan sweeping clockwise
     assert clockwise[10] == 350
+    # Finer: every source beam in the bin of the target beam nearest its bearing, even through a mount.
+    fine = beam_map(0.0, math.radians(0.25), 1440, 360, yawed)
+    assert {1439, 0, 1} <= set(fine[180][fine[180] >= 0].tolist()) <= {1438, 1439, 0, 1, 2}  # behind: 0 +- 0.5
+    np.testing.assert_array_equal(np.sort(fine[fine >= 0]), np.arange(1440))  # each source beam in one bin
+
+
+def test_a_finer_scan_keeps_the_nearest_return_of_each_bin_as_the_simulator_does():
+    inc = math.radians(0.25)  # 1440 beams onto 360
+    ranges = np.full(1440, np.inf, np.float32)
+    ranges[41] = 1.0  # 10.25 degrees: in beam 10's bin, but not the source beam nearest its bearing
+    out = resample_scan(ranges, 0.0, inc, 0.1, 8.0)
+    assert out[10] == 1.0 and out[9] == 8.0 and out[11] == 8.0 and (np.delete(out, 10) == 8.0).all()
+    # a thin chair leg, one source beam wide, among far returns survives the downsampling
+    far = np.full(1440, 4.0, np.float32)
+    far[403] = 0.8  # 100.75 degrees: beam 101
+    out = resample_scan(far, -math.pi, inc, 0.1, 8.0)  # from -180: source 403 is at -79.25, beam 281
+    assert out[281] == 0.8 and (np.delete(out, 281) == 4.0).all()
+    # The simulator's rule (envs.sensors.reported_bins): each native beam to the reported beam nearest
+    # its bearing, each reported beam the smallest range among its native beams, else no return.
+    from envs.sensors import reported_bins
+    from envs.specs import LidarConfig
+
+    rng = np.random.default_rng(0)
+    native_deg = 0.1 + 0.25 * np.arange(1440)  # off the bins' edges, so that rounding cannot tie
+    r = rng.uniform(0.2, 7.0, 1440).astype(np.float32)
+    r[rng.random(1440) < 0.4] = np.inf
+    k, got = reported_bins(native_deg, LidarConfig()), np.isfinite(r)
+    want = np.full(360, np.inf)
+    np.minimum.at(want, k[got], r[got])
+    assert np.isinf(want).any()  # some bins have no return at all
+    out = resample_scan(r, math.radians(0.1), inc, 0.1, 8.0)
+    np.testing.assert_array_equal(out, np.where(np.isinf(want), 8.0, want).astype(np.float32))
+    # a 1440-beam scan covering only the front half: the back stays no return
+    half = resample_scan(np.full(721, 3.0, np.float32), -math.pi / 2, inc, 0.1, 8.0)
+    assert (half[np.r_[0:91, 270:360]] == 3.0).all() and (half[91:270] == 8.0).all()
+
+
+def test_a_bag_from_a_finer_scanner_keeps_a_thin_leg(tmp_path):
+    ranges = np.full(1440, 4.0, np.float32)
+    ranges[723] = 0.6  # -180 + 723 * 0.25 = 0.75 degrees: beam 1, a source beam off its bearing
+    bag = _write_bag(tmp_path / "b", beams=1440, increment=2 * math.pi / 1440, ranges=ranges)
+    import_bags(BagImportConfig(bags=(str(bag),)), tmp_path / "ds")
+    scan = _frames(tmp_path / "ds", ("scan",))["scan"]
+    assert (scan[:, 1] == np.float32(0.6)).all() and (np.delete(scan, 1, axis=1) == 4.0).all()
+
+
+@pytest.mark.parametrize("range_max", [math.inf, math.nan])
+def test_a_scanner_without_a_finite_range_max_needs_max_range(tmp_path, range_max):
+    ranges = np.full(720, np.inf, np.float32)
+    ranges[360] = 3.0  # straight ahead
+    bag = _write_bag(tmp_path / "b", range_max=range_max, ranges=ranges)
+    text = _refused(BagImportConfig(bags=(str(bag),)), tmp_path / "ds", "range_max is (inf|nan)")
+    assert "pass --max-range" in text and "5.0" in text
+    m = import_bags(BagImportConfig(bags=(str(bag),), max_range=5.0), tmp_path / "ds")
+    manifest = (tmp_path / "ds" / "manifest.json").read_text()
+    assert "Infinity" not in manifest and "NaN" not in manifest
+    scan = _frames(tmp_path / "ds", ("scan",))["scan"]
+    assert (scan[:, 0] == 3.0).all() and (scan[:, 1:] == 5.0).all()  # the return kept, no returns at 5 m
+    assert m["config"]["lidar"]["max_range"] == 5.0 and m["config"]["lidar"]["recorded"]["range_max"] is None
+    for bad in (math.inf, math.nan, 0.0):
+        with pytest.raises(ConfigError, match="max_range = .* must be a (finite|positive) number") as exc:
+            BagImportConfig(max_range=bad)
+        _one_line(exc)
 
 
 def test_bag_scans_resample_through_the_mount_in_tf_static(tmp_path):
@@ -293,6 +363,15 @@ def test_bag_scans_resample_through_the_mount_in_tf_static(tmp_path):
     assert m["config"]["lidar"]["recorded"]["beams"] == 720
 
 
+def test_the_manifest_says_which_frame_the_bearings_are_in(small_bag, tmp_path):
+    mounted = _write_bag(tmp_path / "mounted", laser_yaw_deg=0.0)
+    assert import_bags(BagImportConfig(bags=(str(mounted),)), tmp_path / "a")["config"]["lidar"]["bearings_frame"] == (
+        "base"
+    )
+    lidar = import_bags(BagImportConfig(bags=(str(small_bag),)), tmp_path / "b")["config"]["lidar"]
+    assert lidar["bearings_frame"] == "laser" and "base_from_lidar" not in lidar  # no /tf_static: mount unknown
+
+
 # -- pairing, odometry, commands ----------------------------------------------------------------------
 
 
@@ -302,6 +381,28 @@ def test_pairing_gives_a_contested_scan_to_the_nearer_image_whatever_the_order()
     perm = np.array([2, 0, 1])
     assert pair_stamps(images, scans[perm], 0.05).tolist() == [-1, 1, 2]
     assert pair_stamps(images, [], 0.05).tolist() == [-1, -1, -1]
+
+
+def test_pairs_never_cross_in_time():
+    # closest first, scan 0 goes to image 1; image 0 may not then take scan 1, which is after scan 0
+    assert pair_stamps([0, 1], [0.95, 1.1], 1.2).tolist() == [-1, 0]
+    assert pair_stamps([1, 0], [1.1, 0.95], 1.2).tolist() == [1, -1]  # the input order does not matter
+    # a crossing candidate is skipped, and the image takes a farther scan that keeps the order
+    assert pair_stamps([0, 1], [0.95, 1.1, -1.15], 1.2).tolist() == [2, 0]
+
+
+def test_pairing_on_random_stamps_keeps_time_order_uses_each_scan_once_and_ignores_input_order():
+    rng = np.random.default_rng(7)
+    images = np.sort(rng.uniform(0, 20, 200))
+    scans = rng.uniform(-0.5, 20.5, 260)
+    partner = pair_stamps(images, scans, 0.08)
+    got = partner >= 0
+    assert got.sum() > 100 and len(set(partner[got].tolist())) == got.sum()
+    assert (np.abs(images[got] - scans[partner[got]]) <= 0.08).all()
+    assert (np.diff(scans[partner[got]]) > 0).all()  # later image, later scan
+    pi, ps = rng.permutation(200), rng.permutation(260)
+    again = pair_stamps(images[pi], scans[ps], 0.08)
+    np.testing.assert_array_equal(np.where(again >= 0, ps[np.maximum(again, 0)], -1), partner[pi])
 
 
 def test_odometry_is_interpolated_at_the_image_and_commands_are_the_last_before_it(tmp_path):
@@ -334,6 +435,25 @@ def test_every_start_and_end_cut_the_frames(tmp_path):
     m = import_bags(BagImportConfig(bags=(str(bag),), start=0.15, end=0.85, every=2), tmp_path / "ds")
     np.testing.assert_allclose(_frames(tmp_path / "ds", ("stamp",))["stamp"] - 1000, [0.2, 0.4, 0.6, 0.8], atol=1e-6)
     assert m["source"]["sync"]["images_in_window"] == 7 and m["source"]["sync"]["frames"] == 4
+
+
+def test_start_and_end_exactly_on_frame_stamps_keep_those_frames(tmp_path):
+    bag = _write_bag(tmp_path / "b", n=10)  # images at 0, 0.1, ..., 0.9 s: 300_000_000 ns * 1e-9 > 0.3
+    m = import_bags(BagImportConfig(bags=(str(bag),), end=0.3), tmp_path / "ds1")
+    np.testing.assert_allclose(_frames(tmp_path / "ds1", ("stamp",))["stamp"] - 1000, [0, 0.1, 0.2, 0.3], atol=1e-6)
+    assert m["source"]["sync"]["frames"] == 4
+    import_bags(BagImportConfig(bags=(str(bag),), start=0.3, end=0.7), tmp_path / "ds2")
+    np.testing.assert_allclose(_frames(tmp_path / "ds2", ("stamp",))["stamp"] - 1000, np.arange(3, 8) / 10, atol=1e-6)
+    import_bags(BagImportConfig(bags=(str(bag),), start=0.6, end=0.6000000001), tmp_path / "ds3")
+    np.testing.assert_allclose(_frames(tmp_path / "ds3", ("stamp",))["stamp"] - 1000, [0.6], atol=1e-6)
+
+
+@pytest.mark.parametrize("unstamped", ["image", "scan"])
+def test_unset_header_stamps_are_refused(tmp_path, unstamped):
+    bag = _write_bag(tmp_path / "b", unstamped=(unstamped,))
+    topic = "/camera/image_raw" if unstamped == "image" else "/scan"
+    text = _refused(BagImportConfig(bags=(str(bag),)), tmp_path / "ds", f"{unstamped} topic {topic} in .*stamp is 0")
+    assert "unset" in text and "bag receive time is not supported" in text
 
 
 # -- geometry files --------------------------------------------------------------------------------------
@@ -387,6 +507,15 @@ def test_bad_geometry_files(tmp_path, text, match):
     _one_line(exc)
 
 
+def test_a_binary_geometry_file_is_a_one_line_error(small_bag, tmp_path):
+    path = tmp_path / "g.yaml"
+    path.write_bytes(b"\x89\xff\x00\x01binary\xfe")
+    with pytest.raises(ConfigError, match=r"cannot read the geometry file .*g\.yaml: not UTF-8 text") as exc:
+        load_geometry(path)
+    _one_line(exc)
+    _refused(BagImportConfig(bags=(str(small_bag),), camera_yaml=str(path)), tmp_path / "ds", "g.yaml: not UTF-8")
+
+
 # -- bad input ------------------------------------------------------------------------------------------
 
 
@@ -420,6 +549,52 @@ def test_a_truncated_bag_is_named(sim, tmp_path, fmt, storage):
     bag = Path(export_bag(sim, _bag_path(tmp_path, fmt), BagExportConfig(format=fmt, storage=storage))["out"])
     data = bag if bag.is_file() else next(p for p in bag.iterdir() if p.suffix in (".db3", ".mcap"))
     data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])
+    text = _refused(BagImportConfig(bags=(str(bag),)), tmp_path / "ds", "cannot read bag")
+    assert str(bag) in text
+
+
+def test_a_corrupt_manifest_in_out_is_named_and_left_alone(small_bag, tmp_path):
+    out = tmp_path / "ds"
+    out.mkdir()
+    for text in ('{"status": "incomplete", "config": {', "[1, 2]"):
+        (out / "manifest.json").write_text(text)
+        with pytest.raises(ConfigError, match="manifest.json is not .*manifest") as exc:
+            import_bags(BagImportConfig(bags=(str(small_bag),)), out)
+        assert str(out / "manifest.json") in _one_line(exc) and "choose a new --out" in str(exc.value)
+        assert sorted(p.name for p in out.iterdir()) == ["manifest.json"]
+        assert (out / "manifest.json").read_text() == text
+
+
+@pytest.mark.parametrize("error", [KeyError("conn"), IndexError("list index out of range"), RuntimeError("bug")])
+def test_a_bug_while_reading_is_not_called_a_damaged_bag(small_bag, tmp_path, monkeypatch, error):
+    from rosbags.highlevel import AnyReader
+
+    def deserialize(self, raw, msgtype):
+        raise error
+
+    monkeypatch.setattr(AnyReader, "deserialize", deserialize)
+    with pytest.raises(type(error)) as exc:
+        import_bags(BagImportConfig(bags=(str(small_bag),)), tmp_path / "ds")
+    assert type(exc.value) is type(error)  # not a ConfigError (which is a KeyError too) saying "truncated"
+
+
+@pytest.mark.parametrize("compression, magic", [("LZ4", b"\x04\x22\x4d\x18"), ("BZ2", b"BZh")])
+def test_a_damaged_compressed_ros1_chunk_is_named(tmp_path, monkeypatch, compression, magic):
+    from rosbags.rosbag1 import Writer
+
+    opened = Writer.open
+
+    def open_compressed(self):
+        self.set_compression(getattr(Writer.CompressionFormat, compression))
+        return opened(self)
+
+    monkeypatch.setattr(Writer, "open", open_compressed)
+    bag = _write_bag(tmp_path / "c.bag", "ros1")
+    monkeypatch.undo()
+    data = bytearray(bag.read_bytes())
+    at = data.index(magic) + len(magic)  # the chunk's compressed stream
+    data[at : at + 8] = b"\x00" * 8  # lz4: a frame header of no known version; bz2: a bad block size
+    bag.write_bytes(bytes(data))
     text = _refused(BagImportConfig(bags=(str(bag),)), tmp_path / "ds", "cannot read bag")
     assert str(bag) in text
 
@@ -560,6 +735,9 @@ def test_compressed_images_and_their_sizes():
     png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].reshape(-1)
     jpg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].reshape(-1)
     assert compressed_size(png) == (20, 10) and compressed_size(jpg) == (20, 10) and compressed_size(b"nope") is None
+    exif = b"\xff\xe1" + (65535).to_bytes(2, "big") + bytes(65533)  # an APP1 segment as long as they come
+    big = np.frombuffer(jpg[:2].tobytes() + exif * 2 + jpg[2:].tobytes(), np.uint8)
+    assert len(big) > 1 << 17 and compressed_size(big) == (20, 10)  # the frame header is past the first 64 KiB
     msg = type("C", (), {"format": "rgb8; png compressed bgr8", "data": png})
     np.testing.assert_array_equal(compressed_to_rgb(msg), rgb)
     with pytest.raises(ConfigError, match="cannot be decoded"):
