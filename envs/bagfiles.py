@@ -1771,7 +1771,8 @@ def export_bag(
     from ``pose`` (twist by finite differences, or the recorded ``velocity``) and ``/tf_static``
     (base_link → camera_link → camera_optical_frame from the camera extrinsics, base_link → laser from
     the lidar mount). Frames are 0.1 s × ``frame_every`` apart (their recorded ``stamp`` for an
-    imported dataset); a scan is stamped ``scan_age`` before its image, plus ``scan_jitter``; decoy
+    imported dataset); a scan is stamped ``scan_age`` before its image, plus ``scan_jitter`` (frames
+    that share one revolution of a scanner slower than the camera publish it once); decoy
     scans (``scan_rate``) copy the nearest frame's scan and are never nearer to an image than its own
     scan. The summary's ``true_scan_offsets`` (image − scan, seconds, per frame) is the ground truth an
     import should recover."""
@@ -1800,8 +1801,16 @@ def export_bag(
     else:
         start_ns, rel = EXPORT_START_NS, np.arange(n) * dt
     rng = np.random.default_rng(config.seed)
-    jitter = rng.uniform(-config.scan_jitter, config.scan_jitter, n) if config.scan_jitter > 0 else np.zeros(n)
-    offsets = (np.concatenate(ages) if ages else np.zeros(0)) - jitter  # image − scan stamp
+    age = np.concatenate(ages) if ages else np.zeros(0)
+    # A scanner slower than the camera (the A1 turns at 5.5 Hz, frames come at 10 Hz) hands
+    # consecutive frames the same revolution: it is one scan, published once, as a driver would.
+    repeat = np.r_[False, np.abs(np.diff(rel - age)) < 1e-6] if n else np.zeros(0, bool)
+    scan_id = np.cumsum(~repeat) - 1
+    n_scans = int(scan_id[-1]) + 1 if n else 0
+    jitter = (
+        rng.uniform(-config.scan_jitter, config.scan_jitter, n_scans) if config.scan_jitter > 0 else np.zeros(n_scans)
+    )
+    offsets = age - jitter[scan_id] if n else np.zeros(0)  # image − scan stamp, per frame
     decoy_t, decoy_frame = _decoys(rel, offsets, config.scan_rate)
 
     def ns(t: float) -> int:
@@ -1903,12 +1912,13 @@ def export_bag(
                         "p": P.reshape(-1),
                     }
                     push(t_img, EXPORT_TOPICS["camera_info"], CAMERA_INFO, info)
-                push(
-                    ns(t_rel[i] - offsets[f]),
-                    EXPORT_TOPICS["scan"],
-                    SCAN,
-                    scan_msg(ns(t_rel[i] - offsets[f]), arrays["scan"][i]),
-                )
+                if not repeat[f]:
+                    push(
+                        ns(t_rel[i] - offsets[f]),
+                        EXPORT_TOPICS["scan"],
+                        SCAN,
+                        scan_msg(ns(t_rel[i] - offsets[f]), arrays["scan"][i]),
+                    )
                 pose = arrays["pose"][i].astype(np.float64)
                 if np.isfinite(pose).all():
                     qx, qy, qz, qw = quaternion(_rotation(0.0, 0.0, pose[2]))
@@ -1943,7 +1953,8 @@ def export_bag(
         "storage": config.storage if fmt == "ros2" else "ros1",
         "image_encoding": config.image_encoding,
         "frames": n,
-        "scans": n + len(decoy_t),
+        "scans": n_scans + len(decoy_t),
+        "shared_scans": int(repeat.sum()),  # frames whose scan is an earlier frame's revolution
         "decoy_scans": int(len(decoy_t)),
         "topics": dict(sorted(writer.counts.items())),
         "duration_s": float(rel[-1] - rel[0]) if n else 0.0,

@@ -107,14 +107,16 @@ def test_simulated_labels_are_what_a_polygon_annotator_draws_and_import_by_name(
     assert json.loads((labelled / "labels" / "index.json").read_text()).keys() == {"0", "4", "20"}
 
 
-@pytest.mark.parametrize("encoding, tolerance", [("raw", 0.5), ("jpeg", 1.5)])
+@pytest.mark.parametrize("encoding, tolerance", [("raw", 1.0), ("jpeg", 1.5)])
 def test_a_bag_of_a_simulated_drive_segments_as_the_drive_itself(labelled, tmp_path, encoding, tolerance):
     """export-bag → bag import → segment scores (against the drive's ground truth, frames matched by
     stamp) what segmenting the drive itself scores, with the same adapted model."""
     from envs.bagfiles import BagExportConfig, BagImportConfig, export_bag, import_bags
 
     bag = tmp_path / "drive.bag"
-    export_bag(labelled, bag, BagExportConfig(image_encoding=encoding))
+    summary = export_bag(labelled, bag, BagExportConfig(image_encoding=encoding))
+    # Frames that share one revolution of the 5.5-Hz scanner publish it once, as a driver would.
+    assert summary["shared_scans"] > 0 and summary["topics"]["/scan"] == summary["frames"] - summary["shared_scans"]
     topic = "/camera/image_raw/compressed" if encoding == "jpeg" else "/camera/image_raw"
     imported = tmp_path / "imported"
     import_bags(
@@ -125,12 +127,27 @@ def test_a_bag_of_a_simulated_drive_segments_as_the_drive_itself(labelled, tmp_p
     )
     adapted = tmp_path / "adapted.safetensors"
     adapt_run(AdaptRun(data=str(labelled), support=(0, 20), method="ncl", epochs=3, out=str(adapted)))
-    native = segment_run(SegmentRun(data=str(labelled), adapted=str(adapted), out=str(tmp_path / "n"), video=False))
+    segment_run(SegmentRun(data=str(labelled), adapted=str(adapted), out=str(tmp_path / "n"), video=False))
     via_bag = segment_run(
         SegmentRun(data=str(imported), adapted=str(adapted), truth=str(labelled), out=str(tmp_path / "b"), video=False)
     )
-    assert via_bag["labelled_frames"] >= 0.9 * native["labelled_frames"]
-    assert via_bag["miou"] == pytest.approx(native["miou"], abs=tolerance)
+    # The simulated A1 turns at 5.5 Hz: about every other 10-Hz image gets a scan of its own.
+    drive, bag = Frames(labelled), Frames(imported)
+    kept = [int(np.argmin(np.abs(drive.stamps() - t))) for t in bag.stamps()]
+    assert via_bag["labelled_frames"] == len(bag) >= 0.4 * len(drive)
+    native, own = SegMetrics(), 0
+    for i, k in enumerate(kept):
+        mask = cv2.imread(str(tmp_path / "n" / "masks" / f"frame-{k:06d}.png"), cv2.IMREAD_UNCHANGED)
+        native.update(mask, drive.get(k, "freespace"), drive.get(k, "labels"))
+        if encoding == "raw" and np.array_equal(bag.get(i, "scan"), drive.get(k, "scan")):
+            # The same image and the same scan: the same mask, pixel for pixel.
+            imported_mask = cv2.imread(str(tmp_path / "b" / "masks" / f"frame-{i:06d}.png"), cv2.IMREAD_UNCHANGED)
+            np.testing.assert_array_equal(imported_mask, mask)
+            own += 1
+    assert encoding != "raw" or own >= 0.3 * len(bag)
+    # The rest were paired with the revolution that ended just after the image (ApproximateTime
+    # takes the nearest stamp): a scan up to 0.1 s off, which moves mIoU by a fraction of a point.
+    assert via_bag["miou"] == pytest.approx(native.result()["miou"], abs=tolerance)
     # The bag carries odometry and the camera's geometry: the shield replays every frame's twist.
     assert via_bag["shield"]["commanded"] == via_bag["frames"]
 
