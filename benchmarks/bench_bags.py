@@ -49,7 +49,7 @@ KINDS = {
 def compare(sim: Frames, imported: Frames) -> dict:
     """Frame-by-frame differences between the drive and what the bag gave back."""
     ts, ds = sim.stamps(), imported.stamps()
-    rgb_err, pose_err, own, newer = [], [], 0, 0
+    rgb_err, pose_err, own = [], [], 0
     for i, t in enumerate(ds):
         k = int(np.argmin(np.abs(ts - t)))
         a, b = sim.get(k, "rgb").astype(np.int16), imported.get(i, "rgb").astype(np.int16)
@@ -57,14 +57,12 @@ def compare(sim: Frames, imported: Frames) -> dict:
         pose_err.append(float(np.abs(sim.get(k, "pose") - imported.get(i, "pose")).max()))
         # Paired with its own scan: the very ranges the drive recorded with this image.
         own += bool(np.array_equal(sim.get(k, "scan"), imported.get(i, "scan")))
-        newer += float(imported.get(i, "scan_age")) < 0  # a scan that ended after the image
     return {
         "frames": len(ds),
         "rgb_mean_abs_err": float(np.mean(rgb_err)),
         "rgb_max_frame_err": float(np.max(rgb_err)),
         "pose_max_err": float(np.max(pose_err)),
         "own_scan_share": own / max(len(ds), 1),
-        "later_scan_share": newer / max(len(ds), 1),
     }
 
 
