@@ -199,7 +199,9 @@ def _run(job: tuple) -> dict:
 
 #: Bumped when the benchmark's behaviour changes, so that stored configurations of an older
 #: benchmark are not reused (2: costmap shield, calibrated lidar mount, leg encounters).
-RESULTS_VERSION = 4  # 3: timed_out, frozen, first_contact; 4: the shield sweeps the collision envelope with latency
+# 3: timed_out, frozen, first_contact; 4: the shield sweeps the collision envelope with latency;
+# 5: no closing in inside the margin, reverse only onto known floor.
+RESULTS_VERSION = 5
 
 
 def policy_identity(spec: str | Path | None) -> str:
