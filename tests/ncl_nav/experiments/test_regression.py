@@ -2,9 +2,10 @@
 
 The shipped policy drives three novel-building episodes on the ``ideal`` sensors (the ones it
 was trained on) with oracle and with NCL perception behind the mask shield. Recorded on
-2026-12-16 (this project's 2-core x86_64 CI machine, torch 2.13.0 CPU, one torch thread) after the
-shield became a rolling costmap and the scan observation the calibrated mount's (step 3), with the
-NCL weights re-shipped that day (pretrained on realistic sensors). A refactor that changes any step
+2026-12-17 (this project's 2-core x86_64 machine, torch 2.13.0 CPU, one torch thread) after the
+shield stopped closing in on obstacles inside its margin and backing onto unseen floor (step 3;
+episodes 1 and 2 now have shield interventions where they had none), with the NCL weights
+re-shipped on 2026-12-16 (pretrained on realistic sensors). A refactor that changes any step
 of the env, the shield, the perception or the policy changes them.
 
 The episodes are not bit-exact across machines: the policy (and NCL) are torch networks, and
@@ -42,10 +43,10 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 11.759279916539672,
-            "spl": 0.8675037420049625,
-            "interventions": 0,
-            "steps": 125,
+            "path_length": 11.968627927968733,
+            "spl": 0.8523298904666743,
+            "interventions": 6,
+            "steps": 128,
         },
         {
             "seed": 2,
@@ -53,10 +54,10 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 8.736851790420227,
+            "path_length": 8.518847142010364,
             "spl": 1.0,
-            "interventions": 0,
-            "steps": 103,
+            "interventions": 13,
+            "steps": 99,
         },
     ],
     "ncl": [  # the shipped NCL weights of 2026-12-16 (pretrained on realistic sensors)
@@ -77,10 +78,10 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 11.781893642264725,
-            "spl": 0.8658386877884837,
-            "interventions": 0,
-            "steps": 126,
+            "path_length": 11.99774163274085,
+            "spl": 0.8502616278253301,
+            "interventions": 7,
+            "steps": 129,
         },
         {
             "seed": 2,
@@ -88,10 +89,10 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 9.174286274336168,
-            "spl": 0.9781699925934672,
-            "interventions": 0,
-            "steps": 131,
+            "path_length": 8.485734244487666,
+            "spl": 1.0,
+            "interventions": 15,
+            "steps": 100,
         },
     ],
 }
