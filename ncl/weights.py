@@ -87,6 +87,16 @@ def save_adapted(adapted, path: str | Path, provenance: dict | None = None) -> P
     return path
 
 
+def _read(path: Path) -> tuple[dict, dict]:
+    """(metadata, tensors) of a safetensors file; a one-line error if it is not one."""
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+        return meta, load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ConfigError(f"{path} is not a valid safetensors weights file ({exc})") from None
+
+
 def load_adapted(path: str | Path):
     """The :class:`ncl.adapt.Adapted` segmenter stored by :func:`save_adapted`."""
     from ncl.adapt import rebuild
@@ -94,12 +104,7 @@ def load_adapted(path: str | Path):
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"adapted weights file {path} does not exist")
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-        tensors = load_file(str(path))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise ConfigError(f"{path} is not a valid safetensors weights file ({exc})") from None
+    meta, tensors = _read(path)
     if meta.get("kind") != "adapted" or "config" not in meta:
         raise ConfigError(f"{path} holds no adapted model; write one with `ncl-nav fss adapt`")
     support = {k.removeprefix("support."): tensors.pop(k) for k in [k for k in tensors if k.startswith("support.")]}
@@ -134,12 +139,7 @@ def resolve(name_or_path: str | Path) -> Path:
 def load(name_or_path: str | Path) -> FewShotSegmenter:
     """The model stored in a weights file (or the shipped weights of a method), in eval mode."""
     path = resolve(name_or_path)
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-        tensors = load_file(str(path))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise ConfigError(f"{path} is not a valid safetensors weights file ({exc})") from None
+    meta, tensors = _read(path)
     if "config" not in meta:
         raise ConfigError(f"{path} has no model config in its metadata; it was not written by ncl.weights.save")
     model = FewShotSegmenter.from_config(ModelConfig.from_dict(json.loads(meta["config"])))
