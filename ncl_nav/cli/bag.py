@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from ncl_nav.cli.flags import add_flags, from_args
-from ncl_nav.cli.output import add_common, description, emit
+from ncl_nav.cli.flags import from_args
+from ncl_nav.cli.output import add_command, emit
 from ncl_nav.experiments.bags import BagImportRun, import_bag_run, import_lines
 
 
@@ -18,9 +18,4 @@ def add_parsers(sub) -> None:
     """``bag ...`` on the top-level subparsers."""
     bag = sub.add_parser("bag", help="import ROS 1 / ROS 2 bags (images + scans) as datasets")
     bag_sub = bag.add_subparsers(dest="action", required=True, metavar="ACTION")
-    p = bag_sub.add_parser(
-        "import", help="pair images with scans from bags and write a dataset", description=description(BagImportRun)
-    )
-    add_flags(p, BagImportRun)
-    add_common(p)
-    p.set_defaults(func=cmd_import, config_class=BagImportRun)
+    add_command(bag_sub, "import", BagImportRun, cmd_import, "pair images with scans from bags and write a dataset")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass, field
 
-from ncl_nav.cli.flags import add_flags, from_args
-from ncl_nav.cli.output import add_common, description, emit
+from ncl_nav.cli.flags import from_args
+from ncl_nav.cli.output import add_command, add_common, emit
 from ncl_nav.experiments.bags import BagExportRun, export_bag_run, export_lines
 from ncl_nav.experiments.datasets import GenerateRun, dataset_info, generate_dataset, generate_lines, list_domains
 
@@ -58,10 +58,7 @@ def add_parsers(sub) -> None:
         ("preview", PreviewRun, cmd_preview, "write a PNG grid: RGB | label overlay | lidar polar plot"),
         ("export-bag", BagExportRun, cmd_export_bag, "write a dataset as a ROS 1 / ROS 2 bag"),
     ):
-        p = ds_sub.add_parser(name, help=text, description=description(cls))
-        add_flags(p, cls)
-        add_common(p)
-        p.set_defaults(func=func, config_class=cls)
+        add_command(ds_sub, name, cls, func, text)
     info = ds_sub.add_parser("info", help="summarise a dataset's manifest")
     info.add_argument("dir", help="dataset directory")
     add_common(info)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass, field
 
-from ncl_nav.cli.flags import add_flags, from_args
-from ncl_nav.cli.output import add_common, description, emit
+from ncl_nav.cli.flags import from_args
+from ncl_nav.cli.output import add_command, emit
 from ncl_nav.experiments.fss import (
     FssEval,
     FssFigure,
@@ -139,7 +139,4 @@ def add_parsers(sub) -> None:
     fss = sub.add_parser("fss", help="pretrain and evaluate the few-shot segmenters (NCL, vision, PANet, ...)")
     fss_sub = fss.add_subparsers(dest="action", required=True, metavar="ACTION")
     for name, cls, func, text in COMMANDS:
-        p = fss_sub.add_parser(name, help=text, description=description(cls))
-        add_flags(p, cls)
-        add_common(p)
-        p.set_defaults(func=func, config_class=cls)
+        add_command(fss_sub, name, cls, func, text)

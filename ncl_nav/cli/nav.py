@@ -6,8 +6,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
-from ncl_nav.cli.flags import add_flags, from_args
-from ncl_nav.cli.output import add_common, description, emit
+from ncl_nav.cli.flags import from_args
+from ncl_nav.cli.output import add_command, emit
 from ncl_nav.experiments.demo import DemoConfig, report_lines, run_demo
 from ncl_nav.experiments.gauntlet import GauntletConfig, write_gauntlet
 from ncl_nav.experiments.render import RenderConfig, render_frame
@@ -108,30 +108,34 @@ def cmd_gauntlet(args: argparse.Namespace) -> None:
     )
 
 
-def _add(sub, name: str, cls: type, func, text: str) -> argparse.ArgumentParser:
-    p = sub.add_parser(name, help=text, description=description(cls))
-    add_flags(p, cls)
-    add_common(p)
-    p.set_defaults(func=func, config_class=cls)
-    return p
-
-
 def add_parsers(sub) -> None:
     """The navigation commands on the top-level subparsers."""
     env = sub.add_parser("env", help="the NCLIndoorNav-v0 environment")
     env_sub = env.add_subparsers(dest="action", required=True, metavar="ACTION")
-    _add(env_sub, "render", RenderConfig, cmd_render, "drive the scripted agent and write one composite frame (PNG)")
-    _add(sub, "train", TrainRun, cmd_train, "train a PPO agent (Stable-Baselines3) with a perception in the loop")
-    _add(
+    add_command(
+        env_sub, "render", RenderConfig, cmd_render, "drive the scripted agent and write one composite frame (PNG)"
+    )
+    add_command(
+        sub, "train", TrainRun, cmd_train, "train a PPO agent (Stable-Baselines3) with a perception in the loop"
+    )
+    add_command(
         sub,
         "evaluate",
         EvaluateConfig,
         cmd_evaluate,
         "success, SPL and collision rates of a policy with one perception + shield",
     )
-    _add(sub, "demo", DemoConfig, cmd_demo, "shipped policy + NCL vs vision-only on novel buildings, video + PNG")
+    add_command(
+        sub, "demo", DemoConfig, cmd_demo, "shipped policy + NCL vs vision-only on novel buildings, video + PNG"
+    )
     bm = sub.add_parser("benchmark", help="benchmarks over many configurations")
     bm_sub = bm.add_subparsers(dest="action", required=True, metavar="ACTION")
-    _add(bm_sub, "safety", SafetyConfig, cmd_safety, "perception × shield on the same episodes → table, JSON, bar plot")
-    _add(bm_sub, "seeds", SeedsConfig, cmd_seeds, "the safety benchmark over PPO training seeds: per-seed rows, IQM")
-    _add(bm_sub, "gauntlet", GauntletConfig, cmd_gauntlet, "generate the chair-leg gauntlet episode suite (JSON)")
+    add_command(
+        bm_sub, "safety", SafetyConfig, cmd_safety, "perception × shield on the same episodes → table, JSON, bar plot"
+    )
+    add_command(
+        bm_sub, "seeds", SeedsConfig, cmd_seeds, "the safety benchmark over PPO training seeds: per-seed rows, IQM"
+    )
+    add_command(
+        bm_sub, "gauntlet", GauntletConfig, cmd_gauntlet, "generate the chair-leg gauntlet episode suite (JSON)"
+    )

@@ -6,6 +6,17 @@ import argparse
 import json
 from collections.abc import Sequence
 
+from ncl_nav.cli.flags import add_flags
+
+
+def add_command(sub, name: str, cls: type, func, text: str) -> argparse.ArgumentParser:
+    """A subcommand whose flags are the config dataclass ``cls``'s, running ``func``."""
+    p = sub.add_parser(name, help=text, description=description(cls))
+    add_flags(p, cls)
+    add_common(p)
+    p.set_defaults(func=func, config_class=cls)
+    return p
+
 
 def add_common(p: argparse.ArgumentParser) -> None:
     """The flags every command has."""

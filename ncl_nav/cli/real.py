@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from ncl_nav.cli.flags import add_flags, from_args
-from ncl_nav.cli.output import add_common, description, emit
+from ncl_nav.cli.flags import from_args
+from ncl_nav.cli.output import add_command, emit
 from ncl_nav.experiments.real import (
     LabelsImportRun,
     LabelsSimulateRun,
@@ -49,15 +49,11 @@ def add_parsers(sub) -> None:
         ("import", LabelsImportRun, cmd_import, "read LabelMe / CVAT / PNG masks into the dataset's labels/"),
         ("simulate", LabelsSimulateRun, cmd_simulate, "the masks an annotator would draw for simulated frames (PNG)"),
     ):
-        p = labels_sub.add_parser(name, help=text, description=description(cls))
-        add_flags(p, cls)
-        add_common(p)
-        p.set_defaults(func=func, config_class=cls)
-    p = sub.add_parser(
+        add_command(labels_sub, name, cls, func, text)
+    add_command(
+        sub,
         "segment",
-        help="masks for every frame with an adapted segmenter, overlay video, shield replay",
-        description=description(SegmentRun),
+        SegmentRun,
+        cmd_segment,
+        "masks for every frame with an adapted segmenter, overlay video, shield replay",
     )
-    add_flags(p, SegmentRun)
-    add_common(p)
-    p.set_defaults(func=cmd_segment, config_class=SegmentRun)
