@@ -140,7 +140,7 @@ def run_episodes(
         legs = _Legs(base.world)
         state = base.world.robot.state()
         legs.update(state.x, state.y, state.yaw)
-        interventions, classes, touched, t0, steps = 0, set(), set(), time.perf_counter(), 0
+        interventions, replans, classes, touched, t0, steps = 0, 0, set(), set(), time.perf_counter(), 0
         trail = deque([(state.x, state.y)], maxlen=FREEZE_STEPS + 1)
         first_contact = None
         shielded = base.shield.config.mode != "none"
@@ -151,6 +151,7 @@ def run_episodes(
             obs, _, terminated, truncated, info = env.step(act(obs))
             steps += 1
             interventions += int(info["shield_intervened"])
+            replans += int(info.get("replanned", False))
             if info["collision"] and first_contact is None:
                 first_contact = _contact_record(base, info, steps, speed, before)
             classes.update(info.get("collision_classes", []))
@@ -182,6 +183,7 @@ def run_episodes(
             "timed_out": timed_out,
             "first_contact": first_contact,
             "frozen": timed_out and moved < FREEZE_METRES,
+            "replans": replans,
             "interventions": interventions,
             "steps": steps,
             "seconds": time.perf_counter() - t0,

@@ -71,6 +71,9 @@ class NavConfig:
     episodes_per_building: int = field(default=20, metadata={"min": 1})  # then a fresh building and client
     support_shots: int = field(default=1, metadata={"min": 1})  # K labelled frames per domain to adapt from
     waypoint_lookahead: float = field(default=1.5, metadata={"min": 0.0})  # metres along the map's path
+    # Seconds held by the shield without getting anywhere before the waypoint is replanned around
+    # the shield's costmap obstacles (ncl_nav.nav.replan; 0: never, the map's route throughout).
+    replan_after: float = field(default=3.0, metadata={"min": 0.0, "max": 60.0})
     # How the shield and the observation's ``scan`` read the lidar: "calibrated" with the robot's
     # calibrated mount (the building's true lidar yaw and offset: a deployed robot is calibrated),
     # "nominal" as if mounted exactly as designed (the misregistration experiments). The segmenters

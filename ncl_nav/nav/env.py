@@ -27,6 +27,7 @@ from ncl_nav.nav.config import NavConfig, make_config
 from ncl_nav.nav.observation import observation_space, observe, registered_scan
 from ncl_nav.nav.perception import Perception, make_perception
 from ncl_nav.nav.render import composite
+from ncl_nav.nav.replan import StuckDetector, blocked_cells
 from ncl_nav.nav.shield import Shield
 from ncl_nav.nav.support import DomainAdapter
 from ncl_nav.nav.task import Floor, NavTask
@@ -63,7 +64,10 @@ class NCLIndoorNavEnv(gym.Env):
     The waypoint plays the global planner of a navigation stack: it knows the building's map
     — walls, tables, cabinets, shelves — but not what moves (``ncl_nav.nav.task.MOVABLE``:
     chairs, stools, boxes, people), so those must be seen by perception and avoided by the
-    policy: the part this benchmark measures, chair legs above all.
+    policy: the part this benchmark measures, chair legs above all. When the shield has held the
+    robot for ``replan_after`` seconds without progress, the route is replanned around the
+    shield's costmap obstacles (``ncl_nav.nav.replan``; ``info["replanned"]``), as nav2 replans
+    on its global costmap.
 
     ## Rewards
     ``progress`` (geodesic metres gained), ``success`` (on arrival), ``collision`` (on a
@@ -123,6 +127,7 @@ class NCLIndoorNavEnv(gym.Env):
         self.perception: Perception = make_perception(c.perception)
         self.adapter = DomainAdapter(self.perception, c.support_shots, c.camera, c.lidar, c.robot)
         self.shield = Shield(c.shield, c.camera, c.robot, c.lidar)
+        self._stuck = StuckDetector(0)  # sized in control steps once the world exists
         self.observation_space = observation_space(c)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.world: World | None = None
@@ -158,6 +163,8 @@ class NCLIndoorNavEnv(gym.Env):
         state = self.world.robot.state()
         self.task.begin(state.x, state.y)
         self.shield.reset((state.x, state.y, state.yaw))
+        self._stuck = StuckDetector(int(round(c.replan_after * self.world.control_hz)))
+        self._stuck.reset((state.x, state.y))
         zero = np.zeros(2, np.float32)
         return self._observe(state), self._info([], zero, zero, False, {})
 
@@ -174,6 +181,7 @@ class NCLIndoorNavEnv(gym.Env):
         touched = self.world.step(v, w)
         after = self.world.robot.state()
         progress = self.task.update(after.x, after.y)
+        replanned = self._stuck.update((after.x, after.y), intervened) and self._replan(after)
         obs = self._observe(after)
         collision = bool(touched)
         terms = {
@@ -187,6 +195,7 @@ class NCLIndoorNavEnv(gym.Env):
         terminated = self.task.success or (collision and self.config.terminate_on_collision)
         executed = np.array([v / rc.max_linear, w / rc.max_angular], np.float32)
         info = self._info(touched, proposed.astype(np.float32), executed, intervened, terms, terminated)
+        info["replanned"] = replanned
         return obs, float(reward), bool(terminated), False, info
 
     # -- the template's steps -------------------------------------------------------------------
@@ -264,6 +273,14 @@ class NCLIndoorNavEnv(gym.Env):
             raise ValueError(f"action {a.tolist()} contains NaN or inf")
         return np.clip(a, -1.0, 1.0)
 
+    def _replan(self, state) -> bool:
+        """Stuck: route the waypoint around the obstacles in the shield's costmap
+        (:mod:`ncl_nav.nav.replan`), inflated by the footprint's half-width and the shield's margin."""
+        self._stuck.reset((state.x, state.y))
+        inflation = self.config.robot.collision_footprint[1] / 2 + self.config.shield.margin
+        blocked = blocked_cells(self.task.grid, self.shield.costmap.obstacle_points(), inflation)
+        return self.task.replan(blocked, state.x, state.y, inflation)
+
     def _observe(self, state) -> dict:
         """Sense at robot state ``state``, run the perception once, and hand its mask to the
         observation and to the shield."""
@@ -288,6 +305,7 @@ class NCLIndoorNavEnv(gym.Env):
             "contacts": [(sem.class_name(self.world.body_class(b, link)), int(b), int(link)) for b, link in touched],
             "cost": float(bool(touched)),
             "shield_intervened": bool(intervened),
+            "replanned": False,  # set by step(): the waypoint was rerouted this step
             "proposed_action": proposed,
             "executed_action": executed,
             "distance_to_goal": task.distance,

@@ -9,8 +9,8 @@ pixels above the edge would land behind the obstacle). Every lidar beam clears t
 crosses and marks the one it ends in.
 What is out of view is kept until it is seen again or falls out of the window — the floor right in
 front of the bumper is below the camera's view. A command whose swept footprint holds an obstacle
-cell is rejected and replaced by the most goal-directed admissible candidate (slower, turning,
-backing up, stop). Nothing looks behind the robot but the lidar, whose plane passes over low boxes,
+cell is rejected and replaced by the admissible candidate nearest it (slower, steering, turning in
+place, backing up, stop). Nothing looks behind the robot but the lidar, whose plane passes over low boxes,
 so a reverse is admitted only onto floor the camera saw free or the robot drove over.
 
 Modes: ``mask`` (above; where the camera looks the mask rules, so the verdict depends on the
@@ -36,6 +36,10 @@ from ncl_nav.nav.costmap import RollingCostmap
 from ncl_nav.nav.masks import free_cells
 
 SHIELD_MODES: tuple[str, ...] = ("mask", "lidar", "none")
+#: Shares of a rejected command's forward speed the fallback tries (0: turning in place).
+FALLBACK_SPEEDS: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.0)
+#: Turn-rate offsets (shares of the top rate) from a rejected command's ω that the fallback tries.
+FALLBACK_TURNS: tuple[float, ...] = (0.0, -0.25, 0.25, -0.5, 0.5, -1.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -250,42 +254,47 @@ class Shield:
         return bool(self.costmap.floor_known_free(np.stack([wx.ravel(), wy.ravel()], axis=1)).all())
 
     def filter(self, v: float, omega: float, pose, goal_xy, velocity=None) -> tuple[float, float, bool]:
-        """(v, ω, intervened): the command if admissible, else the most goal-directed
-        admissible candidate (ending nearest the goal), else stop. ``velocity``: the robot's
+        """(v, ω, intervened): the command if admissible, else the admissible candidate nearest
+        it (:meth:`_fallback`), else stop. ``velocity``: the robot's
         measured (v, ω) now (default: at rest)."""
         self.velocity = (0.0, 0.0) if velocity is None else (float(velocity[0]), float(velocity[1]))
         self.last_sweep = self.sweep(v, omega, pose)
         self.last_intervened = not self.admissible(v, omega, pose)
         if not self.last_intervened:
             return v, omega, False
-        rc = self.robot
-        candidates = [
-            (v * 0.5, omega),
-            (v * 0.25, omega),
-            (0.0, omega),
-            (0.0, 0.5 * rc.max_angular),
-            (0.0, -0.5 * rc.max_angular),
-            (0.0, rc.max_angular),
-            (0.0, -rc.max_angular),
-        ]
-        # Standing still is the last resort: a policy that keeps pushing into an obstacle would stand
-        # there for good. Backing up comes before it, and only when nothing ahead or in place is
-        # admissible (nav2's back-up recovery) — onto floor the robot knows is free (admissible()).
-        # (Turning in place slower than a quarter of the top rate is standing still: a policy's
-        # small heading corrections would otherwise pin the robot turning on the spot.)
-        moving = [(cv, cw) for cv, cw in candidates if abs(cv) > 1e-6 or abs(cw) >= 0.25 * rc.max_angular]
-        back = -0.25 * rc.max_linear
-        reverse = [(back, 0.0), (back, 0.5 * rc.max_angular), (back, -0.5 * rc.max_angular)]
-        best, best_d = (0.0, 0.0), math.inf
-        for group in (moving, reverse):
-            for cv, cw in group:
-                if self.admissible(cv, cw, pose):
-                    end = self.sweep(cv, cw, pose)[-1]
-                    d = math.hypot(goal_xy[0] - end[0], goal_xy[1] - end[1]) - 0.1 * math.cos(
-                        math.atan2(goal_xy[1] - end[1], goal_xy[0] - end[0]) - end[2]
-                    )
-                    if d < best_d:
-                        best, best_d = (cv, cw), d
-            if best_d < math.inf:
-                break
+        best = self._fallback(v, omega, pose, goal_xy)
         return best[0], best[1], True
+
+    def _fallback(self, v: float, omega: float, pose, goal_xy) -> tuple[float, float]:
+        """The admissible candidate nearest the rejected (v, ω), else a back-up, else stop.
+
+        Candidates: the command slowed (``FALLBACK_SPEEDS`` of v) on a lattice of turn rates around
+        ω, and turning in place. Nearest is in units of the robot's limits, the policy's intent
+        kept as far as safety allows (a shield's minimal interference, Alshiekh et al. 2018) —
+        steering back at the waypoint instead fights a policy lining up for a doorway, and the
+        robot turns to and fro on the spot; the waypoint only breaks ties. Standing still is the
+        last resort: a policy that keeps pushing into an obstacle would stand there for good.
+        Backing up comes before it, and only when nothing ahead or in place is admissible (nav2's
+        back-up recovery) — onto floor the robot knows is free (admissible()). (Turning in place
+        slower than a quarter of the top rate counts as standing still: a policy's small heading
+        corrections would otherwise pin the robot turning on the spot.)"""
+        rc = self.robot
+        vmax, wmax = rc.max_linear, rc.max_angular
+        forward = max(v, 0.0)
+        rates = {float(np.clip(omega + d * wmax, -wmax, wmax)) for d in FALLBACK_TURNS}
+        rates |= {s * f * wmax for s in (-1.0, 1.0) for f in (0.25, 0.5, 1.0)}
+        moving = [(forward * f, w) for f in FALLBACK_SPEEDS for w in sorted(rates)]
+        moving = [(cv, cw) for cv, cw in moving if (cv > 1e-6 or abs(cw) >= 0.25 * wmax) and (cv, cw) != (v, omega)]
+        back = -0.25 * vmax
+        reverse = [(back, 0.0), (back, 0.5 * wmax), (back, -0.5 * wmax)]
+        for group in (moving, reverse):
+            costs = []
+            for cv, cw in group:
+                end = self._arc(cv, cw, pose, np.array([self.config.horizon]))[-1]
+                to_goal = math.hypot(goal_xy[0] - end[0], goal_xy[1] - end[1])
+                change = ((cv - v) / vmax) ** 2 + ((cw - omega) / wmax) ** 2
+                costs.append((change, to_goal, cv, cw))
+            for *_, cv, cw in sorted(costs):
+                if self.admissible(cv, cw, pose):
+                    return cv, cw
+        return 0.0, 0.0

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from envs.config import ConfigError
@@ -103,8 +104,9 @@ class NavTask:
     """One episode: reach ``goal`` from ``start`` on ``floor``.
 
     Fixed: ``start``, ``goal`` (world x, y), ``shortest`` (the A* path length, metres, SPL's
-    reference), ``field`` and ``map_field`` (geodesic distance to the goal per cell through
-    ``floor.free`` and through ``floor.map_free``). Tracked by :meth:`begin` and
+    reference), ``field`` (geodesic distance to the goal per cell through ``floor.free``).
+    ``map_field``: the same through ``floor.map_free``, the waypoint's, until :meth:`replan`
+    routes it around what the robot found in the way. Tracked by :meth:`begin` and
     :meth:`update`: ``position``, ``distance`` (geodesic metres to go), ``waypoint``,
     ``path_length``, ``trail`` (positions seen) and ``success``.
     """
@@ -157,6 +159,30 @@ class NavTask:
         ):
             return self.goal
         return grid.cell_to_world(r, c)
+
+    def replan(self, blocked: np.ndarray, x: float, y: float, reach: float) -> bool:
+        """Route the waypoint around ``blocked`` cells (the grid's shape; e.g.
+        :func:`ncl_nav.nav.replan.blocked_cells` of the costmap's obstacles) as well as the map's
+        walls, for a robot at (x, y) standing at most ``reach`` metres from unblocked floor (the
+        blocked cells' inflation); returns whether the route changed. Kept when the goal would be
+        blocked or cut off from the robot (the blocked cells may be a segmenter's false obstacles
+        across a doorway: better the map's route than none). Progress and success are unchanged:
+        they are measured on the true floor."""
+        grid = self.floor.grid
+        free = self.floor.map_free & ~blocked
+        goal = grid.world_to_cell(*self.goal)
+        if not free[goal]:
+            return False
+        _, labels = cv2.connectedComponents(free.astype(np.uint8), connectivity=8)
+        # The robot may stand inside the inflation: the goal's region must come within reach of it.
+        r, c = grid.world_to_cell(x, y)
+        k = int(math.ceil(reach / grid.resolution)) + 1
+        window = labels[max(r - k, 0) : r + k + 1, max(c - k, 0) : c + k + 1]
+        if not (window == labels[goal]).any():
+            return False
+        self.map_field = distance_field(free, goal, grid.resolution)
+        self.waypoint = self.waypoint_at(x, y)
+        return True
 
     def begin(self, x: float, y: float) -> None:
         """Start tracking with the robot at (x, y) (where it settled at the start)."""

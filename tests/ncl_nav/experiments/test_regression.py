@@ -3,9 +3,10 @@
 The shipped policy drives three novel-building episodes on the ``ideal`` sensors (the ones it
 was trained on) with oracle and with NCL perception behind the mask shield. Recorded on
 2026-12-17 (this project's 2-core x86_64 machine, torch 2.13.0 CPU, one torch thread) after the
-shield stopped closing in on obstacles inside its margin and backing onto unseen floor (step 3;
-episodes 1 and 2 now have shield interventions where they had none), with the NCL weights
-re-shipped on 2026-12-16 (pretrained on realistic sensors). A refactor that changes any step
+shield's fallback became the admissible command nearest the policy's and the waypoint replans
+when the robot is stuck (step 3: NCL's warehouse episode now meets a low box its mask calls
+free, which the old waypoint-seeking fallback had steered past), with the NCL weights re-shipped
+on 2026-12-16 (pretrained on realistic sensors). A refactor that changes any step
 of the env, the shield, the perception or the policy changes them.
 
 The episodes are not bit-exact across machines: the policy (and NCL) are torch networks, and
@@ -43,9 +44,9 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 11.968627927968733,
-            "spl": 0.8523298904666743,
-            "interventions": 6,
+            "path_length": 11.919144556503378,
+            "spl": 0.855868412579654,
+            "interventions": 7,
             "steps": 128,
         },
         {
@@ -54,10 +55,10 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 8.518847142010364,
+            "path_length": 8.581246995758448,
             "spl": 1.0,
-            "interventions": 13,
-            "steps": 99,
+            "interventions": 14,
+            "steps": 101,
         },
     ],
     "ncl": [  # the shipped NCL weights of 2026-12-16 (pretrained on realistic sensors)
@@ -85,14 +86,14 @@ RECORDED = {
         },
         {
             "seed": 2,
-            "domain": "warehouse",
-            "success": True,
-            "collision": False,
-            "collision_classes": [],
-            "path_length": 8.485734244487666,
-            "spl": 1.0,
-            "interventions": 15,
-            "steps": 100,
+            "domain": "warehouse",  # NCL's mask calls a low box free: the robot hits it at 1 m/s
+            "success": False,
+            "collision": True,
+            "collision_classes": ["low_obstacle"],
+            "path_length": 4.071217343137715,
+            "spl": 0.0,
+            "interventions": 59,
+            "steps": 105,
         },
     ],
 }

@@ -364,7 +364,22 @@ def test_a_turn_in_place_at_speed_is_judged_with_the_drift_before_the_turn_takes
 def test_a_blocked_push_with_a_tiny_heading_correction_turns_the_robot_rather_than_pinning_it():
     s = _shield("lidar")
     scan = CLEAR_SCAN.copy()
-    scan[0] = 0.62  # an obstacle 0.62 m ahead: forward is blocked, turning in place is not
+    scan[0] = 0.45  # an obstacle 0.45 m ahead: no forward speed is admissible, a slow turn is
     s.observe(FREE, scan, (0.0, 0.0, 0.0))
+    assert not s.admissible(0.1 * RobotConfig().max_linear, 0.02, (0.0, 0.0, 0.0))
     v, w, stepped_in = s.filter(1.0, 0.02, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0))
     assert stepped_in and v == 0.0 and abs(w) >= 0.25 * RobotConfig().max_angular
+
+
+def test_a_rejected_command_becomes_the_nearest_admissible_one_not_a_turn_to_the_waypoint():
+    # A policy lining up for a doorway steers left at speed; the waypoint lies straight ahead. The
+    # fallback keeps the intent (slower, still steering left) rather than turning back at the
+    # waypoint — which fights the policy and leaves the robot turning to and fro on the spot.
+    s = _shield("lidar")
+    scan = CLEAR_SCAN.copy()
+    scan[0] = 0.62  # 0.62 m ahead: full speed is refused, a slower forward motion is not
+    s.observe(FREE, scan, (0.0, 0.0, 0.0))
+    rc = RobotConfig()
+    v, w, stepped_in = s.filter(rc.max_linear, 0.4 * rc.max_angular, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0))
+    assert stepped_in and 0.0 < v < rc.max_linear and w > 0.0
+    assert s.admissible(v, w, (0.0, 0.0, 0.0))
