@@ -5,8 +5,10 @@ short horizon against a rolling local costmap in the world frame
 (:class:`~ncl_nav.nav.costmap.RollingCostmap`): every mask pixel is projected onto the floor with
 the known camera geometry (a homography: the mask is about the floor); a free one clears its cell,
 and an obstacle's lower edge in the image — where it stands on the floor — marks its cell (the
-pixels above the edge would land behind the obstacle). Every lidar beam clears the cells it
-crosses and marks the one it ends in.
+pixels above the edge would land behind the obstacle) — except for an obstacle the camera sees
+over (a box: free floor above it in the image), whose whole run is marked up to where the floor
+shows again, so its far end is in the costmap too. Every lidar beam clears the cells it crosses
+and marks the one it ends in.
 What is out of view is kept until it is seen again or falls out of the window — the floor right in
 front of the bumper is below the camera's view. A command whose swept footprint holds an obstacle
 cell is rejected and replaced by the admissible candidate nearest it (slower, steering, turning in
@@ -62,6 +64,11 @@ class ShieldConfig:
     # Floor points projected per mask cell and axis: a far cell covers more floor than one costmap cell.
     cell_samples: int = field(default=1, metadata={"min": 1, "max": 8})
     max_range: float = field(default=4.0, metadata={"min": 0.0})  # ignore projected mask points beyond (metres)
+    # Metres beyond an obstacle's lower edge that an obstacle the camera sees over (free floor above it
+    # in the image: lower than the camera, a box) is marked, up to where the floor shows again: its top
+    # and the floor it hides. 0: only lower edges mark (a box's far part is then never in the costmap,
+    # and a robot swinging round its end hits it).
+    seen_over: float = field(default=1.5, metadata={"min": 0.0, "max": 10.0})
     costmap_size: float = field(default=8.0, metadata={"min": 1.0, "max": 100.0})  # metres, square window
     costmap_resolution: float = field(default=0.05, metadata={"min": 0.005, "max": 0.5})  # metres per cell
 
@@ -87,6 +94,11 @@ class Shield:
         self.half = (length / 2 + config.margin, width / 2 + config.margin)
         self.cells = tuple(config.cells) if config.cells else (camera.width, camera.height)
         self._ground = self._mask_ground_points(self.cells, config.cell_samples)
+        # The floor point of every grid cell's centre (NaN where its ray misses the floor in range).
+        pts, hits, _ = self._mask_ground_points(self.cells, 1)
+        self._cell_xy = np.full((self.cells[1] * self.cells[0], 2), np.nan)
+        self._cell_xy[hits] = pts
+        self._cell_xy = self._cell_xy.reshape(self.cells[1], self.cells[0], 2)
         self.costmap = RollingCostmap(config.costmap_size, config.costmap_resolution)
         # Only obstacles the longest sweep can reach matter to a verdict.
         # (The velocity loop overshoots max_linear by up to ~15 %.)
@@ -157,12 +169,40 @@ class Shield:
             # would put behind it — in the room behind a wall, where the costmap would keep them.
             edge = ~grid
             edge[:-1] &= grid[1:]
+            if self.config.seen_over > 0:
+                edge |= self._seen_over(grid)
             state = np.where(grid, 1, np.where(edge, 0, -1)).reshape(-1)[cell]  # 1 free, 0 mark, -1 nothing
             costmap.update_camera(_to_world(ground[state >= 0], pose), state[state >= 0] == 1)
         # The robot stands on its footprint: nothing can be there (nav2's footprint clearing).
         costmap.clear_box(pose, *(v / 2 for v in self.robot.collision_footprint))
         # Gathered once per observation: filter() checks up to eight candidates against it.
         self._points = costmap.obstacle_points(pose[:2], self._reach)
+
+    def _seen_over(self, free: np.ndarray) -> np.ndarray:
+        """Obstacle cells of the shield's grid (rows top to bottom) in a vertical run with free floor
+        right above it — an obstacle the camera sees over — whose floor point lies within
+        ``seen_over`` metres of the run's lower edge's.
+
+        A low box shows its near face and its top, then the floor beyond it. Only the lower edge
+        is where it stands; its top projects onto the floor a little behind its true place, up to
+        where the floor shows again — its depth and the floor it hides. Marking the run keeps the
+        box's far end in the costmap (a lower edge alone is its near face: a robot swinging round
+        its end would hit what was never marked). A run that reaches the image's top, or has no
+        free cell above it (a wall, a cabinet), marks only its lower edge as before."""
+        obstacle = ~free
+        h = obstacle.shape[0]
+        over = np.zeros_like(obstacle)
+        for r in range(1, h):  # top down: the run continues up to a free cell
+            over[r] = obstacle[r] & np.where(obstacle[r - 1], over[r - 1], free[r - 1])
+        bottom = np.zeros(obstacle.shape, int)  # row of each obstacle cell's run's lower edge
+        bottom[h - 1] = h - 1
+        for r in range(h - 2, -1, -1):
+            bottom[r] = np.where(obstacle[r + 1], bottom[r + 1], r)
+        cols = np.broadcast_to(np.arange(obstacle.shape[1]), obstacle.shape)
+        xy = self._cell_xy
+        depth = np.hypot(*(xy - xy[bottom, cols]).transpose(2, 0, 1))
+        with np.errstate(invalid="ignore"):
+            return over & (depth <= self.config.seen_over)
 
     @staticmethod
     def _arc(v: float, omega: float, pose, t: np.ndarray) -> np.ndarray:

@@ -141,6 +141,30 @@ def test_only_an_obstacles_lower_edge_is_marked_not_its_projection_behind_it():
     assert np.hypot(*far.T).max() < np.hypot(*behind.T).min()
 
 
+def test_a_box_the_camera_sees_over_is_marked_from_its_lower_edge_to_where_the_floor_shows_again():
+    """A low box: rows 70-89 of a column band are obstacle with floor above and below. Its top
+    projects behind its near face; the whole run is marked (its far end stays in the costmap), up
+    to ``seen_over`` metres beyond the lower edge; with ``seen_over=0`` only the lower edge marks."""
+    pts, _, cell = _shield()._ground
+    rows, cols = cell // CAMERA.width, cell % CAMERA.width
+    mask = FREE.copy()
+    mask[70:90, 60:100] = 0
+    band = (cols >= 60) & (cols < 100)
+    near = np.hypot(*pts[band & (rows == 89)].T).max()
+    far = np.hypot(*pts[band & (rows == 70)].T).max()
+    assert far - near > 0.3  # the run spans floor well beyond the lower edge's
+    for seen_over, reach in ((1.5, far), (0.0, near)):
+        s = Shield(ShieldConfig("mask", seen_over=seen_over), CAMERA, RobotConfig(), LidarConfig())
+        s.observe(mask, CLEAR_SCAN, (0.0, 0.0, 0.0))
+        marked = np.hypot(*s.costmap.obstacle_points().T)
+        assert abs(marked.max() - reach) < 0.1, (seen_over, marked.max(), reach)
+    # The bound: a run whose floor points reach past seen_over beyond its lower edge stops there.
+    s = Shield(ShieldConfig("mask", seen_over=0.1), CAMERA, RobotConfig(), LidarConfig())
+    s.observe(mask, CLEAR_SCAN, (0.0, 0.0, 0.0))
+    assert np.hypot(*s.costmap.obstacle_points().T).max() < near + 0.1 + 0.1
+    # A wall (no floor above the run) marks only its lower edge: the previous test.
+
+
 def test_the_shield_grid_is_its_own_precision():
     """A finer grid projects more, smaller cells; either way an obstacle ahead blocks."""
     coarse, fine = _shield(cells=(20, 15)), _shield(cells=(80, 60))  # 8x8 and 2x2 pixels per cell
