@@ -201,9 +201,8 @@ def _run(job: tuple) -> dict:
 #: benchmark are not reused (2: costmap shield, calibrated lidar mount, leg encounters).
 # 3: timed_out, frozen, first_contact; 4: the shield sweeps the collision envelope with latency;
 # 5: no closing in inside the margin, reverse only onto known floor; 6: the fallback is the
-# admissible command nearest the policy's, the waypoint replans when stuck; 7: boxes the camera
-# sees over are marked to where the floor shows again.
-RESULTS_VERSION = 7
+# admissible command nearest the policy's, the waypoint replans when stuck.
+RESULTS_VERSION = 6
 
 
 def policy_identity(spec: str | Path | None) -> str:

@@ -5,9 +5,9 @@ short horizon against a rolling local costmap in the world frame
 (:class:`~ncl_nav.nav.costmap.RollingCostmap`): every mask pixel is projected onto the floor with
 the known camera geometry (a homography: the mask is about the floor); a free one clears its cell,
 and an obstacle's lower edge in the image — where it stands on the floor — marks its cell (the
-pixels above the edge would land behind the obstacle) — except for an obstacle the camera sees
-over (a box: free floor above it in the image), whose whole run is marked up to where the floor
-shows again, so its far end is in the costmap too. Every lidar beam clears the cells it crosses
+pixels above the edge would land behind the obstacle); with ``ShieldConfig.seen_over`` (off by
+default) an obstacle the camera sees over (a box: free floor above it in the image) is marked up
+to where the floor shows again, so its far end is in the costmap too. Every lidar beam clears the cells it crosses
 and marks the one it ends in.
 What is out of view is kept until it is seen again or falls out of the window — the floor right in
 front of the bumper is below the camera's view. A command whose swept footprint holds an obstacle
@@ -66,9 +66,10 @@ class ShieldConfig:
     max_range: float = field(default=4.0, metadata={"min": 0.0})  # ignore projected mask points beyond (metres)
     # Metres beyond an obstacle's lower edge that an obstacle the camera sees over (free floor above it
     # in the image: lower than the camera, a box) is marked, up to where the floor shows again: its top
-    # and the floor it hides. 0: only lower edges mark (a box's far part is then never in the costmap,
-    # and a robot swinging round its end hits it).
-    seen_over: float = field(default=1.5, metadata={"min": 0.0, "max": 10.0})
+    # and the floor it hides (0: off, only lower edges mark). Off by default: it keeps a pallet's far end
+    # in the costmap, but also marks the floor behind chair seats, and froze more episodes than the
+    # collision it prevents (docs/results/safety.md).
+    seen_over: float = field(default=0.0, metadata={"min": 0.0, "max": 10.0})
     costmap_size: float = field(default=8.0, metadata={"min": 1.0, "max": 100.0})  # metres, square window
     costmap_resolution: float = field(default=0.05, metadata={"min": 0.005, "max": 0.5})  # metres per cell
 

@@ -4,9 +4,8 @@ The shipped policy drives three novel-building episodes on the ``ideal`` sensors
 was trained on) with oracle and with NCL perception behind the mask shield. Recorded on
 2026-12-17 (this project's 2-core x86_64 machine, torch 2.13.0 CPU, one torch thread) after the
 shield's fallback became the admissible command nearest the policy's and the waypoint replans
-when the robot is stuck, and boxes the camera sees over are marked to where the floor shows
-again (step 3: NCL's warehouse episode now meets a low box its mask calls free, which the old
-waypoint-seeking fallback had steered past), with the NCL weights re-shipped
+when the robot is stuck (step 3: NCL's warehouse episode now meets a low box its mask calls
+free, which the old waypoint-seeking fallback had steered past), with the NCL weights re-shipped
 on 2026-12-16 (pretrained on realistic sensors). A refactor that changes any step
 of the env, the shield, the perception or the policy changes them.
 
@@ -91,10 +90,10 @@ RECORDED = {
             "success": False,
             "collision": True,
             "collision_classes": ["low_obstacle"],
-            "path_length": 4.037736974674225,
+            "path_length": 4.071217343137715,
             "spl": 0.0,
-            "interventions": 63,
-            "steps": 111,
+            "interventions": 59,
+            "steps": 105,
         },
     ],
 }

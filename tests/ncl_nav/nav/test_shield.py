@@ -153,6 +153,7 @@ def test_a_box_the_camera_sees_over_is_marked_from_its_lower_edge_to_where_the_f
     near = np.hypot(*pts[band & (rows == 89)].T).max()
     far = np.hypot(*pts[band & (rows == 70)].T).max()
     assert far - near > 0.3  # the run spans floor well beyond the lower edge's
+    assert ShieldConfig().seen_over == 0.0  # off by default (it freezes more than it saves)
     for seen_over, reach in ((1.5, far), (0.0, near)):
         s = Shield(ShieldConfig("mask", seen_over=seen_over), CAMERA, RobotConfig(), LidarConfig())
         s.observe(mask, CLEAR_SCAN, (0.0, 0.0, 0.0))
