@@ -92,7 +92,16 @@ import numpy as np
 
 from envs import semantics as sem
 from envs.config import ConfigError, check_bounds
-from envs.shards import MANIFEST, load_manifest, read_meta, read_shard, shard_name, write_json_atomic, write_shard
+from envs.shards import (
+    MANIFEST,
+    check_shard,
+    load_manifest,
+    read_meta,
+    read_shard,
+    shard_name,
+    write_json_atomic,
+    write_shard,
+)
 
 IMPORTER_VERSION = "1.0"
 UNLABELLED = 255  # labels/freespace of a frame nobody labelled (the segmenters' ignore index)
@@ -1348,9 +1357,9 @@ def _write(
     for stale in out.glob(".shard-*.tmp"):  # left by a killed run; never a complete shard
         stale.unlink()
     done = set()
-    for k, _, _ in plan.shards:
+    for k, a, b in plan.shards:
         path = out / shard_name(k)
-        if path.exists():
+        if path.exists() and check_shard(path, b - a) is None:  # a damaged one is written again
             if read_meta(path) != json.loads(json.dumps(plan.metas[k])):
                 raise ConfigError(f"{path} does not belong to this import; delete {out} and import again")
             done.add(k)

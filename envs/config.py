@@ -59,41 +59,82 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
-def check_bounds(obj: Any) -> None:
+def check_bounds(obj: Any, path: str = "") -> None:
     """Enforce the field types and the ``min``/``max`` and ``choices`` field metadata of a
     dataclass built directly in Python (:func:`from_dict` enforces them for documents); a bad
     value names its field.
 
     The one validation mechanism of the project's configs: rules live in the field metadata,
     and a violation is a :class:`ConfigError`. Fields typed ``int``, ``float``, ``bool`` or
-    ``str`` (optionally ``| None``) must hold that type, and numbers must be finite.
-    ``choices`` may be a zero-argument callable (a registry's current names); on a
-    ``tuple[str, ...]`` field it applies to every item.
+    ``str`` (optionally ``| None``) must hold that type, and numbers must be finite; so must the
+    items of a ``tuple[...]`` field (``min``/``max`` bound each item of a fixed-length tuple,
+    ``items`` those of a ``tuple[X, ...]``, as in documents). ``choices`` may be a zero-argument
+    callable (a registry's current names); on a ``tuple[str, ...]`` field it applies to every
+    item. A field holding a dataclass is checked in turn (its errors name ``field.subfield``);
+    ``path`` prefixes the names in messages.
     """
     hints = _hints(type(obj))
     for f in dataclasses.fields(obj):
         v = getattr(obj, f.name)
+        name = f"{path}.{f.name}" if path else f.name
         tp, optional = _plain(hints.get(f.name))
         if v is None and optional:
             continue
-        if tp is bool and not isinstance(v, bool):
-            raise ConfigError(f"{f.name} = {v!r} must be true or false")
-        if tp is int and (isinstance(v, bool) or not isinstance(v, int)):
-            raise ConfigError(f"{f.name} = {v!r} must be an integer")
-        if tp is float and (isinstance(v, bool) or not isinstance(v, (int, float))):
-            raise ConfigError(f"{f.name} = {v!r} must be a number")
-        if tp is str and not isinstance(v, str):
-            raise ConfigError(f"{f.name} = {v!r} must be a string")
-        if isinstance(v, (int, float)) and not isinstance(v, bool):
-            if not math.isfinite(v):
-                raise ConfigError(f"{f.name} = {v!r} must be a finite number")
-            _check_bounds(v, f.name, f.metadata)
+        if dataclasses.is_dataclass(v) and type(v) in (tp, *typing.get_args(tp)):  # a nested config
+            check_bounds(v, name)
+            continue
+        if typing.get_origin(tp) is tuple:
+            _check_tuple(tp, v, name, f.metadata)
+            continue
+        _check_scalar(tp, v, name, f.metadata)
         choices = f.metadata.get("choices")
-        if choices and isinstance(v, (str, tuple)):
-            choices = tuple(choices()) if callable(choices) else choices
-            for item in (v,) if isinstance(v, str) else v:
-                if item not in choices:
-                    raise ConfigError(f"{f.name} = {item!r} is not one of: {', '.join(map(str, choices))}")
+        if choices and isinstance(v, str):
+            _check_choice(v, name, choices)
+
+
+def _check_scalar(tp: Any, v: Any, name: str, meta: typing.Mapping) -> None:
+    """Type, finiteness and bounds of one value of a field typed ``tp`` (other types pass)."""
+    if tp is bool and not isinstance(v, bool):
+        raise ConfigError(f"{name} = {v!r} must be true or false")
+    if tp is int and (isinstance(v, bool) or not isinstance(v, int)):
+        raise ConfigError(f"{name} = {v!r} must be an integer")
+    if tp is float and (isinstance(v, bool) or not isinstance(v, (int, float))):
+        raise ConfigError(f"{name} = {v!r} must be a number")
+    if tp is str and not isinstance(v, str):
+        raise ConfigError(f"{name} = {v!r} must be a string")
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        if not math.isfinite(v):
+            raise ConfigError(f"{name} = {v!r} must be a finite number")
+        _check_bounds(v, name, meta)
+
+
+def _check_tuple(tp: Any, v: Any, name: str, meta: typing.Mapping) -> None:
+    """A ``tuple[...]`` field: its length, and each item as :func:`_check_scalar` checks it."""
+    args = typing.get_args(tp)
+    if not isinstance(v, (tuple, list)):
+        raise ConfigError(f"{name} = {v!r} must be a list/tuple")
+    choices = meta.get("choices")
+    if len(args) == 2 and args[1] is Ellipsis:
+        if meta.get("nonempty") and not v:
+            raise ConfigError(f"{name} must not be empty")
+        item_meta = meta.get("items", {})
+        for i, item in enumerate(v):
+            _check_scalar(args[0], item, f"{name}[{i}]", item_meta)
+            if choices and isinstance(item, str):
+                _check_choice(item, name, choices)
+        return
+    if len(v) != len(args):
+        raise ConfigError(f"{name} = {tuple(v)!r} must have {len(args)} values")
+    for i, (a, item) in enumerate(zip(args, v)):
+        _check_scalar(a, item, f"{name}[{i}]", meta)
+    if meta.get("range") and v[0] > v[1]:
+        raise ConfigError(f"{name} = {list(v)!r}: low end is above high end")
+
+
+def _check_choice(value: str, name: str, choices: Any) -> None:
+    choices = tuple(choices()) if callable(choices) else choices
+    if value not in choices:
+        raise ConfigError(f"{name} = {value!r} is not one of: {', '.join(map(str, choices))}")
 
 
 def _plain(tp: Any) -> tuple[Any, bool]:

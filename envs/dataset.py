@@ -5,7 +5,9 @@ building of one domain and one drive through it. Every shard's randomness derive
 (seed, the domain's position in the list, the building number) alone, so shards are
 independent of the number of workers and of the order they finish in, and the same
 command gives byte-identical shards. Generation
-resumes: shards already on disk are kept, and the manifest is written last.
+resumes: shards already on disk are kept, and the manifest is written last. A shard on disk that
+is damaged (truncated, unreadable, the wrong shapes: :func:`envs.shards.check_shard`) or is not
+the one this plan makes is reported and rebuilt, which gives the bytes it should have had.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing as mp
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -35,7 +38,7 @@ from envs.sensor_presets import (
     preset_name,
     sensor_preset,
 )
-from envs.shards import MANIFEST, load_manifest, read_meta, shard_name, write_json_atomic, write_shard
+from envs.shards import MANIFEST, check_shard, load_manifest, read_meta, shard_name, write_json_atomic, write_shard
 from envs.specs import CameraConfig, LidarConfig
 from envs.world import World
 
@@ -259,12 +262,30 @@ def _hist_median(hist: np.ndarray) -> float | None:
     return float(np.searchsorted(np.cumsum(hist), total / 2) + 1)
 
 
+def _shard_problem(config: DatasetConfig, plan: ShardPlan, path: Path) -> str | None:
+    """Why the shard at ``path`` cannot stand for ``plan`` (damaged, or another plan's), or None."""
+    problem = check_shard(path, plan.count, config.resolution, config.lidar_config.num_beams)
+    if problem is not None:
+        return problem
+    meta = read_meta(path)
+    seeds = shard_seeds(config.seed, plan.domain, plan.building)
+    if (meta.get("index"), meta.get("building_seed"), meta.get("drive_seed")) != (plan.index, *seeds):
+        return "belongs to another shard or dataset (its index or seeds differ)"
+    return None
+
+
 def generate(
-    config: DatasetConfig, out: str | Path, workers: int = 1, progress: Callable[[int], None] | None = None
+    config: DatasetConfig,
+    out: str | Path,
+    workers: int = 1,
+    progress: Callable[[int], None] | None = None,
+    on_bad_shard: Callable[[str, str], None] | None = None,
 ) -> dict:
     """Generate (or resume) the dataset in ``out``; returns the manifest.
 
-    ``progress`` is called with the number of samples of each shard as it completes.
+    ``progress`` is called with the number of samples of each shard as it completes. A shard
+    found damaged on disk is rebuilt; ``on_bad_shard(file name, what is wrong)`` hears of it
+    first (default: a warning).
     """
     if not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"workers = {workers!r} must be a positive integer")
@@ -288,7 +309,22 @@ def generate(
     for stale in out.glob(".shard-*.tmp"):  # left by a killed run; never a complete shard
         stale.unlink()
     plans = plan_shards(config, len(domains))
-    done = {p.index: read_meta(out / shard_name(p.index)) for p in plans if (out / shard_name(p.index)).exists()}
+    done = {}
+    for p in plans:
+        path = out / shard_name(p.index)
+        if not path.exists():
+            continue
+        problem = _shard_problem(config, p, path)
+        if problem is None:
+            done[p.index] = read_meta(path)
+            continue
+        if on_bad_shard is None:
+            warnings.warn(f"{path}: {problem}; rebuilding it", stacklevel=2)
+        else:
+            on_bad_shard(path.name, problem)
+        # Until it is rebuilt the dataset is not complete (the damaged file stays until its
+        # replacement is renamed over it).
+        write_json_atomic(manifest_path, {"status": "incomplete", "config": record})
     todo = [(config, domains[p.domain], p, str(out)) for p in plans if p.index not in done]
     if progress:
         progress(sum(m["count"] for m in done.values()))

@@ -15,6 +15,7 @@ start from a built-in with ``extends = "office"`` and override only some keys. `
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import cache
@@ -192,18 +193,21 @@ def _merge(base: dict, over: dict) -> dict:
 
 
 def _read_document(path: Path) -> dict:
+    if path.suffix not in (".toml", ".json"):
+        raise ConfigError(f"{path}: domain files must end in .toml or .json")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason}); save it as UTF-8") from None
     if path.suffix == ".toml":
-        with path.open("rb") as fh:
-            try:
-                return tomllib.load(fh)
-            except tomllib.TOMLDecodeError as exc:
-                raise ConfigError(f"{path}: invalid TOML: {exc}") from None
-    if path.suffix == ".json":
         try:
-            return json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ConfigError(f"{path}: invalid JSON: {exc}") from None
-    raise ConfigError(f"{path}: domain files must end in .toml or .json")
+            return tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: invalid JSON: {exc}") from None
 
 
 @cache
@@ -267,17 +271,28 @@ def randomized_domains(
     ]
 
 
-def resolve_domains(spec: str | Domain | Iterable[str | Domain]) -> list[Domain]:
+def resolve_domains(spec: str | os.PathLike | Domain | Iterable[str | os.PathLike | Domain]) -> list[Domain]:
     """Expand a domain spec (names, groups, files, Domain objects; commas allowed) in order.
 
-    Duplicates are dropped; an empty spec is an error.
+    Duplicates are dropped; an empty spec is an error, and so is anything else than these.
     """
-    items: Sequence = [spec] if isinstance(spec, (str, Domain)) else list(spec)
+    valid = (
+        f"built-in names ({', '.join(GROUPS['all'])}), groups ({', '.join(GROUPS)}), randomized[:N[:SEED]], "
+        ".toml/.json domain files or Domain objects"
+    )
+    if isinstance(spec, (str, Domain, os.PathLike)):
+        items: Sequence = [spec]
+    elif isinstance(spec, Iterable) and not isinstance(spec, (bytes, dict)):
+        items = list(spec)
+    else:
+        raise ConfigError(f"domains = {spec!r} must be a domain spec: {valid}, comma-separated or in a list")
     out: list[Domain] = []
     for item in items:
         if isinstance(item, Domain):
             out.append(item)
             continue
+        if not isinstance(item, (str, os.PathLike)):
+            raise ConfigError(f"domain {item!r} in {spec!r} is not a domain spec; valid: {valid}")
         for token in (t.strip() for t in str(item).split(",")):
             if not token:
                 continue

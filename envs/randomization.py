@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.config import ConfigError
+from envs.config import ConfigError, check_bounds
 
 DEFAULT_COUNT = 32
 #: Furniture with thin legs; every draw has one to four of these and one to four other kinds.
@@ -40,6 +40,9 @@ class RandomizationRanges:
     room_variation: tuple[float, float] = (0.1, 0.55)
     lidar_yaw_deg: tuple[float, float] = (0.0, 20.0)  # half-width of the per-building yaw range
     match_floor: tuple[float, float] = (0.0, 0.5)  # walls (and legs) taking the floor's colour
+
+    def __post_init__(self):
+        check_bounds(self)  # pairs of finite numbers
 
 
 RANGES = RandomizationRanges()

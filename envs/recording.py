@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from envs.config import check_bounds
 from envs.planning import astar, clearance_cost, nearest_free
 from envs.world import Frame, World
 
@@ -23,12 +24,17 @@ from envs.world import Frame, World
 class DriveConfig:
     """How the recording robot drives."""
 
-    max_speed: float = 0.8  # m/s, a tele-operator's pace indoors
-    lookahead: float = 0.6  # m
-    clearance: float = 0.1  # m kept beyond the robot's circumscribed radius when planning
-    min_goal_distance: float = 3.0  # m
-    turn_in_place_deg: float = 55.0  # heading error above which the robot turns on the spot
-    stuck_steps: int = 40  # control steps without progress before re-planning
+    max_speed: float = field(default=0.8, metadata={"min": 0.01})  # m/s, a tele-operator's pace indoors
+    lookahead: float = field(default=0.6, metadata={"min": 0.01})  # m
+    # m kept beyond the robot's circumscribed radius when planning
+    clearance: float = field(default=0.1, metadata={"min": 0.0})
+    min_goal_distance: float = field(default=3.0, metadata={"min": 0.0})  # m
+    # heading error above which the robot turns on the spot
+    turn_in_place_deg: float = field(default=55.0, metadata={"min": 0.0, "max": 180.0})
+    stuck_steps: int = field(default=40, metadata={"min": 1})  # control steps without progress before re-planning
+
+    def __post_init__(self):
+        check_bounds(self)
 
 
 @dataclass

@@ -66,7 +66,7 @@ class EvalConfig:
     seeds: int = field(default=5, metadata={"min": 1})
     episodes_per_domain: int = field(default=2, metadata={"min": 1})
     queries: int = field(default=40, metadata={"min": 1})
-    seed: int = 0
+    seed: int = field(default=0, metadata={"min": 0})
     batch: int = field(default=64, metadata={"min": 1})
     small_area: int = field(default=60, metadata={"min": 1})
     band: int = field(default=2, metadata={"min": 1})

@@ -42,7 +42,7 @@ class PretrainConfig:
     warmup: int = field(default=100, metadata={"min": 0})
     flip: float = field(default=0.5, metadata={"min": 0.0, "max": 1.0})
     jitter: float = field(default=0.25, metadata={"min": 0.0, "max": 1.0})
-    seed: int = 0
+    seed: int = field(default=0, metadata={"min": 0})
     log_every: int = field(default=100, metadata={"min": 1})
 
     def __post_init__(self):

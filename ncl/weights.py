@@ -88,13 +88,35 @@ def save_adapted(adapted, path: str | Path, provenance: dict | None = None) -> P
 
 
 def _read(path: Path) -> tuple[dict, dict]:
-    """(metadata, tensors) of a safetensors file; a one-line error if it is not one."""
+    """(metadata, tensors) of a safetensors file; a one-line error if it is not one, or if a
+    tensor holds NaN or infinities (a diverged run: such a model calls everything an obstacle)."""
     try:
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata() or {}
-        return meta, load_file(str(path))
+        tensors = load_file(str(path))
     except (SafetensorError, OSError, ValueError) as exc:
         raise ConfigError(f"{path} is not a valid safetensors weights file ({exc})") from None
+    check_finite(tensors, path)
+    return meta, tensors
+
+
+def check_finite(tensors: dict[str, torch.Tensor], path: str | Path) -> None:
+    """A :class:`~envs.config.ConfigError` naming the first tensor of ``tensors`` (read from
+    ``path``) that holds NaN or an infinity, and how many such tensors there are."""
+    bad = [k for k, v in tensors.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        more = f" (and {len(bad) - 1} more tensors)" if len(bad) > 1 else ""
+        raise ConfigError(f"{path}: tensor {bad[0]!r}{more} holds NaN or infinite values; retrain or restore the file")
+
+
+def _model_config(meta: dict, path: Path) -> ModelConfig:
+    """The :class:`~ncl.models.ModelConfig` stored in a weights file's metadata."""
+    try:
+        return ModelConfig.from_dict(json.loads(meta["config"]))
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: its model config is not valid JSON ({exc})") from None
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: bad model config: {exc}") from None
 
 
 def load_adapted(path: str | Path):
@@ -110,7 +132,7 @@ def load_adapted(path: str | Path):
     support = {k.removeprefix("support."): tensors.pop(k) for k in [k for k in tensors if k.startswith("support.")]}
     if set(support) != {"rgb", "scan", "mask"}:
         raise ConfigError(f"{path} lacks its support frames (has {sorted(support)})")
-    model = FewShotSegmenter.from_config(ModelConfig.from_dict(json.loads(meta["config"])))
+    model = FewShotSegmenter.from_config(_model_config(meta, path))
     try:
         model.load_state_dict(tensors, strict=True)
     except RuntimeError as exc:
@@ -142,7 +164,7 @@ def load(name_or_path: str | Path) -> FewShotSegmenter:
     meta, tensors = _read(path)
     if "config" not in meta:
         raise ConfigError(f"{path} has no model config in its metadata; it was not written by ncl.weights.save")
-    model = FewShotSegmenter.from_config(ModelConfig.from_dict(json.loads(meta["config"])))
+    model = FewShotSegmenter.from_config(_model_config(meta, path))
     tensors = nest_flat_keys(tensors)
     try:
         missing, unexpected = model.load_state_dict(tensors, strict=False)

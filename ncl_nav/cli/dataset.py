@@ -1,14 +1,22 @@
-"""``ncl-nav dataset generate|preview|info|export-bag`` and ``ncl-nav domains``."""
+"""``ncl-nav dataset generate|preview|info|verify|export-bag`` and ``ncl-nav domains``."""
 
 from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass, field
 
+from envs.config import ConfigError, check_bounds
 from ncl_nav.cli.flags import from_args
 from ncl_nav.cli.output import add_command, add_common, emit
 from ncl_nav.experiments.bags import BagExportRun, export_bag_run, export_lines
-from ncl_nav.experiments.datasets import GenerateRun, dataset_info, generate_dataset, generate_lines, list_domains
+from ncl_nav.experiments.datasets import (
+    GenerateRun,
+    dataset_info,
+    dataset_verify,
+    generate_dataset,
+    generate_lines,
+    list_domains,
+)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -18,6 +26,9 @@ class PreviewRun:
     dir: str = field(metadata={"positional": True, "help": "dataset directory"})
     out: str = field(default="preview.png", metadata={"help": "output PNG"})
     rows: int = field(default=6, metadata={"min": 1, "help": "number of frames"})
+
+    def __post_init__(self):
+        check_bounds(self)
 
 
 def cmd_generate(args: argparse.Namespace) -> None:
@@ -36,6 +47,17 @@ def cmd_preview(args: argparse.Namespace) -> None:
 def cmd_info(args: argparse.Namespace) -> None:
     info = dataset_info(args.dir)
     emit(args, {k: v for k, v in info.items() if k != "lines"}, info["lines"])
+
+
+def cmd_verify(args: argparse.Namespace) -> None:
+    result = dataset_verify(args.dir)
+    emit(args, {k: v for k, v in result.items() if k != "lines"}, result["lines"])
+    if not result["ok"]:  # exit 2, naming each damaged shard
+        bad = result["bad_shards"]
+        raise ConfigError(
+            f"{len(bad)} of {result['shards']} shards in {args.dir} are damaged ({', '.join(bad)}); rerun the "
+            "`ncl-nav dataset generate` (or `bag import`) that wrote it to rebuild them"
+        )
 
 
 def cmd_export_bag(args: argparse.Namespace) -> None:
@@ -59,10 +81,14 @@ def add_parsers(sub) -> None:
         ("export-bag", BagExportRun, cmd_export_bag, "write a dataset as a ROS 1 / ROS 2 bag"),
     ):
         add_command(ds_sub, name, cls, func, text)
-    info = ds_sub.add_parser("info", help="summarise a dataset's manifest")
-    info.add_argument("dir", help="dataset directory")
-    add_common(info)
-    info.set_defaults(func=cmd_info)
+    for name, func, text in (
+        ("info", cmd_info, "summarise a dataset's manifest and check its shards"),
+        ("verify", cmd_verify, "read every shard and check it against the manifest (exit 2 naming damaged ones)"),
+    ):
+        p = ds_sub.add_parser(name, help=text, description=text)
+        p.add_argument("dir", help="dataset directory")
+        add_common(p)
+        p.set_defaults(func=func)
     dom = sub.add_parser("domains", help="list the built-in building domains and groups")
     add_common(dom)
     dom.set_defaults(func=cmd_domains)

@@ -25,7 +25,7 @@ import types
 import typing
 from typing import Any
 
-from envs.config import ConfigError
+from envs.config import ConfigError, check_bounds
 
 _MISSING = dataclasses.MISSING
 
@@ -176,7 +176,7 @@ def _name_the_flag(message: str, args: argparse.Namespace, dest: str) -> str:
         if not key.startswith(dest) or spelled in message:
             continue
         field = key.rsplit(".", 1)[-1]
-        if f"{field} =" in message or f"{field} (" in message or message.startswith(f"{field} "):
+        if any(f"{field}{c}" in message for c in (" =", " (", "[")) or message.startswith(f"{field} "):
             value = getattr(args, key)
             shown = ",".join(map(str, value)) if isinstance(value, (tuple, list)) else value
             return f"{spelled} {shown}: {message}"
@@ -185,10 +185,13 @@ def _name_the_flag(message: str, args: argparse.Namespace, dest: str) -> str:
 
 def from_args(cls: type, args: argparse.Namespace) -> Any:
     """Build ``cls`` from the flags :func:`add_flags` added (fields left off the CLI keep their
-    defaults). The config validates itself; what it rejects becomes a one-line
-    :class:`~envs.config.ConfigError` naming the flag."""
+    defaults). The config validates itself, and :func:`~envs.config.check_bounds` checks every
+    field's type and bounds once more (a config that forgets to still rejects ``--workers 0``);
+    what either rejects becomes a one-line :class:`~envs.config.ConfigError` naming the flag."""
     try:
-        return _build(cls, args, "")
+        config = _build(cls, args, "")
+        check_bounds(config)
+        return config
     except ConfigError as exc:  # a config rejected a value typed on the command line
         raise ConfigError(_name_the_flag(str(exc), args, "")) from None
 

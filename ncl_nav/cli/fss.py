@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass, field
 
+from envs.config import check_bounds
 from ncl_nav.cli.flags import from_args
 from ncl_nav.cli.output import add_command, emit
 from ncl_nav.experiments.fss import (
@@ -28,6 +29,9 @@ class TableRun:
     """``ncl-nav fss table``: print the Markdown tables of a saved fss_eval.json."""
 
     report: str = field(metadata={"positional": True, "help": "fss_eval.json written by fss eval"})
+
+    def __post_init__(self):
+        check_bounds(self)
 
 
 def cmd_pretrain(args: argparse.Namespace) -> None:

@@ -9,6 +9,7 @@ import time
 from dataclasses import dataclass, field
 
 from envs.bagfiles import BagExportConfig, BagImportConfig
+from envs.config import check_bounds
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -21,6 +22,9 @@ class BagImportRun:
     out: str = field(metadata={"help": "output dataset directory"})
     quiet: bool = field(default=False, metadata={"help": "no progress bar"})
 
+    def __post_init__(self):
+        check_bounds(self)
+
 
 @dataclass(frozen=True, kw_only=True)
 class BagExportRun:
@@ -31,6 +35,9 @@ class BagExportRun:
     out: str = field(metadata={"help": "output bag (.bag file for ros1, a directory for ros2)"})
     export: BagExportConfig = field(default_factory=BagExportConfig, metadata={"nested": {}})
     quiet: bool = field(default=False, metadata={"help": "no progress bar"})
+
+    def __post_init__(self):
+        check_bounds(self)
 
 
 def import_bag_run(run: BagImportRun) -> dict:

@@ -1,11 +1,13 @@
-"""Dataset experiments: generate (or resume) a labelled RGB + lidar dataset, summarise one."""
+"""Dataset experiments: generate (or resume) a labelled RGB + lidar dataset, summarise and verify one."""
 
 from __future__ import annotations
 
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
+from envs.config import check_bounds
 from envs.dataset import DatasetConfig
 from envs.domains import resolve_domains
 
@@ -39,6 +41,7 @@ class GenerateRun:
     desc: str = field(default="generating", metadata={"cli": False})  # the progress bar's label
 
     def __post_init__(self):
+        check_bounds(self)
         resolve_domains(self.dataset.domains)  # fail on a bad domain before any progress bar appears
 
 
@@ -49,14 +52,21 @@ def generate_dataset(run: GenerateRun) -> dict:
     from envs.dataset import generate
 
     t0 = time.perf_counter()
+    rebuilt = {}
     with tqdm(total=run.dataset.samples, unit="sample", desc=run.desc, disable=run.quiet, file=sys.stderr) as bar:
-        manifest = generate(run.dataset, run.out, workers=run.workers, progress=bar.update)
+
+        def bad_shard(name: str, problem: str) -> None:
+            rebuilt[name] = problem
+            tqdm.write(f"{Path(run.out) / name}: {problem}; rebuilding it", file=sys.stderr)
+
+        manifest = generate(run.dataset, run.out, workers=run.workers, progress=bar.update, on_bad_shard=bad_shard)
     wall = time.perf_counter() - t0
     return {
         "command": "dataset generate",
         "out": run.out,
         "samples": manifest["total_samples"],
         "shards": len(manifest["shards"]),
+        "rebuilt": rebuilt,
         "seconds": wall,
         "samples_per_second": manifest["total_samples"] / wall,
         "stats": manifest["stats"],
@@ -77,10 +87,12 @@ def domain_lines(stats: dict, driven: bool = False) -> list[str]:
 
 
 def dataset_info(root: str) -> dict:
-    """A dataset's manifest summarised: size, config, per-domain statistics and text lines."""
-    from envs.shards import load_manifest
+    """A dataset's manifest summarised: size, config, per-domain statistics and text lines, and
+    every shard checked (:func:`envs.shards.check_dataset`): ``bad_shards`` names the damaged ones."""
+    from envs.shards import check_dataset, load_manifest
 
     m = load_manifest(root)
+    bad = check_dataset(root)
     cfg = m["config"]
     lines = [
         f"{root}: {m['total_samples']} samples, {len(m['shards'])} shards, domains {', '.join(cfg['domains'])}, "
@@ -93,7 +105,39 @@ def dataset_info(root: str) -> dict:
         f"{i + 1}{'+' if i == len(widths) - 1 else ''}px {100 * w / total:.1f}%" for i, w in enumerate(widths) if w
     )
     lines.append(f"  chair-leg run widths over {sum(widths)} runs: {shares}")
-    return {"command": "dataset info", "dir": root, "samples": m["total_samples"], "stats": m["stats"], "lines": lines}
+    if bad:
+        lines.append(f"  {len(bad)} of {len(m['shards'])} shards are damaged (`ncl-nav dataset verify {root}`):")
+        lines += [f"    {name}: {why}" for name, why in bad.items()]
+    else:
+        lines.append(f"  all {len(m['shards'])} shards read back intact")
+    return {
+        "command": "dataset info",
+        "dir": root,
+        "samples": m["total_samples"],
+        "stats": m["stats"],
+        "bad_shards": bad,
+        "lines": lines,
+    }
+
+
+def dataset_verify(root: str) -> dict:
+    """Every shard of the dataset in ``root`` read and checked against the manifest: opens, holds
+    every array at the manifest's image size, beam count and frame count. ``ok`` is False when any
+    is damaged (``bad_shards``: file → what is wrong); a rerun of the same ``dataset generate``
+    rebuilds them."""
+    from envs.shards import check_dataset, load_manifest
+
+    shards = len(load_manifest(root)["shards"])
+    bad = check_dataset(root)
+    lines = [f"{root}: {shards - len(bad)} of {shards} shards intact"] + [f"  {n}: {why}" for n, why in bad.items()]
+    return {
+        "command": "dataset verify",
+        "dir": root,
+        "shards": shards,
+        "bad_shards": bad,
+        "ok": not bad,
+        "lines": lines,
+    }
 
 
 def generate_lines(summary: dict) -> list[str]:
@@ -108,6 +152,8 @@ def generate_lines(summary: dict) -> list[str]:
         f"  chair-leg run widths (px 1..{len(stats['chair_leg_widths'])}+): {stats['chair_leg_widths']} "
         f"median {stats['chair_leg_width_median_px']}"
     )
+    if summary.get("rebuilt"):
+        lines.append(f"  rebuilt {len(summary['rebuilt'])} damaged shards: {', '.join(summary['rebuilt'])}")
     return lines
 
 

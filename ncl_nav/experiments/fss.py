@@ -412,7 +412,7 @@ class FssFigure(EvalInputs):
         },
     )
     rows: int = field(default=4, metadata={"min": 1, "help": "frames (rows)"})
-    seed: int = field(default=0, metadata={"help": "support-frame choice"})
+    seed: int = field(default=0, metadata={"min": 0, "help": "support-frame choice"})
     out: str = field(default="runs/fss/qualitative.png", metadata={"help": "output PNG"})
 
     def __post_init__(self):
@@ -461,6 +461,11 @@ class Orderings:
         metadata={"positional": True, "nargs": "+", "help": "fss tables output directories or <table>.json files"}
     )
     out: str | None = field(default=None, metadata={"help": "also write the Markdown table here"})
+
+    def __post_init__(self):
+        from envs.config import check_bounds
+
+        check_bounds(self)
 
 
 def check_paper_orderings(run: Orderings) -> dict:

@@ -28,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from envs.config import ConfigError
+from envs.config import ConfigError, check_bounds
 from envs.render import caption, polar_plot
 from envs.shards import ARRAYS, OPTIONAL, load_manifest, read_shard
 
@@ -112,6 +112,9 @@ class LabelsTemplateRun:
     frames: tuple[int, ...] = field(default=(0,), metadata={"help": "frame indices, comma-separated"})
     out: str = field(metadata={"help": "folder for the PNGs and LabelMe files"})
 
+    def __post_init__(self):
+        check_bounds(self)
+
 
 def labels_template(run: LabelsTemplateRun) -> dict:
     from envs.label_files import write_template
@@ -137,6 +140,9 @@ class LabelsImportRun:
         metadata={"choices": ("obstacle", "free", "ignore"), "help": "what pixels no LabelMe shape covers are"},
     )
     stamp_tolerance: float = field(default=0.05, metadata={"min": 0.0, "help": "seconds, for stamp-named files"})
+
+    def __post_init__(self):
+        check_bounds(self)
 
 
 def labels_import(run: LabelsImportRun) -> dict:
@@ -178,6 +184,9 @@ class LabelsSimulateRun:
         },
     )
     out: str = field(metadata={"help": "folder for the PNG masks"})
+
+    def __post_init__(self):
+        check_bounds(self)
 
 
 def labels_simulate(run: LabelsSimulateRun) -> dict:
@@ -249,6 +258,7 @@ class AdaptRun:
     out: str = field(metadata={"help": "output .safetensors (the adapted model and its support frames)"})
 
     def __post_init__(self):
+        check_bounds(self)
         if not self.out.endswith(".safetensors"):
             raise ConfigError(f"--out {self.out!r} must end in .safetensors")
 
@@ -317,6 +327,9 @@ class SegmentRun:
     )
     batch: int = field(default=32, metadata={"min": 1, "help": "frames per forward pass"})
     threads: int = field(default=1, metadata={"min": 1, "help": "torch threads"})
+
+    def __post_init__(self):
+        check_bounds(self)
 
 
 def _geometry(manifest: dict, size: tuple[int, int]):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from envs.config import ConfigError
+from envs.config import ConfigError, check_bounds
 from ncl_nav.nav.config import PRESETS
 from ncl_nav.nav.perception import perception_help, resolve_perception
 from ncl_nav.nav.shield import SHIELD_MODES
@@ -18,11 +18,12 @@ class RenderConfig:
     domains: str = field(default="all", metadata={"help": "domain spec (names, groups, files)"})
     perception: str = field(default="oracle", metadata={"help": perception_help})
     shield: str = field(default="mask", metadata={"choices": SHIELD_MODES, "help": "safety shield"})
-    seed: int = field(default=0, metadata={"help": "episode seed"})
+    seed: int = field(default=0, metadata={"min": 0, "help": "episode seed"})
     steps: int = field(default=40, metadata={"min": 0, "help": "agent steps before the frame"})
     out: str = field(default="render.png", metadata={"help": "output PNG"})
 
     def __post_init__(self):
+        check_bounds(self)
         if not self.out.lower().endswith(".png"):
             raise ConfigError(f"--out {self.out} must be a .png file")
         resolve_perception(self.perception)

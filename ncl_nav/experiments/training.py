@@ -7,6 +7,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from envs.config import check_bounds
 from envs.domains import resolve_domains
 from ncl_nav.experiments.provenance import command_line
 from ncl_nav.nav.perception import resolve_perception
@@ -23,6 +24,7 @@ class TrainRun:
     verbose: bool = field(default=True, metadata={"cli": False})
 
     def __post_init__(self):
+        check_bounds(self)
         resolve_perception(self.train.perception)  # bad names fail before any worker starts
         resolve_domains(self.train.domains)
 

@@ -40,6 +40,9 @@ class RewardWeights:
     time: float = -0.01  # per control step
     shield: float = -0.1  # per step the shield replaced the command
 
+    def __post_init__(self):
+        check_bounds(self)  # finite numbers
+
     def total(self, terms: Mapping[str, float]) -> float:
         """The weighted sum of ``terms`` (term name → unweighted value), in the terms' order."""
         return sum(getattr(self, k) * v for k, v in terms.items())

@@ -13,6 +13,7 @@ the benchmark in ``benchmarks/bench_env.py``.
 from __future__ import annotations
 
 import math
+import os
 
 import gymnasium as gym
 import numpy as np
@@ -49,7 +50,8 @@ class NCLIndoorNavEnv(gym.Env):
 
     ## Action Space
     ``Box(-1, 1, (2,), float32)``: normalised (v, ω), scaled to the robot's limits (1 m/s,
-    1.5 rad/s). Values outside [-1, 1] are clipped; NaN/inf or a wrong shape is an error.
+    1.5 rad/s). Values outside [-1, 1] are clipped; NaN/inf, complex or non-numeric values or a
+    wrong shape are an error.
 
     ## Observation Space
     | key | space | meaning |
@@ -94,7 +96,8 @@ class NCLIndoorNavEnv(gym.Env):
     Terminated on success (within ``success_radius`` of the goal) or, with
     ``terminate_on_collision``, on any contact with a non-floor body. Truncation is left to
     ``TimeLimit`` (registered with ``max_episode_steps``); the env returns ``truncated=False``.
-    ``info["spl"]`` is reported at termination.
+    ``info["spl"]`` is reported at termination. A ``step()`` after termination, before the first
+    ``reset()`` or after ``close()`` raises ``gymnasium.error.ResetNeeded``.
 
     ## Perception
     ``perception`` is a spec of ``ncl_nav.nav.perception`` (``oracle``, ``none``, ``ncl``,
@@ -136,13 +139,19 @@ class NCLIndoorNavEnv(gym.Env):
         self.task: NavTask | None = None  # of the current episode
         self._episodes_here = 0
         self._shown = None  # (frame, observed freespace) of the last observation, for render()
+        self._ended = "before the first reset()"  # why step() must wait for a reset; None: it need not
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        c = self.config
-        options = options or {}
+        if options is None:
+            options = {}
+        if not isinstance(options, dict):
+            raise ConfigError(f"reset options = {options!r} must be a dict with keys from: {', '.join(RESET_OPTIONS)}")
+        # Bad options fail before anything changes (the random generator included).
         domain = self._domain_option(options)
         episode = self._episode_option(options)
+        super().reset(seed=seed)
+        c = self.config
+        self._ended = "after a reset() that failed"
         if episode is not None:  # a fixed episode: its building, start, heading and goal
             self._new_world(episode["domain"], episode["building"])
             self._episodes_here += 1
@@ -166,9 +175,13 @@ class NCLIndoorNavEnv(gym.Env):
         self._stuck = StuckDetector(int(round(c.replan_after * self.world.control_hz)))
         self._stuck.reset((state.x, state.y))
         zero = np.zeros(2, np.float32)
-        return self._observe(state), self._info([], zero, zero, False, {})
+        obs, info = self._observe(state), self._info([], zero, zero, False, {})
+        self._ended = None
+        return obs, info
 
     def step(self, action):
+        if self._ended is not None:
+            raise gym.error.ResetNeeded(f"step() {self._ended}: call reset() before step()")
         proposed, rc = self._check_action(action), self.config.robot
         before = self.world.robot.state()
         v, w, intervened = self.shield.filter(
@@ -196,6 +209,8 @@ class NCLIndoorNavEnv(gym.Env):
         executed = np.array([v / rc.max_linear, w / rc.max_angular], np.float32)
         info = self._info(touched, proposed.astype(np.float32), executed, intervened, terms, terminated)
         info["replanned"] = replanned
+        if terminated:
+            self._ended = "after the episode ended (terminated)"
         return obs, float(reward), bool(terminated), False, info
 
     # -- the template's steps -------------------------------------------------------------------
@@ -228,6 +243,8 @@ class NCLIndoorNavEnv(gym.Env):
         return {"domain": domain, "building": building, "start": start, "goal": goal, "yaw": yaw}
 
     def _resolve_domain(self, spec, what: str) -> Domain:
+        if not isinstance(spec, (str, os.PathLike, Domain)):
+            raise ConfigError(f"{what} = {spec!r} must be a domain name, a domain file or a Domain")
         # The env's own domains first: a domain read from a file is then passed on by its name.
         if isinstance(spec, str):
             for d in self.config.domains:
@@ -266,7 +283,10 @@ class NCLIndoorNavEnv(gym.Env):
 
     @staticmethod
     def _check_action(action) -> np.ndarray:
-        a = np.asarray(action, dtype=np.float64)
+        raw = np.asarray(action)
+        if raw.dtype.kind not in "biuf":  # complex, strings, objects: never silently cast
+            raise ValueError(f"action {action!r} must be 2 real numbers (normalised v, omega), got dtype {raw.dtype}")
+        a = raw.astype(np.float64)
         if a.shape != (2,):
             raise ValueError(f"action must have shape (2,) (normalised v, omega), got {a.shape}")
         if not np.all(np.isfinite(a)):
@@ -341,6 +361,7 @@ class NCLIndoorNavEnv(gym.Env):
         )
 
     def close(self):
+        self._ended, self._shown = "after close()", None
         if self.world is not None:
             self.world.close()
             self.world = None

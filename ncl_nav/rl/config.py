@@ -18,12 +18,18 @@ class ImitationConfig:
     episodes: int = field(default=120, metadata={"min": 0})  # round 0, the expert drives
     rounds: int = field(default=2, metadata={"min": 0})  # DAgger rounds after round 0
     round_episodes: int = field(default=60, metadata={"min": 1})
-    beta: float = 0.3  # probability that the expert drives a step in a DAgger round
-    epochs: int = 6
-    batch_size: int = 256
-    learning_rate: float = 1e-3
+    # probability that the expert drives a step in a DAgger round
+    beta: float = field(default=0.3, metadata={"min": 0.0, "max": 1.0})
+    epochs: int = field(default=6, metadata={"min": 1})
+    batch_size: int = field(default=256, metadata={"min": 1})
+    learning_rate: float = field(default=1e-3, metadata={"min": 0.0})
     log_std: float = -1.0  # the Gaussian's log std handed to PPO (std 0.37 in [-1, 1] units)
-    max_steps: int = MAX_EPISODE_STEPS
+    max_steps: int = field(default=MAX_EPISODE_STEPS, metadata={"min": 1})
+
+    def __post_init__(self):
+        from envs.config import check_bounds
+
+        check_bounds(self)
 
 
 _IMITATION = ImitationConfig()
@@ -51,7 +57,7 @@ class TrainConfig:
     )
     timesteps: int = field(default=300_000, metadata={"min": 1, "help": "PPO environment steps"})
     n_envs: int = field(default=2, metadata={"min": 1, "help": "SubprocVecEnv workers"})
-    seed: int = 0
+    seed: int = field(default=0, metadata={"min": 0})
     n_steps: int = field(default=512, metadata={"min": 1, "help": "rollout steps per env and update"})
     batch_size: int = field(default=256, metadata={"min": 1, "help": "PPO minibatch size"})
     n_epochs: int = field(default=10, metadata={"min": 1, "help": "PPO epochs per update"})

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -136,10 +137,16 @@ def export(model, venv, path: str | Path, config: TrainConfig, extra: dict | Non
 
 
 class Policy:
-    """A trained policy loaded from ``policy.safetensors``: ``act(obs)`` for raw env observations."""
+    """A trained policy loaded from ``policy.safetensors``: ``act(obs)`` for raw env observations.
+
+    What is wrong with a file — not a policy, a config with an unknown or bad field, missing
+    metadata, NaN or infinite weights or statistics, a tensor missing or of the wrong shape for the
+    env it is asked to drive — is a one-line :class:`~envs.config.ConfigError` naming the file."""
 
     def __init__(self, path: str | Path):
         from safetensors import SafetensorError, safe_open
+
+        from ncl.weights import check_finite
 
         path = Path(path)
         if not path.is_file():
@@ -153,33 +160,62 @@ class Policy:
         if meta.get("format") != "ncl-nav-policy/1":
             raise ConfigError(f"{path} is not an ncl-nav policy (format {meta.get('format')!r})")
         self.path, self.meta = path, meta
+        if "config" not in meta:
+            raise ConfigError(f"{path} holds no training config (metadata key 'config'); export it with ncl-nav train")
         try:
-            stored = json.loads(meta.get("config", "{}"))
-            stored.setdefault("sensors", LEGACY_SENSORS)
-            self.config = from_dict(TrainConfig, stored)
+            stored = json.loads(meta["config"])
+            if isinstance(stored, dict):
+                stored.setdefault("sensors", LEGACY_SENSORS)
+            self.config = from_dict(TrainConfig, stored, "config")
         except (ConfigError, json.JSONDecodeError) as exc:
-            raise ConfigError(f"{path} holds no ncl-nav training config: {exc}") from None
-        self.clip, self.eps = float(meta["clip_obs"]), float(meta["epsilon"])
-        self.rms = {
-            k.split(".")[1]: (
-                tensors[f"obs_rms.{k.split('.')[1]}.mean"].numpy(),
-                tensors[f"obs_rms.{k.split('.')[1]}.var"].numpy(),
-            )
-            for k in tensors
-            if k.startswith("obs_rms.")
-        }
+            raise ConfigError(f"{path} holds no valid ncl-nav training config: {exc}") from None
+        self.clip, self.eps = (_number(meta, k, path) for k in ("clip_obs", "epsilon"))
+        check_finite(tensors, path)
+        keys = sorted({k.split(".")[1] for k in tensors if k.startswith("obs_rms.")})
+        for k in keys:
+            for part in ("mean", "var"):
+                if f"obs_rms.{k}.{part}" not in tensors:
+                    raise ConfigError(f"{path} lacks the tensor obs_rms.{k}.{part} (the {k} statistics)")
+            if tensors[f"obs_rms.{k}.mean"].shape != tensors[f"obs_rms.{k}.var"].shape:
+                raise ConfigError(f"{path}: obs_rms.{k}.mean and obs_rms.{k}.var differ in shape")
+            if bool((tensors[f"obs_rms.{k}.var"] < 0).any()):
+                raise ConfigError(f"{path}: obs_rms.{k}.var has negative variances")
+        self.rms = {k: (tensors[f"obs_rms.{k}.mean"].numpy(), tensors[f"obs_rms.{k}.var"].numpy()) for k in keys}
         self._state = {k[len("policy.") :]: v for k, v in tensors.items() if k.startswith("policy.")}
+        if not self._state:
+            raise ConfigError(f"{path} holds no policy weights (no policy.* tensors)")
         self.policy = None
 
     def _build(self, observation_space: spaces.Dict, action_space: spaces.Box) -> None:
-        self.policy = make_policy(observation_space, action_space)
-        try:
-            self.policy.load_state_dict(self._state)
-        except RuntimeError as exc:
+        policy = make_policy(observation_space, action_space)
+        want = policy.state_dict()
+        missing = sorted(set(want) - set(self._state))
+        unexpected = sorted(set(self._state) - set(want))
+        if missing or unexpected:
+            what = (
+                f"lacks the tensor policy.{missing[0]}" if missing else f"has an unknown tensor policy.{unexpected[0]}"
+            )
+            more = len(missing) + len(unexpected) - 1
             raise ConfigError(
-                f"{self.path} does not fit this env's observation space: {str(exc).splitlines()[-1].strip()}"
-            ) from None
-        self.policy.eval()
+                f"{self.path} {what}{f' (and {more} more differences)' if more else ''}; "
+                "it is not a policy of this architecture"
+            )
+        for k, v in want.items():
+            if tuple(self._state[k].shape) != tuple(v.shape):
+                raise ConfigError(
+                    f"{self.path}: tensor policy.{k} has shape {tuple(self._state[k].shape)}, this env needs "
+                    f"{tuple(v.shape)} (the policy was trained with env preset {self.config.env_config!r}: "
+                    "its mask_size and scan_bins)"
+                )
+        for k, (mean, _) in self.rms.items():
+            space = observation_space.spaces.get(k)
+            if space is None or tuple(mean.shape) != space.shape:
+                shape = "is not observed" if space is None else f"has shape {space.shape}"
+                raise ConfigError(
+                    f"{self.path}: its {k} statistics have shape {tuple(mean.shape)}, but this env's {k} {shape}"
+                )
+        policy.load_state_dict(self._state)
+        self.policy = policy.eval()
 
     def normalise(self, obs: dict) -> dict:
         """The observation as the policy saw it in training (VecNormalize's statistics)."""
@@ -193,6 +229,19 @@ class Policy:
             self._build(observation_space, action_space)
         action, _ = self.policy.predict(self.normalise(obs), deterministic=deterministic)
         return action
+
+
+def _number(meta: dict, key: str, path: Path) -> float:
+    """A finite number stored under ``key`` in a policy file's metadata."""
+    try:
+        value = float(meta[key])
+    except KeyError:
+        raise ConfigError(f"{path} lacks the metadata key {key!r}; export it with ncl-nav train") from None
+    except ValueError:
+        raise ConfigError(f"{path}: metadata {key} = {meta[key]!r} must be a number") from None
+    if not math.isfinite(value):
+        raise ConfigError(f"{path}: metadata {key} = {meta[key]!r} must be a finite number")
+    return value
 
 
 class RandomPolicy:

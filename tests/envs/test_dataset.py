@@ -173,3 +173,71 @@ def test_chair_leg_width_histogram():
     labels[1, 0:3] = sem.CHAIR_LEG
     hist = chair_leg_widths(labels)
     assert hist[:3].tolist() == [1, 1, 1] and hist.sum() == 3
+
+
+def _damaged_copy(tiny_dataset, tmp_path) -> Path:
+    import shutil
+
+    root, _ = tiny_dataset
+    copy = tmp_path / "ds"
+    shutil.copytree(root, copy)
+    return copy
+
+
+def test_check_shard_names_what_is_wrong(tiny_dataset, tmp_path):
+    from envs.shards import check_dataset, check_shard, write_shard
+
+    root = _damaged_copy(tiny_dataset, tmp_path)
+    assert check_dataset(root) == {}
+    good = root / shard_name(0)
+    assert check_shard(good, 15, (64, 48), 360) is None
+    assert check_shard(good, 14) == "holds 15 frames, the manifest expects 14"
+    assert "rgb has shape 15×48×64×3, expected 15×24×32×3" in check_shard(good, 15, (32, 24))
+    assert "scan has shape 15×360, expected 15×90" in check_shard(good, 15, (64, 48), 90)
+    assert check_shard(root / "nope.npz") == "missing"
+    data = good.read_bytes()
+    (root / "cut.npz").write_bytes(data[: len(data) // 2])
+    assert check_shard(root / "cut.npz").startswith("unreadable")
+    flipped = bytearray(data)
+    flipped[len(data) // 3] ^= 0xFF  # inside a compressed array: its checksum no longer holds
+    (root / "flip.npz").write_bytes(bytes(flipped))
+    assert check_shard(root / "flip.npz").startswith("unreadable")
+    arrays, meta = read_shard(good, shards_mod.ARRAYS)
+    write_shard(root / "short.npz", {**arrays, "pose": arrays["pose"][:3]}, meta)
+    assert check_shard(root / "short.npz") == "pose has shape 3×3, expected 15×3"
+    write_shard(root / "float.npz", {**arrays, "labels": arrays["labels"].astype(np.float32)}, meta)
+    assert check_shard(root / "float.npz") == "labels is float32, expected uint8"
+
+
+def test_resume_rebuilds_a_truncated_shard_and_names_it(tiny_dataset, tmp_path):
+    from envs.shards import check_dataset, read_meta
+    from tests.conftest import TINY
+
+    root = _damaged_copy(tiny_dataset, tmp_path)
+    before = _digests(root)
+    bad = root / shard_name(1)
+    bad.write_bytes(bad.read_bytes()[:1000])  # a copy cut short
+    with pytest.raises(ValueError, match=f"{shard_name(1)} is not a valid ncl-nav shard"):
+        read_meta(bad)  # one line naming the file, not zipfile's BadZipFile
+    assert list(check_dataset(root)) == [shard_name(1)]
+    heard = []
+    manifest = generate(TINY, root, on_bad_shard=lambda name, why: heard.append((name, why)))
+    assert [name for name, _ in heard] == [shard_name(1)] and heard[0][1].startswith("unreadable")
+    assert _digests(root) == before and check_dataset(root) == {}  # rebuilt to the same bytes
+    assert manifest["status"] == "complete" and manifest["total_samples"] == TINY.samples
+    bad.write_bytes(bad.read_bytes()[:1000])
+    with pytest.warns(UserWarning, match=f"{shard_name(1)}: unreadable.*rebuilding it"):
+        generate(TINY, root)  # without a listener: a warning
+    assert _digests(root) == before
+
+
+def test_resume_rebuilds_a_shard_of_another_plan(tiny_dataset, tmp_path):
+    from tests.conftest import TINY
+
+    root = _damaged_copy(tiny_dataset, tmp_path)
+    before = _digests(root)
+    (root / shard_name(0)).write_bytes((root / shard_name(1)).read_bytes())  # same shapes, wrong building
+    heard = []
+    generate(TINY, root, on_bad_shard=lambda name, why: heard.append((name, why)))
+    assert heard == [(shard_name(0), "belongs to another shard or dataset (its index or seeds differ)")]
+    assert _digests(root) == before

@@ -1,6 +1,7 @@
 """Domains: built-ins, groups, user files, and validation errors that name the field."""
 
 import json
+import re
 
 import pytest
 
@@ -114,3 +115,23 @@ def test_key_order_does_not_change_the_building(tmp_path):
     ba, bb = generate_building(load_domain_file(a), 5), generate_building(load_domain_file(b), 5)
     assert [o.kind for o in ba.objects] == [o.kind for o in bb.objects]
     assert [f.material for f in ba.floors] == [f.material for f in bb.floors]
+
+
+def test_a_domain_file_that_is_not_utf8_is_named(tmp_path):
+    for suffix in (".toml", ".json"):
+        bad = tmp_path / f"latin1{suffix}"
+        bad.write_bytes('name = "caf\xe9"\n'.encode("latin-1"))
+        with pytest.raises(
+            ConfigError, match=re.escape(f"{bad}: not UTF-8 text (byte 11: invalid continuation byte)")
+        ) as err:
+            resolve_domains(str(bad))
+        assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "spec, match", [(None, "domains = None"), (7, "domains = 7"), (["lab", None], "domain None in")]
+)
+def test_a_spec_of_the_wrong_type_lists_the_valid_kinds(spec, match):
+    with pytest.raises(ConfigError, match=match) as err:
+        resolve_domains(spec)
+    assert "randomized[:N[:SEED]]" in str(err.value)

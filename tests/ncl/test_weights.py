@@ -61,3 +61,29 @@ def test_config_mismatch_is_an_error(tmp_path):
     save_file(tensors, str(path), metadata={**meta, "config": json.dumps(cfg)})
     with pytest.raises(ValueError, match="does not match its config"):
         load(path)
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_non_finite_weights_are_refused(tmp_path, value):
+    from envs.config import ConfigError
+
+    torch.manual_seed(0)
+    model = tiny_model("ncl")
+    with torch.no_grad():
+        for p in model.parameters():
+            p.fill_(value)
+    path = save(model, tmp_path / "diverged.safetensors")
+    with pytest.raises(ConfigError, match=r"tensor '.*' \(and \d+ more tensors\) holds NaN or infinite values") as err:
+        load(path)
+    assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_config_that_is_not_json_is_an_error(tmp_path):
+    from safetensors.torch import save_file
+
+    from envs.config import ConfigError
+
+    path = tmp_path / "m.safetensors"
+    save_file({"x": torch.zeros(2)}, str(path), metadata={"config": "{", "format": "ncl-nav/1"})
+    with pytest.raises(ConfigError, match="model config is not valid JSON"):
+        load(path)

@@ -21,17 +21,38 @@ from ncl_nav.nav.perception.base import Perception, SupportFrame
 
 
 class LearnedPerception(Perception):
-    """A few-shot segmenter behind the :class:`~ncl_nav.nav.perception.Perception` interface."""
+    """A few-shot segmenter behind the :class:`~ncl_nav.nav.perception.Perception` interface.
+
+    ``method`` names the segmenter (``ncl``, ``vision``, ``ncl@dformer``, ...; default ``ncl``) and
+    ``weights`` a file to load in place of its shipped weights. Without ``method``, the file's own
+    method is used; with both, they must agree — a file of another method is a
+    :class:`~envs.config.ConfigError` naming both, unless ``allow_other_method=True`` (the file's
+    method is then used).
+    """
 
     needs_support = True
 
-    def __init__(self, method: str | None = "ncl", weights: str | None = None, adapt_config=None):
+    def __init__(
+        self,
+        method: str | None = None,
+        weights: str | None = None,
+        adapt_config=None,
+        *,
+        allow_other_method: bool = False,
+    ):
         from ncl.adapt import AdaptConfig
-        from ncl.models import variant_name
+        from ncl.models import canonical_name, variant_name
         from ncl.weights import load
 
-        self.model = load(weights or method)
+        self.model = load(weights or method or "ncl")
         self.method = variant_name(self.model.config)
+        if weights and method is not None and not allow_other_method:
+            asked = canonical_name(method)  # an unknown name lists the valid ones
+            if self.method != asked:
+                raise ConfigError(
+                    f"weights {weights} are {self.method!r} weights, not {asked!r}; pass method={self.method!r} "
+                    "(or None: the file's own), or allow_other_method=True"
+                )
         self.adapt_config = adapt_config or AdaptConfig()
         self._adapted: dict[str | None, object] = {}
         self._current = None

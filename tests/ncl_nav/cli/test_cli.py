@@ -130,3 +130,42 @@ def test_env_render_writes_a_composite(tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["domain"] == "lab" and out.stat().st_size > 1000
     assert main(["env", "render", "--shield", "bumper", "--out", str(tmp_path / "x.png")]) == 2
+
+
+def test_verify_and_info_name_damaged_shards(tmp_path, tiny_dataset, capsys):
+    import shutil
+
+    root, _ = tiny_dataset
+    copy = tmp_path / "ds"
+    shutil.copytree(root, copy)
+    assert main(["dataset", "verify", str(copy), "--json"]) == 0
+    out = capsys.readouterr().out
+    assert "4 of 4 shards intact" in out and json.loads(out.strip().splitlines()[-1])["ok"] is True
+    bad = copy / "shard-00002.npz"
+    bad.write_bytes(bad.read_bytes()[:500])
+    assert main(["dataset", "verify", str(copy)]) == 2
+    captured = capsys.readouterr()
+    assert "shard-00002.npz: unreadable" in captured.out
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1 and "1 of 4 shards" in err and "shard-00002.npz" in err
+    assert main(["dataset", "info", str(copy), "--json"]) == 0  # info reports, verify fails
+    out = capsys.readouterr().out
+    assert "1 of 4 shards are damaged" in out and "shard-00002.npz: unreadable" in out
+    assert list(json.loads(out.strip().splitlines()[-1])["bad_shards"]) == ["shard-00002.npz"]
+
+
+def test_generate_resume_names_and_rebuilds_a_truncated_shard(tmp_path, capsys):
+    out = tmp_path / "ds"
+    args = ["dataset", "generate", "--domains", "lab", "--samples", "6", "--resolution", "32x24"]
+    args += ["--samples-per-shard", "3", "--workers", "1", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    shard = out / "shard-00001.npz"
+    whole = shard.read_bytes()
+    shard.write_bytes(whole[: len(whole) // 2])
+    capsys.readouterr()
+    assert main([*args, "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "shard-00001.npz: unreadable" in captured.err and "rebuilding it" in captured.err
+    assert "Traceback" not in captured.err
+    assert json.loads(captured.out.strip().splitlines()[-1])["rebuilt"].keys() == {"shard-00001.npz"}
+    assert shard.read_bytes() == whole

@@ -11,7 +11,8 @@ import pytest
 
 import ncl_nav  # noqa: F401  (registers the env)
 from envs.config import ConfigError
-from ncl_nav.nav.config import PRESETS, NavConfig, make_config
+from ncl_nav.nav.config import PRESETS, NavConfig, RewardWeights, make_config
+from ncl_nav.nav.env import NCLIndoorNavEnv
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -421,3 +422,83 @@ def test_the_shield_and_the_scan_observation_use_the_calibrated_lidar_mount():
         env.close()
     with pytest.raises(ConfigError, match="lidar_calibration"):
         gym.make("NCLIndoorNav-v0", config="fast", lidar_calibration="guess")
+
+
+@pytest.mark.parametrize(
+    "overrides, match",
+    [
+        ({"success_radius": float("nan")}, "success_radius = nan must be a finite number"),
+        ({"shield_horizon": float("nan")}, "horizon = nan must be a finite number"),
+        ({"shield_margin": float("inf")}, "margin = inf must be a finite number"),
+        ({"episodes_per_building": 2.5}, "episodes_per_building = 2.5 must be an integer"),
+        ({"include_rgb": 1}, "include_rgb = 1 must be true or false"),
+        ({"min_goal_distance": "4"}, "min_goal_distance = '4' must be a number"),
+        ({"resolution": (80, 60, 70)}, r"resolution = \(80, 60, 70\) must be \(width, height\)"),
+        ({"mask_size": (0, 0)}, "mask_size"),
+        ({"mask_size": (40.5, 30)}, r"mask_size\[0\] = 40.5 must be an integer"),
+        ({"scan_bins": 0}, "scan_bins = 0 must be at least 1"),
+        ({"config": 5}, "config = 5 must be a preset name"),
+        ({"domains": None}, "domains = None must be a domain spec"),
+        ({"domains": ["lab", 3]}, "domain 3 in"),
+        ({"reward": {"success": float("nan")}}, "reward.success = nan must be a finite number"),
+    ],
+)
+def test_bad_numbers_types_and_specs_fail_at_make(overrides, match):
+    with pytest.raises(ConfigError, match=match) as err:
+        gym.make("NCLIndoorNav-v0", **{"config": "fast", **overrides})
+    assert "\n" not in str(err.value)
+
+
+def test_reward_weights_are_finite_numbers():
+    with pytest.raises(ConfigError, match="time = inf must be a finite number"):
+        RewardWeights(time=float("inf"))
+
+
+@pytest.mark.parametrize(
+    "options, match",
+    [
+        ("garbage", "reset options = 'garbage' must be a dict with keys from: domain, episode"),
+        ({"domain": None}, "reset option domain = None must be a domain name"),
+        ({"domain": 5}, "reset option domain = 5 must be a domain name"),
+    ],
+)
+def test_bad_reset_options_change_nothing(options, match):
+    env = NCLIndoorNavEnv(config="fast")
+    obs, _ = env.reset(seed=0)
+    state = env.np_random.bit_generator.state
+    with pytest.raises(ConfigError, match=match):
+        env.reset(seed=1, options=options)
+    assert env.np_random.bit_generator.state == state  # not even the generator was reseeded
+    env.step(np.zeros(2, np.float32))  # the episode goes on
+    env.close()
+
+
+@pytest.mark.parametrize("action", [np.array([0.5 + 1j, 0.0]), ["a", "b"], None, [object(), 0.0]])
+def test_complex_and_non_numeric_actions_are_errors(env, action):
+    env.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no ComplexWarning: an error, before any cast
+        with pytest.raises(ValueError, match="must be 2 real numbers"):
+            env.unwrapped.step(action)
+
+
+def test_step_needs_a_reset_first_after_close_and_after_termination():
+    from gymnasium.error import ResetNeeded
+
+    env = NCLIndoorNavEnv(config="fast", success_radius=50.0, max_goal_distance=20.0)  # success at once
+    with pytest.raises(ResetNeeded, match="before the first reset"):
+        env.step(np.zeros(2, np.float32))
+    env.reset(seed=0)
+    _, reward, terminated, _, info = env.step(np.zeros(2, np.float32))
+    assert terminated and info["is_success"]
+    with pytest.raises(ResetNeeded, match=r"after the episode ended \(terminated\): call reset\(\) before step\(\)"):
+        env.step(np.zeros(2, np.float32))  # was: -0.01 a step, for ever
+    env.reset()
+    env.step(np.zeros(2, np.float32))
+    env.close()
+    with pytest.raises(ResetNeeded, match="after close"):
+        env.step(np.zeros(2, np.float32))
+    assert env.render() is None
+    env.reset(seed=1)  # a closed env opens again on reset
+    env.step(np.zeros(2, np.float32))
+    env.close()

@@ -71,3 +71,18 @@ def test_shipped_plugin_by_name_in_the_env():
     free = obs["freespace"]
     assert 0.05 < (free > 0).mean() < 0.95  # a real segmentation, neither all free nor all blocked
     env.close()
+
+
+def test_weights_of_another_method_are_refused_unless_allowed(tmp_path):
+    from envs.config import ConfigError
+
+    torch.manual_seed(0)
+    vision = save(build_model("vision", **TINY), tmp_path / "vision.safetensors")
+    with pytest.raises(ConfigError, match=r"'vision' weights, not 'ncl'.*allow_other_method=True") as err:
+        LearnedPerception("ncl", weights=str(vision))
+    assert "\n" not in str(err.value) and str(vision) in str(err.value)
+    assert LearnedPerception("ncl", weights=str(vision), allow_other_method=True).method == "vision"
+    assert LearnedPerception(weights=str(vision)).method == "vision"  # no method: the file's own
+    assert LearnedPerception("vision", weights=str(vision)).method == "vision"
+    with pytest.raises(ConfigError, match="nlc"):
+        LearnedPerception("nlc", weights=str(vision))
