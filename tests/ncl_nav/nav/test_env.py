@@ -264,8 +264,11 @@ def test_record_video_wrapper(tmp_path):
 
     env = RecordVideo(gym.make("NCLIndoorNav-v0", config="fast", render_mode="rgb_array"), str(tmp_path))
     env.reset(seed=0)
+    env.action_space.seed(0)
     for _ in range(5):
-        env.step(env.action_space.sample())
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:  # stepping on would raise ResetNeeded
+            break
     env.close()
     assert list(tmp_path.glob("*.mp4"))
 

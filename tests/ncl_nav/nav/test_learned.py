@@ -58,8 +58,11 @@ def test_env_runs_with_a_learned_perception(tiny_weights):
     env = gym.make("NCLIndoorNav-v0", config="fast", perception=p, domains="lab")
     obs, info = env.reset(seed=0)
     assert obs["freespace"].shape == env.observation_space["freespace"].shape
+    env.action_space.seed(0)
     for _ in range(3):
-        obs, *_ = env.step(env.action_space.sample())
+        obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:  # stepping on would raise ResetNeeded
+            break
     assert env.observation_space.contains(obs)
     env.close()
 
