@@ -36,7 +36,7 @@ class DemoConfig:
         default="gauntlet",
         metadata={"help": "episode suite (spread over its tiers); empty: --episodes drawn from --domains"},
     )
-    seed: int = field(default=100, metadata={"help": "first episode seed"})
+    seed: int = field(default=100, metadata={"min": 0, "help": "first episode seed"})
     domains: str = field(default="novel", metadata={"help": "names, groups or domain files (without a suite)"})
     perceptions: tuple[str, ...] = field(default=("ncl", "vision"), metadata={"help": perception_help})
     shield: str = field(default="mask", metadata={"choices": SHIELD_MODES, "help": "safety shield"})

@@ -49,7 +49,7 @@ class EvaluateConfig:
     shield: str = field(default="mask", metadata={"choices": SHIELD_MODES, "help": "safety shield"})
     episodes: int = field(default=200, metadata={"min": 1, "help": "episodes"})
     domains: str = field(default="novel", metadata={"help": _DOMAINS_HELP})
-    seed: int = field(default=0, metadata={"help": "first episode seed"})
+    seed: int = field(default=0, metadata={"min": 0, "help": "first episode seed"})
     threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads"})
     max_steps: int = field(default=MAX_EPISODE_STEPS, metadata={"min": 1, "help": "episode step limit"})
     env_config: str | None = field(
@@ -357,7 +357,7 @@ class SafetyConfig:
     )
     episodes: int = field(default=200, metadata={"min": 1, "help": "episodes per configuration"})
     domains: str = field(default="novel", metadata={"help": _DOMAINS_HELP})
-    seed: int = field(default=0, metadata={"help": "first episode seed"})
+    seed: int = field(default=0, metadata={"min": 0, "help": "first episode seed"})
     workers: int = field(default=2, metadata={"min": 1, "help": "configurations run in parallel"})
     max_steps: int = field(default=MAX_EPISODE_STEPS, metadata={"min": 1, "help": "episode step limit"})
     sensors: str | None = field(

@@ -66,7 +66,7 @@ class SeedsConfig:
     suite: str | None = field(default="gauntlet", metadata={"help": "episode suite (name or .json); none: drawn"})
     episodes: int = field(default=200, metadata={"min": 1, "help": "drawn episodes per configuration (no suite)"})
     domains: str = field(default="novel", metadata={"help": "domains of the drawn episodes (no suite)"})
-    seed: int = field(default=0, metadata={"help": "first episode seed"})
+    seed: int = field(default=0, metadata={"min": 0, "help": "first episode seed"})
     strata: str = field(default="domain", metadata={"choices": ("domain", "tier"), "help": "the bootstrap's strata"})
     workers: int = field(default=2, metadata={"min": 1, "help": "configurations run in parallel"})
     max_steps: int = field(default=MAX_EPISODE_STEPS, metadata={"min": 1, "help": "episode step limit"})
