@@ -13,10 +13,8 @@ trained with that perception in the loop (``own_policies=("ncl=path", ...)``).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,6 +23,7 @@ from envs.domains import Domain, resolve_domains
 from envs.sensor_presets import SENSOR_PRESETS
 from ncl_nav import MAX_EPISODE_STEPS
 from ncl_nav.experiments.episodes import episode_plan, run_episodes, suite_plan
+from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, run_items
 from ncl_nav.experiments.gauntlet import load_suite
 from ncl_nav.experiments.provenance import file_sha256
 from ncl_nav.experiments.reports import write_report
@@ -185,18 +184,6 @@ def evaluate(config: EvaluateConfig) -> dict:
     return result
 
 
-def _run(job: tuple) -> dict:
-    *args, done = job
-    result = evaluate_policy(*args)
-    if done is not None:  # each finished configuration is kept, so an interrupted sweep resumes
-        path, key = done
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"key": key, "result": result}) + "\n")
-        tmp.replace(path)
-    return result
-
-
 #: Bumped when the benchmark's behaviour changes, so that stored configurations of an older
 #: benchmark are not reused (2: costmap shield, calibrated lidar mount, leg encounters).
 # 3: timed_out, frozen, first_contact; 4: the shield sweeps the collision envelope with latency;
@@ -229,7 +216,7 @@ def safety_matrix(
     episodes: int = 200,
     domains="novel",
     seed: int = 0,
-    workers: int = 2,
+    execution: ExecutionConfig | None = None,
     max_steps: int = MAX_EPISODE_STEPS,
     sensors: str | None = None,
     suite: dict | None = None,
@@ -239,48 +226,34 @@ def safety_matrix(
     """Every perception × shield on the same episodes. ``policies`` maps a perception to its
     policy (protocol b) or has the key ``"*"`` for one policy for all (protocol a); ``sensors``
     defaults to each policy's own; ``suite`` runs a fixed episode suite instead of ``episodes``
-    drawn from ``domains``. With ``resume_dir`` each finished configuration is stored there and
-    reused by a rerun with the same settings (policy file, episodes, limits)."""
+    drawn from ``domains``. Each configuration is one work item of ``execution``'s backend
+    (:mod:`~ncl_nav.experiments.execution`: a process pool or Ray); with ``resume_dir`` each
+    finished one is stored there and reused by a rerun with the same settings (policy file,
+    episodes, limits)."""
     resolved = tuple(resolve_domains(domains)) if suite is None else ()
-    jobs, results = [], {}
+    items, order = [], []
     for p in perceptions:
         pol = policies.get(p, policies.get("*"))
         for s in shields:
-            done = None
-            if resume_dir is not None:
-                key = {
-                    "version": RESULTS_VERSION,
-                    "policy": policy_identity(pol),
-                    "perception": p,
-                    "perception_weights": _perception_key(p),
-                    "shield": s,
-                    "episodes": suite["episodes"] if suite else episodes,
-                    "domains": [dataclasses.asdict(d) for d in resolved],
-                    "seed": seed,
-                    "max_steps": max_steps,
-                    "sensors": sensors,
-                }
-                key = json.loads(json.dumps(key, default=str))
-                # The digest in the name: several policies (training seeds) share one store.
-                digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
-                path = Path(resume_dir) / f"{p.replace('/', '_')}__{s}-{digest}.json"
-                if path.is_file():
-                    stored = json.loads(path.read_text())
-                    if stored.get("key") == key:
-                        # The episodes are the result; the figures follow the current statistics code.
-                        results[(p, s)] = {**stored["result"], "summary": summarise(stored["result"]["episodes"])}
-                        continue
-                done = (path, key)
-            jobs.append(
-                ((p, s), (pol, p, s, episodes, resolved, seed, 1, max_steps, None, sensors, suite, progress, done))
-            )
-    if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(min(workers, len(jobs))) as ex:
-            for (k, _), r in zip(jobs, ex.map(_run, [j for _, j in jobs])):
-                results[k] = r
-    else:
-        for k, j in jobs:
-            results[k] = _run(j)
+            key = {
+                "version": RESULTS_VERSION,
+                "policy": policy_identity(pol),
+                "perception": p,
+                "perception_weights": _perception_key(p),
+                "shield": s,
+                "episodes": suite["episodes"] if suite else episodes,
+                "domains": [dataclasses.asdict(d) for d in resolved],
+                "seed": seed,
+                "max_steps": max_steps,
+                "sensors": sensors,
+            }
+            key = json.loads(json.dumps(key, default=str))
+            args = (None if pol is None else str(pol), p, s, episodes, resolved, seed, 1, max_steps, None, sensors)
+            items.append(WorkItem(key, "ncl_nav.experiments.safety:evaluate_policy", (*args, suite, progress)))
+            order.append((p, s))
+    outs = run_items(items, execution, store=resume_dir, desc="configurations", progress=progress and len(items) > 1)
+    # The episodes are the result; the figures follow the current statistics code.
+    results = {k: {**r, "summary": summarise(r["episodes"])} for k, r in zip(order, outs)}
     runs = [results[(p, s)] for p in perceptions for s in shields]
     if suite is not None:
         label = suite.get("suite", "suite")
@@ -358,7 +331,10 @@ class SafetyConfig:
     episodes: int = field(default=200, metadata={"min": 1, "help": "episodes per configuration"})
     domains: str = field(default="novel", metadata={"help": _DOMAINS_HELP})
     seed: int = field(default=0, metadata={"min": 0, "help": "first episode seed"})
-    workers: int = field(default=2, metadata={"min": 1, "help": "configurations run in parallel"})
+    execution: ExecutionConfig = field(
+        default_factory=ExecutionConfig,
+        metadata={"nested": {"help": {"workers": "configurations run at a time (local processes or Ray CPUs)"}}},
+    )
     max_steps: int = field(default=MAX_EPISODE_STEPS, metadata={"min": 1, "help": "episode step limit"})
     sensors: str | None = field(
         default=None,
@@ -421,7 +397,7 @@ def benchmark_safety(config: SafetyConfig) -> dict:
         config.episodes,
         config.domains,
         config.seed,
-        config.workers,
+        config.execution,
         config.max_steps,
         config.sensors,
         suite=suite,

@@ -27,6 +27,7 @@ from pathlib import Path
 from envs.config import ConfigError, check_bounds
 from envs.sensor_presets import SENSOR_PRESETS
 from ncl_nav import MAX_EPISODE_STEPS
+from ncl_nav.experiments.execution import ExecutionConfig
 from ncl_nav.experiments.gauntlet import load_suite
 from ncl_nav.experiments.provenance import command_line, git_commit
 from ncl_nav.experiments.stats import seed_aggregate
@@ -68,7 +69,10 @@ class SeedsConfig:
     domains: str = field(default="novel", metadata={"help": "domains of the drawn episodes (no suite)"})
     seed: int = field(default=0, metadata={"min": 0, "help": "first episode seed"})
     strata: str = field(default="domain", metadata={"choices": ("domain", "tier"), "help": "the bootstrap's strata"})
-    workers: int = field(default=2, metadata={"min": 1, "help": "configurations run in parallel"})
+    execution: ExecutionConfig = field(
+        default_factory=ExecutionConfig,
+        metadata={"nested": {"help": {"workers": "configurations run at a time (local processes or Ray CPUs)"}}},
+    )
     max_steps: int = field(default=MAX_EPISODE_STEPS, metadata={"min": 1, "help": "episode step limit"})
     sensors: str | None = field(
         default=None, metadata={"choices": tuple(SENSOR_PRESETS), "help": "sensor preset (default: the policy's)"}
@@ -119,7 +123,7 @@ def run_seeds(config: SeedsConfig) -> dict:
         episodes=config.episodes,
         domains=config.domains,
         seed=config.seed,
-        workers=config.workers,
+        execution=config.execution,
         max_steps=config.max_steps,
         sensors=config.sensors,
         suite=suite,

@@ -57,6 +57,7 @@ def test_the_random_policy_holds_each_draw_and_stays_in_bounds():
 
 def test_the_safety_benchmark_takes_the_random_policy(tmp_path):
     from ncl_nav.experiments import safety
+    from ncl_nav.experiments.execution import ExecutionConfig
 
     config = safety.SafetyConfig(
         policy="random",
@@ -64,7 +65,7 @@ def test_the_safety_benchmark_takes_the_random_policy(tmp_path):
         shields=("mask",),
         episodes=2,
         domains="office",
-        workers=1,
+        execution=ExecutionConfig(workers=1),
         max_steps=30,
         out=str(tmp_path),
     )

@@ -13,6 +13,7 @@ from envs.building import generate_building
 from envs.config import ConfigError
 from envs.domains import resolve_domains
 from envs.specs import RobotConfig
+from ncl_nav.experiments.execution import ExecutionConfig, SweepError
 from ncl_nav.experiments.gauntlet import (
     TIERS,
     GauntletConfig,
@@ -122,7 +123,12 @@ def test_benchmark_on_a_suite_reports_tiers_and_resumes_from_finished_configurat
     path = tmp_path / "suite.json"
     path.write_text(json.dumps(suite))
     config = safety.SafetyConfig(
-        suite=str(path), perceptions=("oracle",), shields=("mask",), workers=1, max_steps=8, out=str(tmp_path / "out")
+        suite=str(path),
+        perceptions=("oracle",),
+        shields=("mask",),
+        execution=ExecutionConfig(workers=1),
+        max_steps=8,
+        out=str(tmp_path / "out"),
     )
     report = safety.benchmark_safety(config)
     (run,) = report["runs"]
@@ -138,5 +144,5 @@ def test_benchmark_on_a_suite_reports_tiers_and_resumes_from_finished_configurat
     monkeypatch.setattr(safety, "evaluate_policy", boom)
     again = safety.benchmark_safety(config)
     assert again["runs"][0]["episodes"] == run["episodes"]
-    with pytest.raises(AssertionError, match="run again"):  # other settings are not served from the store
+    with pytest.raises(SweepError, match="run again"):  # other settings are not served from the store
         safety.benchmark_safety(safety.SafetyConfig(**{**config.__dict__, "max_steps": 9}))

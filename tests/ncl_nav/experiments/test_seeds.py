@@ -9,6 +9,7 @@ import pytest
 
 from envs.config import ConfigError
 from ncl_nav.experiments import safety
+from ncl_nav.experiments.execution import ExecutionConfig
 from ncl_nav.experiments.seeds import SeedsConfig, run_seeds
 
 
@@ -22,7 +23,7 @@ def test_two_seeds_in_both_protocols_give_per_seed_rows_and_an_aggregate(tmp_pat
         episodes=2,
         domains="lab,lobby",
         max_steps=8,
-        workers=1,
+        execution=ExecutionConfig(workers=1),
         out=str(tmp_path),
     )
     report = run_seeds(config)

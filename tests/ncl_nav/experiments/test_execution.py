@@ -1,0 +1,174 @@
+"""The execution layer: the same results in the items' order on every backend, a store that
+resumes, failures that do not stop the rest, and (with Ray installed) a local Ray cluster whose
+worker dies once."""
+
+import json
+import os
+
+import pytest
+
+from envs.config import ConfigError
+from ncl_nav.experiments.execution import (
+    ExecutionConfig,
+    SweepError,
+    WorkItem,
+    key_text,
+    load_stored,
+    run_items,
+)
+
+P = "ncl_nav.experiments.probes"
+
+
+def _items(n=6):
+    return [WorkItem({"seed": s}, f"{P}:seeded_draws", (s, 4)) for s in range(n)]
+
+
+def test_results_come_in_the_items_order_the_same_in_process_and_in_a_pool():
+    one = run_items(_items(), ExecutionConfig(workers=1), progress=False)
+    pool = run_items(_items(), ExecutionConfig(workers=2), progress=False)
+    assert one == pool and len(one) == 6 and one[0] != one[1]
+    assert json.dumps(one) == json.dumps(pool)
+
+
+def test_a_shared_input_is_passed_first_to_every_item():
+    items = [WorkItem(s, f"{P}:scaled_draws", (s, 2)) for s in range(3)]
+    got = run_items(items, ExecutionConfig(workers=2), shared={"scale": 10.0}, progress=False)
+    plain = run_items(_items(3), ExecutionConfig(workers=1), progress=False)
+    assert [[round(v / 10.0, 9) for v in g] for g in got] == [[round(v, 9) for v in p[:2]] for p in plain]
+
+
+def test_the_store_keeps_finished_items_and_a_rerun_skips_them(tmp_path):
+    calls = tmp_path / "calls"
+    calls.mkdir()
+    items = [WorkItem({"seed": s}, f"{P}:count_calls", (s, str(calls))) for s in range(4)]
+    first = run_items(items, ExecutionConfig(workers=1), store=tmp_path / "store", progress=False)
+    assert first == [0, 1, 2, 3] and len(list(calls.iterdir())) == 4
+    assert load_stored(tmp_path / "store", {"seed": 2}) == (True, 2)
+    again = run_items(items, ExecutionConfig(workers=2), store=tmp_path / "store", progress=False)
+    assert again == first and len(list(calls.iterdir())) == 4  # nothing recomputed
+
+
+def test_an_interrupted_driver_resumes_without_recomputing_finished_items(tmp_path):
+    # The first run dies (here: an item fails) after some items are stored; the rerun computes only
+    # what is missing.
+    calls = tmp_path / "calls"
+    calls.mkdir()
+    store = tmp_path / "store"
+    items = [WorkItem(s, f"{P}:count_calls", (s, str(calls))) for s in range(3)]
+    run_items(items[:2], ExecutionConfig(workers=1), store=store, progress=False)
+    assert run_items(items, ExecutionConfig(workers=1), store=store, progress=False) == [0, 1, 2]
+    assert len(list(calls.iterdir())) == 3
+    # A torn store file (a driver killed mid-write) is rerun, not trusted.
+    torn = next(store.iterdir())
+    torn.write_text('{"key": ')
+    assert run_items(items, ExecutionConfig(workers=1), store=store, progress=False) == [0, 1, 2]
+    assert len(list(calls.iterdir())) == 4
+
+
+def test_a_failing_item_is_reported_with_its_key_and_traceback_and_the_rest_finish(tmp_path):
+    items = [WorkItem({"seed": s}, f"{P}:fail_on", (s, 2)) for s in range(4)]
+    with pytest.raises(SweepError) as e:
+        run_items(items, ExecutionConfig(workers=2), store=tmp_path, progress=False)
+    assert list(e.value.failures) == [key_text({"seed": 2})]
+    assert "item 2 fails on purpose" in e.value.failures[key_text({"seed": 2})] and "Traceback" in str(e.value)
+    assert [load_stored(tmp_path, {"seed": s})[0] for s in range(4)] == [True, True, False, True]
+
+
+def test_bad_sweeps_and_configs_are_one_line_errors():
+    with pytest.raises(ConfigError, match="appears twice"):
+        run_items([WorkItem(1, f"{P}:fail_on", (1, 0)), WorkItem(1, f"{P}:fail_on", (1, 0))], progress=False)
+    with pytest.raises(ConfigError, match="backend"):
+        ExecutionConfig(backend="slurm")
+    with pytest.raises(ConfigError, match="workers"):
+        ExecutionConfig(workers=0)
+    with pytest.raises(ConfigError, match="needs backend = 'ray'"):
+        ExecutionConfig(address="auto")
+    with pytest.raises(ConfigError, match="module:function"):
+        run_items([WorkItem(1, "nocolon", ())], progress=False)
+
+
+def test_without_ray_the_ray_backend_says_how_to_install_it(monkeypatch):
+    import builtins
+
+    real = builtins.__import__
+
+    def no_ray(name, *args, **kwargs):
+        if name == "ray":
+            raise ImportError("No module named 'ray'")
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_ray)
+    with pytest.raises(ConfigError, match=r"pip install -e '\.\[ray\]'"):
+        run_items(_items(2), ExecutionConfig(backend="ray"), progress=False)
+
+
+# -- Ray: one local cluster for the module, shut down after ------------------------------------
+@pytest.fixture(scope="module")
+def ray_cluster():
+    ray = pytest.importorskip("ray")
+    os.environ.pop("RAY_ADDRESS", None)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+def test_ray_gives_the_same_results_as_the_local_backend(ray_cluster):
+    local = run_items(_items(), ExecutionConfig(workers=1), progress=False)
+    on_ray = run_items(_items(), ExecutionConfig(backend="ray", workers=2), progress=False)
+    assert json.dumps(on_ray) == json.dumps(local)
+    shared = run_items(
+        [WorkItem(s, f"{P}:scaled_draws", (s, 4)) for s in range(6)],
+        ExecutionConfig(backend="ray"),
+        shared={"scale": 1.0},
+        progress=False,
+    )
+    assert json.dumps(shared) == json.dumps(local)
+
+
+def test_a_ray_worker_that_dies_is_retried_and_the_item_is_neither_lost_nor_duplicated(ray_cluster, tmp_path):
+    marker = tmp_path / "died"
+    items = [WorkItem(s, f"{P}:die_once", (s, str(marker))) for s in range(3)]
+    got = run_items(items, ExecutionConfig(backend="ray", max_retries=2), store=tmp_path / "store", progress=False)
+    assert marker.exists()  # one worker really died
+    assert got == [1000, 1001, 1002]
+    assert len(list((tmp_path / "store").glob("*.json"))) == 3
+
+
+def test_a_ray_worker_that_dies_beyond_its_retries_is_a_reported_failure(ray_cluster, tmp_path):
+    marker = tmp_path / "died"
+    items = [WorkItem(0, f"{P}:die_once", (0, str(marker))), WorkItem(1, f"{P}:fail_on", (1, 5))]
+    with pytest.raises(SweepError) as e:
+        run_items(items, ExecutionConfig(backend="ray", max_retries=0), store=tmp_path / "s", progress=False)
+    assert list(e.value.failures) == [key_text(0)]
+    assert load_stored(tmp_path / "s", 1) == (True, 1)
+
+
+def _untimed(obj):
+    """A report without its timing fields (wall seconds differ run to run)."""
+    if isinstance(obj, dict):
+        return {k: _untimed(v) for k, v in obj.items() if k not in ("seconds", "paths") and "per_second" not in k}
+    if isinstance(obj, list):
+        return [_untimed(v) for v in obj]
+    return obj
+
+
+def test_benchmark_safety_on_ray_writes_the_same_report_as_on_the_local_pool(ray_cluster, tmp_path):
+    from ncl_nav.experiments import safety
+
+    def run(backend, out):
+        config = safety.SafetyConfig(
+            perceptions=("oracle",),
+            shields=("mask", "lidar"),
+            episodes=2,
+            domains="lab",
+            max_steps=8,
+            execution=ExecutionConfig(backend=backend, workers=2),
+            out=str(tmp_path / out),
+        )
+        safety.benchmark_safety(config)
+        return json.loads((tmp_path / out / "safety.json").read_text())
+
+    local, on_ray = run("local", "local"), run("ray", "ray")
+    assert json.dumps(_untimed(on_ray), sort_keys=True) == json.dumps(_untimed(local), sort_keys=True)
+    assert [r["shield"] for r in on_ray["runs"]] == ["mask", "lidar"]
