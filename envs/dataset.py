@@ -160,8 +160,9 @@ def chair_leg_widths(labels: np.ndarray) -> np.ndarray:
     return np.bincount(np.minimum(widths, LEG_WIDTH_BINS) - 1, minlength=LEG_WIDTH_BINS)
 
 
-def _generate_shard(job: tuple[DatasetConfig, Domain, ShardPlan, str]) -> dict:
-    """Build the shard's building, drive it and write the shard; returns its meta."""
+def generate_shard(job: tuple[DatasetConfig, Domain, ShardPlan, str]) -> dict:
+    """Build the shard's building, drive it and write the shard; returns its meta. The unit of work
+    of :func:`generate` (a job of its ``run_shards``): seeded from the job alone."""
     config, domain, plan, out = job
     building_seed, drive_seed = shard_seeds(config.seed, plan.domain, plan.building)
     building = generate_building(domain, building_seed)
@@ -280,12 +281,17 @@ def generate(
     workers: int = 1,
     progress: Callable[[int], None] | None = None,
     on_bad_shard: Callable[[str, str], None] | None = None,
+    run_shards: Callable[[list, Callable[[dict], None]], None] | None = None,
 ) -> dict:
     """Generate (or resume) the dataset in ``out``; returns the manifest.
 
     ``progress`` is called with the number of samples of each shard as it completes. A shard
     found damaged on disk is rebuilt; ``on_bad_shard(file name, what is wrong)`` hears of it
-    first (default: a warning).
+    first (default: a warning). ``run_shards(jobs, finished)``, if given, runs the missing
+    shards' jobs — each through :func:`generate_shard`, anywhere (a process pool, a cluster whose
+    workers see ``out``) — and calls ``finished(meta)`` on this process as each completes;
+    otherwise they run here (``workers`` 1) or on a local pool. A shard's bytes depend only on its
+    job, so where it ran does not change the dataset.
     """
     if not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"workers = {workers!r} must be a positive integer")
@@ -328,19 +334,22 @@ def generate(
     todo = [(config, domains[p.domain], p, str(out)) for p in plans if p.index not in done]
     if progress:
         progress(sum(m["count"] for m in done.values()))
-    if workers == 1 or len(todo) <= 1:
+
+    def finished(meta: dict) -> None:
+        done[meta["index"]] = meta
+        if progress:
+            progress(meta["count"])
+
+    if run_shards is not None and todo:
+        run_shards(todo, finished)
+    elif workers == 1 or len(todo) <= 1:
         for job in todo:
-            meta = _generate_shard(job)
-            done[meta["index"]] = meta
-            if progress:
-                progress(meta["count"])
+            finished(generate_shard(job))
     else:
         # spawn, not fork: each worker starts clean and opens its own PyBullet client.
         with mp.get_context("spawn").Pool(min(workers, len(todo))) as pool:
-            for meta in pool.imap_unordered(_generate_shard, todo):
-                done[meta["index"]] = meta
-                if progress:
-                    progress(meta["count"])
+            for meta in pool.imap_unordered(generate_shard, todo):
+                finished(meta)
     metas = [done[p.index] for p in plans]
     manifest = {
         "status": "complete",

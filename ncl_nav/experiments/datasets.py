@@ -10,6 +10,7 @@ from pathlib import Path
 from envs.config import check_bounds
 from envs.dataset import DatasetConfig
 from envs.domains import resolve_domains
+from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, run_items
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -35,7 +36,10 @@ class GenerateRun:
             }
         },
     )
-    workers: int = field(default=2, metadata={"min": 1, "help": "worker processes"})
+    execution: ExecutionConfig = field(
+        default_factory=ExecutionConfig,
+        metadata={"nested": {"help": {"workers": "shards generated at a time (local processes or Ray CPUs)"}}},
+    )
     out: str = field(metadata={"help": "output directory"})
     quiet: bool = field(default=False, metadata={"help": "no progress bar"})
     desc: str = field(default="generating", metadata={"cli": False})  # the progress bar's label
@@ -43,6 +47,17 @@ class GenerateRun:
     def __post_init__(self):
         check_bounds(self)
         resolve_domains(self.dataset.domains)  # fail on a bad domain before any progress bar appears
+
+
+def shard_runner(execution: ExecutionConfig):
+    """``envs.dataset.generate``'s ``run_shards`` on the execution layer: one work item per shard
+    (the shard files are the sweep's store: generate skips the finished ones)."""
+
+    def run_shards(jobs: list, finished) -> None:
+        items = [WorkItem({"shard": job[2].index}, "envs.dataset:generate_shard", (job,)) for job in jobs]
+        run_items(items, execution, progress=False, on_result=lambda _item, meta: finished(meta))
+
+    return run_shards
 
 
 def generate_dataset(run: GenerateRun) -> dict:
@@ -59,7 +74,9 @@ def generate_dataset(run: GenerateRun) -> dict:
             rebuilt[name] = problem
             tqdm.write(f"{Path(run.out) / name}: {problem}; rebuilding it", file=sys.stderr)
 
-        manifest = generate(run.dataset, run.out, workers=run.workers, progress=bar.update, on_bad_shard=bad_shard)
+        manifest = generate(
+            run.dataset, run.out, progress=bar.update, on_bad_shard=bad_shard, run_shards=shard_runner(run.execution)
+        )
     wall = time.perf_counter() - t0
     return {
         "command": "dataset generate",

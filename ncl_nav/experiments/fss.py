@@ -73,9 +73,12 @@ def generate_data(
     """Generate (or resume) an on-demand dataset with a progress bar; returns the summary."""
     from envs.dataset import DatasetConfig
     from ncl_nav.experiments.datasets import GenerateRun, generate_dataset
+    from ncl_nav.experiments.execution import ExecutionConfig
 
     dataset = DatasetConfig(domains=domains, samples=samples, seed=seed, samples_per_shard=per_shard, sensors=sensors)
-    return generate_dataset(GenerateRun(dataset=dataset, out=str(out), quiet=quiet, desc=desc, workers=workers))
+    return generate_dataset(
+        GenerateRun(dataset=dataset, out=str(out), quiet=quiet, desc=desc, execution=ExecutionConfig(workers=workers))
+    )
 
 
 def standard_data(kind: str, quiet: bool = False, workers: int = 2) -> Path:

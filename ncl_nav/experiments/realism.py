@@ -121,6 +121,7 @@ def effect_data(effect: Effect, run: RealismRun) -> Path:
     """Record (or reuse) the novel domains under this effect's sensors."""
     from envs.dataset import DatasetConfig
     from ncl_nav.experiments.datasets import GenerateRun, generate_dataset
+    from ncl_nav.experiments.execution import ExecutionConfig
 
     imaging, lidar, _ = effect.configs()
     spec = STANDARD_DATA["novel"]
@@ -136,7 +137,15 @@ def effect_data(effect: Effect, run: RealismRun) -> Path:
         sensor_stream="own",  # every effect's recording drives the same routes
     )
     # Resumes an interrupted recording, refuses one made with other settings, returns a complete one.
-    generate_dataset(GenerateRun(dataset=dataset, out=str(out), quiet=run.quiet, desc=effect.name, workers=run.workers))
+    generate_dataset(
+        GenerateRun(
+            dataset=dataset,
+            out=str(out),
+            quiet=run.quiet,
+            desc=effect.name,
+            execution=ExecutionConfig(workers=run.workers),
+        )
+    )
     return out
 
 

@@ -172,3 +172,18 @@ def test_benchmark_safety_on_ray_writes_the_same_report_as_on_the_local_pool(ray
     local, on_ray = run("local", "local"), run("ray", "ray")
     assert json.dumps(_untimed(on_ray), sort_keys=True) == json.dumps(_untimed(local), sort_keys=True)
     assert [r["shield"] for r in on_ray["runs"]] == ["mask", "lidar"]
+
+
+def test_dataset_generate_on_ray_writes_the_same_bytes_as_locally(ray_cluster, tiny_dataset, tmp_path):
+    from envs.dataset import DatasetConfig
+    from ncl_nav.experiments.datasets import GenerateRun, generate_dataset
+
+    config = DatasetConfig(domains="office,lab", samples=60, resolution=(64, 48), seed=7, samples_per_shard=15)
+    out = tmp_path / "ray"
+    summary = generate_dataset(GenerateRun(dataset=config, out=str(out), quiet=True, execution=ExecutionConfig("ray")))
+    assert summary["shards"] == 4
+    here, _ = tiny_dataset  # the conftest's dataset: the same config, generated in one process
+    local = sorted(p.name for p in here.iterdir())
+    assert sorted(p.name for p in out.iterdir()) == local
+    for name in local:
+        assert (out / name).read_bytes() == (here / name).read_bytes(), name
