@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import json
+import multiprocessing
 import os
 import traceback
 from collections.abc import Callable, Sequence
@@ -234,7 +235,12 @@ def run_items(
         elif config.backend == "ray":
             _run_ray(items, todo, config, shared, has_shared, finish)
         elif config.workers > 1 and len(todo) > 1:
-            with ProcessPoolExecutor(min(config.workers, len(todo)), initializer=_init_pool, initargs=(shared,)) as ex:
+            # spawn, not fork: a worker starts clean (its own PyBullet client, no inherited torch
+            # threads), as Ray's workers do.
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(
+                min(config.workers, len(todo)), mp_context=ctx, initializer=_init_pool, initargs=(shared,)
+            ) as ex:
                 futures = {ex.submit(_pool_call, items[i].fn, items[i].args, has_shared): i for i in todo}
                 pending = set(futures)
                 while pending:
