@@ -14,7 +14,7 @@ from ncl_nav.experiments.render import RenderConfig, render_frame
 from ncl_nav.experiments.reports import line, markdown
 from ncl_nav.experiments.safety import EvaluateConfig, SafetyConfig, benchmark_safety, evaluate
 from ncl_nav.experiments.seeds import SeedsConfig, run_seeds, seeds_markdown
-from ncl_nav.experiments.training import TrainRun, train_run
+from ncl_nav.experiments.training import TrainRun, train_run, train_seeds
 
 
 def cmd_render(args: argparse.Namespace) -> None:
@@ -23,7 +23,16 @@ def cmd_render(args: argparse.Namespace) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> None:
-    s = train_run(dataclasses.replace(from_args(TrainRun, args), verbose=not args.json))
+    run = dataclasses.replace(from_args(TrainRun, args), verbose=not args.json)
+    if run.seeds:
+        report = train_seeds(run)
+        lines = [
+            f"seed {s}: {r['timesteps']} steps, policy at {r['policy']}"
+            for s, r in zip(report["seeds"], report["runs"])
+        ]
+        emit(args, report, [*lines, f"wrote {run.out}/seeds.json"])
+        return
+    s = train_run(run)
     emit(
         args,
         s,

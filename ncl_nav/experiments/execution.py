@@ -70,6 +70,7 @@ class WorkItem:
     key: Any
     fn: str
     args: tuple = ()
+    cpus: int = 1  # CPUs the item keeps busy (Ray reserves them; e.g. a training run's env workers)
 
 
 class SweepError(RuntimeError):
@@ -282,7 +283,9 @@ def _run_ray(items, todo, config: ExecutionConfig, shared, has_shared, finish) -
     ray = connect_ray(config)
     task = ray.remote(num_cpus=1, max_retries=config.max_retries, retry_exceptions=False)(_guarded)
     shared_ref = ray.put(shared) if has_shared else None
-    refs = {task.remote(items[i].fn, items[i].args, shared_ref, has_shared): i for i in todo}
+    refs = {
+        task.options(num_cpus=items[i].cpus).remote(items[i].fn, items[i].args, shared_ref, has_shared): i for i in todo
+    }
     pending = list(refs)
     while pending:
         ready, pending = ray.wait(pending, num_returns=1)

@@ -1,14 +1,18 @@
-"""``ncl-nav train``: a PPO run with its provenance record beside the policy."""
+"""``ncl-nav train``: a PPO run with its provenance record beside the policy; with ``--seeds``, one
+run per training seed, as work items of the execution layer (:mod:`~ncl_nav.experiments.execution`:
+a local pool or Ray), each in ``<out>/seed<N>`` and each resumable from its own checkpoints."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from envs.config import check_bounds
+from envs.config import ConfigError, check_bounds
 from envs.domains import resolve_domains
+from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, run_items
 from ncl_nav.experiments.provenance import command_line
 from ncl_nav.nav.perception import resolve_perception
 from ncl_nav.rl.config import TrainConfig
@@ -19,12 +23,34 @@ class TrainRun:
     """``ncl-nav train``: a PPO agent (Stable-Baselines3) with a perception in the loop."""
 
     train: TrainConfig = field(default_factory=TrainConfig)
-    out: str = field(metadata={"help": "run folder"})
+    out: str = field(metadata={"help": "run folder (with --seeds: one seed<N> folder per seed in it)"})
+    seeds: tuple[int, ...] = field(
+        default=(),
+        metadata={
+            "items": {"min": 0},
+            "help": "training seeds, comma-separated: one run each, replacing --seed (default: --seed only)",
+        },
+    )
+    execution: ExecutionConfig = field(
+        default_factory=lambda: ExecutionConfig(workers=1),
+        metadata={
+            "nested": {
+                "help": {
+                    "workers": "with --seeds: training runs at a time (each uses --n-envs processes of its own)",
+                }
+            }
+        },
+    )
     progress: bool = field(default=True, metadata={"help": "no progress bar"})
     verbose: bool = field(default=True, metadata={"cli": False})
+    # The command line recorded in provenance (a seed's run records the driver's command, which its
+    # worker process does not know).
+    command: str | None = field(default=None, metadata={"cli": False})
 
     def __post_init__(self):
         check_bounds(self)
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ConfigError(f"seeds = {list(self.seeds)} repeats a seed")
         resolve_perception(self.train.perception)  # bad names fail before any worker starts
         resolve_domains(self.train.domains)
 
@@ -54,7 +80,7 @@ def train_run(run: TrainRun) -> dict:
         sessions[-1]["seconds"] = round(time.perf_counter() - t0, 1)
         sessions_path.write_text(json.dumps(sessions, indent=2) + "\n")
         wall = sum(x["seconds"] or 0.0 for x in sessions)
-        record = provenance(run.out, command_line() or f"train {run.train}", wall)
+        record = provenance(run.out, run.command or command_line() or f"train {run.train}", wall)
         if len(sessions) > 1:  # resumed: the seconds count only the sessions that finished
             record["sessions"] = sessions
             record["interrupted_sessions"] = sum(x["seconds"] is None for x in sessions)
@@ -68,3 +94,36 @@ def train_run(run: TrainRun) -> dict:
         "steps_per_second": run.train.timesteps / wall if wall else float("nan"),
         "policy": str(Path(run.out) / "policy.safetensors"),
     }
+
+
+def train_seed(run: TrainRun, seed: int) -> dict:
+    """One seed of a ``--seeds`` run: :func:`train_run` with ``train.seed = seed`` in
+    ``<out>/seed<seed>`` (a work item of :func:`train_seeds`)."""
+    single = dataclasses.replace(
+        run,
+        train=dataclasses.replace(run.train, seed=seed),
+        out=str(Path(run.out) / f"seed{seed}"),
+        seeds=(),
+        command=f"{run.command or command_line() or 'train'} (seed {seed})",
+    )
+    return train_run(single)
+
+
+def train_seeds(run: TrainRun) -> dict:
+    """Every seed of ``run.seeds`` on ``run.execution``'s backend; writes ``<out>/seeds.json`` (each
+    seed's summary, in seed order) and returns it. A seed that fails does not stop the others
+    (:class:`~ncl_nav.experiments.execution.SweepError` after they finish); a rerun resumes each
+    unfinished seed from its checkpoints and keeps the finished ones."""
+    parallel = run.execution.backend == "ray" or run.execution.workers > 1
+    # Progress bars of parallel runs would garble each other: the sweep's own bar counts seeds.
+    base = dataclasses.replace(run, progress=run.progress and not parallel, command=run.command or command_line())
+    items = [
+        WorkItem({"seed": s}, "ncl_nav.experiments.training:train_seed", (base, s), cpus=run.train.n_envs)
+        for s in run.seeds
+    ]
+    rows = run_items(items, run.execution, desc="seeds", progress=run.progress and parallel)
+    report = {"command": base.command or "train", "seeds": list(run.seeds), "runs": rows}
+    out = Path(run.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "seeds.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
+    return report

@@ -244,3 +244,26 @@ def test_an_interrupted_run_resumes_from_its_latest_checkpoint_and_a_finished_on
     assert summary["policy"].endswith("policy.safetensors")
     with pytest.raises(ConfigError, match="holds a run of another config"):
         train(dataclasses.replace(config, timesteps=256), tmp_path, progress_bar=False, verbose=0)
+
+
+def test_train_seeds_runs_one_resumable_run_per_seed_in_its_own_folder(tmp_path):
+    from envs.config import ConfigError
+    from ncl_nav.experiments.execution import ExecutionConfig
+    from ncl_nav.experiments.training import TrainRun, train_seeds
+
+    config = TrainConfig(
+        timesteps=64, n_envs=1, n_steps=32, batch_size=32, n_epochs=1, eval_every=64, eval_episodes=1,
+        checkpoint_every=64, domains="office",
+    )  # fmt: skip
+    run = TrainRun(train=config, out=str(tmp_path), seeds=(3, 5), execution=ExecutionConfig(workers=2), progress=False)
+    report = train_seeds(run)
+    assert report["seeds"] == [3, 5] and json.loads((tmp_path / "seeds.json").read_text())["seeds"] == [3, 5]
+    for seed in (3, 5):
+        record = json.loads((tmp_path / f"seed{seed}" / "provenance.json").read_text())
+        assert record["config"]["seed"] == seed and record["command"].endswith(f"(seed {seed})")
+    first = (tmp_path / "seed3" / "policy.safetensors").read_bytes()
+    assert first != (tmp_path / "seed5" / "policy.safetensors").read_bytes()  # the seeds differ
+    again = train_seeds(dataclasses.replace(run, execution=ExecutionConfig(workers=1)))  # finished: kept
+    assert (tmp_path / "seed3" / "policy.safetensors").read_bytes() == first and len(again["runs"]) == 2
+    with pytest.raises(ConfigError, match="repeats a seed"):
+        TrainRun(train=config, out=str(tmp_path), seeds=(1, 1))
