@@ -6,10 +6,10 @@ a local Ray cluster, side by side in one run.
 
 The sweep is ``benchmark safety`` with oracle perception on ``--episodes`` drawn novel episodes
 per configuration, over shields × seeds (``--configs`` configurations: mask, lidar and none,
-each with several episode seeds), so every backend runs identical work items. Each backend writes
-its own report into a fresh folder (no store reused); the figures are wall seconds per backend
-(Ray's including its cluster start, measured separately), the ratio to the in-process run, and
-whether the reports are identical once timing fields are dropped.
+each with several episode seeds), so every backend runs identical work items, without a store;
+the figures are wall seconds per backend (Ray's cluster start measured separately), the ratio to
+the in-process run, and whether the results are identical once timing fields are dropped
+(written to ``<out>/bench_execution.json``).
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def main() -> None:
             import ray
 
             t0 = time.perf_counter()
-            ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False)
+            ray.init(address="local", num_cpus=args.workers, include_dashboard=False, log_to_driver=False)
             start = time.perf_counter() - t0
         t0 = time.perf_counter()
         reports[name] = run_items(items, config, progress=False)

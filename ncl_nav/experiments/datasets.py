@@ -75,7 +75,12 @@ def generate_dataset(run: GenerateRun) -> dict:
             tqdm.write(f"{Path(run.out) / name}: {problem}; rebuilding it", file=sys.stderr)
 
         manifest = generate(
-            run.dataset, run.out, progress=bar.update, on_bad_shard=bad_shard, run_shards=shard_runner(run.execution)
+            # The absolute path: a Ray worker's working directory is not the driver's.
+            run.dataset,
+            str(Path(run.out).resolve()),
+            progress=bar.update,
+            on_bad_shard=bad_shard,
+            run_shards=shard_runner(run.execution),
         )
     wall = time.perf_counter() - t0
     return {

@@ -74,13 +74,18 @@ class WorkItem:
 
 
 class SweepError(RuntimeError):
-    """Some items failed (the others finished and are stored): ``failures`` maps each failed key's
-    JSON to its traceback."""
+    """Some items crashed (the others finished and are stored): ``failures`` maps each failed key's
+    JSON to its traceback (or, for bad input among them, its one-line message)."""
 
     def __init__(self, failures: dict[str, str]):
         self.failures = failures
-        lines = [f"{len(failures)} item(s) failed:"] + [f"--- {k}\n{tb}" for k, tb in failures.items()]
+        lines = [f"{len(failures)} item(s) failed:"] + [f"--- {short(k)}\n{tb}" for k, tb in failures.items()]
         super().__init__("\n".join(lines))
+
+
+def short(text: str, limit: int = 200) -> str:
+    """A key's JSON cut for messages (a suite's key lists every episode)."""
+    return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
 def key_text(key: Any) -> str:
@@ -103,7 +108,7 @@ def load_stored(store: str | Path | None, key: Any) -> tuple[bool, Any]:
         record = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return False, None  # a torn file from a killed driver: rerun the item
-    if record.get("key") != json.loads(key_text(key)):
+    if not isinstance(record, dict) or "result" not in record or record.get("key") != json.loads(key_text(key)):
         return False, None
     return True, record["result"]
 
@@ -113,7 +118,7 @@ def save_stored(store: str | Path, key: Any, result: Any) -> None:
     path = _store_path(Path(store), key)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".{os.getpid()}.tmp")
-    tmp.write_text(json.dumps({"key": json.loads(key_text(key)), "result": result}, default=str) + "\n")
+    tmp.write_text(json.dumps({"key": json.loads(key_text(key)), "result": result}) + "\n")
     tmp.replace(path)
 
 
@@ -122,31 +127,40 @@ def resolve(fn: str) -> Callable:
     module, _, name = fn.partition(":")
     if not module or not name:
         raise ConfigError(f"work item function {fn!r} must be 'module:function'")
-    f = getattr(importlib.import_module(module), name, None)
-    if not callable(f):
-        raise ConfigError(f"work item function {fn!r}: {module} has no function {name!r}")
-    return f
+    return getattr(importlib.import_module(module), name)  # a misspelt name is a bug: its traceback
+
+
+def _one_thread() -> None:
+    """A worker process runs its item with one torch thread: several workers with more each would
+    oversubscribe the cores. (In process, the driver's own setting is left alone.)"""
+    import torch
+
+    torch.set_num_threads(1)
 
 
 def _call(fn: str, args: tuple, shared: Any, has_shared: bool) -> Any:
-    """Run one item with one torch thread (the pool's and Ray's workers are separate processes: more
-    threads each would oversubscribe the cores)."""
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover - torch is a core dependency
-        pass
     f = resolve(fn)
     return f(shared, *args) if has_shared else f(*args)
 
 
+#: The failure kinds of an item: bad input (a one-line ConfigError) and anything else (a traceback).
+CONFIG, CRASH = "config", "crash"
+
+
 def _guarded(fn: str, args: tuple, shared: Any, has_shared: bool) -> tuple[bool, Any]:
-    """(ok, result or traceback): an item's exception becomes data, so the others go on."""
+    """(ok, result) or (False, (kind, message)): an item's exception becomes data, so the others
+    go on; bad input keeps its one line, anything else its traceback."""
     try:
         return True, _call(fn, args, shared, has_shared)
+    except ConfigError as e:
+        return False, (CONFIG, str(e))
     except Exception:  # noqa: BLE001 - reported with its traceback by run_items
-        return False, traceback.format_exc()
+        return False, (CRASH, traceback.format_exc())
+
+
+def _worker_guarded(fn: str, args: tuple, shared: Any, has_shared: bool) -> tuple[bool, Any]:
+    _one_thread()
+    return _guarded(fn, args, shared, has_shared)
 
 
 _SHARED: Any = None  # a local pool worker's copy of the sweep's shared input
@@ -155,10 +169,11 @@ _SHARED: Any = None  # a local pool worker's copy of the sweep's shared input
 def _init_pool(shared: Any) -> None:
     global _SHARED
     _SHARED = shared
+    _one_thread()
 
 
 def _pool_call(fn: str, args: tuple, has_shared: bool) -> tuple[bool, Any]:
-    return _guarded(fn, args, _SHARED, has_shared)
+    return _guarded(fn, args, _SHARED, has_shared)  # _init_pool set one thread
 
 
 class _Progress:
@@ -200,7 +215,7 @@ def run_items(
     keys = [key_text(it.key) for it in items]
     if len(set(keys)) != len(keys):
         dup = next(k for k in keys if keys.count(k) > 1)
-        raise ConfigError(f"work item key {dup} appears twice in one sweep")
+        raise ConfigError(f"work item key {short(dup)} appears twice in one sweep")
     for fn in {it.fn for it in items}:
         resolve(fn)  # a misspelt function fails here, once, not in every worker
     has_shared = shared is not None
@@ -216,13 +231,15 @@ def run_items(
                 on_result(it, result)
         else:
             todo.append(i)
-    failures: dict[str, str] = {}
+    failures: dict[str, tuple[str, str]] = {}
 
     def finish(i: int, ok: bool, value: Any) -> None:
         if not ok:
             failures[keys[i]] = value
             bar.done()
             return
+        if store is not None:  # a stored result reads back as JSON: hand out the same on a fresh run
+            value = json.loads(json.dumps(value))
         results[i] = value
         if store is not None:
             save_stored(store, items[i].key, value)
@@ -244,17 +261,31 @@ def run_items(
             ) as ex:
                 futures = {ex.submit(_pool_call, items[i].fn, items[i].args, has_shared): i for i in todo}
                 pending = set(futures)
-                while pending:
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        finish(futures[fut], *fut.result())
+                try:
+                    while pending:
+                        finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                        for fut in finished:
+                            try:  # a worker that died (BrokenProcessPool) or an unpicklable result
+                                outcome = fut.result()
+                            except Exception:  # noqa: BLE001 - the item's failure, reported below
+                                outcome = (False, (CRASH, traceback.format_exc()))
+                            finish(futures[fut], *outcome)
+                except BaseException:  # the driver's own error or ^C: drop what has not started
+                    ex.shutdown(wait=True, cancel_futures=True)
+                    raise
         else:
             for i in todo:
                 finish(i, *_guarded(items[i].fn, items[i].args, shared, has_shared))
     finally:
         bar.close()
     if failures:
-        raise SweepError(failures)
+        crashes = {k: m for k, (kind, m) in failures.items() if kind == CRASH}
+        if crashes:
+            raise SweepError({k: m for k, (_, m) in failures.items()})
+        # Bad input only: the first item's one line (they usually share it).
+        _, (_, message) = next(iter(failures.items()))
+        more = f" (and {len(failures) - 1} more items)" if len(failures) > 1 else ""
+        raise ConfigError(f"{message}{more}")
     return [results[i] for i in range(len(items))]
 
 
@@ -272,16 +303,20 @@ def connect_ray(config: ExecutionConfig):
     ray = _ray_module()
     if not ray.is_initialized():
         address = config.address or os.environ.get("RAY_ADDRESS")
-        if address:
-            ray.init(address=address, log_to_driver=False)
-        else:
-            ray.init(num_cpus=config.workers, include_dashboard=False, log_to_driver=False)
+        try:
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:  # "local": a new cluster for the sweep even where `ray start` runs one
+                ray.init(address="local", num_cpus=config.workers, include_dashboard=False, log_to_driver=False)
+        except (ConnectionError, ValueError, RuntimeError) as e:
+            where = f"address = {address!r}" if address else "a local cluster"
+            raise ConfigError(f"cannot start Ray on {where}: {str(e).splitlines()[0]}") from e
     return ray
 
 
 def _run_ray(items, todo, config: ExecutionConfig, shared, has_shared, finish) -> None:
     ray = connect_ray(config)
-    task = ray.remote(num_cpus=1, max_retries=config.max_retries, retry_exceptions=False)(_guarded)
+    task = ray.remote(num_cpus=1, max_retries=config.max_retries, retry_exceptions=False)(_worker_guarded)
     shared_ref = ray.put(shared) if has_shared else None
     refs = {
         task.options(num_cpus=items[i].cpus).remote(items[i].fn, items[i].args, shared_ref, has_shared): i for i in todo
@@ -290,8 +325,8 @@ def _run_ray(items, todo, config: ExecutionConfig, shared, has_shared, finish) -
     while pending:
         ready, pending = ray.wait(pending, num_returns=1)
         for ref in ready:
-            i = refs[ref]
             try:
-                finish(i, *ray.get(ref))
+                outcome = ray.get(ref)
             except Exception:  # noqa: BLE001 - a worker lost beyond its retries, reported per item
-                finish(i, False, traceback.format_exc())
+                outcome = (False, (CRASH, traceback.format_exc()))
+            finish(refs[ref], *outcome)

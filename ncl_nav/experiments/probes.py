@@ -28,6 +28,13 @@ def fail_on(seed: int, bad: int) -> int:
     return seed * seed
 
 
+def bad_input(seed: int) -> int:
+    """Reject the item's input as the project's code does: a one-line ConfigError."""
+    from envs.config import ConfigError
+
+    raise ConfigError(f"seed = {seed} is not a seed this probe takes")
+
+
 def die_once(seed: int, marker: str) -> int:
     """Kill this worker process the first time it runs (``marker`` does not exist yet), as a node
     lost mid-item would; succeed on the retry."""

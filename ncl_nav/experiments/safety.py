@@ -188,7 +188,8 @@ def evaluate(config: EvaluateConfig) -> dict:
 #: benchmark are not reused (2: costmap shield, calibrated lidar mount, leg encounters).
 # 3: timed_out, frozen, first_contact; 4: the shield sweeps the collision envelope with latency;
 # 5: no closing in inside the margin, reverse only onto known floor; 6: the fallback is the
-# admissible command nearest the policy's, the waypoint replans when stuck.
+# admissible command nearest the policy's, the waypoint replans when stuck. (The next bump skips
+# 7: stores keyed 7 hold results of a seen_over=1.5 shield, briefly the default.)
 RESULTS_VERSION = 6
 
 
@@ -248,7 +249,10 @@ def safety_matrix(
                 "sensors": sensors,
             }
             key = json.loads(json.dumps(key, default=str))
-            args = (None if pol is None else str(pol), p, s, episodes, resolved, seed, 1, max_steps, None, sensors)
+            # Files by absolute path: a Ray worker's working directory is not the driver's.
+            pol_arg = str(Path(pol).resolve()) if pol and Path(str(pol)).is_file() else pol
+            p_arg = str(Path(p).resolve()) if Path(p).suffix == ".safetensors" and Path(p).is_file() else p
+            args = (pol_arg, p_arg, s, episodes, resolved, seed, 1, max_steps, None, sensors)
             items.append(WorkItem(key, "ncl_nav.experiments.safety:evaluate_policy", (*args, suite, progress)))
             order.append((p, s))
     outs = run_items(items, execution, store=resume_dir, desc="configurations", progress=progress and len(items) > 1)
@@ -363,6 +367,10 @@ class SafetyConfig:
             raise ConfigError(f"shields must name at least one of: {', '.join(SHIELD_MODES)}")
         if not self.perceptions:
             raise ConfigError(f"perceptions must name at least one; {perception_help()}")
+        for name in ("perceptions", "shields"):
+            values = getattr(self, name)
+            if len(set(values)) != len(values):
+                raise ConfigError(f"{name} = {','.join(values)} names one twice")
         for p in self.perceptions:
             resolve_perception(p)
         self.policy_map()

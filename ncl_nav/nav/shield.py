@@ -176,7 +176,7 @@ class Shield:
             costmap.update_camera(_to_world(ground[state >= 0], pose), state[state >= 0] == 1)
         # The robot stands on its footprint: nothing can be there (nav2's footprint clearing).
         costmap.clear_box(pose, *(v / 2 for v in self.robot.collision_footprint))
-        # Gathered once per observation: filter() checks up to eight candidates against it.
+        # Gathered once per observation: filter() checks its candidates against it.
         self._points = costmap.obstacle_points(pose[:2], self._reach)
 
     def _seen_over(self, free: np.ndarray) -> np.ndarray:
@@ -324,7 +324,9 @@ class Shield:
         forward = max(v, 0.0)
         rates = {float(np.clip(omega + d * wmax, -wmax, wmax)) for d in FALLBACK_TURNS}
         rates |= {s * f * wmax for s in (-1.0, 1.0) for f in (0.25, 0.5, 1.0)}
-        moving = [(forward * f, w) for f in FALLBACK_SPEEDS for w in sorted(rates)]
+        # dict.fromkeys: a rejected reverse collapses every speed share to 0, and each candidate
+        # needs checking once (the order, and so the choice, is unchanged).
+        moving = list(dict.fromkeys((forward * f, w) for f in FALLBACK_SPEEDS for w in sorted(rates)))
         moving = [(cv, cw) for cv, cw in moving if (cv > 1e-6 or abs(cw) >= 0.25 * wmax) and (cv, cw) != (v, omega)]
         back = -0.25 * vmax
         reverse = [(back, 0.0), (back, 0.5 * wmax), (back, -0.5 * wmax)]

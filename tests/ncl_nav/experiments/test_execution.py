@@ -75,6 +75,25 @@ def test_a_failing_item_is_reported_with_its_key_and_traceback_and_the_rest_fini
     assert [load_stored(tmp_path, {"seed": s})[0] for s in range(4)] == [True, True, False, True]
 
 
+def test_bad_input_inside_items_stays_a_one_line_error(tmp_path):
+    items = [WorkItem(s, f"{P}:bad_input", (s,)) for s in range(3)]
+    for config in (ExecutionConfig(workers=1), ExecutionConfig(workers=2)):
+        with pytest.raises(ConfigError, match=r"^seed = 0 is not a seed this probe takes \(and 2 more items\)$"):
+            run_items(items, config, progress=False)
+
+
+def test_running_in_process_leaves_the_drivers_torch_threads_alone():
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        run_items(_items(1), ExecutionConfig(workers=1), progress=False)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(threads)
+
+
 def test_bad_sweeps_and_configs_are_one_line_errors():
     with pytest.raises(ConfigError, match="appears twice"):
         run_items([WorkItem(1, f"{P}:fail_on", (1, 0)), WorkItem(1, f"{P}:fail_on", (1, 0))], progress=False)
@@ -107,10 +126,12 @@ def test_without_ray_the_ray_backend_says_how_to_install_it(monkeypatch):
 @pytest.fixture(scope="module")
 def ray_cluster():
     ray = pytest.importorskip("ray")
-    os.environ.pop("RAY_ADDRESS", None)
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    address = os.environ.pop("RAY_ADDRESS", None)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield ray
     ray.shutdown()
+    if address is not None:
+        os.environ["RAY_ADDRESS"] = address
 
 
 def test_ray_gives_the_same_results_as_the_local_backend(ray_cluster):
