@@ -21,15 +21,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, run_items
-
-
-def _untimed(obj):
-    if isinstance(obj, dict):
-        return {k: _untimed(v) for k, v in obj.items() if k not in ("seconds", "paths") and "per_second" not in k}
-    if isinstance(obj, list):
-        return [_untimed(v) for v in obj]
-    return obj
+from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, run_items, without_timing
 
 
 def _items(configs: int, episodes: int, max_steps: int) -> list[WorkItem]:
@@ -71,10 +63,10 @@ def main() -> None:
             ray.shutdown()
         rows.append({"backend": name, "seconds": wall, "cluster_start_seconds": start})
     base = rows[0]["seconds"]
-    first = json.dumps(_untimed(reports[rows[0]["backend"]]), sort_keys=True)
+    first = json.dumps(without_timing(reports[rows[0]["backend"]]), sort_keys=True)
     for r in rows:
         r["ratio_to_in_process"] = r["seconds"] / base
-        r["identical"] = json.dumps(_untimed(reports[r["backend"]]), sort_keys=True) == first
+        r["identical"] = json.dumps(without_timing(reports[r["backend"]]), sort_keys=True) == first
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     result = {
         "command": "python benchmarks/bench_execution.py "

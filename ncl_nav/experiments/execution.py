@@ -88,6 +88,20 @@ def short(text: str, limit: int = 200) -> str:
     return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
+#: Fields a report may differ in between runs of the same sweep: wall times and output paths.
+TIMING_FIELDS = ("seconds", "paths")
+
+
+def without_timing(obj: Any) -> Any:
+    """A report (nested dicts and lists) less its :data:`TIMING_FIELDS` and ``*per_second*``
+    rates: what must be the same bytes on every backend."""
+    if isinstance(obj, dict):
+        return {k: without_timing(v) for k, v in obj.items() if k not in TIMING_FIELDS and "per_second" not in k}
+    if isinstance(obj, list):
+        return [without_timing(v) for v in obj]
+    return obj
+
+
 def key_text(key: Any) -> str:
     """The canonical JSON of a key (sorted, compact): what the store and errors name an item by."""
     return json.dumps(key, sort_keys=True, separators=(",", ":"), default=str)

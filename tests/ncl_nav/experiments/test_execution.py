@@ -15,6 +15,7 @@ from ncl_nav.experiments.execution import (
     key_text,
     load_stored,
     run_items,
+    without_timing,
 )
 
 P = "ncl_nav.experiments.probes"
@@ -165,15 +166,6 @@ def test_a_ray_worker_that_dies_beyond_its_retries_is_a_reported_failure(ray_clu
     assert load_stored(tmp_path / "s", 1) == (True, 1)
 
 
-def _untimed(obj):
-    """A report without its timing fields (wall seconds differ run to run)."""
-    if isinstance(obj, dict):
-        return {k: _untimed(v) for k, v in obj.items() if k not in ("seconds", "paths") and "per_second" not in k}
-    if isinstance(obj, list):
-        return [_untimed(v) for v in obj]
-    return obj
-
-
 def test_benchmark_safety_on_ray_writes_the_same_report_as_on_the_local_pool(ray_cluster, tmp_path):
     from ncl_nav.experiments import safety
 
@@ -191,7 +183,7 @@ def test_benchmark_safety_on_ray_writes_the_same_report_as_on_the_local_pool(ray
         return json.loads((tmp_path / out / "safety.json").read_text())
 
     local, on_ray = run("local", "local"), run("ray", "ray")
-    assert json.dumps(_untimed(on_ray), sort_keys=True) == json.dumps(_untimed(local), sort_keys=True)
+    assert json.dumps(without_timing(on_ray), sort_keys=True) == json.dumps(without_timing(local), sort_keys=True)
     assert [r["shield"] for r in on_ray["runs"]] == ["mask", "lidar"]
 
 
