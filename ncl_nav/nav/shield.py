@@ -95,11 +95,14 @@ class Shield:
         self.half = (length / 2 + config.margin, width / 2 + config.margin)
         self.cells = tuple(config.cells) if config.cells else (camera.width, camera.height)
         self._ground = self._mask_ground_points(self.cells, config.cell_samples)
-        # The floor point of every grid cell's centre (NaN where its ray misses the floor in range).
-        pts, hits, _ = self._mask_ground_points(self.cells, 1)
-        self._cell_xy = np.full((self.cells[1] * self.cells[0], 2), np.nan)
-        self._cell_xy[hits] = pts
-        self._cell_xy = self._cell_xy.reshape(self.cells[1], self.cells[0], 2)
+        # The floor point of every grid cell's centre (NaN where its ray misses the floor in range):
+        # only the seen-over marking (off by default) needs it.
+        self._cell_xy = None
+        if config.seen_over > 0:
+            pts, hits, _ = self._mask_ground_points(self.cells, 1)
+            self._cell_xy = np.full((self.cells[1] * self.cells[0], 2), np.nan)
+            self._cell_xy[hits] = pts
+            self._cell_xy = self._cell_xy.reshape(self.cells[1], self.cells[0], 2)
         self.costmap = RollingCostmap(config.costmap_size, config.costmap_resolution)
         # Only obstacles the longest sweep can reach matter to a verdict.
         # (The velocity loop overshoots max_linear by up to ~15 %.)
