@@ -88,8 +88,9 @@ def short(text: str, limit: int = 200) -> str:
     return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
-#: Fields a report may differ in between runs of the same sweep: wall times and output paths.
-TIMING_FIELDS = ("seconds", "paths")
+#: Fields a report may differ in between runs of the same sweep: wall times, output paths and
+#: the run's provenance (its command and date).
+TIMING_FIELDS = ("seconds", "paths", "provenance")
 
 
 def without_timing(obj: Any) -> Any:

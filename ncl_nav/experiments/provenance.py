@@ -36,6 +36,21 @@ def git_commit() -> str:
     return out.stdout.strip()
 
 
+def run_record() -> dict:
+    """Who made a result: the command, the commit, the machine and the UTC date (written into
+    every benchmark report, so its tables can name them)."""
+    import os
+
+    import torch
+
+    return {
+        "command": command_line(),
+        "commit": git_commit(),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}",
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+    }
+
+
 def file_sha256(path) -> str:
     """The sha256 (hex) of a file's bytes: the identity of weights and policies in resume stores."""
     import hashlib

@@ -53,8 +53,18 @@ def _pct(s: dict, key: str) -> str:
 
 def markdown(report: dict) -> str:
     """The safety tables: one row per perception × shield (95 % intervals in brackets), then the
-    same figures per domain and per tier, then the paired tests."""
+    same figures per domain and per tier, then the paired tests; headed by the command, commit,
+    machine and date that made them where the report records them."""
+    prov = report.get("provenance")
+    head = []
+    if prov:
+        head = [
+            f"*`{prov.get('command') or '(from Python)'}` · commit `{prov.get('commit')}` · {prov.get('machine')} · "
+            f"{prov.get('date')} · results version {prov.get('results_version')}*",
+            "",
+        ]
     lines = [
+        *head,
         "| perception | shield | success % | safe success % | SPL | collision % | chair-leg contacts / 100 encounters "
         "| table-leg contacts / 100 encounters | collisions / 100 m | interventions / m | metres | time to goal s "
         "| timed out % | frozen % |",

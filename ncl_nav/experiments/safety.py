@@ -25,7 +25,7 @@ from ncl_nav import MAX_EPISODE_STEPS
 from ncl_nav.experiments.episodes import episode_plan, run_episodes, suite_plan
 from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, run_items
 from ncl_nav.experiments.gauntlet import load_suite
-from ncl_nav.experiments.provenance import file_sha256
+from ncl_nav.experiments.provenance import file_sha256, run_record
 from ncl_nav.experiments.reports import write_report
 from ncl_nav.experiments.stats import paired_tests, summarise
 from ncl_nav.nav.perception import perception_help, resolve_perception
@@ -413,6 +413,7 @@ def benchmark_safety(config: SafetyConfig) -> dict:
         progress=True,
     )
     report["seconds"] = time.perf_counter() - t0
+    report["provenance"] = {**run_record(), "results_version": RESULTS_VERSION}
     own = sorted(set(policies) - {"*"})
     report["protocol"] = f"b (own policies for {', '.join(own)})" if own else "a (one policy, perceptions swapped)"
     report["paths"] = write_report(report, config.out)

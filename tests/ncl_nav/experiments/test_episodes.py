@@ -69,10 +69,16 @@ def test_the_safety_benchmark_takes_the_random_policy(tmp_path):
         max_steps=30,
         out=str(tmp_path),
     )
-    (run,) = safety.benchmark_safety(config)["runs"]
+    report = safety.benchmark_safety(config)
+    (run,) = report["runs"]
     assert run["policy"] == "random" and len(run["episodes"]) == 2
     assert {"timed_out", "frozen"} <= set(run["summary"])
-    assert "frozen %" in (tmp_path / "safety.md").read_text()
+    text = (tmp_path / "safety.md").read_text()
+    assert "frozen %" in text
+    # The tables name what made them: commit, machine, date, results version.
+    prov = report["provenance"]
+    assert prov["results_version"] == safety.RESULTS_VERSION and prov["date"].endswith("UTC")
+    assert f"commit `{prov['commit']}`" in text.splitlines()[0] and prov["date"] in text.splitlines()[0]
 
 
 def test_the_report_lists_each_shielded_collision_with_what_the_costmap_held():
