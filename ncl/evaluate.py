@@ -289,17 +289,9 @@ def resolve_teacher(
     return teacher
 
 
-def evaluate(
-    models: Mapping[str, FewShotSegmenter],
-    data: FrameArrays,
-    config: EvalConfig = EvalConfig(),
-    log: Callable[[str], None] = lambda s: None,
-    teacher: FewShotSegmenter | None = None,
-) -> dict:
-    """Run the protocol for every model and shot count. Returns ``{"results": {method: {shot: row}}, ...}``
-    where a row has mean/std of every metric over seeds, adaptation seconds and inference ms, and
-    ``support_labels`` describes the support's label model with its figures per shot count.
-    ``teacher`` overrides the model the ``pseudo`` label model adapts (:func:`resolve_teacher`)."""
+def check_models(models: Mapping[str, FewShotSegmenter], data: FrameArrays, config: EvalConfig) -> None:
+    """Every model fits the data (method/fusion named right, beam bearings, resolution) and the
+    evaluation's settings fit the data; a one-line ConfigError otherwise."""
     for name, m in models.items():
         try:
             expected = canonical_name(name)  # "ncl", "ncl@dformer", ...: method and fusion must match
@@ -320,75 +312,136 @@ def evaluate(
             )
     if data.labels is None:
         raise ValueError("evaluation needs labels (FrameArrays(..., labels=True))")
-    yaw = config.yaw_offset_deg
-    if yaw and getattr(data, "beam_bearings", None) is not None:
+    if config.yaw_offset_deg and getattr(data, "beam_bearings", None) is not None:
         raise ConfigError("yaw_offset_deg turns full-circle scans only; this data has another beam convention")
+
+
+def evaluate_seed(
+    name: str,
+    model: FewShotSegmenter,
+    data: FrameArrays,
+    config: EvalConfig,
+    seed: int,
+    teacher: FewShotSegmenter | None = None,
+    log: Callable[[str], None] = lambda s: None,
+) -> dict:
+    """One *cell* of the protocol: model ``name`` on every shot count of seed ``seed``'s episodes.
+
+    Cells are independent (the episodes, support labels and adaptation depend only on the data,
+    ``config`` and ``seed``), so a sweep can run them anywhere and :func:`assemble` the report.
+    The result is plain JSON (string shot keys): per shot, the pooled figures, the figures per
+    query domain and the adaptation/inference times; the support labels' pixel counts and the
+    teacher's adaptation seconds (the same for every method of a seed: the report takes them from
+    its first method)."""
+    yaw = config.yaw_offset_deg
+    episodes = sample_episodes(data, config, seed)
+    masks, label_counts, teacher_seconds = [], {str(k): {} for k in config.shots}, []
+    for i, ep in enumerate(episodes):
+        m, secs = support_masks(data, ep, config, seed, i, teacher)
+        masks.append(m)
+        if config.labels.kind == "pseudo":
+            teacher_seconds.append(secs)
+        for k in config.shots:
+            for key, v in label_stats(m[:k], data.labels[ep.support[:k]]).items():
+                if isinstance(v, int):
+                    label_counts[str(k)][key] = label_counts[str(k)].get(key, 0) + v
+    shots = {}
+    for k in config.shots:
+        acc = SegMetrics(config.small_area, config.band)
+        by_domain: dict[str, SegMetrics] = {}
+        adapt_s, infer_ms = [], []
+        for ep, mask in zip(episodes, masks):
+            s = ep.support[:k]
+            s_scan = data.scan[s] if config.yaw_frames == "query" else rotate_scan(data.scan[s], yaw)
+            adapted = adapt(model, data.rgb[s], s_scan, mask[:k], config.adapt)
+            t0 = time.perf_counter()
+            pred = adapted.predict(data.rgb[ep.queries], rotate_scan(data.scan[ep.queries], yaw), config.batch)
+            infer_ms.append((time.perf_counter() - t0) * 1000 / len(ep.queries))
+            adapt_s.append(adapted.seconds)
+            acc.update(pred, data.mask[ep.queries], data.labels[ep.queries])
+            dom = by_domain.setdefault(ep.domain, SegMetrics(config.small_area, config.band))
+            dom.update(pred, data.mask[ep.queries], data.labels[ep.queries])
+        res = acc.result()
+        shots[str(k)] = {
+            "result": res,
+            "per_domain": {d: dom.result() for d, dom in by_domain.items()},
+            "adapt_seconds": adapt_s,
+            "infer_ms": infer_ms,
+        }
+        log(
+            f"seed {seed} {name} {k}-shot: mIoU {res['miou']:.2f} free {res['freespace_iou']:.2f} "
+            f"obst {res['obstacle_iou']:.2f} chair-leg recall {res['chair_leg_recall']:.1f}"
+        )
+    return {"shots": shots, "label_counts": label_counts, "teacher_seconds": teacher_seconds}
+
+
+def evaluate(
+    models: Mapping[str, FewShotSegmenter],
+    data: FrameArrays,
+    config: EvalConfig = EvalConfig(),
+    log: Callable[[str], None] = lambda s: None,
+    teacher: FewShotSegmenter | None = None,
+    run_cells: Callable[[list[tuple[str, int]]], list[dict]] | None = None,
+) -> dict:
+    """Run the protocol for every model and shot count. Returns ``{"results": {method: {shot: row}}, ...}``
+    where a row has mean/std of every metric over seeds, adaptation seconds and inference ms, and
+    ``support_labels`` describes the support's label model with its figures per shot count.
+    ``teacher`` overrides the model the ``pseudo`` label model adapts (:func:`resolve_teacher`).
+    ``run_cells`` maps the (method, seed) cells to their :func:`evaluate_seed` results — a
+    process pool or a cluster (``ncl_nav.experiments.fss``); by default they run here, in turn."""
+    check_models(models, data, config)
     teacher = resolve_teacher(models, data, config, teacher)
-    per_seed = {name: {k: [] for k in config.shots} for name in models}
-    # The same figures per query domain: every domain's own row beside the pooled one.
-    per_domain: dict = {name: {k: {} for k in config.shots} for name in models}
-    timing = {name: {k: {"adapt": [], "infer": []} for k in config.shots} for name in models}
-    label_counts = {k: {} for k in config.shots}
-    teacher_seconds = []
-    for seed in range(config.seeds):
-        episodes = sample_episodes(data, config, seed)
-        # The support masks of every episode, labelled once and shared by all methods.
-        masks = []
-        for i, ep in enumerate(episodes):
-            m, secs = support_masks(data, ep, config, seed, i, teacher)
-            masks.append(m)
-            if config.labels.kind == "pseudo":
-                teacher_seconds.append(secs)
-            if data.labels is not None:
-                for k in config.shots:
-                    for key, v in label_stats(m[:k], data.labels[ep.support[:k]]).items():
-                        if isinstance(v, int):
-                            label_counts[k][key] = label_counts[k].get(key, 0) + v
-        for name, model in models.items():
-            for k in config.shots:
-                acc = SegMetrics(config.small_area, config.band)
-                by_domain: dict[str, SegMetrics] = {}
-                for ep, mask in zip(episodes, masks):
-                    s = ep.support[:k]
-                    s_scan = data.scan[s] if config.yaw_frames == "query" else rotate_scan(data.scan[s], yaw)
-                    adapted = adapt(model, data.rgb[s], s_scan, mask[:k], config.adapt)
-                    t0 = time.perf_counter()
-                    pred = adapted.predict(data.rgb[ep.queries], rotate_scan(data.scan[ep.queries], yaw), config.batch)
-                    timing[name][k]["infer"].append((time.perf_counter() - t0) * 1000 / len(ep.queries))
-                    timing[name][k]["adapt"].append(adapted.seconds)
-                    acc.update(pred, data.mask[ep.queries], data.labels[ep.queries])
-                    dom = by_domain.setdefault(ep.domain, SegMetrics(config.small_area, config.band))
-                    dom.update(pred, data.mask[ep.queries], data.labels[ep.queries])
-                res = acc.result()
-                per_seed[name][k].append(res)
-                for domain, dom in by_domain.items():
-                    per_domain[name][k].setdefault(domain, []).append(dom.result())
-                log(
-                    f"seed {seed} {name} {k}-shot: mIoU {res['miou']:.2f} free {res['freespace_iou']:.2f} "
-                    f"obst {res['obstacle_iou']:.2f} chair-leg recall {res['chair_leg_recall']:.1f}"
-                )
+    cells = [(name, seed) for seed in range(config.seeds) for name in models]
+    if run_cells is None:
+        outs = [evaluate_seed(n, models[n], data, config, s, teacher, log) for n, s in cells]
+    else:
+        outs = run_cells(cells)
+    return assemble(models, data, config, dict(zip(cells, outs)))
+
+
+def assemble(
+    models: Mapping[str, FewShotSegmenter], data: FrameArrays, config: EvalConfig, cells: Mapping[tuple[str, int], dict]
+) -> dict:
+    """The report of :func:`evaluate` from its cells' :func:`evaluate_seed` results, keyed
+    (method, seed): seeds in order, so the report does not depend on where the cells ran."""
+    first = next(iter(models))
     results: dict = {}
     for name, model in models.items():
         trainable, total = model.parameter_counts()
         results[name] = {}
         for k in config.shots:
-            rows = per_seed[name][k]
+            got = [cells[(name, seed)]["shots"][str(k)] for seed in range(config.seeds)]
+            rows = [g["result"] for g in got]
+            per_domain: dict[str, list] = {}
+            for g in got:
+                for d, r in g["per_domain"].items():
+                    per_domain.setdefault(d, []).append(r)
             row = _seed_stats(rows)
             row["per_domain"] = {
                 d: {**_seed_stats(r), "queries": int(sum(x["frames"] for x in r))}
-                for d, r in sorted(per_domain[name][k].items())
+                for d, r in sorted(per_domain.items())
             }
-            row["adapt_seconds"] = float(np.mean(timing[name][k]["adapt"]))
-            row["infer_ms"] = float(np.median(timing[name][k]["infer"]))
+            row["adapt_seconds"] = float(np.mean([t for g in got for t in g["adapt_seconds"]]))
+            row["infer_ms"] = float(np.median([t for g in got for t in g["infer_ms"]]))
             row["trainable_params"], row["total_params"] = trainable, total
             row["fusion"] = fusion_text(model.config)
             row["queries"] = int(sum(r["frames"] for r in rows))
             row["per_seed_miou"] = [r["miou"] for r in rows]
             results[name][k] = row
-    first = sample_episodes(data, config, 0)
+    # Support-label figures and teacher times are the same for every method: the first method's.
+    label_counts: dict = {k: {} for k in config.shots}
+    teacher_seconds = []
+    for seed in range(config.seeds):
+        c = cells[(first, seed)]
+        teacher_seconds += c["teacher_seconds"]
+        for k in config.shots:
+            for key, v in c["label_counts"][str(k)].items():
+                label_counts[k][key] = label_counts[k].get(key, 0) + v
+    yaw = config.yaw_offset_deg
+    first_eps = sample_episodes(data, config, 0)
     return {
         "results": results,
-        "episodes_per_seed": len(first),
+        "episodes_per_seed": len(first_eps),
         "queries_per_episode": config.queries,
         "seeds": config.seeds,
         "shots": list(config.shots),
@@ -410,7 +463,7 @@ def evaluate(
                 "support_domain": e.support_domain,
                 "support_building": e.support_building,
             }
-            for e in first
+            for e in first_eps
         ],
     }
 

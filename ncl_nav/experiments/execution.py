@@ -89,15 +89,20 @@ def short(text: str, limit: int = 200) -> str:
 
 
 #: Fields a report may differ in between runs of the same sweep: wall times, output paths and
-#: the run's provenance (its command and date).
+#: the run's provenance (its command and date); also any ``*per_second*``, ``*_seconds`` and
+#: ``*_ms`` figure (rates, adaptation and inference times).
 TIMING_FIELDS = ("seconds", "paths", "provenance")
 
 
+def _timing(key: str) -> bool:
+    return key in TIMING_FIELDS or "per_second" in key or key.endswith(("_seconds", "_ms"))
+
+
 def without_timing(obj: Any) -> Any:
-    """A report (nested dicts and lists) less its :data:`TIMING_FIELDS` and ``*per_second*``
-    rates: what must be the same bytes on every backend."""
+    """A report (nested dicts and lists) less its timing fields (:data:`TIMING_FIELDS`): what
+    must be the same bytes on every backend."""
     if isinstance(obj, dict):
-        return {k: without_timing(v) for k, v in obj.items() if k not in TIMING_FIELDS and "per_second" not in k}
+        return {k: without_timing(v) for k, v in obj.items() if not (isinstance(k, str) and _timing(k))}
     if isinstance(obj, list):
         return [without_timing(v) for v in obj]
     return obj

@@ -21,6 +21,7 @@ from envs.config import ConfigError, to_dict
 from envs.sensor_presets import DEFAULT_SENSORS
 from ncl.evaluate import EvalConfig
 from ncl.train import PretrainConfig
+from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, run_items
 from ncl_nav.experiments.provenance import data_record, pretrain_record
 
 #: The standard datasets (the ``dataset generate`` arguments that make them), on the default
@@ -342,8 +343,7 @@ class EvalInputs:
         default=None, metadata={"help": "dataset directory (default: the standard novel set, generated if missing)"}
     )
     weights: str | None = field(default=None, metadata={"help": "directory of <method>.safetensors (default: shipped)"})
-    threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads"})
-    workers: int = field(default=2, metadata={"min": 1, "help": "processes generating evaluation data on demand"})
+    threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads (in this process)"})
     quiet: bool = field(default=False, metadata={"help": "no progress output"})
 
     def __post_init__(self):
@@ -356,24 +356,148 @@ class EvalInputs:
         for m in self.methods:  # unknown names fail here, before any data is generated
             canonical_name(m)
 
-    def load(self):
-        """(models, FrameArrays, dataset root) of these inputs."""
+    def load(self, workers: int):
+        """(models, FrameArrays, dataset root, domain names) of these inputs; missing evaluation
+        data is generated with ``workers`` processes."""
         import torch
 
         from ncl.data import FrameArrays
 
         torch.set_num_threads(self.threads)
         models = load_models(self.methods, self.weights)
-        root, names = eval_data(self.domains, self.data, self.quiet, self.workers)
-        return models, FrameArrays(root, domains=names), root
+        root, names = eval_data(self.domains, self.data, self.quiet, workers)
+        return models, FrameArrays(root, domains=names), root, names
 
 
 @dataclass(frozen=True, kw_only=True)
 class FssEval(EvalInputs):
-    """``ncl-nav fss eval``: the few-shot protocol on novel buildings → paper-layout table + JSON."""
+    """``ncl-nav fss eval``: the few-shot protocol on novel buildings → paper-layout table + JSON.
+
+    Each (method, seed) is one work item of ``execution`` (a local process pool or Ray), stored
+    in ``<out>/cells`` as it finishes, so an interrupted evaluation resumes."""
 
     eval: EvalConfig = field(default_factory=EvalConfig, metadata={"nested": _EVAL_FIELDS})
-    out: str = field(default="runs/fss", metadata={"help": "directory for fss_eval.md and fss_eval.json"})
+    execution: ExecutionConfig = field(
+        default_factory=ExecutionConfig,
+        metadata={
+            "nested": {
+                "help": {
+                    "workers": "(method, seed) cells at a time and processes generating missing data (local: "
+                    "processes of one torch thread; ray: CPUs of a local cluster)"
+                }
+            }
+        },
+    )
+    out: str = field(default="runs/fss", metadata={"help": "directory for fss_eval.md, fss_eval.json and cells/"})
+
+
+# -- the few-shot protocol's cells on the execution layer ------------------------------------
+#: Bumped when a cell's figures change for the same inputs, so stored cells are not reused.
+EVAL_CELL_VERSION = 1
+
+# A worker's last dataset and its models: consecutive cells of one sweep share them (a dataset
+# is loaded whole, so only one is kept).
+_DATA: dict = {}
+_MODELS: dict = {}
+
+
+def _worker_data(root: str, domains):
+    from ncl.data import FrameArrays
+
+    key = (root, None if domains is None else tuple(domains))
+    if key not in _DATA:
+        _DATA.clear()
+        _DATA[key] = FrameArrays(root, domains=None if domains is None else list(domains))
+    return _DATA[key]
+
+
+def _worker_model(path: str):
+    from ncl.weights import load
+
+    if path not in _MODELS:
+        _MODELS[path] = load(path)
+    return _MODELS[path]
+
+
+def eval_cell(name: str, weights: str, root: str, domains, config: EvalConfig, seed: int, teacher: str | None) -> dict:
+    """Work item: :func:`ncl.evaluate.evaluate_seed` of the model in ``weights`` (labelled
+    ``name``) on seed ``seed``, the data and weights read from paths every worker sees."""
+    from ncl.evaluate import evaluate_seed
+
+    data = _worker_data(root, domains)
+    return evaluate_seed(name, _worker_model(weights), data, config, seed, _worker_model(teacher) if teacher else None)
+
+
+def weights_paths(methods, weights: str | None) -> dict[str, str]:
+    """The weights file (absolute) of each method as :func:`load_models` reads it."""
+    from ncl.models import canonical_name
+    from ncl.weights import shipped_path
+
+    out = {}
+    for m in methods:
+        m = canonical_name(m)
+        out[m] = str((Path(weights) / f"{m}.safetensors" if weights else shipped_path(m)).resolve())
+    return out
+
+
+def teacher_path(config: EvalConfig, paths: dict[str, str]) -> str | None:
+    """The ``pseudo`` label model's teacher as a weights file: an evaluated model's, else the
+    shipped weights or the file of that name (as :func:`ncl.evaluate.resolve_teacher` finds it)."""
+    from ncl.models import canonical_name
+    from ncl.weights import shipped_path
+
+    if config.labels.kind != "pseudo":
+        return None
+    name = config.labels.teacher
+    if name in paths:
+        return paths[name]
+    try:
+        canon = canonical_name(name)
+    except KeyError:
+        canon = None
+    if canon in paths:
+        return paths[canon]
+    path = shipped_path(name) if canon else Path(name)
+    if not path.is_file():
+        raise ConfigError(f"labels.teacher = {name!r}: no weights file {path}")
+    return str(path.resolve())
+
+
+def cell_runner(
+    paths: dict[str, str],
+    root: Path,
+    names,
+    config: EvalConfig,
+    execution: ExecutionConfig | None,
+    store: Path | None,
+    progress: bool = True,
+) -> Callable[[list[tuple[str, int]]], list[dict]]:
+    """The ``run_cells`` of :func:`ncl.evaluate.evaluate`: each (method, seed) a work item keyed
+    by the weights' and teacher's sha256, the data and the evaluation settings."""
+    from ncl_nav.experiments.provenance import file_sha256
+
+    teacher = teacher_path(config, paths)
+    data_key = {"record": data_record(root), "domains": names}
+    common = {
+        "version": EVAL_CELL_VERSION,
+        "data": data_key,
+        "eval": to_dict(config),
+        "teacher": file_sha256(teacher) if teacher else None,
+    }
+    shas = {n: file_sha256(p) for n, p in paths.items()}
+
+    def run(cells: list[tuple[str, int]]) -> list[dict]:
+        items = [
+            WorkItem(
+                json.loads(json.dumps({**common, "method": n, "weights": shas[n], "seed": s}, default=str)),
+                "ncl_nav.experiments.fss:eval_cell",
+                (n, paths[n], str(Path(root).resolve()), names, config, s, teacher),
+            )
+            for n, s in cells
+        ]
+        return run_items(items, execution, store=store, desc="cells", progress=progress)
+
+    return run
 
 
 def fss_eval(run: FssEval) -> dict:
@@ -381,8 +505,10 @@ def fss_eval(run: FssEval) -> dict:
     from ncl.evaluate import evaluate
     from ncl.tables import markdown
 
-    models, data, root = run.load()
-    report = evaluate(models, data, run.eval, log=logger(run.quiet))
+    models, data, root, names = run.load(run.execution.workers)
+    paths = weights_paths(run.methods, run.weights)
+    runner = cell_runner(paths, root, names, run.eval, run.execution, Path(run.out) / "cells", not run.quiet)
+    report = evaluate(models, data, run.eval, log=logger(run.quiet), run_cells=runner)
     report["data"] = data_record(root)
     report["adapt"] = to_dict(run.eval.adapt)
     out = Path(run.out)
@@ -416,6 +542,7 @@ class FssFigure(EvalInputs):
     )
     rows: int = field(default=4, metadata={"min": 1, "help": "frames (rows)"})
     seed: int = field(default=0, metadata={"min": 0, "help": "support-frame choice"})
+    workers: int = field(default=2, metadata={"min": 1, "help": "processes generating evaluation data on demand"})
     out: str = field(default="runs/fss/qualitative.png", metadata={"help": "output PNG"})
 
     def __post_init__(self):
@@ -433,7 +560,7 @@ def fss_figure(run: FssFigure) -> dict:
     """Write the figure; returns its summary (frames, out)."""
     from ncl.qualitative import fig5_figure, qualitative_figure
 
-    models, data, _ = run.load()
+    models, data, _, _ = run.load(run.workers)
     if run.layout == "fig5":
         return fig5_figure(*models.values(), data, run.out, rows=run.rows, seed=run.seed)
     return qualitative_figure(models, data, run.out, rows=run.rows, seed=run.seed)

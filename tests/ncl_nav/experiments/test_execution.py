@@ -200,3 +200,63 @@ def test_dataset_generate_on_ray_writes_the_same_bytes_as_locally(ray_cluster, t
     assert sorted(p.name for p in out.iterdir()) == local
     for name in local:
         assert (out / name).read_bytes() == (here / name).read_bytes(), name
+
+
+def _fss_eval(tiny_dataset, wdir, out, backend, workers):
+    from ncl.adapt import AdaptConfig
+    from ncl.evaluate import EvalConfig
+    from ncl_nav.experiments.fss import FssEval, fss_eval
+
+    run = FssEval(
+        methods=("ncl", "vision"),
+        data=str(tiny_dataset[0]),
+        weights=str(wdir),
+        threads=1,
+        quiet=True,
+        eval=EvalConfig(
+            shots=(1, 2), seeds=2, episodes_per_domain=1, queries=3, min_gap=2, adapt=AdaptConfig(epochs=2)
+        ),
+        execution=ExecutionConfig(backend=backend, workers=workers),
+        out=str(out),
+    )
+    return fss_eval(run)
+
+
+@pytest.fixture(scope="module")
+def tiny_weights(tmp_path_factory):
+    import torch
+
+    from ncl.models import build_model
+    from ncl.weights import save
+
+    wdir = tmp_path_factory.mktemp("weights")
+    toy = dict(width=64, height=48, channels=8, depth_dim=8, row_dim=4, heads=2, grid=2, hidden=8)
+    for i, m in enumerate(("ncl", "vision")):
+        torch.manual_seed(i)
+        save(build_model(m, **toy), wdir / f"{m}.safetensors")
+    return wdir
+
+
+def test_fss_eval_on_ray_writes_the_same_report_as_locally_and_resumes_from_its_cells(
+    ray_cluster, tiny_dataset, tiny_weights, tmp_path
+):
+    here = _fss_eval(tiny_dataset, tiny_weights, tmp_path / "one", "local", 1)  # in process, one thread
+    on_ray = _fss_eval(tiny_dataset, tiny_weights, tmp_path / "ray", "ray", 2)
+    same = [json.dumps(without_timing(r), sort_keys=True, default=str) for r in (here, on_ray)]
+    assert same[0] == same[1]
+    assert len(list((tmp_path / "ray" / "cells").glob("*.json"))) == 4  # 2 methods × 2 seeds
+    a, b = here["results"]["ncl"][1]["per_seed_miou"]
+    assert a != b  # the seeds' episodes differ: the comparison is not between two empty reports
+    # A rerun reads every cell back (an item that ran would have to load a model: break that).
+    import ncl_nav.experiments.fss as fss
+
+    def no_eval(*a, **k):
+        raise AssertionError("a stored cell was recomputed")
+
+    orig = fss.eval_cell
+    try:
+        fss.eval_cell = no_eval
+        again = _fss_eval(tiny_dataset, tiny_weights, tmp_path / "ray", "local", 1)
+    finally:
+        fss.eval_cell = orig
+    assert json.dumps(without_timing(again), sort_keys=True, default=str) == same[2]
