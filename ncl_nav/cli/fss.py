@@ -35,16 +35,14 @@ class TableRun:
 
 
 def cmd_pretrain(args: argparse.Namespace) -> None:
-    s = pretrain_method(from_args(PretrainRun, args))
-    emit(
-        args,
-        s,
-        [
-            f"wrote {s['out']} ({s['bytes'] / 1e6:.2f} MB) and its .json provenance: {s['seconds']:.0f} s, "
-            f"final loss {s['final_loss']:.4f}, train mIoU {100 * s['final_train_miou']:.2f}, "
-            f"params {s['trainable']}/{s['total']}"
-        ],
-    )
+    report = pretrain_method(from_args(PretrainRun, args))
+    lines = [
+        f"wrote {s['out']} ({s['bytes'] / 1e6:.2f} MB) and its .json provenance: {s['seconds']:.0f} s, "
+        f"final loss {s['final_loss']:.4f}, train mIoU {100 * s['final_train_miou']:.2f}, "
+        f"params {s['trainable']}/{s['total']}"
+        for s in report.get("runs", [report])
+    ]
+    emit(args, report, lines)
 
 
 def cmd_eval(args: argparse.Namespace) -> None:

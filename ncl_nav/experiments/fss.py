@@ -183,7 +183,8 @@ def _methods() -> list[str]:
 # -- fss pretrain --------------------------------------------------------------------------
 @dataclass(frozen=True, kw_only=True)
 class PretrainRun:
-    """``ncl-nav fss pretrain``: episodic meta-training of one method on the base domains."""
+    """``ncl-nav fss pretrain``: episodic meta-training of one method, or of several (``--method
+    ncl,vision``: one work item each on ``execution``'s backend), on the base domains."""
 
     pretrain: PretrainConfig = field(
         default_factory=PretrainConfig,
@@ -192,7 +193,8 @@ class PretrainRun:
                 "only": ("method", "steps", "batch", "shots", "lr", "seed"),
                 "help": {
                     "method": lambda: (
-                        f"registered method: {', '.join(_methods())} (<method>@<fusion> for a fusion variant)"
+                        f"registered method, or several comma-separated: {', '.join(_methods())} "
+                        "(<method>@<fusion> for a fusion variant)"
                     ),
                     "steps": "training steps (the shipped weights: 4000)",
                     "batch": "episodes per step",
@@ -207,7 +209,11 @@ class PretrainRun:
         metadata={"help": f"dataset directory (default: {STANDARD_DATA['base']['out']}, generated if missing)"},
     )
     domains: str | None = field(default=None, metadata={"help": "only these domains of the dataset (default: all)"})
-    threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads"})
+    threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads (one method, in this process)"})
+    execution: ExecutionConfig = field(
+        default_factory=ExecutionConfig,
+        metadata={"nested": {"help": {"workers": "methods pretrained at a time (processes of one torch thread)"}}},
+    )
     out: str | None = field(
         default=None,
         metadata={
@@ -221,41 +227,66 @@ class PretrainRun:
         from envs.config import check_bounds
 
         check_bounds(self)
-        _ = self.path  # an unknown method fails here, before any data is generated
+        if len(self.methods) > 1 and self.out and Path(self.out).suffix == ".safetensors":
+            raise ConfigError(f"--out {self.out} is one file but --method names {len(self.methods)}; give a directory")
+        _ = self.paths  # an unknown method fails here, before any data is generated
+
+    @property
+    def methods(self) -> list[str]:
+        """The canonical methods named by ``pretrain.method`` (comma-separated, duplicates once)."""
+        from ncl.models import canonical_name
+
+        names = [m.strip() for m in self.pretrain.method.split(",") if m.strip()]
+        if not names:
+            raise ConfigError(f"--method {self.pretrain.method!r} names no method; valid: {', '.join(_methods())}")
+        return list(dict.fromkeys(canonical_name(m) for m in names))
+
+    @property
+    def paths(self) -> dict[str, Path]:
+        """The weights file each method's run writes."""
+        out = {}
+        for name in self.methods:
+            path = Path(self.out) if self.out else Path(DEFAULT_WEIGHTS_DIR) / f"{name}.safetensors"
+            out[name] = path if path.suffix == ".safetensors" else path / f"{name}.safetensors"
+        return out
 
     @property
     def path(self) -> Path:
-        """The weights file this run writes."""
-        from ncl.models import canonical_name
-
-        name = canonical_name(self.pretrain.method)
-        out = Path(self.out) if self.out else Path(DEFAULT_WEIGHTS_DIR) / f"{name}.safetensors"
-        return out if out.suffix == ".safetensors" else out / f"{name}.safetensors"
+        """The weights file this run writes (its first method's)."""
+        return next(iter(self.paths.values()))
 
 
-def pretrain_method(run: PretrainRun) -> dict:
-    """Pretrain ``run.pretrain.method`` and write its weights + provenance; returns a summary."""
+def pretrain_weights(
+    method: str,
+    config: PretrainConfig,
+    root: str,
+    domains,
+    out: str,
+    quiet: bool = True,
+    note: str | None = None,
+    threads: int | None = None,
+) -> dict:
+    """Pretrain ``method`` on the dataset at ``root`` and write ``out`` + its provenance; the work
+    item of ``fss pretrain`` and ``fss tables``. Resumable: an interrupted run continues from its
+    checkpoint beside ``out``. Returns the summary."""
     import dataclasses
 
     import torch
 
     from ncl.data import FrameArrays
-    from ncl.models import canonical_name
     from ncl.train import pretrain
     from ncl.weights import save
 
-    method = canonical_name(run.pretrain.method)  # ncl@cmx → ncl; unknown names fail here
-    config = dataclasses.replace(run.pretrain, method=method)
-    out = run.path
-    torch.set_num_threads(run.threads)
-    root = Path(run.data) if run.data else standard_data("base", run.quiet)
-    data = FrameArrays(root, domains=run.domains, labels=False)
-    # Resumable: an interrupted run continues from its checkpoint beside the output.
+    if threads:
+        torch.set_num_threads(threads)
+    config = dataclasses.replace(config, method=method)
+    out = Path(out)
+    data = FrameArrays(root, domains=domains, labels=False)
     checkpoint = out.with_name(f".{out.stem}.checkpoint.pt")
     out.parent.mkdir(parents=True, exist_ok=True)
-    model, figures = pretrain(data, config, log=logger(run.quiet), checkpoint=checkpoint)
+    model, figures = pretrain(data, config, log=logger(quiet), checkpoint=checkpoint)
     trainable, total = model.parameter_counts()
-    save(model, out, pretrain_record(method, config, model, data, root, run.domains, figures))
+    save(model, out, pretrain_record(method, config, model, data, Path(root), domains, figures, note=note))
     return {
         "command": "fss pretrain",
         "out": str(out),
@@ -267,6 +298,38 @@ def pretrain_method(run: PretrainRun) -> dict:
         "trainable": trainable,
         "total": total,
     }
+
+
+def pretrain_items(
+    methods: dict[str, Path], config: PretrainConfig, root: Path, domains, note: str | None = None
+) -> list[WorkItem]:
+    """One work item per method (key: method, settings, data, output)."""
+    data = data_record(root)
+    return [
+        WorkItem(
+            json.loads(
+                json.dumps({"method": m, "pretrain": to_dict(config), "data": data, "out": str(p)}, default=str)
+            ),
+            "ncl_nav.experiments.fss:pretrain_weights",
+            (m, config, str(Path(root).resolve()), domains, str(Path(p).resolve()), True, note),
+        )
+        for m, p in methods.items()
+    ]
+
+
+def pretrain_method(run: PretrainRun) -> dict:
+    """Pretrain ``run``'s method(s) and write weights + provenance. One method: in this process
+    (progress log, ``threads``), its summary. Several: one work item each on ``run.execution``,
+    ``{"command", "runs": [summary, ...]}``."""
+    root = Path(run.data) if run.data else standard_data("base", run.quiet, run.execution.workers)
+    paths = run.paths
+    if len(paths) == 1:
+        ((method, out),) = paths.items()
+        return pretrain_weights(method, run.pretrain, str(root), run.domains, str(out), run.quiet, threads=run.threads)
+    items = pretrain_items(paths, run.pretrain, root, run.domains)
+    # No store: each weights file is the record, and a method's checkpoint resumes it.
+    runs = run_items(items, run.execution, desc="pretraining", progress=not run.quiet)
+    return {"command": "fss pretrain", "runs": runs}
 
 
 # -- fss eval ------------------------------------------------------------------------------
@@ -463,6 +526,32 @@ def teacher_path(config: EvalConfig, paths: dict[str, str]) -> str | None:
     return str(path.resolve())
 
 
+def cell_items(
+    paths: dict[str, str], root: Path, names, config: EvalConfig, cells: list[tuple[str, int]]
+) -> list[WorkItem]:
+    """One work item per (method, seed) cell of ``config``, keyed by the weights' and teacher's
+    sha256, the data and the evaluation settings (so a store reuses a cell only for the same
+    inputs)."""
+    from ncl_nav.experiments.provenance import file_sha256
+
+    teacher = teacher_path(config, paths)
+    common = {
+        "version": EVAL_CELL_VERSION,
+        "data": {"record": data_record(root), "domains": names},
+        "eval": to_dict(config),
+        "teacher": file_sha256(teacher) if teacher else None,
+    }
+    shas = {n: file_sha256(paths[n]) for n in dict.fromkeys(n for n, _ in cells)}
+    return [
+        WorkItem(
+            json.loads(json.dumps({**common, "method": n, "weights": shas[n], "seed": s}, default=str)),
+            "ncl_nav.experiments.fss:eval_cell",
+            (n, paths[n], str(Path(root).resolve()), names, config, s, teacher),
+        )
+        for n, s in cells
+    ]
+
+
 def cell_runner(
     paths: dict[str, str],
     root: Path,
@@ -472,29 +561,11 @@ def cell_runner(
     store: Path | None,
     progress: bool = True,
 ) -> Callable[[list[tuple[str, int]]], list[dict]]:
-    """The ``run_cells`` of :func:`ncl.evaluate.evaluate`: each (method, seed) a work item keyed
-    by the weights' and teacher's sha256, the data and the evaluation settings."""
-    from ncl_nav.experiments.provenance import file_sha256
-
-    teacher = teacher_path(config, paths)
-    data_key = {"record": data_record(root), "domains": names}
-    common = {
-        "version": EVAL_CELL_VERSION,
-        "data": data_key,
-        "eval": to_dict(config),
-        "teacher": file_sha256(teacher) if teacher else None,
-    }
-    shas = {n: file_sha256(p) for n, p in paths.items()}
+    """The ``run_cells`` of :func:`ncl.evaluate.evaluate`: its cells as one sweep of
+    :func:`cell_items` on ``execution``'s backend, kept in ``store``."""
 
     def run(cells: list[tuple[str, int]]) -> list[dict]:
-        items = [
-            WorkItem(
-                json.loads(json.dumps({**common, "method": n, "weights": shas[n], "seed": s}, default=str)),
-                "ncl_nav.experiments.fss:eval_cell",
-                (n, paths[n], str(Path(root).resolve()), names, config, s, teacher),
-            )
-            for n, s in cells
-        ]
+        items = cell_items(paths, root, names, config, cells)
         return run_items(items, execution, store=store, desc="cells", progress=progress)
 
     return run

@@ -24,8 +24,18 @@ from pathlib import Path
 from envs.config import ConfigError, to_dict
 from ncl.evaluate import EvalConfig
 from ncl.train import PretrainConfig
-from ncl_nav.experiments.fss import DEFAULT_WEIGHTS_DIR, FIG5_METHODS, STANDARD_DATA, eval_data, logger, standard_data
-from ncl_nav.experiments.provenance import data_record, file_sha256, pretrain_record
+from ncl_nav.experiments.execution import ExecutionConfig, run_items
+from ncl_nav.experiments.fss import (
+    DEFAULT_WEIGHTS_DIR,
+    FIG5_METHODS,
+    STANDARD_DATA,
+    cell_items,
+    eval_data,
+    logger,
+    pretrain_items,
+    standard_data,
+)
+from ncl_nav.experiments.provenance import data_record, file_sha256
 
 #: PretrainConfig fields that must agree for weights to be reused in a table (not method / log_every).
 _PRETRAIN_KEYS = ("steps", "batch", "shots", "lr", "weight_decay", "warmup", "flip", "jitter", "seed")
@@ -144,7 +154,18 @@ class TablesRun:
             "a table; a table is written once every row is evaluated or stored in <out>/.rows"
         },
     )
-    threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads"})
+    threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads (in this process)"})
+    execution: ExecutionConfig = field(
+        default_factory=ExecutionConfig,
+        metadata={
+            "nested": {
+                "help": {
+                    "workers": "pretraining runs and (method, seed) evaluation cells at a time (local: processes of "
+                    "one torch thread; ray: CPUs of a local cluster)"
+                }
+            }
+        },
+    )
     out: str = field(default="runs/fss/tables", metadata={"help": "directory for <table>.md and <table>.json"})
     quiet: bool = field(default=False, metadata={"help": "no progress output"})
 
@@ -246,6 +267,7 @@ class WeightStore:
         self.base_record = data_record(base_root) if manifest else None
         self._base_data = None
         self.used: dict[str, dict] = {}
+        self.pretrained: set[str] = set()  # methods this run pretrained
 
     def plan(self, name: str) -> dict:
         """Where ``name``'s weights would come from: {"source", "path", "why"} (loads no data)."""
@@ -275,18 +297,19 @@ class WeightStore:
         from ncl.models import variant_name
         from ncl.weights import load, provenance
 
+        if self.plan(name)["source"] == "pretrain":
+            self.pretrain_missing([name], ExecutionConfig(workers=1))
         where = self.plan(name)
-        if where["source"] == "pretrain":
-            model = self._pretrain(name, Path(where["path"]))
-        else:
-            model = load(where["path"])
-            if variant_name(model.config) != name:
-                raise ConfigError(f"{where['path']} holds a {variant_name(model.config)!r} model, not {name!r}")
-            if where["source"] == "weights-dir" and where["why"]:
-                raise ConfigError(
-                    f"{where['path']} was {where['why']}; pass matching --steps/--batch/..., "
-                    "another --weights-dir, or delete it"
-                )
+        model = load(where["path"])
+        if variant_name(model.config) != name:
+            raise ConfigError(f"{where['path']} holds a {variant_name(model.config)!r} model, not {name!r}")
+        if where["source"] == "weights-dir" and where["why"]:
+            raise ConfigError(
+                f"{where['path']} was {where['why']}; pass matching --steps/--batch/..., "
+                "another --weights-dir, or delete it"
+            )
+        if name in self.pretrained:  # written by this run
+            where = {**where, "source": "pretrain"}
         cfg = model.config
         if self.resolution and ((cfg.width, cfg.height) != tuple(self.resolution) or cfg.num_beams != self.beams):
             raise ConfigError(
@@ -303,10 +326,10 @@ class WeightStore:
         }
         return model
 
-    def _pretrain(self, name: str, out: Path):
+    def base(self) -> Path:
+        """The pretraining data (the standard base set generated if none was given), checked
+        against the evaluation data's resolution."""
         from ncl.data import FrameArrays
-        from ncl.train import PretrainConfig, pretrain
-        from ncl.weights import save
 
         if self._base_data is None:
             root = self.base_root = self.base_root or standard_data("base", self.quiet)
@@ -318,24 +341,22 @@ class WeightStore:
                     f"{self._base_data.resolution[1]} but the evaluation data "
                     f"{self.resolution[0]}x{self.resolution[1]}; generate both at one resolution"
                 )
-        config = PretrainConfig(method=name, **self.want)
-        self.log(f"pretraining {name} ({config.steps} steps × {config.batch} episodes) → {out}")
-        model, figures = pretrain(self._base_data, config, log=self.log)
-        save(
-            model,
-            out,
-            pretrain_record(
-                name,
-                config,
-                model,
-                self._base_data,
-                self.base_root,
-                self.base_domains,
-                figures,
-                note="pretrained on demand by `ncl-nav fss tables`",
-            ),
+        return self.base_root
+
+    def pretrain_missing(self, names, execution: ExecutionConfig | None) -> None:
+        """Pretrain every one of ``names`` that has no usable weights, as one sweep of work items
+        (one per method) on ``execution``'s backend, into ``weights_dir``."""
+        todo = {n: Path(self.plan(n)["path"]) for n in names if self.plan(n)["source"] == "pretrain"}
+        if not todo:
+            return
+        root = self.base()
+        config = PretrainConfig(**self.want)
+        self.log(f"pretraining {', '.join(todo)} ({config.steps} steps × {config.batch} episodes each)")
+        items = pretrain_items(
+            todo, config, root, self.base_domains, note="pretrained on demand by `ncl-nav fss tables`"
         )
-        return model
+        run_items(items, execution, desc="pretraining", progress=not self.quiet)
+        self.pretrained.update(todo)
 
 
 @dataclass
@@ -419,7 +440,7 @@ def run_tables(run: TablesRun) -> dict:
     import torch
 
     from ncl.data import FrameArrays
-    from ncl.evaluate import SUPPORTS, evaluate, sample_episodes
+    from ncl.evaluate import SUPPORTS, assemble, check_models, sample_episodes
     from ncl.tables import TABLES, paper_row, table_markdown
 
     s = _setup(run)
@@ -453,15 +474,18 @@ def run_tables(run: TablesRun) -> dict:
                 f"{m} is outside --methods but has no weights in {run.weights_dir}; pretrain it first "
                 "(a run without --methods, or with it among --methods)"
             )
+    store.pretrain_missing([m for m in s.methods if chosen(m)], run.execution)
     models = {m: store.get(m) for m in s.methods}
     base_eval = s.base_eval
     cache: dict[tuple, dict] = {}  # (method, support, yaw, yaw_frames) → {shot: row}
     episodes_per_seed = len(sample_episodes(data, base_eval, 0))
 
     # Every evaluated row is also stored under <out>/.rows (keyed by the model's weights, the data
-    # and the evaluation settings), so an interrupted run resumes and two runs can share the work.
+    # and the evaluation settings), so an interrupted run resumes and two runs can share the work;
+    # the (method, seed) cells behind them are stored under <out>/.cells as they finish.
     row_dir = Path(run.out) / ".rows"
     shas = {m: file_sha256(store.used[m]["path"]) for m in s.methods}
+    paths = {m: str(Path(store.used[m]["path"]).resolve()) for m in s.methods}
     data_key = json.loads(json.dumps({"root": str(root), "domains": names, "record": data_record(root)}))
 
     def stored(name: str, k: int, support: str, yaw: float) -> Path:
@@ -469,7 +493,10 @@ def run_tables(run: TablesRun) -> dict:
         digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:24]
         return row_dir / f"{name.replace('/', '_')}-{digest}.json"
 
-    def rows_for(name: str, shots, support: str = "same", yaw: float = 0.0) -> dict:
+    pending: dict[tuple, set] = {}  # rows still to evaluate: (name, support, yaw) → shot counts
+
+    def rows_for(name: str, shots, support: str = "same", yaw: float = 0.0) -> dict | None:
+        """The stored or cached rows; None (and the row noted in ``pending``) while one is missing."""
         key = (name, support, yaw, base_eval.yaw_frames if yaw else "all")
         have = cache.setdefault(key, {})
         for k in shots:
@@ -478,90 +505,126 @@ def run_tables(run: TablesRun) -> dict:
                 have[k] = json.loads(path.read_text())
         missing = tuple(k for k in shots if k not in have)
         if missing:
-            config = dataclasses.replace(base_eval, shots=missing, support=support, yaw_offset_deg=yaw)
-            log(f"evaluating {name}: {','.join(map(str, missing))}-shot, support {support}, yaw {yaw:g}°")
-            rep = evaluate({name: models[name]}, data, config, log=log)
-            have.update(rep["results"][name])
-            row_dir.mkdir(parents=True, exist_ok=True)
-            for k in missing:
+            pending.setdefault((name, support, yaw), set()).update(missing)  # tables share rows: all shots
+            return None
+        return {str(k): have[k] for k in shots}
+
+    def evaluate_pending() -> None:
+        """Every pending row's cells as one sweep on ``run.execution``; rows assembled and stored."""
+        groups = [
+            (
+                (name, support, yaw),
+                dataclasses.replace(base_eval, shots=tuple(sorted(k)), support=support, yaw_offset_deg=yaw),
+            )
+            for (name, support, yaw), k in pending.items()
+        ]
+        items, spans = [], []
+        for (name, support, yaw), config in groups:
+            check_models({name: models[name]}, data, config)
+            log(f"evaluating {name}: {','.join(map(str, config.shots))}-shot, support {support}, yaw {yaw:g}°")
+            cells = [(name, seed) for seed in range(config.seeds)]
+            spans.append((len(items), cells))
+            items += cell_items(paths, root, names, config, cells)
+        log(f"{len(groups)} rows: {len(items)} (method, seed) cells on {run.execution.backend}")
+        outs = run_items(items, run.execution, store=Path(run.out) / ".cells", desc="cells", progress=not run.quiet)
+        row_dir.mkdir(parents=True, exist_ok=True)
+        for ((name, support, yaw), config), (start, cells) in zip(groups, spans):
+            rep = assemble({name: models[name]}, data, config, dict(zip(cells, outs[start : start + len(cells)])))
+            key = (name, support, yaw, base_eval.yaw_frames if yaw else "all")
+            cache.setdefault(key, {}).update(rep["results"][name])
+            for k in config.shots:
                 path = stored(name, k, support, yaw)
                 tmp = path.with_suffix(".tmp")
-                tmp.write_text(json.dumps(have[k]) + "\n")
+                tmp.write_text(json.dumps(cache[key][k]) + "\n")
                 tmp.replace(path)
-        return {str(k): have[k] for k in shots}
+        pending.clear()
 
     machine = f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.system()} {platform.release()}"
     out = Path(run.out)
     out.mkdir(parents=True, exist_ok=True)
     written, texts = {}, []
     yaw_offsets = list(run.yaw_offsets)
-    for t in s.tables:
-        spec = TABLES[t]
-        settings = ["same"] if spec.kind == "plain" else yaw_offsets if spec.kind == "yaw" else list(SUPPORTS)
-        rows, table_start, left = [], time.perf_counter(), []
-        for name, label in s.rows_of[t]:
-            if not chosen(name):
-                wanted = (
-                    [(k, "same", 0.0) for k in s.shots_of[t]]
-                    if spec.kind == "plain"
-                    else [(1, "same", y) for y in yaw_offsets]
-                    if spec.kind == "yaw"
-                    else [(1, sup, 0.0) for sup in SUPPORTS]
+
+    def write_tables(final: bool) -> None:
+        """Each table from its rows; the first pass (``final`` False) only notes the missing rows
+        in ``pending``."""
+        for t in s.tables:
+            spec = TABLES[t]
+            settings = ["same"] if spec.kind == "plain" else yaw_offsets if spec.kind == "yaw" else list(SUPPORTS)
+            rows, left = [], []
+            for name, label in s.rows_of[t]:
+                if not chosen(name):
+                    wanted = (
+                        [(k, "same", 0.0) for k in s.shots_of[t]]
+                        if spec.kind == "plain"
+                        else [(1, "same", y) for y in yaw_offsets]
+                        if spec.kind == "yaw"
+                        else [(1, sup, 0.0) for sup in SUPPORTS]
+                    )
+                    if not all(stored(name, *w).is_file() for w in wanted):
+                        left.append(name)  # another process's row, not stored yet
+                        continue
+                if spec.kind == "plain":
+                    results = {"same": rows_for(name, s.shots_of[t])}
+                elif spec.kind == "yaw":
+                    results = {str(y): rows_for(name, (1,), yaw=y) for y in yaw_offsets}
+                else:
+                    results = {sup: rows_for(name, (1,), support=sup) for sup in SUPPORTS}
+                rows.append(
+                    {
+                        "method": name,
+                        "label": label,
+                        "results": results,
+                        "paper": paper_row(name, t) if spec.kind == "plain" else None,
+                        "weights": store.used[name],
+                    }
                 )
-                if not all(stored(name, *w).is_file() for w in wanted):
-                    left.append(name)  # another process's row, not stored yet
-                    continue
-            if spec.kind == "plain":
-                results = {"same": rows_for(name, s.shots_of[t])}
-            elif spec.kind == "yaw":
-                results = {str(y): rows_for(name, (1,), yaw=y) for y in yaw_offsets}
-            else:
-                results = {sup: rows_for(name, (1,), support=sup) for sup in SUPPORTS}
-            rows.append(
-                {
-                    "method": name,
-                    "label": label,
-                    "results": results,
-                    "paper": paper_row(name, t) if spec.kind == "plain" else None,
-                    "weights": store.used[name],
-                }
-            )
-        if left:
-            log(f"{t}: not written; rows {', '.join(left)} are outside --methods and not stored yet")
-            continue
-        report = {
-            "table": t,
-            "spec": {**dataclasses.asdict(spec), "shots": list(s.shots_of[t])},
-            "fusion_mode": run.fusion,
-            "settings": settings,
-            "rows": rows,
-            "protocol": {
-                "data": f"{data_record(root)['path']} ({', '.join(sorted(set(data.domain.tolist())))}, "
-                f"{len(data)} frames)",
-                "seeds": base_eval.seeds,
-                "episodes_per_seed": episodes_per_seed,
-                "queries_per_episode": base_eval.queries,
-                "epochs": base_eval.adapt.epochs,
-                "adapt": to_dict(base_eval.adapt),
-                "support_draw": s.draw,
-                "min_gap": base_eval.min_gap,
-                "seed": base_eval.seed,
-                "yaw_frames": base_eval.yaw_frames,
-                "threads": run.threads,
-                "machine": machine,
-                "eval_seconds": round(time.perf_counter() - table_start, 1),
-                "pretrain_steps": run.pretrain.steps,
-                "pretrain_batch": run.pretrain.batch,
-                "pretrain": run.want,
-            },
-            "data": data_record(root),
-            "base_data": store.base_record,
-        }
-        text = table_markdown(report)
-        (out / f"{t}.md").write_text(text + "\n")
-        (out / f"{t}.json").write_text(json.dumps(report, indent=2) + "\n")
-        written[t] = {"md": str(out / f"{t}.md"), "json": str(out / f"{t}.json")}
-        texts.append(text)
+            if not final:
+                continue
+            if left:
+                log(f"{t}: not written; rows {', '.join(left)} are outside --methods and not stored yet")
+                continue
+            report = {
+                "table": t,
+                "spec": {**dataclasses.asdict(spec), "shots": list(s.shots_of[t])},
+                "fusion_mode": run.fusion,
+                "settings": settings,
+                "rows": rows,
+                "protocol": {
+                    "data": f"{data_record(root)['path']} ({', '.join(sorted(set(data.domain.tolist())))}, "
+                    f"{len(data)} frames)",
+                    "seeds": base_eval.seeds,
+                    "episodes_per_seed": episodes_per_seed,
+                    "queries_per_episode": base_eval.queries,
+                    "epochs": base_eval.adapt.epochs,
+                    "adapt": to_dict(base_eval.adapt),
+                    "support_draw": s.draw,
+                    "min_gap": base_eval.min_gap,
+                    "seed": base_eval.seed,
+                    "yaw_frames": base_eval.yaw_frames,
+                    "threads": 1 if run.execution.workers > 1 or run.execution.backend == "ray" else run.threads,
+                    "workers": f"{run.execution.backend}, {run.execution.workers}",
+                    "machine": machine,
+                    "eval_seconds": round(sweep_seconds, 1),
+                    "pretrain_steps": run.pretrain.steps,
+                    "pretrain_batch": run.pretrain.batch,
+                    "pretrain": run.want,
+                },
+                "data": data_record(root),
+                "base_data": store.base_record,
+            }
+            text = table_markdown(report)
+            (out / f"{t}.md").write_text(text + "\n")
+            (out / f"{t}.json").write_text(json.dumps(report, indent=2) + "\n")
+            written[t] = {"md": str(out / f"{t}.md"), "json": str(out / f"{t}.json")}
+            texts.append(text)
+
+    write_tables(final=False)
+    t0 = time.perf_counter()
+    if pending:
+        evaluate_pending()
+    sweep_seconds = time.perf_counter() - t0
+    write_tables(final=True)
     summary = {"command": "fss tables", "tables": written, "weights": store.used, "out": str(out), "markdown": texts}
     if run.figure:
         from ncl.qualitative import fig5_figure

@@ -97,6 +97,22 @@ def test_pretrain_then_eval(tiny_dataset, tmp_path, capsys):
     assert "1-shot mIoU" in table and "| CMX | panet |" in table and "Chair-leg recall" in table
 
 
+def test_pretrain_several_methods_in_one_sweep_gives_the_weights_of_separate_runs(tiny_dataset, tmp_path, capsys):
+    root, _ = tiny_dataset
+    common = ["--data", str(root), "--steps", "2", "--batch", "2", "--quiet", "--json"]
+    assert (
+        main(["fss", "pretrain", "--method", "vision", "--threads", "1", "--out", str(tmp_path / "one"), *common]) == 0
+    )
+    capsys.readouterr()
+    argv = ["fss", "pretrain", "--method", "vision,panet", "--workers", "2", "--out", str(tmp_path / "two"), *common]
+    assert main(argv) == 0
+    report = _last_json(capsys)
+    assert [r["method"] for r in report["runs"]] == ["vision", "panet"]
+    assert (tmp_path / "two" / "panet.safetensors").is_file()
+    one, two = (tmp_path / d / "vision.safetensors" for d in ("one", "two"))
+    assert one.read_bytes() == two.read_bytes()  # a work item trains exactly what a single run does
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -104,6 +120,7 @@ def test_pretrain_then_eval(tiny_dataset, tmp_path, capsys):
         (["fss", "eval", "--shots", "0"], "--shots"),
         (["fss", "eval", "--shots", "one"], "comma-separated"),
         (["fss", "pretrain", "--method", "cwtt"], "valid: "),
+        (["fss", "pretrain", "--method", "ncl,vision", "--out", "x.safetensors"], "give a directory"),
         (["fss", "eval", "--weights", "/nonexistent", "--data", "/nonexistent"], "does not exist"),
         (["fss", "eval", "--queries", "0"], "queries = 0"),
         (["fss", "eval", "--epochs", "-3"], "epochs = -3"),
