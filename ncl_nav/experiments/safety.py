@@ -23,7 +23,7 @@ from envs.domains import Domain, resolve_domains
 from envs.sensor_presets import SENSOR_PRESETS
 from ncl_nav import MAX_EPISODE_STEPS
 from ncl_nav.experiments.episodes import episode_plan, run_episodes, suite_plan
-from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, run_items
+from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, key_text, run_items
 from ncl_nav.experiments.gauntlet import load_suite
 from ncl_nav.experiments.provenance import file_sha256, run_record
 from ncl_nav.experiments.reports import write_report
@@ -231,49 +231,91 @@ def safety_matrix(
     (:mod:`~ncl_nav.experiments.execution`: a process pool or Ray); with ``resume_dir`` each
     finished one is stored there and reused by a rerun with the same settings (policy file,
     episodes, limits)."""
+    (report,) = safety_matrices(
+        [(policies, perceptions)],
+        shields,
+        episodes,
+        domains,
+        seed,
+        execution,
+        max_steps,
+        sensors,
+        suite,
+        resume_dir,
+        progress,
+    )
+    return report
+
+
+def safety_matrices(
+    specs: Sequence[tuple[Mapping[str, str | Path | None], Sequence[str]]],
+    shields: Sequence[str] = SHIELD_MODES,
+    episodes: int = 200,
+    domains="novel",
+    seed: int = 0,
+    execution: ExecutionConfig | None = None,
+    max_steps: int = MAX_EPISODE_STEPS,
+    sensors: str | None = None,
+    suite: dict | None = None,
+    resume_dir: str | Path | None = None,
+    progress: bool = False,
+) -> list[dict]:
+    """:func:`safety_matrix` of each ``(policies, perceptions)`` of ``specs`` (e.g. one per
+    training seed) with every configuration of all of them in one sweep, so the workers stay busy
+    across the specs; one report per spec."""
     resolved = tuple(resolve_domains(domains)) if suite is None else ()
-    items, order = [], []
-    for p in perceptions:
-        pol = policies.get(p, policies.get("*"))
-        for s in shields:
-            key = {
-                "version": RESULTS_VERSION,
-                "policy": policy_identity(pol),
-                "perception": p,
-                "perception_weights": _perception_key(p),
-                "shield": s,
-                "episodes": suite["episodes"] if suite else episodes,
-                "domains": [dataclasses.asdict(d) for d in resolved],
-                "seed": seed,
-                "max_steps": max_steps,
-                "sensors": sensors,
-            }
-            key = json.loads(json.dumps(key, default=str))
-            # Files by absolute path: a Ray worker's working directory is not the driver's.
-            pol_arg = str(Path(pol).resolve()) if pol and Path(str(pol)).is_file() else pol
-            p_arg = str(Path(p).resolve()) if Path(p).suffix == ".safetensors" and Path(p).is_file() else p
-            args = (pol_arg, p_arg, s, episodes, resolved, seed, 1, max_steps, None, sensors)
-            items.append(WorkItem(key, "ncl_nav.experiments.safety:evaluate_policy", (*args, suite, progress)))
-            order.append((p, s))
-    outs = run_items(items, execution, store=resume_dir, desc="configurations", progress=progress and len(items) > 1)
-    # The episodes are the result; the figures follow the current statistics code.
-    results = {k: {**r, "summary": summarise(r["episodes"])} for k, r in zip(order, outs)}
-    runs = [results[(p, s)] for p in perceptions for s in shields]
+    items, orders = [], []
+    for policies, perceptions in specs:
+        order = []
+        for p in perceptions:
+            pol = policies.get(p, policies.get("*"))
+            for s in shields:
+                key = {
+                    "version": RESULTS_VERSION,
+                    "policy": policy_identity(pol),
+                    "perception": p,
+                    "perception_weights": _perception_key(p),
+                    "shield": s,
+                    "episodes": suite["episodes"] if suite else episodes,
+                    "domains": [dataclasses.asdict(d) for d in resolved],
+                    "seed": seed,
+                    "max_steps": max_steps,
+                    "sensors": sensors,
+                }
+                key = json.loads(json.dumps(key, default=str))
+                # Files by absolute path: a Ray worker's working directory is not the driver's.
+                pol_arg = str(Path(pol).resolve()) if pol and Path(str(pol)).is_file() else pol
+                p_arg = str(Path(p).resolve()) if Path(p).suffix == ".safetensors" and Path(p).is_file() else p
+                args = (pol_arg, p_arg, s, episodes, resolved, seed, 1, max_steps, None, sensors)
+                items.append(WorkItem(key, "ncl_nav.experiments.safety:evaluate_policy", (*args, suite, progress)))
+                order.append((p, s))
+        orders.append(order)
+    # A configuration two specs share (a seed's policy in both protocols) runs once.
+    unique = list({key_text(it.key): it for it in items}.values())
+    done = run_items(unique, execution, store=resume_dir, desc="configurations", progress=progress and len(unique) > 1)
+    by_key = {key_text(it.key): r for it, r in zip(unique, done)}
+    outs = [by_key[key_text(it.key)] for it in items]
     if suite is not None:
         label = suite.get("suite", "suite")
     else:
         label = domains if isinstance(domains, str) else ",".join(d.name for d in resolved)
-    report = {
-        "episodes": len(suite["episodes"]) if suite else episodes,
-        "domains": label,
-        "suite": None if suite is None else {k: suite.get(k) for k in ("suite", "version", "command")},
-        "seed": seed,
-        "max_steps": max_steps,
-        "sensors": sensors or "each policy's own",
-        "runs": runs,
-    }
-    add_breakdowns(report)
-    return report
+    reports, at = [], 0
+    for (_, perceptions), order in zip(specs, orders):
+        # The episodes are the result; the figures follow the current statistics code.
+        results = {k: {**r, "summary": summarise(r["episodes"])} for k, r in zip(order, outs[at : at + len(order)])}
+        at += len(order)
+        report = {
+            "episodes": len(suite["episodes"]) if suite else episodes,
+            "domains": label,
+            "suite": None if suite is None else {k: suite.get(k) for k in ("suite", "version", "command")},
+            "seed": seed,
+            "max_steps": max_steps,
+            "sensors": sensors or "each policy's own",
+            "runs": [results[(p, s)] for p in perceptions for s in shields],
+        }
+        add_breakdowns(report)
+        reports.append(report)
+    return reports
 
 
 def add_breakdowns(report: dict) -> None:

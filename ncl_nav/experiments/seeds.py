@@ -113,7 +113,7 @@ def _value(summary: dict, key: str) -> float:
 
 def run_seeds(config: SeedsConfig) -> dict:
     """Run every seed's configurations, then aggregate; writes ``seeds.md`` and ``seeds.json``."""
-    from ncl_nav.experiments.safety import safety_matrix
+    from ncl_nav.experiments.safety import safety_matrices
 
     suite = load_suite(config.suite) if config.suite not in (None, "none") else None
     for pol in (*config.policies, *(p for ps in config.own_map().values() for p in ps)):
@@ -131,14 +131,16 @@ def run_seeds(config: SeedsConfig) -> dict:
         progress=True,
     )
     t0 = time.perf_counter()
-    rows = []
-    for i, pol in enumerate(config.policies):
-        report = safety_matrix({"*": pol}, config.perceptions, **common)
-        rows += [{"protocol": "a", "seed_index": i, "policy": str(pol), **r} for r in report["runs"]]
+    # Every seed's configurations in one sweep: (protocol, seed index, policy, spec) per matrix.
+    specs = [("a", i, pol, ({"*": pol}, config.perceptions)) for i, pol in enumerate(config.policies)]
     for perception, pols in config.own_map().items():
-        for i, pol in enumerate(pols):
-            report = safety_matrix({perception: pol}, (perception,), **common)
-            rows += [{"protocol": "b", "seed_index": i, "policy": str(pol), **r} for r in report["runs"]]
+        specs += [("b", i, pol, ({perception: pol}, (perception,))) for i, pol in enumerate(pols)]
+    reports = safety_matrices([spec for *_, spec in specs], **common)
+    rows = [
+        {"protocol": protocol, "seed_index": i, "policy": str(pol), **r}
+        for (protocol, i, pol, _), report in zip(specs, reports)
+        for r in report["runs"]
+    ]
     aggregates = []
     groups = dict.fromkeys((r["protocol"], r["perception"], r["shield"]) for r in rows)
     for protocol, perception, shield in groups:
