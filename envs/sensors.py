@@ -14,7 +14,12 @@ Conventions (also written into every dataset manifest):
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import importlib.util
 import math
+import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +27,7 @@ import pybullet as p
 
 from envs import semantics as sem
 from envs.camera_effects import Imager, downsample_labels, linear_depth
+from envs.config import ConfigError
 from envs.specs import CameraConfig, LidarConfig
 
 # Label downsampling ties (supersampled renders): obstacles win over floor, thin legs over all.
@@ -55,16 +61,73 @@ class Lighting:
     shadows: bool = False
 
 
+#: PyBullet renderers a camera can use: the CPU TinyRenderer, or OpenGL through the EGL plug-in.
+RENDERERS = ("tiny", "egl")
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence C-level stdout (the EGL plug-in prints its GL strings there, which would corrupt a
+    command's ``--json`` output)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def load_egl(client: int) -> bool:
+    """Load PyBullet's EGL renderer plug-in (headless OpenGL: a GPU's driver, or Mesa's llvmpipe
+    on the CPU) into ``client``; False where it cannot load."""
+    spec = importlib.util.find_spec("eglRenderer")
+    try:
+        with _quiet_stdout():
+            if spec is not None and spec.origin:
+                plugin = p.loadPlugin(spec.origin, "_eglRendererPlugin", physicsClientId=client)
+            else:
+                plugin = p.loadPlugin("eglRendererPlugin", physicsClientId=client)
+    except Exception:  # noqa: BLE001 - pybullet raises a bare error where the library is missing
+        return False
+    return plugin >= 0
+
+
+@functools.cache
+def egl_available() -> bool:
+    """Whether the EGL plug-in loads on this machine (tried once per process, in a scratch client)."""
+    client = p.connect(p.DIRECT)
+    try:
+        return load_egl(client)
+    finally:
+        disconnect(client)
+
+
+def disconnect(client: int) -> None:
+    """Disconnect ``client`` (quietly: the EGL plug-in says goodbye on stdout)."""
+    with _quiet_stdout():
+        p.disconnect(client)
+
+
 class Camera:
-    """Renders RGB and per-pixel class labels with PyBullet's CPU TinyRenderer.
+    """Renders RGB and per-pixel class labels with PyBullet's CPU TinyRenderer, or with OpenGL
+    through the EGL plug-in (``renderer="egl"``, loaded into the client by the caller:
+    :func:`load_egl`). Both rasterise the same scene; their pixels differ slightly (shading,
+    anti-aliasing of edges), so figures are comparable only within one renderer.
 
     With a supersampling imaging pipeline the render is ``supersample`` times larger and the
     :class:`~envs.camera_effects.Imager` integrates it into the output pixels (a 1-cm leg becomes
     a blended, partly visible column); labels take the majority class of each pixel's sub-pixels.
     """
 
-    def __init__(self, client: int, config: CameraConfig | None = None):
-        self.client = client
+    def __init__(self, client: int, config: CameraConfig | None = None, renderer: str = "tiny"):
+        if renderer not in RENDERERS:
+            raise ConfigError(f"renderer = {renderer!r} is not one of: {', '.join(RENDERERS)}")
+        self.client, self.renderer = client, renderer
+        self._egl_started = False
         self.config = config or CameraConfig()
         c = self.config
         self._proj = p.computeProjectionMatrixFOV(c.vfov_deg, c.width / c.height, c.near, c.far)
@@ -121,12 +184,16 @@ class Camera:
 
     def _capture(self, width: int, height: int, pose, light: Lighting):
         """PyBullet's (width, height, rgba, depth buffer, segmentation) at this resolution."""
+        if self.renderer == "egl" and not self._egl_started:  # its first frame prints the GL vendor
+            self._egl_started = True
+            with _quiet_stdout():
+                return self._capture(width, height, pose, light)
         return p.getCameraImage(
             width,
             height,
             self.view_matrix(*pose),
             self._proj,
-            renderer=p.ER_TINY_RENDERER,
+            renderer=p.ER_BULLET_HARDWARE_OPENGL if self.renderer == "egl" else p.ER_TINY_RENDERER,
             shadow=int(light.shadows),
             lightDirection=list(light.direction),
             lightColor=list(light.color),

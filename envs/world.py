@@ -9,7 +9,9 @@ controller updated every physics step.
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
+import warnings
 from dataclasses import dataclass
 
 import cv2
@@ -22,7 +24,7 @@ from envs.config import ConfigError
 from envs.objects import spawn
 from envs.robot import Robot, configure_physics
 from envs.sensor_presets import lidar_preset
-from envs.sensors import Camera, Lidar
+from envs.sensors import RENDERERS, Camera, Lidar, disconnect, load_egl
 from envs.specs import CameraConfig, LidarConfig, RobotConfig
 
 _SHAPE_ARRAY_MAX = 16
@@ -60,8 +62,27 @@ def _domain_lidar(domain, configured: LidarConfig) -> LidarConfig:
     return lidar
 
 
+_EGL_WARNED = False
+
+
+def _warn_no_egl() -> None:
+    global _EGL_WARNED
+    if not _EGL_WARNED:  # once per process: a vector env builds a world per building
+        warnings.warn(
+            "renderer = 'egl': PyBullet's eglRendererPlugin could not load here (no EGL library or driver); "
+            "rendering with the TinyRenderer instead",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        _EGL_WARNED = True
+
+
 class World:
-    """One building, one robot, one camera and one lidar in a private PyBullet client."""
+    """One building, one robot, one camera and one lidar in a private PyBullet client.
+
+    ``renderer`` is the camera's: ``"tiny"`` (PyBullet's CPU TinyRenderer, the default) or
+    ``"egl"`` (OpenGL through the EGL plug-in; :attr:`renderer` says which one is in use, as it
+    falls back to the TinyRenderer with a warning where the plug-in cannot load)."""
 
     def __init__(
         self,
@@ -71,7 +92,10 @@ class World:
         robot: RobotConfig | None = None,
         physics_hz: int = 240,
         control_hz: int = 10,
+        renderer: str = "tiny",
     ):
+        if renderer not in RENDERERS:
+            raise ConfigError(f"renderer = {renderer!r} is not one of: {', '.join(RENDERERS)}")
         if physics_hz % control_hz:
             raise ValueError(f"physics_hz ({physics_hz}) must be a multiple of control_hz ({control_hz})")
         if building.domain.lidar.preset is not None:  # this domain's robots carry another scanner
@@ -80,6 +104,11 @@ class World:
         self.physics_hz, self.control_hz = physics_hz, control_hz
         self.client = p.connect(p.DIRECT)
         configure_physics(self.client, physics_hz)
+        if renderer == "egl" and not load_egl(self.client):
+            _warn_no_egl()
+            renderer = "tiny"
+        self.renderer = renderer  # the one in use: "egl" falls back to "tiny" where it cannot load
+        self._tmp: str | None = None  # mesh files the EGL plug-in loads
         self._classes: dict[int, list[int]] = {}
         self.floor_bodies: set[int] = set()
         self.last_contacts: dict[tuple[int, int], tuple[float, float]] = {}  # of the last step()
@@ -88,7 +117,7 @@ class World:
         self.object_bodies = [self._add(*spawn(self.client, o)) for o in building.objects]
         self.robot = Robot(self.client, robot)
         self._add(self.robot.body, [sem.ROBOT] * 6)
-        self.camera = Camera(self.client, camera)
+        self.camera = Camera(self.client, camera, renderer=self.renderer)
         half = tuple(0.5 * v for v in self.robot.config.footprint)
         self.lidar = Lidar(self.client, lidar, footprint_half=half)
         self.lidar.set_misregistration(building.lidar_yaw_offset, building.lidar_offset_xy)
@@ -113,15 +142,30 @@ class World:
         r = surface.rect
         verts = [[r.x0, r.y0, z], [r.x1, r.y0, z], [r.x1, r.y1, z], [r.x0, r.y1, z]]
         uvs = [[x / tex.metres, y / tex.metres] for x, y, _ in verts]
-        vis = p.createVisualShape(
-            p.GEOM_MESH,
-            vertices=verts,
-            indices=[0, 1, 2, 0, 2, 3],
-            uvs=uvs,
-            normals=[[0, 0, 1]] * 4,
-            physicsClientId=self.client,
-        )
+        if self.renderer == "egl":  # the EGL plug-in cannot convert an in-memory mesh (it crashes): a file
+            vis = p.createVisualShape(p.GEOM_MESH, fileName=self._obj_file(verts, uvs), physicsClientId=self.client)
+        else:
+            vis = p.createVisualShape(
+                p.GEOM_MESH,
+                vertices=verts,
+                indices=[0, 1, 2, 0, 2, 3],
+                uvs=uvs,
+                normals=[[0, 0, 1]] * 4,
+                physicsClientId=self.client,
+            )
         return vis, self._load_texture(tex.image)
+
+    def _obj_file(self, verts, uvs) -> str:
+        """A two-triangle Wavefront OBJ of a floor quad, in a folder deleted at :meth:`close` (the
+        plug-in reads it when the body is created)."""
+        if self._tmp is None:
+            self._tmp = tempfile.mkdtemp(prefix="ncl-egl-")
+        path = os.path.join(self._tmp, f"floor{len(os.listdir(self._tmp))}.obj")
+        lines = [f"v {x} {y} {z}" for x, y, z in verts] + [f"vt {u} {v}" for u, v in uvs] + ["vn 0 0 1"]
+        lines += ["f 1/1/1 2/2/1 3/3/1", "f 1/1/1 3/3/1 4/4/1"]
+        with open(path, "w") as f:
+            f.write("\n".join(lines) + "\n")
+        return path
 
     def _load_texture(self, image: np.ndarray) -> int:
         """PyBullet loads textures from files only; the file is deleted right after."""
@@ -309,7 +353,12 @@ class World:
     def close(self) -> None:
         """Disconnect the client; safe to call twice."""
         if not self._closed:
-            p.disconnect(self.client)
+            if self.renderer == "egl":
+                disconnect(self.client)
+            else:
+                p.disconnect(self.client)
+            if self._tmp is not None:
+                shutil.rmtree(self._tmp, ignore_errors=True)
             self._closed = True
 
     def __enter__(self) -> World:

@@ -62,12 +62,18 @@ class WarmUpPolyLR(torch.optim.lr_scheduler.LambdaLR):
         return max(0.0, 1.0 - t / self.total) ** self.power
 
 
-def to_tensors(rgb: np.ndarray, scan: np.ndarray, mask: np.ndarray | None = None):
-    """uint8 [N, H, W, 3] images, [N, beams] scans, [N, H, W] masks → model tensors."""
-    r = torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2).float().div_(255.0)
-    s = torch.from_numpy(np.asarray(scan, dtype=np.float32))
-    m = None if mask is None else torch.from_numpy(np.asarray(mask, dtype=np.int64))
+def to_tensors(rgb: np.ndarray, scan: np.ndarray, mask: np.ndarray | None = None, device=None):
+    """uint8 [N, H, W, 3] images, [N, beams] scans, [N, H, W] masks → model tensors (on
+    ``device``; the images are converted to float there, so only uint8 crosses the bus)."""
+    r = torch.from_numpy(np.ascontiguousarray(rgb)).to(device).permute(0, 3, 1, 2).float().div_(255.0)
+    s = torch.from_numpy(np.asarray(scan, dtype=np.float32)).to(device)
+    m = None if mask is None else torch.from_numpy(np.asarray(mask, dtype=np.int64)).to(device)
     return r, s, m
+
+
+def model_device(model: torch.nn.Module) -> torch.device:
+    """The device a model's parameters live on (where its inputs must go)."""
+    return next(model.parameters()).device
 
 
 class Adapted:
@@ -99,22 +105,27 @@ class Adapted:
         q = self.model.features(rgb, scan)
         return self.model.head.logits(q, self.support.expand(q.shape[0]))
 
+    @property
+    def device(self) -> torch.device:
+        """Where the adapted model runs (its inputs are moved there)."""
+        return model_device(self.model)
+
     def probabilities(self, rgb: np.ndarray, scan: np.ndarray, batch: int = 64) -> np.ndarray:
         """float32 softmax probabilities [N, 2, H, W] (channel 0 obstacle, 1 freespace) for uint8 images
         [N, H, W, 3] and scans [N, beams]; :meth:`predict`'s class is the channel whose logit is larger."""
         out = []
         for i in range(0, len(rgb), batch):
-            r, s, _ = to_tensors(rgb[i : i + batch], scan[i : i + batch])
-            out.append(torch.softmax(self.logits(r, s), 1).numpy())
+            r, s, _ = to_tensors(rgb[i : i + batch], scan[i : i + batch], device=self.device)
+            out.append(torch.softmax(self.logits(r, s), 1).cpu().numpy())
         return np.concatenate(out) if out else np.zeros((0, 2) + rgb.shape[1:3], np.float32)
 
     def predict(self, rgb: np.ndarray, scan: np.ndarray, batch: int = 64) -> np.ndarray:
         """uint8 0/1 freespace masks [N, H, W] for uint8 images [N, H, W, 3] and scans [N, beams]."""
         out = []
         for i in range(0, len(rgb), batch):
-            r, s, _ = to_tensors(rgb[i : i + batch], scan[i : i + batch])
+            r, s, _ = to_tensors(rgb[i : i + batch], scan[i : i + batch], device=self.device)
             lo = self.logits(r, s)
-            out.append((lo[:, 1] > lo[:, 0]).to(torch.uint8).numpy())  # argmax over 2, ~50× faster on CPU
+            out.append((lo[:, 1] > lo[:, 0]).to(torch.uint8).cpu().numpy())  # argmax over 2, ~50× faster on CPU
         return np.concatenate(out) if out else np.zeros((0,) + rgb.shape[1:3], np.uint8)
 
 
@@ -129,7 +140,7 @@ def adapt(
         raise ValueError("adaptation needs at least one support frame")
     if not (len(rgb) == len(scan) == len(mask)):
         raise ValueError(f"support sizes differ: {len(rgb)} images, {len(scan)} scans, {len(mask)} masks")
-    r, s, m = to_tensors(rgb, scan, mask)
+    r, s, m = to_tensors(rgb, scan, mask, device=model_device(model))
     model.check_inputs(r, s)
     if tuple(m.shape[1:]) != tuple(r.shape[2:]):
         raise ValueError(f"support masks {list(m.shape)} do not match images {list(r.shape)}")
@@ -171,7 +182,7 @@ def adapt(
 
 def rebuild(model: FewShotSegmenter, rgb: np.ndarray, scan: np.ndarray, mask: np.ndarray) -> Adapted:
     """An :class:`Adapted` from an already adapted model and its support frames (no training)."""
-    r, s, m = to_tensors(rgb, scan, mask)
+    r, s, m = to_tensors(rgb, scan, mask, device=model_device(model))
     model.check_inputs(r, s)
     with torch.no_grad():
         feat = model.fuse(model.rgb_features(r), s)

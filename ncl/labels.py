@@ -32,10 +32,10 @@ def pseudo_labels(
         raise ValueError(f"confidence {confidence} must be in [0, 1]")
     out = []
     for i in range(0, len(rgb), batch):
-        r, s, _ = to_tensors(rgb[i : i + batch], scan[i : i + batch])
+        r, s, _ = to_tensors(rgb[i : i + batch], scan[i : i + batch], device=teacher_adapted.device)
         lo = teacher_adapted.logits(r, s)
         free = lo[:, 1] > lo[:, 0]
         sure = torch.softmax(lo, 1).amax(1) >= confidence
         lab = free.to(torch.uint8).masked_fill(~sure, IGNORE)
-        out.append(lab.numpy())
+        out.append(lab.cpu().numpy())
     return np.concatenate(out) if out else np.zeros((0,) + rgb.shape[1:3], np.uint8)

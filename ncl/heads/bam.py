@@ -287,5 +287,5 @@ class BAMHead(FewShotHead):
         k = feat.shape[0]
         if k < 2:
             return None
-        others = torch.tensor([[j for j in range(k) if j != i] for i in range(k)])
+        others = torch.tensor([[j for j in range(k) if j != i] for i in range(k)], device=feat.device)
         return self.loss(feat[others], mask[others], feat, mask)[0]

@@ -83,6 +83,11 @@ class NavConfig:
     # always get the raw scan: registering it is their job (the paper's learned registration).
     lidar_calibration: str = field(default="calibrated", metadata={"choices": ("calibrated", "nominal")})
     reward: RewardWeights = field(default_factory=RewardWeights)
+    # Where a learned perception runs (ncl.devices: "cpu", "cuda", "auto" = CUDA when available).
+    device: str = field(default="cpu", metadata={"choices": ("cpu", "cuda", "auto")})
+    # PyBullet's renderer: "tiny" (TinyRenderer, CPU, the default every figure was measured with)
+    # or "egl" (eglRendererPlugin, OpenGL; falls back to tiny with a warning where it cannot load).
+    renderer: str = field(default="tiny", metadata={"choices": ("tiny", "egl")})
 
     def __post_init__(self):
         # Resolved here, once: dataclasses.replace passes resolved values back in, which are kept.

@@ -83,9 +83,9 @@ class NCLIndoorNavEnv(gym.Env):
     (or, outside the camera's view, of the lidar); ``"lidar"`` uses the scan only; ``"none"``
     executes every command. The shield takes the perception's mask at camera resolution and
     reduces it to its own grid (``ShieldConfig.cells``), so its verdict does not depend on the
-    observation's ``mask_size``. A rejected command becomes the admissible candidate heading
-    best for the waypoint. ``info`` reports ``proposed_action``, ``executed_action`` and
-    ``shield_intervened``.
+    observation's ``mask_size``. A rejected command becomes the admissible candidate nearest
+    to it (``Shield._fallback``: slower, or turning differently). ``info`` reports
+    ``proposed_action``, ``executed_action`` and ``shield_intervened``.
 
     ## Starting State
     A building of one of ``domains`` (new every ``episodes_per_building`` episodes and on
@@ -127,8 +127,8 @@ class NCLIndoorNavEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigError(f"render_mode {render_mode!r} is not supported; valid: rgb_array or None")
         self.render_mode = render_mode
-        self.perception: Perception = make_perception(c.perception)
-        self.adapter = DomainAdapter(self.perception, c.support_shots, c.camera, c.lidar, c.robot)
+        self.perception: Perception = make_perception(c.perception, device=c.device)
+        self.adapter = DomainAdapter(self.perception, c.support_shots, c.camera, c.lidar, c.robot, renderer=c.renderer)
         self.shield = Shield(c.shield, c.camera, c.robot, c.lidar)
         self._stuck = StuckDetector(0)  # sized in control steps once the world exists
         self.observation_space = observation_space(c)
@@ -270,7 +270,9 @@ class NCLIndoorNavEnv(gym.Env):
             return
         if self.world is not None:
             self.world.close()
-        self.world = World(generate_building(domain, seed), camera=c.camera, lidar=c.lidar, robot=c.robot)
+        self.world = World(
+            generate_building(domain, seed), camera=c.camera, lidar=c.lidar, robot=c.robot, renderer=c.renderer
+        )
         self.domain = domain
         self.adapter.enter(domain)
         self.floor = Floor.of(self.world)

@@ -25,10 +25,17 @@ FRAME_EVERY = 20
 
 
 def support_frames(
-    domain: Domain, shots: int, seed: int, camera: CameraConfig, lidar: LidarConfig, robot: RobotConfig | None = None
+    domain: Domain,
+    shots: int,
+    seed: int,
+    camera: CameraConfig,
+    lidar: LidarConfig,
+    robot: RobotConfig | None = None,
+    renderer: str = "tiny",
 ) -> list[SupportFrame]:
-    """``shots`` labelled frames from a drive through the building of ``domain`` drawn with ``seed``."""
-    with World(generate_building(domain, seed), camera=camera, lidar=lidar, robot=robot) as world:
+    """``shots`` labelled frames from a drive through the building of ``domain`` drawn with ``seed``
+    (rendered with ``renderer``, as the frames the perception will see)."""
+    with World(generate_building(domain, seed), camera=camera, lidar=lidar, robot=robot, renderer=renderer) as world:
         rng = np.random.default_rng(seed)
         frames = list(drive(world, rng, shots * FRAME_EVERY))[::FRAME_EVERY]
     return [SupportFrame(f.rgb, f.scan, f.freespace) for f in frames]
@@ -47,9 +54,10 @@ class DomainAdapter:
         lidar: LidarConfig,
         robot: RobotConfig | None = None,
         seed: int = SUPPORT_SEED,
+        renderer: str = "tiny",
     ):
         self.perception, self.shots, self.seed = perception, shots, seed
-        self.camera, self.lidar, self.robot = camera, lidar, robot
+        self.camera, self.lidar, self.robot, self.renderer = camera, lidar, robot, renderer
         self.adapted: list[str] = []  # domain names, in the order they were adapted to
 
     def enter(self, domain: Domain) -> None:
@@ -60,6 +68,6 @@ class DomainAdapter:
             self.perception.select(domain.name)
             return
         seed = int(np.random.SeedSequence([self.seed, len(self.adapted)]).generate_state(1)[0])
-        support = support_frames(domain, self.shots, seed, self.camera, self.lidar, self.robot)
+        support = support_frames(domain, self.shots, seed, self.camera, self.lidar, self.robot, self.renderer)
         self.perception.adapt(support, key=domain.name)
         self.adapted.append(domain.name)

@@ -72,6 +72,13 @@ class TrainConfig:
         default=25_000, metadata={"min": 1, "help": "timesteps between checkpoints (a rerun resumes from the latest)"}
     )
     torch_threads: int = field(default=1, metadata={"min": 1, "help": "torch CPU threads of the learner"})
+    device: str = field(
+        default="cpu",
+        metadata={
+            "choices": ("cpu", "cuda", "auto"),
+            "help": "where PPO's networks and a learned perception run: cpu, cuda, auto (CUDA when available)",
+        },
+    )
     target_kl: float | None = field(default=None, metadata={"help": "stop an update's epochs early past this KL"})
     bc_episodes: int = field(
         default=0,

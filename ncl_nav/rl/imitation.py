@@ -127,10 +127,13 @@ def fit(
     keys = [k for k in episodes[0] if k not in ("action", "reward", "success")]
     data = {k: np.concatenate([np.asarray(ep[k]) for ep in episodes]) for k in keys}
     data = normalise(data, rms)
-    actions = torch.as_tensor(np.clip(np.concatenate([ep["action"] for ep in episodes]), -1, 1), dtype=torch.float32)
+    dev = policy.device  # the targets go where the policy runs (cpu or cuda)
+    actions = torch.as_tensor(
+        np.clip(np.concatenate([ep["action"] for ep in episodes]), -1, 1), dtype=torch.float32, device=dev
+    )
     scale = math.sqrt(ret_var + 1e-8)
     targets = torch.as_tensor(
-        np.concatenate([_returns(ep["reward"], gamma) for ep in episodes]) / scale, dtype=torch.float32
+        np.concatenate([_returns(ep["reward"], gamma) for ep in episodes]) / scale, dtype=torch.float32, device=dev
     )
     opt = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
     gen = torch.Generator().manual_seed(seed)

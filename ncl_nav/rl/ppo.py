@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from envs.domains import resolve_domains
+from ncl.devices import resolve_device
 from ncl_nav.nav.perception import resolve_perception
 from ncl_nav.rl.config import ImitationConfig, TrainConfig
 from ncl_nav.rl.imitation import warm_start
@@ -44,6 +45,7 @@ def env_kwargs(config: TrainConfig) -> dict:
         "shield": config.shield,
         "domains": tuple(resolve_domains(config.domains)),
         "sensors": config.sensors,
+        "device": config.device,
     }
 
 
@@ -96,7 +98,9 @@ def train(
     if resume is not None:  # the checkpoint's model and statistics, not a fresh model
         model_path, stats_path, done = resume
         venv = VecNormalize.load(str(stats_path), venv.venv)
-        model = PPO.load(model_path, env=venv, tensorboard_log=str(out / "tb"), verbose=verbose)
+        model = PPO.load(
+            model_path, env=venv, tensorboard_log=str(out / "tb"), verbose=verbose, device=resolve_device(config.device)
+        )
         if verbose:
             print(f"{out}: resuming from {model_path.name} ({done} PPO steps done)")
     else:
@@ -115,6 +119,7 @@ def train(
             policy_kwargs=POLICY_KWARGS | {"features_extractor_class": _sb3_extractor()},
             tensorboard_log=str(out / "tb"),
             seed=config.seed,
+            device=resolve_device(config.device),
             verbose=verbose,
         )
     if resume is None and config.bc_episodes:
@@ -175,7 +180,12 @@ def resume_point(config: TrainConfig, out: Path):
     if not stored.is_file():
         return None
     try:
-        same = json.loads(stored.read_text()) == json.loads(json.dumps(dataclasses.asdict(config)))
+        # Where it runs is not the recipe: a run started on the CPU may resume on a GPU (and runs
+        # written before the device field have none).
+        def recipe(d: dict) -> dict:
+            return {k: v for k, v in d.items() if k != "device"}
+
+        same = recipe(json.loads(stored.read_text())) == recipe(json.loads(json.dumps(dataclasses.asdict(config))))
     except json.JSONDecodeError:
         same = False
     ckpt = out / "checkpoints"

@@ -30,10 +30,10 @@ from ncl_nav.nav.perception.builtin import NoPerception, OraclePerception
 LEARNED = ("ncl", "vision", "panet", "cwt", "bam")
 
 
-def _learned(method: str | None = None, weights: str | None = None) -> Perception:
+def _learned(method: str | None = None, weights: str | None = None, device: str = "cpu") -> Perception:
     from ncl_nav.nav.perception.learned import LearnedPerception  # torch is imported only when used
 
-    return LearnedPerception(method, weights=weights)
+    return LearnedPerception(method, weights=weights, device=device)
 
 
 #: Built-in perceptions: name → zero-argument factory.
@@ -114,15 +114,19 @@ def resolve_perception(spec: str | PerceptionSpec) -> PerceptionSpec:
     raise ConfigError(f"unknown perception {spec!r}; valid: {perception_help()}")
 
 
-def make_perception(spec: str | PerceptionSpec | Perception) -> Perception:
-    """A fresh perception plug-in from a spec (an instance passes through)."""
+def make_perception(spec: str | PerceptionSpec | Perception, device: str = "cpu") -> Perception:
+    """A fresh perception plug-in from a spec (an instance passes through). ``device`` is where a
+    learned segmenter runs (``cpu``, ``cuda``, ``auto``: :mod:`ncl.devices`); the rule-based ones
+    and import-path plug-ins ignore it."""
     if isinstance(spec, Perception):
         return spec
     spec = resolve_perception(spec)
     if spec.kind == "builtin":
+        if spec.target in LEARNED:
+            return _learned(spec.target, device=device)
         return PERCEPTIONS[spec.target]()  # constructed outside the lookup: its own errors stay its own
     if spec.kind == "weights":
-        return _learned(weights=spec.target)
+        return _learned(weights=spec.target, device=device)
     made = _import(spec.target)()
     if not isinstance(made, Perception):
         raise ConfigError(

@@ -27,7 +27,9 @@ class LearnedPerception(Perception):
     ``weights`` a file to load in place of its shipped weights. Without ``method``, the file's own
     method is used; with both, they must agree — a file of another method is a
     :class:`~envs.config.ConfigError` naming both, unless ``allow_other_method=True`` (the file's
-    method is then used).
+    method is then used). ``device`` is where the segmenter adapts and predicts: ``cpu`` (default),
+    ``cuda``, or ``auto`` (CUDA when torch sees one; :func:`ncl.devices.resolve_device`); frames
+    go to it as uint8 and masks come back to the CPU.
     """
 
     needs_support = True
@@ -39,12 +41,15 @@ class LearnedPerception(Perception):
         adapt_config=None,
         *,
         allow_other_method: bool = False,
+        device: str = "cpu",
     ):
         from ncl.adapt import AdaptConfig
+        from ncl.devices import resolve_device
         from ncl.models import canonical_name, variant_name
         from ncl.weights import load
 
-        self.model = load(weights or method or "ncl")
+        self.device = resolve_device(device)  # a bad name or a missing GPU fails before any loading
+        self.model = load(weights or method or "ncl").to(self.device)
         self.method = variant_name(self.model.config)
         if weights and method is not None and not allow_other_method:
             asked = canonical_name(method)  # an unknown name lists the valid ones

@@ -89,3 +89,33 @@ def test_weights_of_another_method_are_refused_unless_allowed(tmp_path):
     assert LearnedPerception("vision", weights=str(vision)).method == "vision"
     with pytest.raises(ConfigError, match="nlc"):
         LearnedPerception("nlc", weights=str(vision))
+
+
+def test_the_segmenter_device_is_validated_before_anything_loads(tmp_path):
+    from envs.config import ConfigError
+
+    torch.manual_seed(0)
+    path = save(build_model("vision", **TINY), tmp_path / "vision.safetensors")
+    seg = LearnedPerception(weights=str(path), device="auto")  # CUDA where there is one, else the CPU
+    assert seg.device == ("cuda" if torch.cuda.is_available() else "cpu")
+    assert str(next(seg.model.parameters()).device).startswith(seg.device)
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="sees no CUDA device"):
+            LearnedPerception(weights=str(path), device="cuda")
+        with pytest.raises(ConfigError, match="sees no CUDA device"):
+            gym.make("NCLIndoorNav-v0", config="fast", perception=str(path), device="cuda")
+    with pytest.raises(ConfigError, match="device = 'gpu'"):
+        gym.make("NCLIndoorNav-v0", config="fast", perception="oracle", device="gpu")
+
+
+def test_the_env_renders_with_egl_where_the_plugin_loads():
+    from envs.sensors import egl_available
+
+    if not egl_available():
+        pytest.skip("PyBullet's eglRendererPlugin does not load here")
+    env = gym.make("NCLIndoorNav-v0", config="fast", perception="oracle", domains="office", renderer="egl")
+    obs, _ = env.reset(seed=0)
+    assert env.unwrapped.world.renderer == "egl" and env.observation_space.contains(obs)
+    obs, *_ = env.step(np.zeros(2, np.float32))
+    assert 0.05 < (obs["freespace"] > 0).mean() < 0.95
+    env.close()
