@@ -4,6 +4,7 @@
     python benchmarks/bench_env.py --soundness 50     # random-policy episodes per shield mode
     python benchmarks/bench_env.py --soundness 0 --steps 0 --agent-episodes 100   # reference agent
     python benchmarks/bench_env.py --steps 0 --soundness 0 --sensors-compare 300  # realistic vs ideal, NCL in the loop
+    python benchmarks/bench_env.py --steps 0 --soundness 0 --renderers 300        # TinyRenderer vs EGL, side by side
 
 Throughput is measured with a random policy on one env and on a 2-worker async vector env.
 The ratio compares a full env step with the render + lidar time measured in the same run
@@ -123,15 +124,18 @@ def scripted(episodes: int, **kwargs) -> dict:
     }
 
 
-def sensors_compare(steps: int, perception: str = "ncl", config: str = "default", rounds: int = 2) -> dict:
+def sensors_compare(
+    steps: int, perception: str = "ncl", config: str = "default", rounds: int = 2, device: str = "cpu"
+) -> dict:
     """An env step with ``perception`` in the loop on each sensor preset, interleaved in one run so
     both see the same machine load; returns each preset's ms per step and realistic / ideal."""
-    out: dict = {"perception": perception, "config": config, "steps": steps}
+    out: dict = {"perception": perception, "config": config, "steps": steps, "device": device}
     for name in ("ideal", "realistic"):
         out[name] = []
     for _ in range(rounds):
         for name in ("ideal", "realistic"):
-            out[name].append(single_env(steps, config=config, perception=perception, sensors=name)["step_ms"])
+            step = single_env(steps, config=config, perception=perception, sensors=name, device=device)["step_ms"]
+            out[name].append(step)
     for name in ("ideal", "realistic"):
         out[f"{name}_step_ms"] = float(np.median(out.pop(name)))
     out["ratio"] = out["realistic_step_ms"] / out["ideal_step_ms"]
@@ -147,6 +151,8 @@ def main() -> None:
     ap.add_argument("--shields", default="none,lidar,mask", help="shield modes for the soundness count")
     ap.add_argument("--agent-episodes", type=int, default=0, help="scripted-agent episodes on all domains (0: skip)")
     ap.add_argument("--sensors-compare", type=int, default=0, help="steps per preset, NCL in the loop (0: skip)")
+    ap.add_argument("--renderers", type=int, default=0, help="steps per renderer, tiny vs egl side by side (0: skip)")
+    ap.add_argument("--device", default="cpu", help="the segmenter's device for --sensors-compare (cpu, cuda, auto)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     summary = {"config": args.config}
@@ -177,12 +183,26 @@ def main() -> None:
             f"SPL {r['spl']:.3f}, per domain (episodes, successes) {r['by_domain']}"
         )
     if args.sensors_compare:
-        r = sensors_compare(args.sensors_compare, config=args.config)
+        r = sensors_compare(args.sensors_compare, config=args.config, device=args.device)
         summary["sensors_compare"] = r
         print(
             f"env step with {r['perception']} in the loop ({args.config}): ideal {r['ideal_step_ms']:.2f} ms, "
             f"realistic {r['realistic_step_ms']:.2f} ms, realistic / ideal = {r['ratio']:.2f}"
         )
+    if args.renderers:
+        from envs.sensors import egl_available
+
+        if not egl_available():
+            print("renderers: PyBullet's eglRendererPlugin does not load here; nothing to compare")
+        else:
+            rows = {r: single_env(args.renderers, config=args.config, renderer=r) for r in ("tiny", "egl")}
+            summary["renderers"] = rows
+            print(
+                f"renderers ({args.config}, oracle, mask shield): tiny {rows['tiny']['steps_per_s']:.1f} steps/s "
+                f"(render+lidar {rows['tiny']['sensor_ms']:.2f} ms), egl {rows['egl']['steps_per_s']:.1f} steps/s "
+                f"(render+lidar {rows['egl']['sensor_ms']:.2f} ms), egl / tiny = "
+                f"{rows['egl']['steps_per_s'] / rows['tiny']['steps_per_s']:.2f}"
+            )
     if args.json:
         print(json.dumps(summary, sort_keys=True))
 

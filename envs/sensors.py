@@ -127,7 +127,7 @@ class Camera:
         if renderer not in RENDERERS:
             raise ConfigError(f"renderer = {renderer!r} is not one of: {', '.join(RENDERERS)}")
         self.client, self.renderer = client, renderer
-        self._egl_started = False
+        self._quiet = False  # inside _quiet_stdout already
         self.config = config or CameraConfig()
         c = self.config
         self._proj = p.computeProjectionMatrixFOV(c.vfov_deg, c.width / c.height, c.near, c.far)
@@ -184,10 +184,13 @@ class Camera:
 
     def _capture(self, width: int, height: int, pose, light: Lighting):
         """PyBullet's (width, height, rgba, depth buffer, segmentation) at this resolution."""
-        if self.renderer == "egl" and not self._egl_started:  # its first frame prints the GL vendor
-            self._egl_started = True
-            with _quiet_stdout():
-                return self._capture(width, height, pose, light)
+        if self.renderer == "egl" and not self._quiet:  # the plug-in prints its GL vendor now and then
+            self._quiet = True
+            try:
+                with _quiet_stdout():
+                    return self._capture(width, height, pose, light)
+            finally:
+                self._quiet = False
         return p.getCameraImage(
             width,
             height,
