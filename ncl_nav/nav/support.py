@@ -58,16 +58,22 @@ class DomainAdapter:
     ):
         self.perception, self.shots, self.seed = perception, shots, seed
         self.camera, self.lidar, self.robot, self.renderer = camera, lidar, robot, renderer
-        self.adapted: list[str] = []  # domain names, in the order they were adapted to
+        self.adapted: list[str] = []  # domain names, in the order they were first adapted to
+        self._seeds: dict[str, int] = {}  # each domain's support seed, drawn on its first visit
 
     def enter(self, domain: Domain) -> None:
         """Make ``perception`` ready for ``domain``."""
         if not self.perception.needs_support:
             return
-        if domain.name in self.adapted:
-            self.perception.select(domain.name)
-            return
-        seed = int(np.random.SeedSequence([self.seed, len(self.adapted)]).generate_state(1)[0])
+        if domain.name in self._seeds:
+            try:
+                self.perception.select(domain.name)
+                return
+            except KeyError:  # the perception dropped it (a bounded cache): adapt again, identically
+                pass
+        else:
+            self._seeds[domain.name] = int(np.random.SeedSequence([self.seed, len(self.adapted)]).generate_state(1)[0])
+            self.adapted.append(domain.name)
+        seed = self._seeds[domain.name]
         support = support_frames(domain, self.shots, seed, self.camera, self.lidar, self.robot, self.renderer)
         self.perception.adapt(support, key=domain.name)
-        self.adapted.append(domain.name)

@@ -11,6 +11,7 @@ another resolution than the model's are resized in and the mask resized back, so
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Sequence
 
 import cv2
@@ -29,7 +30,10 @@ class LearnedPerception(Perception):
     :class:`~envs.config.ConfigError` naming both, unless ``allow_other_method=True`` (the file's
     method is then used). ``device`` is where the segmenter adapts and predicts: ``cpu`` (default),
     ``cuda``, or ``auto`` (CUDA when torch sees one; :func:`ncl.devices.resolve_device`); frames
-    go to it as uint8 and masks come back to the CPU.
+    go to it as uint8 and masks come back to the CPU. It keeps the adaptations of the
+    ``max_adaptations`` domains used last (about 1 MB each for the shipped models): a run over
+    hundreds of randomised domains stays bounded, and :class:`~ncl_nav.nav.support.DomainAdapter`
+    re-adapts a domain that was dropped from the same support frames (the same segmenter).
     """
 
     needs_support = True
@@ -42,6 +46,7 @@ class LearnedPerception(Perception):
         *,
         allow_other_method: bool = False,
         device: str = "cpu",
+        max_adaptations: int = 32,
     ):
         from ncl.adapt import AdaptConfig
         from ncl.devices import resolve_device
@@ -58,8 +63,11 @@ class LearnedPerception(Perception):
                     f"weights {weights} are {self.method!r} weights, not {asked!r}; pass method={self.method!r} "
                     "(or None: the file's own), or allow_other_method=True"
                 )
+        if not isinstance(max_adaptations, int) or max_adaptations < 1:
+            raise ConfigError(f"max_adaptations = {max_adaptations!r} must be a positive integer")
         self.adapt_config = adapt_config or AdaptConfig()
-        self._adapted: dict[str | None, object] = {}
+        self.max_adaptations = max_adaptations
+        self._adapted: OrderedDict[str | None, object] = OrderedDict()  # least recently used first
         self._current = None
 
     @property
@@ -91,10 +99,14 @@ class LearnedPerception(Perception):
         scan = self._check_scan(np.stack([s.scan for s in support]))
         mask = np.stack([cv2.resize(s.mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) for s in support])
         self._current = self._adapted[key] = adapt(self.model, rgb, scan, mask, self.adapt_config)
+        self._adapted.move_to_end(key)
+        while len(self._adapted) > self.max_adaptations:
+            self._adapted.popitem(last=False)
 
     def select(self, key: str) -> None:
         if key not in self._adapted:
-            raise KeyError(f"no adaptation for {key!r}; adapted: {', '.join(map(str, self._adapted)) or 'none'}")
+            raise KeyError(f"no adaptation for {key!r}; adapted: {', '.join(sorted(map(str, self._adapted))) or 'none'}")
+        self._adapted.move_to_end(key)
         self._current = self._adapted[key]
 
     def predict(self, rgb, scan, truth=None):

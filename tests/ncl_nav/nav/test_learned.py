@@ -119,3 +119,26 @@ def test_the_env_renders_with_egl_where_the_plugin_loads():
     obs, *_ = env.step(np.zeros(2, np.float32))
     assert 0.05 < (obs["freespace"] > 0).mean() < 0.95
     env.close()
+
+
+def test_adaptations_are_bounded_and_a_dropped_domain_adapts_again_identically(tiny_weights):
+    from envs.config import ConfigError
+    from envs.domains import builtin_domain
+    from envs.sensor_presets import lidar_preset
+    from envs.specs import CameraConfig
+    from ncl_nav.nav.support import DomainAdapter
+
+    p = LearnedPerception(weights=str(tiny_weights), adapt_config=AdaptConfig(epochs=1), max_adaptations=2)
+    adapter = DomainAdapter(p, 1, CameraConfig(width=64, height=48), lidar_preset("ideal"))
+    rgb, scan, _ = easy_frames(2, width=64, height=48)
+    office, lab, lobby = (builtin_domain(n) for n in ("office", "lab", "lobby"))
+    adapter.enter(office)
+    first = p.predict_batch(rgb, scan)
+    adapter.enter(lab)
+    adapter.enter(lobby)  # office is dropped: only the two used last are kept
+    assert list(p._adapted) == ["lab", "lobby"]
+    adapter.enter(office)  # adapted again, from the same support frames
+    assert np.array_equal(p.predict_batch(rgb, scan), first)
+    assert adapter.adapted == ["office", "lab", "lobby"] and list(p._adapted) == ["lobby", "office"]
+    with pytest.raises(ConfigError, match="max_adaptations = 0"):
+        LearnedPerception(weights=str(tiny_weights), max_adaptations=0)
