@@ -34,6 +34,22 @@ def _items(configs: int, episodes: int, max_steps: int) -> list[WorkItem]:
     return items
 
 
+def _differences(a, b, path: str = "", out: list | None = None, limit: int = 20) -> list[str]:
+    """Paths (and values) where two JSON-like results differ (NaN equals NaN), the first ``limit``."""
+    out = [] if out is None else out
+    if len(out) >= limit:
+        return out
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b), key=str):
+            _differences(a.get(k), b.get(k), f"{path}/{k}", out, limit)
+    elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        for i, (u, v) in enumerate(zip(a, b)):
+            _differences(u, v, f"{path}[{i}]", out, limit)
+    elif json.dumps(a, sort_keys=True, default=str) != json.dumps(b, sort_keys=True, default=str):
+        out.append(f"{path}: {json.dumps(a, default=str)[:80]} vs {json.dumps(b, default=str)[:80]}")
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--configs", type=int, default=8, help="work items (safety configurations)")
@@ -67,6 +83,10 @@ def main() -> None:
     for r in rows:
         r["ratio_to_in_process"] = r["seconds"] / base
         r["identical"] = json.dumps(without_timing(reports[r["backend"]]), sort_keys=True) == first
+        if not r["identical"]:  # where they differ, for the record
+            r["differences"] = _differences(
+                without_timing(reports[rows[0]["backend"]]), without_timing(reports[r["backend"]])
+            )
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     result = {
         "command": "python benchmarks/bench_execution.py "
