@@ -105,7 +105,8 @@ class LearnedPerception(Perception):
 
     def select(self, key: str) -> None:
         if key not in self._adapted:
-            raise KeyError(f"no adaptation for {key!r}; adapted: {', '.join(sorted(map(str, self._adapted))) or 'none'}")
+            kept = ", ".join(sorted(map(str, self._adapted))) or "none"
+            raise KeyError(f"no adaptation for {key!r}; adapted: {kept}")
         self._adapted.move_to_end(key)
         self._current = self._adapted[key]
 
