@@ -195,7 +195,11 @@ def main() -> None:
         if not egl_available():
             print("renderers: PyBullet's eglRendererPlugin does not load here; nothing to compare")
         else:
-            rows = {r: single_env(args.renderers, config=args.config, renderer=r) for r in ("tiny", "egl")}
+            runs: dict = {"tiny": [], "egl": []}
+            for _ in range(2):  # interleaved, so both see the same machine load; the median round each
+                for r in runs:
+                    runs[r].append(single_env(args.renderers, config=args.config, renderer=r))
+            rows = {r: sorted(v, key=lambda x: x["steps_per_s"])[len(v) // 2] for r, v in runs.items()}
             summary["renderers"] = rows
             print(
                 f"renderers ({args.config}, oracle, mask shield): tiny {rows['tiny']['steps_per_s']:.1f} steps/s "

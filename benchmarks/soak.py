@@ -41,11 +41,14 @@ import ncl_nav  # noqa: F401  (registers the env)
 
 
 def rss_mb(pid: int | str = "self") -> float:
-    """Resident memory of a process (MB), from /proc (Linux)."""
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
+    """Resident memory of a process (MB), from /proc (Linux); NaN for a process that is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except FileNotFoundError:
+        pass
     return float("nan")
 
 
@@ -119,7 +122,7 @@ def soak_vector(workers: int, minutes: float, domains: str, config: str, episode
     except Exception as e:  # noqa: BLE001 - a lost worker is the figure this phase counts
         lost, error = 1, f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
     seconds = time.perf_counter() - t0
-    end = {"driver": rss_mb(), "workers": [rss_mb(p) if Path(f"/proc/{p}").exists() else None for p in pids]}
+    end = {"driver": rss_mb(), "workers": [rss_mb(p) for p in pids]}
     alive = sum(proc.is_alive() for proc in getattr(envs, "processes", []))
     envs.close()
     return {

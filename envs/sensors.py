@@ -15,6 +15,7 @@ Conventions (also written into every dataset manifest):
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import functools
 import importlib.util
 import math
@@ -65,18 +66,30 @@ class Lighting:
 RENDERERS = ("tiny", "egl")
 
 
+def _flush_libc() -> None:
+    """Flush C's stdio buffers: on a pipe, C stdout is fully buffered, and text printed into the
+    buffer while fd 1 pointed to /dev/null would otherwise come out later, on the real stdout."""
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):  # no libc symbols (not Linux/glibc): nothing to flush
+        pass
+
+
 @contextlib.contextmanager
 def _quiet_stdout():
     """Silence C-level stdout (the EGL plug-in prints its GL strings there, which would corrupt a
     command's ``--json`` output)."""
     sys.stdout.flush()
+    _flush_libc()
     saved = os.dup(1)
     try:
         with open(os.devnull, "w") as null:
             os.dup2(null.fileno(), 1)
-            yield
+            try:
+                yield
+            finally:
+                _flush_libc()  # what the plug-in printed goes to /dev/null, not to the real stdout later
     finally:
-        sys.stdout.flush()
         os.dup2(saved, 1)
         os.close(saved)
 

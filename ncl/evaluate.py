@@ -292,6 +292,8 @@ def resolve_teacher(
 def check_models(models: Mapping[str, FewShotSegmenter], data: FrameArrays, config: EvalConfig) -> None:
     """Every model fits the data (method/fusion named right, beam bearings, resolution) and the
     evaluation's settings fit the data; a one-line ConfigError otherwise."""
+    if not models:
+        raise ConfigError("no model to evaluate: give at least one method")
     for name, m in models.items():
         try:
             expected = canonical_name(name)  # "ncl", "ncl@dformer", ...: method and fusion must match
@@ -389,6 +391,10 @@ def evaluate(
     ``teacher`` overrides the model the ``pseudo`` label model adapts (:func:`resolve_teacher`).
     ``run_cells`` maps the (method, seed) cells to their :func:`evaluate_seed` results — a
     process pool or a cluster (``ncl_nav.experiments.fss``); by default they run here, in turn."""
+    if teacher is not None and run_cells is not None:
+        raise ValueError(
+            "a teacher model given in memory cannot travel to run_cells' workers; name it in labels.teacher"
+        )
     check_models(models, data, config)
     teacher = resolve_teacher(models, data, config, teacher)
     cells = [(name, seed) for seed in range(config.seeds) for name in models]

@@ -334,14 +334,13 @@ def table_markdown(report: dict) -> str:
     ]
     if p.get("eval_seconds") is not None:  # reports written before timings were recorded lack it
         lines.append(
-            f"Evaluation wall time {p['eval_seconds']:.0f} s on {p.get('threads', '?')} torch thread(s)"
-            + (f" × {p['workers']} workers" if p.get("workers") else "")
-            + f" ({p.get('machine', 'machine not recorded')}); "
-            + (
-                "the whole run's evaluation sweep (every table's rows together)"
-                if p.get("workers")
-                else "rows shared with an earlier table reuse its results and cost nothing here."
-            )
+            f"Evaluation wall time {p['eval_seconds']:.0f} s: the run's whole evaluation sweep (every "
+            f"table's missing rows together), cells of one torch thread on {p['workers']} "
+            f"(backend, workers) ({p.get('machine', 'machine not recorded')})."
+            if p.get("workers")
+            else f"Evaluation wall time {p['eval_seconds']:.0f} s on {p.get('threads', '?')} torch thread(s) "
+            f"({p.get('machine', 'machine not recorded')}); rows shared with an earlier table reuse its "
+            "results and cost nothing here."
         )
     if spec["kind"] == "yaw":
         lines.append(

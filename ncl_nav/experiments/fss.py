@@ -10,6 +10,7 @@ weights. The paper's full tables are :mod:`ncl_nav.experiments.fss_tables`.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import sys
@@ -209,7 +210,9 @@ class PretrainRun:
         metadata={"help": f"dataset directory (default: {STANDARD_DATA['base']['out']}, generated if missing)"},
     )
     domains: str | None = field(default=None, metadata={"help": "only these domains of the dataset (default: all)"})
-    threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads (one method, in this process)"})
+    threads: int = field(
+        default=2, metadata={"min": 1, "help": "torch CPU threads of one method in this process (several: one each)"}
+    )
     execution: ExecutionConfig = field(
         default_factory=ExecutionConfig,
         metadata={"nested": {"help": {"workers": "methods pretrained at a time (processes of one torch thread)"}}},
@@ -267,8 +270,9 @@ def pretrain_weights(
     threads: int | None = None,
 ) -> dict:
     """Pretrain ``method`` on the dataset at ``root`` and write ``out`` + its provenance; the work
-    item of ``fss pretrain`` and ``fss tables``. Resumable: an interrupted run continues from its
-    checkpoint beside ``out``. Returns the summary."""
+    item of ``fss pretrain`` and ``fss tables``, on ``threads`` torch threads (default one, as a
+    work item anywhere). Resumable: an interrupted run continues from its checkpoint beside
+    ``out``. Returns the summary."""
     import dataclasses
 
     import torch
@@ -277,14 +281,17 @@ def pretrain_weights(
     from ncl.train import pretrain
     from ncl.weights import save
 
-    if threads:
-        torch.set_num_threads(threads)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads or 1)  # a work item: one thread wherever it runs (see one_thread)
     config = dataclasses.replace(config, method=method)
     out = Path(out)
     data = FrameArrays(root, domains=domains, labels=False)
     checkpoint = out.with_name(f".{out.stem}.checkpoint.pt")
     out.parent.mkdir(parents=True, exist_ok=True)
-    model, figures = pretrain(data, config, log=logger(quiet), checkpoint=checkpoint)
+    try:
+        model, figures = pretrain(data, config, log=logger(quiet), checkpoint=checkpoint)
+    finally:
+        torch.set_num_threads(before)
     trainable, total = model.parameter_counts()
     save(model, out, pretrain_record(method, config, model, data, Path(root), domains, figures, note=note))
     return {
@@ -406,7 +413,10 @@ class EvalInputs:
         default=None, metadata={"help": "dataset directory (default: the standard novel set, generated if missing)"}
     )
     weights: str | None = field(default=None, metadata={"help": "directory of <method>.safetensors (default: shipped)"})
-    threads: int = field(default=2, metadata={"min": 1, "help": "torch CPU threads (in this process)"})
+    threads: int = field(
+        default=2,
+        metadata={"min": 1, "help": "torch CPU threads of this process (a few-shot cell always runs on one)"},
+    )
     quiet: bool = field(default=False, metadata={"help": "no progress output"})
 
     def __post_init__(self):
@@ -477,9 +487,32 @@ def _worker_data(root: str, domains):
 def _worker_model(path: str):
     from ncl.weights import load
 
-    if path not in _MODELS:
-        _MODELS[path] = load(path)
-    return _MODELS[path]
+    stat = Path(path).stat()
+    key = (path, stat.st_mtime_ns, stat.st_size)  # a file rewritten in place is loaded afresh
+    if key not in _MODELS:
+        _MODELS[key] = load(path)
+    return _MODELS[key]
+
+
+def release_worker_caches() -> None:
+    """Drop the datasets and models cells keep (in process, after a sweep: the driver holds its own)."""
+    _DATA.clear()
+    _MODELS.clear()
+
+
+@contextlib.contextmanager
+def one_thread():
+    """A cell or a pretraining item computes with one torch thread wherever it runs (a pool or Ray
+    worker has one; in process the driver's setting is restored after), so a stored result does
+    not depend on where it was made: float reductions differ between thread counts."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def eval_cell(name: str, weights: str, root: str, domains, config: EvalConfig, seed: int, teacher: str | None) -> dict:
@@ -488,7 +521,10 @@ def eval_cell(name: str, weights: str, root: str, domains, config: EvalConfig, s
     from ncl.evaluate import evaluate_seed
 
     data = _worker_data(root, domains)
-    return evaluate_seed(name, _worker_model(weights), data, config, seed, _worker_model(teacher) if teacher else None)
+    with one_thread():
+        return evaluate_seed(
+            name, _worker_model(weights), data, config, seed, _worker_model(teacher) if teacher else None
+        )
 
 
 def weights_paths(methods, weights: str | None) -> dict[str, str]:
@@ -566,7 +602,10 @@ def cell_runner(
 
     def run(cells: list[tuple[str, int]]) -> list[dict]:
         items = cell_items(paths, root, names, config, cells)
-        return run_items(items, execution, store=store, desc="cells", progress=progress)
+        try:
+            return run_items(items, execution, store=store, desc="cells", progress=progress)
+        finally:
+            release_worker_caches()
 
     return run
 
@@ -581,6 +620,12 @@ def fss_eval(run: FssEval) -> dict:
     runner = cell_runner(paths, root, names, run.eval, run.execution, Path(run.out) / "cells", not run.quiet)
     report = evaluate(models, data, run.eval, log=logger(run.quiet), run_cells=runner)
     report["data"] = data_record(root)
+    # Where the cells ran: adaptation and inference times are per cell, on one torch thread each.
+    report["execution"] = {
+        "backend": run.execution.backend,
+        "workers": run.execution.workers,
+        "threads_per_cell": 1,
+    }
     report["adapt"] = to_dict(run.eval.adapt)
     out = Path(run.out)
     out.mkdir(parents=True, exist_ok=True)

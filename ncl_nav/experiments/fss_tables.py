@@ -33,6 +33,7 @@ from ncl_nav.experiments.fss import (
     eval_data,
     logger,
     pretrain_items,
+    release_worker_caches,
     standard_data,
 )
 from ncl_nav.experiments.provenance import data_record, file_sha256
@@ -446,7 +447,7 @@ def run_tables(run: TablesRun) -> dict:
     s = _setup(run)
     log = logger(run.quiet)
     torch.set_num_threads(run.threads)
-    root, names = eval_data(run.domains, run.data, run.quiet)
+    root, names = eval_data(run.domains, run.data, run.quiet, run.execution.workers)
     data = FrameArrays(root, domains=names)
     store = WeightStore(
         Path(run.weights_dir),
@@ -526,7 +527,10 @@ def run_tables(run: TablesRun) -> dict:
             spans.append((len(items), cells))
             items += cell_items(paths, root, names, config, cells)
         log(f"{len(groups)} rows: {len(items)} (method, seed) cells on {run.execution.backend}")
-        outs = run_items(items, run.execution, store=Path(run.out) / ".cells", desc="cells", progress=not run.quiet)
+        try:
+            outs = run_items(items, run.execution, store=Path(run.out) / ".cells", desc="cells", progress=not run.quiet)
+        finally:
+            release_worker_caches()
         row_dir.mkdir(parents=True, exist_ok=True)
         for ((name, support, yaw), config), (start, cells) in zip(groups, spans):
             rep = assemble({name: models[name]}, data, config, dict(zip(cells, outs[start : start + len(cells)])))
@@ -602,7 +606,7 @@ def run_tables(run: TablesRun) -> dict:
                     "min_gap": base_eval.min_gap,
                     "seed": base_eval.seed,
                     "yaw_frames": base_eval.yaw_frames,
-                    "threads": 1 if run.execution.workers > 1 or run.execution.backend == "ray" else run.threads,
+                    "threads": 1,  # per (method, seed) cell, wherever it runs
                     "workers": f"{run.execution.backend}, {run.execution.workers}",
                     "machine": machine,
                     "eval_seconds": round(sweep_seconds, 1),

@@ -72,8 +72,9 @@ class DomainAdapter:
             except KeyError:  # the perception dropped it (a bounded cache): adapt again, identically
                 pass
         else:
-            self._seeds[domain.name] = int(np.random.SeedSequence([self.seed, len(self.adapted)]).generate_state(1)[0])
-            self.adapted.append(domain.name)
+            self._seeds[domain.name] = int(np.random.SeedSequence([self.seed, len(self._seeds)]).generate_state(1)[0])
         seed = self._seeds[domain.name]
         support = support_frames(domain, self.shots, seed, self.camera, self.lidar, self.robot, self.renderer)
         self.perception.adapt(support, key=domain.name)
+        if domain.name not in self.adapted:
+            self.adapted.append(domain.name)

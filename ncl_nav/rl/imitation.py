@@ -18,6 +18,7 @@ a random critic. The observation and return statistics go to ``VecNormalize`` as
 from __future__ import annotations
 
 import math
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -90,7 +91,10 @@ def collect(
     jobs = [(env_kwargs, c, state, rms, beta, max_steps) for c in chunks]
     if len(jobs) == 1:
         return _rollout(jobs[0])
-    with ProcessPoolExecutor(len(jobs)) as ex:
+    # A driver that has started CUDA cannot fork CUDA-using workers: spawn them then (the CPU
+    # path keeps the platform's default start method, as every shipped policy was trained).
+    ctx = multiprocessing.get_context("spawn") if torch.cuda.is_initialized() else None
+    with ProcessPoolExecutor(len(jobs), mp_context=ctx) as ex:
         return [ep for part in ex.map(_rollout, jobs) for ep in part]
 
 

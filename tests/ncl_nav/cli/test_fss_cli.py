@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 
 from ncl_nav.cli import main
 
@@ -109,8 +110,13 @@ def test_pretrain_several_methods_in_one_sweep_gives_the_weights_of_separate_run
     report = _last_json(capsys)
     assert [r["method"] for r in report["runs"]] == ["vision", "panet"]
     assert (tmp_path / "two" / "panet.safetensors").is_file()
-    one, two = (tmp_path / d / "vision.safetensors" for d in ("one", "two"))
-    assert one.read_bytes() == two.read_bytes()  # a work item trains exactly what a single run does
+    # A work item trains what a single run does. Not always to the bit: CPU kernels (oneDNN)
+    # reduce in an order that can change from run to run, even in one process on one thread.
+    from safetensors.torch import load_file
+
+    one, two = (load_file(str(tmp_path / d / "vision.safetensors")) for d in ("one", "two"))
+    assert one.keys() == two.keys()
+    assert all(torch.allclose(one[k], two[k], rtol=1e-4, atol=1e-6) for k in one)
 
 
 @pytest.mark.parametrize(

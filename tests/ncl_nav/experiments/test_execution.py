@@ -259,4 +259,4 @@ def test_fss_eval_on_ray_writes_the_same_report_as_locally_and_resumes_from_its_
         again = _fss_eval(tiny_dataset, tiny_weights, tmp_path / "ray", "local", 1)
     finally:
         fss.eval_cell = orig
-    assert json.dumps(without_timing(again), sort_keys=True, default=str) == same[2]
+    assert json.dumps(without_timing(again), sort_keys=True, default=str) == same[1]
