@@ -33,7 +33,7 @@ lint: $(STAMP)
 
 # Lint first, then the tests.
 test: lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_world.py
