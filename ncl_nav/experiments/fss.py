@@ -23,7 +23,7 @@ from envs.sensor_presets import DEFAULT_SENSORS
 from ncl.evaluate import EvalConfig
 from ncl.train import PretrainConfig
 from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, run_items
-from ncl_nav.experiments.provenance import data_record, pretrain_record
+from ncl_nav.experiments.provenance import command_line, data_record, pretrain_record
 
 #: The standard datasets (the ``dataset generate`` arguments that make them), on the default
 #: sensors. Each domain holds 15 buildings (one per shard), so evaluation seeds draw different
@@ -268,6 +268,7 @@ def pretrain_weights(
     quiet: bool = True,
     note: str | None = None,
     threads: int | None = None,
+    command: str | None = None,
 ) -> dict:
     """Pretrain ``method`` on the dataset at ``root`` and write ``out`` + its provenance; the work
     item of ``fss pretrain`` and ``fss tables``, on ``threads`` torch threads (default one, as a
@@ -293,7 +294,8 @@ def pretrain_weights(
     finally:
         torch.set_num_threads(before)
     trainable, total = model.parameter_counts()
-    save(model, out, pretrain_record(method, config, model, data, Path(root), domains, figures, note=note))
+    record = pretrain_record(method, config, model, data, Path(root), domains, figures, note=note, command=command)
+    save(model, out, record)
     return {
         "command": "fss pretrain",
         "out": str(out),
@@ -318,7 +320,8 @@ def pretrain_items(
                 json.dumps({"method": m, "pretrain": to_dict(config), "data": data, "out": str(p)}, default=str)
             ),
             "ncl_nav.experiments.fss:pretrain_weights",
-            (m, config, str(Path(root).resolve()), domains, str(Path(p).resolve()), True, note),
+            # The driver's command goes with the item: a worker's own argv is not the command.
+            (m, config, str(Path(root).resolve()), domains, str(Path(p).resolve()), True, note, None, command_line()),
         )
         for m, p in methods.items()
     ]

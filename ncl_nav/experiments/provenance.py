@@ -87,15 +87,24 @@ def data_record(root: Path) -> dict:
 
 
 def pretrain_record(
-    method: str, config: PretrainConfig, model, data, root: Path, domains, figures: dict, note: str | None = None
+    method: str,
+    config: PretrainConfig,
+    model,
+    data,
+    root: Path,
+    domains,
+    figures: dict,
+    note: str | None = None,
+    command: str | None = None,
 ) -> dict:
-    """The provenance JSON written beside pretrained weights."""
+    """The provenance JSON written beside pretrained weights (``command``: the driver's, for a run
+    made by a worker process, whose own argv is not the command)."""
     import torch
 
     trainable, total = model.parameter_counts()
     record = {
         "method": method,
-        "command": command_line(),
+        "command": command or command_line(),
         "pretrain": to_dict(config),
         "model": model.config.to_dict(),
         "data": data_record(root),

@@ -98,7 +98,9 @@ def test_pretrain_then_eval(tiny_dataset, tmp_path, capsys):
     assert "1-shot mIoU" in table and "| CMX | panet |" in table and "Chair-leg recall" in table
 
 
-def test_pretrain_several_methods_in_one_sweep_gives_the_weights_of_separate_runs(tiny_dataset, tmp_path, capsys):
+def test_pretrain_several_methods_in_one_sweep_gives_the_weights_of_separate_runs(
+    tiny_dataset, tmp_path, capsys, monkeypatch
+):
     root, _ = tiny_dataset
     common = ["--data", str(root), "--steps", "2", "--batch", "2", "--quiet", "--json"]
     assert (
@@ -106,10 +108,13 @@ def test_pretrain_several_methods_in_one_sweep_gives_the_weights_of_separate_run
     )
     capsys.readouterr()
     argv = ["fss", "pretrain", "--method", "vision,panet", "--workers", "2", "--out", str(tmp_path / "two"), *common]
+    monkeypatch.setattr("sys.argv", ["ncl-nav", *argv])  # as the console script sees it
     assert main(argv) == 0
     report = _last_json(capsys)
     assert [r["method"] for r in report["runs"]] == ["vision", "panet"]
     assert (tmp_path / "two" / "panet.safetensors").is_file()
+    prov = json.loads((tmp_path / "two" / "panet.json").read_text())
+    assert prov["command"] == "ncl-nav " + " ".join(argv)  # the driver's command, not the worker's argv
     # A work item trains what a single run does. Not always to the bit: CPU kernels (oneDNN)
     # reduce in an order that can change from run to run, even in one process on one thread.
     from safetensors.torch import load_file
