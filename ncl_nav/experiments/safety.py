@@ -211,39 +211,18 @@ def _perception_key(name: str) -> str:
 
 
 def safety_matrix(
-    policies: Mapping[str, str | Path | None],
-    perceptions: Sequence[str] = DEFAULT_PERCEPTIONS,
-    shields: Sequence[str] = SHIELD_MODES,
-    episodes: int = 200,
-    domains="novel",
-    seed: int = 0,
-    execution: ExecutionConfig | None = None,
-    max_steps: int = MAX_EPISODE_STEPS,
-    sensors: str | None = None,
-    suite: dict | None = None,
-    resume_dir: str | Path | None = None,
-    progress: bool = False,
+    policies: Mapping[str, str | Path | None], perceptions: Sequence[str] = DEFAULT_PERCEPTIONS, *args, **kwargs
 ) -> dict:
     """Every perception × shield on the same episodes. ``policies`` maps a perception to its
-    policy (protocol b) or has the key ``"*"`` for one policy for all (protocol a); ``sensors``
-    defaults to each policy's own; ``suite`` runs a fixed episode suite instead of ``episodes``
-    drawn from ``domains``. Each configuration is one work item of ``execution``'s backend
+    policy (protocol b) or has the key ``"*"`` for one policy for all (protocol a); the other
+    arguments are :func:`safety_matrices`' (shields, episodes, domains, seed, execution,
+    max_steps, sensors, suite, resume_dir, progress): ``sensors`` defaults to each policy's own;
+    ``suite`` runs a fixed episode suite instead of ``episodes`` drawn from ``domains``. Each
+    configuration is one work item of ``execution``'s backend
     (:mod:`~ncl_nav.experiments.execution`: a process pool or Ray); with ``resume_dir`` each
     finished one is stored there and reused by a rerun with the same settings (policy file,
     episodes, limits)."""
-    (report,) = safety_matrices(
-        [(policies, perceptions)],
-        shields,
-        episodes,
-        domains,
-        seed,
-        execution,
-        max_steps,
-        sensors,
-        suite,
-        resume_dir,
-        progress,
-    )
+    (report,) = safety_matrices([(policies, perceptions)], *args, **kwargs)
     return report
 
 
