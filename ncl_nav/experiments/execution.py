@@ -88,10 +88,11 @@ def short(text: str, limit: int = 200) -> str:
     return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
-#: Fields a report may differ in between runs of the same sweep: wall times, output paths and
-#: the run's provenance (its command and date); also any ``*per_second*``, ``*_seconds`` and
-#: ``*_ms`` figure (rates, adaptation and inference times).
-TIMING_FIELDS = ("seconds", "paths", "provenance")
+#: Fields a report may differ in between runs of the same sweep: wall times, output paths, the
+#: run's provenance (its command and date) and where it ran (``execution``: backend, workers);
+#: also any ``*per_second*``, ``*_seconds`` and ``*_ms`` figure (rates, adaptation and inference
+#: times).
+TIMING_FIELDS = ("seconds", "paths", "provenance", "execution")
 
 
 def _timing(key: str) -> bool:
@@ -299,6 +300,8 @@ def run_items(
     finally:
         bar.close()
     if failures:
+        # In the items' order, not the order they failed in (which a pool's timing decides).
+        failures = {k: failures[k] for k in keys if k in failures}
         crashes = {k: m for k, (kind, m) in failures.items() if kind == CRASH}
         if crashes:
             raise SweepError({k: m for k, (_, m) in failures.items()})
