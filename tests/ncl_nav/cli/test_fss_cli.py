@@ -70,6 +70,8 @@ def test_pretrain_then_eval(tiny_dataset, tmp_path, capsys):
             "1",
             "--min-gap",
             "2",
+            "--workers",
+            "1",
             "--out",
             str(out),
             "--quiet",

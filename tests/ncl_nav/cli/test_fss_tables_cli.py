@@ -14,6 +14,8 @@ from ncl_nav.cli import main
 
 REPO = Path(__file__).resolve().parents[3]
 TOY = [
+    "--workers",  # in process: a pool's start-up would dominate these toy sweeps (the pool and Ray
+    "1",  # paths have their own tests in tests/ncl_nav/experiments/test_execution.py)
     "--steps",
     "2",
     "--batch",
