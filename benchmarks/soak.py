@@ -53,9 +53,20 @@ def rss_mb(pid: int | str = "self") -> float:
 
 
 def soak_single(
-    perception: str, steps: int, sample_every: int, warmup: int, domains: str, config: str, episode_steps: int
+    perception: str,
+    steps: int,
+    sample_every: int,
+    warmup: int,
+    domains: str,
+    config: str,
+    episode_steps: int,
+    on_sample=None,
 ) -> dict:
-    """One env stepped ``steps`` times; RSS samples and the growth after the warm-up."""
+    """One env stepped ``steps`` times; RSS samples and the growth after the warm-up.
+
+    ``on_sample(samples)`` is called after each sample, so a long phase cut short still leaves
+    its samples on disk.
+    """
     env = gym.make(
         "NCLIndoorNav-v0",
         config=config,
@@ -78,6 +89,8 @@ def soak_single(
             samples.append({"step": i, "rss_mb": round(mb, 1), "seconds": round(time.perf_counter() - t0, 1)})
             if base is None and i >= warmup:
                 base = mb
+            if on_sample is not None:
+                on_sample(samples)
     inner = env.unwrapped
     adapted = len(getattr(inner.adapter, "adapted", []))
     env.close()
@@ -177,7 +190,14 @@ def main() -> None:
         ("ncl", args.ncl_steps, args.ncl_episode_steps),
     ):
         if steps:
-            r = soak_single(perception, steps, args.sample_every, args.warmup, args.domains, args.config, limit)
+
+            def partial(samples, perception=perception):
+                report["phases"][perception] = {"perception": perception, "partial": True, "samples": samples}
+                save()
+
+            r = soak_single(
+                perception, steps, args.sample_every, args.warmup, args.domains, args.config, limit, partial
+            )
             report["phases"][perception] = r
             save()
             print(
