@@ -31,9 +31,11 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports
 
-# Lint first, then the tests.
+# Lint first, then the tests: TEST_WORKERS pytest-xdist processes (CI has 2 cores), each test
+# file on one worker (its module fixtures built once).
+TEST_WORKERS ?= 2
 test: lint
-	$(BIN)/python -m pytest -q --durations=15
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_world.py

@@ -185,7 +185,7 @@ class _Placer:
                 x, y = float(self.rng.uniform(r.x0, r.x1)), float(self.rng.uniform(r.y0, r.y1))
                 yaw = float(self.rng.uniform(-math.pi, math.pi))
                 wall_gap = 0.06 + float(self.rng.uniform(0.05, 0.8))
-            trial = [obj.ObjectSpec(o.kind, o.parts, o.half_extents, o.x, o.y, o.yaw, o.tags) for o in group]
+            trial = [obj.ObjectSpec(o.kind, o.parts, o.half_extents, o.x, o.y, o.yaw, o.tags, o.mass) for o in group]
             trial = [_place(o, x, y, yaw) for o in trial]
             if self.accept(trial, _aabb(trial), r, wall_gap):
                 return trial

@@ -3,8 +3,10 @@
 Each object kind (chair, table, stool, box, cabinet, shelf, person) is a pure function from
 an RNG and colours to an :class:`ObjectSpec` — a list of boxes/cylinders/spheres with a
 semantic class each — so layouts are testable without a simulator. :func:`spawn` turns a
-spec into one static multibody whose base and links are the parts; the segmentation
-buffer then tells parts apart by link index (a chair's legs vs. its seat).
+spec into one multibody whose base and links are the parts; the segmentation buffer then
+tells parts apart by link index (a chair's legs vs. its seat). Furniture is fixed to the
+building except what a person moves by hand — chairs, stools and boxes have a ``mass`` and are
+pushed when the robot runs into them, as in a real building.
 """
 
 from __future__ import annotations
@@ -18,6 +20,10 @@ import pybullet as p
 from envs import semantics as sem
 
 RGB = tuple[float, float, float]
+
+CHAIR_MASS = 6.0  # kg: a four-legged office or dining chair
+STOOL_MASS = 4.0  # kg
+BOX_DENSITY = 150.0  # kg/m³ of a box's bounding volume
 
 
 @dataclass(frozen=True)
@@ -42,6 +48,7 @@ class ObjectSpec:
     y: float = 0.0
     yaw: float = 0.0
     tags: dict = field(default_factory=dict)
+    mass: float = 0.0  # kg; 0 = fixed to the building (tables, cabinets, shelves, people, walls)
 
     def footprint_corners(self, pad: float = 0.0) -> np.ndarray:
         """World-frame corners (4×2) of the footprint rectangle grown by ``pad``."""
@@ -83,7 +90,7 @@ def chair(rng: np.random.Generator, leg_rgb: RGB, body_rgb: RGB, leg_radius: tup
     parts.append(
         Part("box", (0.015, half, back_h / 2), (-half + 0.015, 0, seat_h + back_h / 2), body_rgb, sem.CHAIR_BODY)
     )
-    return ObjectSpec("chair", parts, (half, half))
+    return ObjectSpec("chair", parts, (half, half), mass=CHAIR_MASS)
 
 
 def stool(rng: np.random.Generator, leg_rgb: RGB, body_rgb: RGB, leg_radius: tuple[float, float]) -> ObjectSpec:
@@ -101,7 +108,7 @@ def stool(rng: np.random.Generator, leg_rgb: RGB, body_rgb: RGB, leg_radius: tup
                 "cylinder", (r, leg_len), (ring * math.cos(a), ring * math.sin(a), leg_len / 2), leg_rgb, sem.CHAIR_LEG
             )
         )
-    return ObjectSpec("stool", parts, (seat_r, seat_r))
+    return ObjectSpec("stool", parts, (seat_r, seat_r), mass=STOOL_MASS)
 
 
 def table(rng: np.random.Generator, leg_rgb: RGB, top_rgb: RGB, size: tuple[float, float] | None = None) -> ObjectSpec:
@@ -130,7 +137,12 @@ def low_obstacle(rng: np.random.Generator, rgb: RGB) -> ObjectSpec:
         hx, hy, h = 0.6, 0.4, _u(rng, 0.12, 0.15)
     else:
         hx, hy, h = _u(rng, 0.1, 0.3), _u(rng, 0.1, 0.3), _u(rng, 0.08, 0.20)
-    return ObjectSpec("low_obstacle", [Part("box", (hx, hy, h / 2), (0, 0, h / 2), rgb, sem.LOW_OBSTACLE)], (hx, hy))
+    # Mass from the volume (a packed carton or a loaded pallet, ~150 kg/m³), not from the RNG:
+    # a draw here would change every building generated after it.
+    mass = max(1.0, BOX_DENSITY * 8 * hx * hy * (h / 2))
+    return ObjectSpec(
+        "low_obstacle", [Part("box", (hx, hy, h / 2), (0, 0, h / 2), rgb, sem.LOW_OBSTACLE)], (hx, hy), mass=mass
+    )
 
 
 def cabinet(rng: np.random.Generator, rgb: RGB) -> ObjectSpec:
@@ -196,15 +208,16 @@ def spawn(client: int, spec: ObjectSpec) -> tuple[int, list[int]]:
     shapes = [_shapes(client, pt) for pt in spec.parts]
     base, rest = spec.parts[0], spec.parts[1:]
     n = len(rest)
+    masses = _part_masses(spec)
     bx, by, bz = base.pos
     c, s = math.cos(spec.yaw), math.sin(spec.yaw)
     body = p.createMultiBody(
-        baseMass=0,
+        baseMass=masses[0],
         baseCollisionShapeIndex=shapes[0][0],
         baseVisualShapeIndex=shapes[0][1],
         basePosition=[spec.x + c * bx - s * by, spec.y + s * bx + c * by, bz],
         baseOrientation=p.getQuaternionFromEuler([0, 0, spec.yaw]),
-        linkMasses=[0] * n,
+        linkMasses=masses[1:],
         linkCollisionShapeIndices=[sh[0] for sh in shapes[1:]],
         linkVisualShapeIndices=[sh[1] for sh in shapes[1:]],
         linkPositions=[[pt.pos[0] - bx, pt.pos[1] - by, pt.pos[2] - bz] for pt in rest],
@@ -216,4 +229,26 @@ def spawn(client: int, spec: ObjectSpec) -> tuple[int, list[int]]:
         linkJointAxis=[[0, 0, 1]] * n,
         physicsClientId=client,
     )
+    if spec.mass > 0:
+        # Put down asleep: Bullet then skips its resting contacts with the floor (most of a
+        # step's cost with dozens of chair legs) until the robot touches it and wakes it.
+        p.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING, physicsClientId=client)
+        p.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_SLEEP, physicsClientId=client)
     return body, [pt.cls for pt in spec.parts]
+
+
+def _volume(part: Part) -> float:
+    if part.shape == "box":
+        return 8 * part.size[0] * part.size[1] * part.size[2]
+    if part.shape == "cylinder":
+        return math.pi * part.size[0] ** 2 * part.size[1]
+    return 4 / 3 * math.pi * part.size[0] ** 3
+
+
+def _part_masses(spec: ObjectSpec) -> list[float]:
+    """The object's mass spread over its parts by volume (all zero for a fixed object)."""
+    if spec.mass <= 0:
+        return [0.0] * len(spec.parts)
+    volumes = [_volume(pt) for pt in spec.parts]
+    total = sum(volumes)
+    return [spec.mass * v / total for v in volumes]

@@ -158,10 +158,22 @@ class Robot:
         yaw = p.getEulerFromQuaternion(orn)[2]
         v_meas = lin[0] * math.cos(yaw) + lin[1] * math.sin(yaw)
         err_v, err_w = v_ref - v_meas, w_ref - ang[2]
-        self._integral[0] = float(np.clip(self._integral[0] + err_v * dt, -0.5, 0.5))
-        self._integral[1] = float(np.clip(self._integral[1] + err_w * dt, -1.0, 1.0))
+        # Conditional integration (anti-windup): the integral is there to cancel the steady
+        # slip, so it only accumulates near the set point. Integrating through an acceleration
+        # transient — or while a bumper holds the robot still — winds it up, and the base then
+        # overshoots its limit (it reached 1.15 m/s from rest, and 1.4-1.7 m/s after breaking
+        # free of a box, with the old loop).
+        if abs(err_v) < c.integral_band_linear:
+            self._integral[0] = float(np.clip(self._integral[0] + err_v * dt, -0.5, 0.5))
+        if abs(err_w) < c.integral_band_angular:
+            self._integral[1] = float(np.clip(self._integral[1] + err_w * dt, -1.0, 1.0))
         v_cmd = v_ref + c.kp_linear * err_v + c.ki_linear * self._integral[0]
         w_cmd = w_ref + c.kp_angular * err_w + c.ki_angular * self._integral[1]
+        # A speed governor, as on a real base: the loop may ask for more than the target to
+        # cancel slip, but never for a body speed above the limit.
+        v_cmd = float(np.clip(v_cmd, -c.max_linear, c.max_linear))
+        if abs(v_meas) > c.max_linear:
+            v_cmd = min(v_cmd, v_ref) if v_meas > 0 else max(v_cmd, v_ref)
         wl, wr = self.wheel_speeds(v_cmd, w_cmd)
         limit = c.max_wheel_speed
         wl, wr = float(np.clip(wl, -limit, limit)), float(np.clip(wr, -limit, limit))

@@ -260,6 +260,9 @@ class RobotConfig:
     ki_linear: float = 4.0
     kp_angular: float = 1.0
     ki_angular: float = 1.0
+    # The PI loop integrates only while the error is below these (conditional anti-windup).
+    integral_band_linear: float = field(default=0.15, metadata={"min": 0.0})  # m/s
+    integral_band_angular: float = field(default=0.1, metadata={"min": 0.0})  # rad/s
     max_wheel_speed: float = field(default=25.0, metadata={"min": 1e-6})  # rad/s
     max_linear: float = field(default=1.0, metadata={"min": 1e-6})  # m/s
     max_angular: float = field(default=1.5, metadata={"min": 1e-6})  # rad/s

@@ -225,19 +225,25 @@ class World:
             self.wall_bodies.append(self._add(body, [sem.WALL]))
 
     def _filter_static_collisions(self) -> None:
-        """Static bodies collide only with the robot, never with each other or the floor.
+        """Fixed bodies collide only with the robot and movable objects, never with each other.
 
-        Every chair leg rests on the floor; without this Bullet computes those static-static
-        contacts every physics step (most of the step time). Rays cast with Bullet's default
-        filter group (1), which static bodies accept and the robot does not — so the lidar
-        sees the building but never its own chassis.
+        Every table leg rests on the floor; without this Bullet computes those fixed-fixed
+        contacts every physics step (most of the step time). Movable objects (chairs, stools,
+        boxes: ``ObjectSpec.mass > 0``) collide with everything, so they stand on the floor and
+        are stopped by walls when pushed; they start asleep, so their resting contacts cost
+        nothing until the robot wakes them. Rays cast with Bullet's default filter group (1),
+        which every body but the robot accepts — so the lidar sees the building but never its
+        own chassis.
         """
-        ray_group, robot_group, static_group = 1, 2, 4
+        ray_group, robot_group, static_group, movable_group = 1, 2, 4, 8
+        movable = {body for body, spec in zip(self.object_bodies, self.building.objects) if spec.mass > 0}
         for body, classes in self._classes.items():
             if body == self.robot.body:
-                group, mask = robot_group, static_group
+                group, mask = robot_group, static_group | movable_group
+            elif body in movable:
+                group, mask = movable_group, robot_group | ray_group | static_group | movable_group
             else:
-                group, mask = static_group, robot_group | ray_group
+                group, mask = static_group, robot_group | ray_group | movable_group
             for link in range(-1, len(classes) - 1):
                 p.setCollisionFilterGroupMask(body, link, group, mask, physicsClientId=self.client)
 
@@ -317,7 +323,9 @@ class World:
         when their last beam has fired (a full turn, or 3/4 of one for a 270° scanner); each is cast once,
         its native beams from the poses the robot had when they fired (scan skew), and returned
         again, older, until the next one completes — the scan arrives at its own rate, not once
-        per control step. The world is static, so casting a past revolution now sees what it saw.
+        per control step. Fixed bodies never move and movable ones only once the robot pushes them
+        (a collision, which ends an episode by default), so casting a past revolution now sees what
+        it saw.
         """
         rate = self.lidar.config.rate_hz
         sweep = self.lidar.config.fov_deg / 360.0  # a 270° scanner's last beam fires 3/4 into the turn

@@ -188,9 +188,10 @@ def evaluate(config: EvaluateConfig) -> dict:
 #: benchmark are not reused (2: costmap shield, calibrated lidar mount, leg encounters).
 # 3: timed_out, frozen, first_contact; 4: the shield sweeps the collision envelope with latency;
 # 5: no closing in inside the margin, reverse only onto known floor; 6: the fallback is the
-# admissible command nearest the policy's, the waypoint replans when stuck. (The next bump skips
-# 7: stores keyed 7 hold results of a seen_over=1.5 shield, briefly the default.)
-RESULTS_VERSION = 6
+# admissible command nearest the policy's, the waypoint replans when stuck. (7 is skipped: stores
+# keyed 7 hold results of a seen_over=1.5 shield, briefly the default.) 8: the base controller's
+# anti-windup and speed governor (top speed 1.0 m/s, was 1.15), movable chairs, stools and boxes.
+RESULTS_VERSION = 8
 
 
 def policy_identity(spec: str | Path | None) -> str:

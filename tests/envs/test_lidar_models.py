@@ -214,22 +214,24 @@ def test_presets_validate_and_name_the_valid_choices():
         dataclasses.replace(lidar_preset("rplidar-a1"), rate_hz=float("nan"))
 
 
-# sha256 (first 16 hex digits) of each array of a small ideal dataset, written by the project's
-# first sensor models (commit 72c6d6d, before the realistic models existed).
+# sha256 (first 16 hex digits) of each array of a small ideal dataset. First written by the
+# project's first sensor models (commit 72c6d6d, before the realistic models existed) and matched
+# by every commit since, until the base controller's anti-windup (2026-12-17) moved the pose the
+# robot settles at; re-recorded then, with the sensor models unchanged.
 IDEAL_HASHES = [
     {
-        "rgb": "16fce950a71571c3",
-        "scan": "38ecb44f036598ed",
-        "scan_class": "aabc6dba4d93fcf1",
-        "labels": "7163722c02e69e26",
-        "pose": "91bcd5eff5cdda1d",
+        "rgb": "a8e7ac467ce4ca85",
+        "scan": "9e50125daa93ef97",
+        "scan_class": "e0f3c01e90a53ef4",
+        "labels": "abdb2de198c405ce",
+        "pose": "897fcb964c626bf9",
     },
     {
-        "rgb": "367c92571090baee",
-        "scan": "63782b096f90c8c5",
-        "scan_class": "a5dcabc4e7f81bdc",
-        "labels": "52c9b9a2ea3fb8fc",
-        "pose": "a94cc5da7bf8516e",
+        "rgb": "1c9104063d31049e",
+        "scan": "4f7315c2c9acd96c",
+        "scan_class": "54b915d1174ad4cf",
+        "labels": "ac14867c39664900",
+        "pose": "bc2085882fbff973",
     },
 ]
 

@@ -2,6 +2,7 @@
 
 import math
 
+import pybullet as p
 import pytest
 
 from envs.building import single_room
@@ -55,3 +56,46 @@ def test_physics_and_control_rates(world):
     assert world.physics_hz == 240 and world.control_hz == 10
     with pytest.raises(ValueError, match="multiple"):
         World(single_room(builtin_domain("office")), physics_hz=240, control_hz=7)
+
+
+def _forward_and_yaw_rate(world) -> tuple[float, float]:
+    lin, ang = p.getBaseVelocity(world.robot.body, physicsClientId=world.client)
+    yaw = world.robot.state().yaw
+    return lin[0] * math.cos(yaw) + lin[1] * math.sin(yaw), ang[2]
+
+
+@pytest.mark.parametrize("v, omega", [(1.0, 0.0), (-1.0, 0.0), (1.0, 1.5), (0.0, 1.5), (0.5, -1.5), (3.0, 0.0)])
+def test_speed_never_exceeds_the_limits_from_rest(world, v, omega):
+    # Sampled at the physics rate (240 Hz), not only at control steps: the old PI loop wound its
+    # integral up while accelerating and reached 1.15 m/s against a 1.0 m/s limit.
+    world.reset_robot(15.0, 15.0, 0.0)
+    c = world.robot.config
+    world.robot.command(v, omega)
+    peak_v = peak_w = 0.0
+    for _ in range(3 * world.physics_hz):
+        world.robot.update(1.0 / world.physics_hz)
+        p.stepSimulation(physicsClientId=world.client)
+        fwd, yaw_rate = _forward_and_yaw_rate(world)
+        peak_v, peak_w = max(peak_v, abs(fwd)), max(peak_w, abs(yaw_rate))
+    assert peak_v <= 1.05 * c.max_linear, peak_v
+    assert peak_w <= 1.05 * c.max_angular, peak_w
+    # ...while still reaching what was asked (to within the skid-steer slip)
+    assert peak_v >= 0.9 * min(abs(v), c.max_linear)
+    assert peak_w >= 0.9 * abs(omega)
+
+
+def test_a_robot_held_still_does_not_wind_up_and_surge(world):
+    # Blocked for 2 s (a bumper against something), then released: the command's integral must
+    # not have grown meanwhile, or the base surges past its limit once free.
+    world.reset_robot(15.0, 15.0, 0.0)
+    world.robot.command(1.0, 0.0)
+    for _ in range(2 * world.physics_hz):
+        p.resetBaseVelocity(world.robot.body, [0, 0, 0], [0, 0, 0], physicsClientId=world.client)
+        world.robot.update(1.0 / world.physics_hz)
+        p.stepSimulation(physicsClientId=world.client)
+    peak = 0.0
+    for _ in range(2 * world.physics_hz):
+        world.robot.update(1.0 / world.physics_hz)
+        p.stepSimulation(physicsClientId=world.client)
+        peak = max(peak, _forward_and_yaw_rate(world)[0])
+    assert peak <= 1.05 * world.robot.config.max_linear, peak

@@ -1,15 +1,18 @@
 """World + sensors: determinism, exact lidar ranges, labels the lidar cannot see."""
 
+import dataclasses
 import math
 
 import numpy as np
+import pybullet as p
 import pytest
 
 from envs import semantics as sem
 from envs.building import generate_building, single_room
 from envs.domains import builtin_domain
 from envs.objects import ObjectSpec, Part
-from envs.specs import CameraConfig, LidarConfig
+from envs.objects import chair as chair_spec
+from envs.specs import CameraConfig, LidarConfig, RobotConfig
 from envs.world import World
 
 EXACT_LIDAR = LidarConfig(noise_std=0.0, dropout=0.0)
@@ -145,3 +148,68 @@ def test_paper_resolution_640x480(office):
         f = w.observe()
     assert f.rgb.shape == (480, 640, 3) and f.labels.shape == (480, 640)
     assert (f.labels == sem.CHAIR_LEG).any() and f.freespace.mean() > 0.3
+
+
+def _pushed(obj: ObjectSpec, width=12.0, depth=10.0, seconds=6.0):
+    """Drive at full speed from (3, 5) towards +x into ``obj``; the robot's states and the object's
+    final position."""
+    with World(single_room(builtin_domain("office"), width, depth, [obj])) as w:
+        w.reset_robot(3.0, 5.0, 0.0)
+        states, touched = [], False
+        for _ in range(int(seconds * w.control_hz)):
+            touched |= bool(w.step(1.0, 0.0))
+            states.append(w.robot.state())
+        pos, _ = p.getBasePositionAndOrientation(w.object_bodies[0], physicsClientId=w.client)
+        return states, touched, pos
+
+
+@pytest.mark.parametrize("h", [0.12, 0.20])
+def test_a_low_box_is_pushed_not_driven_over(h):
+    # The old world fixed every box in place: the robot climbed a 6-20 cm box and drove on
+    # 2.8-3 m past it at up to 1.7 m/s. A box taller than the chassis clearance now moves ahead
+    # of the bumper, and the robot stays on the floor and within its speed limit.
+    hx = 0.2
+    box = dataclasses.replace(_box(6.0, 5.0, h=h, half=hx), half_extents=(hx, 0.4), mass=8.0)
+    box = dataclasses.replace(box, parts=[dataclasses.replace(box.parts[0], size=(hx, 0.4, h / 2))])
+    states, touched, pos = _pushed(box)
+    front = 0.5 * RobotConfig().footprint[0]
+    assert touched
+    assert pos[0] > 6.5  # pushed forward...
+    assert all(s.x + front < pos[0] + hx + 0.05 for s in states[-10:])  # ...and still ahead of the robot
+    assert max(s.z for s in states) < 0.19 + 0.03  # never climbed onto it
+    assert max(s.v for s in states) <= 1.05
+
+
+def test_a_fixed_object_stays_put_and_a_chair_is_pushed():
+    table = dataclasses.replace(_box(6.0, 5.0, h=0.7, half=0.3), kind="table")  # mass 0: fixed
+    states, touched, pos = _pushed(table, seconds=4.0)
+    assert touched and pos[0] == pytest.approx(6.0) and max(s.x for s in states) < 6.0
+    chair = chair_spec(np.random.default_rng(0), (0.2, 0.2, 0.2), (0.5, 0.3, 0.2), (0.012, 0.02))
+    assert chair.mass > 0
+    _, touched, pos = _pushed(dataclasses.replace(chair, x=6.0, y=5.0), seconds=4.0)
+    assert touched and pos[0] > 6.3
+
+
+def test_movable_objects_rest_where_they_were_put():
+    # Dynamic chairs and boxes settle into their floor contact (a fraction of a millimetre) and
+    # go to sleep: with no one touching them they do not drift, so a building's geometry stays
+    # what its layout says.
+    b = generate_building(builtin_domain("office"), 3)
+    movable = [k for k, o in enumerate(b.objects) if o.mass > 0]
+    assert movable
+
+    def positions(w):
+        return np.array(
+            [p.getBasePositionAndOrientation(w.object_bodies[k], physicsClientId=w.client)[0] for k in movable]
+        )
+
+    with World(b) as w:
+        start = positions(w)
+        for _ in range(24):
+            p.stepSimulation(physicsClientId=w.client)
+        settled = positions(w)
+        for _ in range(480):
+            p.stepSimulation(physicsClientId=w.client)
+        later = positions(w)
+    assert np.abs(settled - start).max() < 1e-3
+    assert np.array_equal(settled, later)

@@ -3,10 +3,10 @@
 The shipped policy drives three novel-building episodes on the ``ideal`` sensors (the ones it
 was trained on) with oracle and with NCL perception behind the mask shield. Recorded on
 2026-12-17 (this project's 2-core x86_64 machine, torch 2.13.0 CPU, one torch thread) after the
-shield's fallback became the admissible command nearest the policy's and the waypoint replans
-when the robot is stuck (step 3: NCL's warehouse episode now meets a low box its mask calls
-free, which the old waypoint-seeking fallback had steered past), with the NCL weights re-shipped
-on 2026-12-16 (pretrained on realistic sensors). A refactor that changes any step
+base controller's anti-windup and speed governor and the movable chairs and boxes (step 6: the
+top speed fell from 1.15 to 1.0 m/s; NCL's warehouse episode, which used to hit a low box its
+mask calls free at 1 m/s, now reaches the goal on a longer path), with the NCL weights
+re-shipped on 2026-12-16 (pretrained on realistic sensors). A refactor that changes any step
 of the env, the shield, the perception or the policy changes them.
 
 The episodes are not bit-exact across machines: the policy (and NCL) are torch networks, and
@@ -33,10 +33,10 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 5.300536841276988,
-            "spl": 0.8346822597776811,
+            "path_length": 5.353103308585605,
+            "spl": 0.8264858370313994,
             "interventions": 0,
-            "steps": 53,
+            "steps": 54,
         },
         {
             "seed": 1,
@@ -44,8 +44,8 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 11.919144556503378,
-            "spl": 0.855868412579654,
+            "path_length": 11.863032318156217,
+            "spl": 0.859916677059805,
             "interventions": 7,
             "steps": 128,
         },
@@ -55,7 +55,7 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 8.581246995758448,
+            "path_length": 8.512580763502244,
             "spl": 1.0,
             "interventions": 14,
             "steps": 101,
@@ -68,8 +68,8 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 5.307910589511815,
-            "spl": 0.8335227193642011,
+            "path_length": 5.251210191559942,
+            "spl": 0.8425227532927303,
             "interventions": 0,
             "steps": 53,
         },
@@ -79,21 +79,21 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 11.99774163274085,
-            "spl": 0.8502616278253301,
-            "interventions": 7,
-            "steps": 129,
+            "path_length": 11.841719351378826,
+            "spl": 0.8614643725443603,
+            "interventions": 6,
+            "steps": 128,
         },
         {
             "seed": 2,
-            "domain": "warehouse",  # NCL's mask calls a low box free: the robot hits it at 1 m/s
-            "success": False,
-            "collision": True,
-            "collision_classes": ["low_obstacle"],
-            "path_length": 4.071217343137715,
-            "spl": 0.0,
-            "interventions": 59,
-            "steps": 105,
+            "domain": "warehouse",
+            "success": True,
+            "collision": False,
+            "collision_classes": [],
+            "path_length": 11.426253310732507,
+            "spl": 0.7853853133632706,
+            "interventions": 17,
+            "steps": 137,
         },
     ],
 }
