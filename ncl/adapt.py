@@ -99,11 +99,28 @@ class Adapted:
         with torch.no_grad():
             self.support: Support = model.head.summarise(s_feat.unsqueeze(0), s_mask.unsqueeze(0))
         self.seconds, self.losses = seconds, losses
+        self._last_depth: tuple[bytes, torch.Tensor] | None = None  # (scan bytes, depth feature)
 
     @torch.no_grad()
     def logits(self, rgb: torch.Tensor, scan: torch.Tensor) -> torch.Tensor:
-        q = self.model.features(rgb, scan)
+        encoder = self.model.encoder
+        encoder.check_inputs(rgb, scan)
+        q = encoder.fuse(encoder.rgb_features(rgb), scan, self._depth(scan))
         return self.model.head.logits(q, self.support.expand(q.shape[0]))
+
+    def _depth(self, scan: torch.Tensor) -> torch.Tensor | None:
+        """The depth feature of a single scan, reused while the same scan comes again.
+
+        A rotating lidar completes a revolution at its own rate (5.5 Hz) while the env steps at
+        10 Hz, so about every other step carries the previous step's scan; the depth module is a
+        third of a frame's cost. Exact: the adapted model is frozen and a one-scan batch takes
+        the same kernels each time, so a reused feature is the bytes it would compute again."""
+        if self.model.encoder.depth is None or scan.shape[0] != 1:
+            return None
+        key = scan.cpu().numpy().tobytes()
+        if self._last_depth is None or self._last_depth[0] != key:
+            self._last_depth = (key, self.model.encoder.depth(scan))
+        return self._last_depth[1]
 
     @property
     def device(self) -> torch.device:

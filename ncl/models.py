@@ -404,11 +404,15 @@ class RGBDEncoder(nn.Module):
     def rgb_features(self, rgb: torch.Tensor) -> torch.Tensor:
         return self.rgb(rgb)
 
-    def fuse(self, rgb_feat: torch.Tensor, scan: torch.Tensor) -> torch.Tensor:
-        """Fused feature from cached RGB features (the RGB backbone is frozen in adaptation)."""
+    def fuse(self, rgb_feat: torch.Tensor, scan: torch.Tensor, depth_feat: torch.Tensor | None = None) -> torch.Tensor:
+        """Fused feature from cached RGB features (the RGB backbone is frozen in adaptation).
+
+        ``depth_feat`` is the depth module's output for ``scan`` where the caller already has it
+        (:class:`ncl.adapt.Adapted` keeps the last one: a lidar repeats its scan between
+        revolutions); otherwise it is computed."""
         if self.depth is None:
             return rgb_feat
-        return self.fusion(rgb_feat, self.depth(scan))
+        return self.fusion(rgb_feat, self.depth(scan) if depth_feat is None else depth_feat)
 
     def forward(self, rgb: torch.Tensor, scan: torch.Tensor) -> torch.Tensor:
         self.check_inputs(rgb, scan)

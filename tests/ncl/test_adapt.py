@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from ncl_helpers import easy_frames, tiny_model
 
-from ncl.adapt import AdaptConfig, WarmUpPolyLR, adapt
+from ncl.adapt import AdaptConfig, WarmUpPolyLR, adapt, to_tensors
 from ncl.metrics import SegMetrics
 
 
@@ -75,3 +76,26 @@ def test_tiny_adaptation_improves_iou_on_an_easy_episode(method):
     after, adapted = miou(60)
     assert adapted.losses[-1] < adapted.losses[0]
     assert after > before + 5, (before, after)
+
+
+def test_a_repeated_scan_reuses_its_depth_feature_and_gives_the_same_bytes():
+    # A lidar repeats its scan between revolutions (5.5 Hz scans, 10 Hz steps): the adapted
+    # model keeps the last one-scan depth feature. Reusing it must change nothing.
+    torch.manual_seed(0)
+    adapted = adapt(tiny_model("ncl"), *easy_frames(1), AdaptConfig(epochs=2))
+    rgb, scan, _ = easy_frames(3, seed=4)
+    depth = adapted.model.encoder.depth
+    calls = []
+    handle = depth.register_forward_hook(lambda *_: calls.append(1))
+    try:
+        first = [adapted.predict(rgb[i : i + 1], scan[:1]) for i in range(3)]  # one scan, three images
+        adapted.predict(rgb[:1], scan[1:2])
+    finally:
+        handle.remove()
+    assert len(calls) == 2  # the first scan once, then the new one
+    model = adapted.model
+    for i, got in enumerate(first):
+        r, s, _ = to_tensors(rgb[i : i + 1], scan[:1])
+        with torch.no_grad():
+            lo = model.head.logits(model.features(r, s), adapted.support.expand(1))
+        assert np.array_equal(got[0], (lo[0, 1] > lo[0, 0]).to(torch.uint8).numpy())
