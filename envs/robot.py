@@ -34,6 +34,12 @@ class RobotState:
     z: float = 0.0
 
 
+def _clip(x: float, limit: float) -> float:
+    """``x`` clipped to [-limit, limit] — np.clip's value for a float, at a twentieth of its cost
+    (the controller runs 240 times a second; np.clip on scalars was 5 % of an env step)."""
+    return -limit if x < -limit else limit if x > limit else float(x)
+
+
 def configure_physics(client: int, physics_hz: int = 240) -> None:
     """Gravity, time step and the friction model the robot was tuned for."""
     p.setGravity(0, 0, -9.81, physicsClientId=client)
@@ -164,19 +170,19 @@ class Robot:
         # overshoots its limit (it reached 1.15 m/s from rest, and 1.4-1.7 m/s after breaking
         # free of a box, with the old loop).
         if abs(err_v) < c.integral_band_linear:
-            self._integral[0] = float(np.clip(self._integral[0] + err_v * dt, -0.5, 0.5))
+            self._integral[0] = _clip(self._integral[0] + err_v * dt, 0.5)
         if abs(err_w) < c.integral_band_angular:
-            self._integral[1] = float(np.clip(self._integral[1] + err_w * dt, -1.0, 1.0))
+            self._integral[1] = _clip(self._integral[1] + err_w * dt, 1.0)
         v_cmd = v_ref + c.kp_linear * err_v + c.ki_linear * self._integral[0]
         w_cmd = w_ref + c.kp_angular * err_w + c.ki_angular * self._integral[1]
         # A speed governor, as on a real base: the loop may ask for more than the target to
         # cancel slip, but never for a body speed above the limit.
-        v_cmd = float(np.clip(v_cmd, -c.max_linear, c.max_linear))
+        v_cmd = _clip(v_cmd, c.max_linear)
         if abs(v_meas) > c.max_linear:
             v_cmd = min(v_cmd, v_ref) if v_meas > 0 else max(v_cmd, v_ref)
         wl, wr = self.wheel_speeds(v_cmd, w_cmd)
         limit = c.max_wheel_speed
-        wl, wr = float(np.clip(wl, -limit, limit)), float(np.clip(wr, -limit, limit))
+        wl, wr = _clip(wl, limit), _clip(wr, limit)
         # The wheel cylinders' axis points along body -y after the rotation, so a positive
         # joint speed rolls the wheel backwards; negate to drive forwards.
         p.setJointMotorControlArray(
