@@ -1,109 +1,152 @@
-"""Each Python-API fault of issue 17 tried: what it raises now (type and first line), as a Markdown table.
+"""Each Python-API fault of issue 17 tried: what it raises now (type and first line), as Markdown rows.
 
     .venv/bin/python benchmarks/faults/api.py
-"""
-import json, shutil, tempfile, warnings
-from pathlib import Path
-import gymnasium as gym, numpy as np, torch
-from safetensors.torch import load_file, save_file
-import ncl_nav  # noqa: F401
 
-rows = []
-def trial(label, fn):
+The table in docs/results/faults.md came from this script; each fault also has a test.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import safetensors
+import torch
+from safetensors.torch import load_file, save_file
+
+import ncl_nav
+from ncl.weights import load, shipped_path
+from ncl_nav.nav.perception.learned import LearnedPerception
+from ncl_nav.rl.policy import load_policy
+
+POLICY = Path(ncl_nav.__file__).parent / "policies" / "oracle-mask.safetensors"
+
+
+def make(**kwargs):
+    return gym.make("NCLIndoorNav-v0", config="fast", **kwargs)
+
+
+def trial(rows: list, label: str, fn) -> None:
+    """Run ``fn``; record what it raised (warnings count as errors) or that it did not."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")
-            r = fn()
-        rows.append((label, "no error", repr(r)[:80]))
-    except Exception as e:
+            result = fn()
+        rows.append((label, "no error", repr(result)[:80]))
+    except Exception as e:  # noqa: BLE001 - what it raises is the figure
         rows.append((label, type(e).__name__, str(e).splitlines()[0][:170] if str(e) else ""))
 
-mk = lambda **kw: gym.make("NCLIndoorNav-v0", config="fast", **kw)
-trial("success_radius=nan", lambda: mk(success_radius=float("nan")))
-trial("shield_horizon=nan", lambda: mk(shield_horizon=float("nan")))
-trial("episodes_per_building=1.5", lambda: mk(episodes_per_building=1.5))
-trial("max_episode_steps=inf", lambda: mk(max_episode_steps=float("inf")))
-trial("resolution=(80, 60, 3)", lambda: mk(resolution=(80, 60, 3)))
-trial("mask_size=(0, 0)", lambda: mk(mask_size=(0, 0)))
-trial("scan_bins=0", lambda: mk(scan_bins=0))
-trial("config=5", lambda: gym.make("NCLIndoorNav-v0", config=5))
-env = mk()
-env.reset(seed=0)
-trial('reset(options="garbage")', lambda: env.reset(options="garbage"))
-trial('reset(options={"domain": None})', lambda: env.reset(options={"domain": None}))
-trial("complex action", lambda: env.step(np.array([0.5 + 1j, 0.0])))
-trial("NaN action", lambda: env.step(np.array([np.nan, 0.0], np.float32)))
-def after_termination():
-    e = mk(terminate_on_collision=True, shield="none")
-    e.reset(seed=0)
-    e.unwrapped._ended = None
-    for _ in range(400):
-        *_, te, tr, _ = e.step(np.array([1.0, 0.0], np.float32))
-        if te:
-            return e.step(np.array([1.0, 0.0], np.float32))
-    return "never terminated"
-trial("step after termination", after_termination)
-env.close()
-trial("step after close", lambda: env.step(np.zeros(2, np.float32)))
-bad = Path(tempfile.mkdtemp()) / "bad.toml"
-bad.write_bytes(b'name = "x\xff\xfe"\nextends = "office"\n')
-trial("domain file with bad UTF-8", lambda: mk(domains=str(bad)))
 
-from ncl.weights import load, shipped_path
-from ncl_nav.nav.perception.learned import LearnedPerception
-d = Path(tempfile.mkdtemp())
-src = Path(shipped_path("ncl"))
-def copy_weights(name, edit):
-    w = d / f"{name}.safetensors"
-    t = load_file(src)
-    t = edit(t) or t
-    save_file(t, w, metadata=__import__("safetensors").safe_open(src, "pt").metadata())
+def nan_all(tensors: dict) -> dict:
+    return {k: torch.full_like(v, float("nan")) if v.is_floating_point() else v for k, v in tensors.items()}
+
+
+def drop_first(tensors: dict) -> dict:
+    return dict(list(tensors.items())[1:])
+
+
+def grow_first_matrix(tensors: dict) -> dict:
+    k = next(k for k, v in tensors.items() if v.dim() == 2)
+    return {**tensors, k: torch.zeros(tensors[k].shape[0] + 1, tensors[k].shape[1])}
+
+
+def edited_copy(src: Path, dst: Path, edit_tensors=None, edit_meta=None) -> Path:
+    """``src`` (a safetensors file) written to ``dst`` with its tensors and/or metadata edited."""
+    with safetensors.safe_open(src, "pt") as f:
+        meta = dict(f.metadata() or {})
+    tensors = load_file(src)
+    if edit_tensors:
+        tensors = edit_tensors(tensors)
+    if edit_meta:
+        edit_meta(meta)
+    save_file(tensors, dst, metadata=meta)
     if src.with_suffix(".json").exists():
-        shutil.copy(src.with_suffix(".json"), w.with_suffix(".json"))
-    return w
-def nan_all(t):
-    return {k: torch.full_like(v, float("nan")) if v.is_floating_point() else v for k, v in t.items()}
-trial("segmenter weights all NaN", lambda: load(str(copy_weights("nan", nan_all))))
-trial("segmenter weights: a tensor missing", lambda: load(str(copy_weights("missing", lambda t: dict(list(t.items())[1:])))))
-def wrong_shape(t):
-    k = next(k for k, v in t.items() if v.dim() == 2)
-    t[k] = torch.zeros(t[k].shape[0] + 1, t[k].shape[1])
-trial("segmenter weights: a wrong shape", lambda: load(str(copy_weights("shape", wrong_shape))))
-trial('LearnedPerception("ncl", weights=<vision file>)', lambda: LearnedPerception("ncl", weights=str(shipped_path("vision"))))
+        shutil.copy(src.with_suffix(".json"), dst.with_suffix(".json"))
+    return dst
 
-from ncl_nav.rl.policy import load_policy
-pol = Path(ncl_nav.__file__).parent / "policies" / "oracle-mask.safetensors"
-def policy_copy(name, edit_t=None, edit_meta=None):
-    from safetensors import safe_open
-    with safe_open(pol, "pt") as f:
-        meta = dict(f.metadata())
-    t = load_file(pol)
-    if edit_t: t = edit_t(t) or t
-    if edit_meta: edit_meta(meta)
-    w = d / f"policy-{name}.safetensors"
-    save_file(t, w, metadata=meta)
-    return w
-def unknown_field(meta):
+
+def unknown_config_field(meta: dict) -> None:
     for k, v in meta.items():
         try:
-            c = json.loads(v)
-        except Exception:
+            config = json.loads(v)
+        except ValueError:
             continue
-        if isinstance(c, dict) and ("perception" in c or "shield" in c):
-            c["warp_drive"] = True
-            meta[k] = json.dumps(c)
+        if isinstance(config, dict) and ("perception" in config or "shield" in config):
+            meta[k] = json.dumps({**config, "warp_drive": True})
             return
-trial("policy: unknown config field", lambda: load_policy(str(policy_copy("unknown", edit_meta=unknown_field))))
-trial("policy: a tensor missing", lambda: load_policy(str(policy_copy("missing", lambda t: dict(list(t.items())[1:])))))
-def pol_shape(t):
-    k = next(k for k, v in t.items() if v.dim() == 2)
-    t[k] = torch.zeros(t[k].shape[0] + 1, t[k].shape[1])
-def act_with(path):
-    pol = load_policy(str(path))
-    e = mk(sensors=pol.config.sensors) if hasattr(pol.config, "sensors") else mk()
-    obs, _ = e.reset(seed=0)
-    return pol.act(obs, e.observation_space, e.action_space)
-trial("policy: a wrong shape (first act)", lambda: act_with(policy_copy("shape", pol_shape)))
-trial("policy: NaN weights", lambda: load_policy(str(policy_copy("nan", nan_all))))
-for r in rows:
-    print(f"| {r[0]} | {r[1]} | {r[2]} |")
+
+
+def first_action(path: Path):
+    policy = load_policy(str(path))
+    env = make(sensors=policy.config.sensors)
+    obs, _ = env.reset(seed=0)
+    return policy.act(obs, env.observation_space, env.action_space)
+
+
+def step_after_termination():
+    env = make(terminate_on_collision=True, shield="none")
+    env.reset(seed=0)
+    for _ in range(400):
+        *_, terminated, _, _ = env.step(np.array([1.0, 0.0], np.float32))
+        if terminated:
+            return env.step(np.array([1.0, 0.0], np.float32))
+    return "never terminated"
+
+
+def main() -> None:
+    rows: list = []
+    t = lambda label, fn: trial(rows, label, fn)  # noqa: E731
+    t("success_radius=nan", lambda: make(success_radius=float("nan")))
+    t("shield_horizon=nan", lambda: make(shield_horizon=float("nan")))
+    t("episodes_per_building=1.5", lambda: make(episodes_per_building=1.5))
+    t("max_episode_steps=inf", lambda: make(max_episode_steps=float("inf")))
+    t("resolution=(80, 60, 3)", lambda: make(resolution=(80, 60, 3)))
+    t("mask_size=(0, 0)", lambda: make(mask_size=(0, 0)))
+    t("scan_bins=0", lambda: make(scan_bins=0))
+    t("config=5", lambda: gym.make("NCLIndoorNav-v0", config=5))
+    env = make()
+    env.reset(seed=0)
+    t('reset(options="garbage")', lambda: env.reset(options="garbage"))
+    t('reset(options={"domain": None})', lambda: env.reset(options={"domain": None}))
+    t("complex action", lambda: env.step(np.array([0.5 + 1j, 0.0])))
+    t("NaN action", lambda: env.step(np.array([np.nan, 0.0], np.float32)))
+    t("step after termination", step_after_termination)
+    env.close()
+    t("step after close", lambda: env.step(np.zeros(2, np.float32)))
+    tmp = Path(tempfile.mkdtemp())
+    bad = tmp / "bad.toml"
+    bad.write_bytes(b'name = "x\xff\xfe"\nextends = "office"\n')
+    t("domain file with bad UTF-8", lambda: make(domains=str(bad)))
+
+    ncl = Path(shipped_path("ncl"))
+    t("segmenter weights all NaN", lambda: load(str(edited_copy(ncl, tmp / "nan.safetensors", nan_all))))
+    t("segmenter weights: a tensor missing", lambda: load(str(edited_copy(ncl, tmp / "miss.safetensors", drop_first))))
+    t(
+        "segmenter weights: a wrong shape",
+        lambda: load(str(edited_copy(ncl, tmp / "shape.safetensors", grow_first_matrix))),
+    )
+    t(
+        'LearnedPerception("ncl", weights=<vision file>)',
+        lambda: LearnedPerception("ncl", weights=str(shipped_path("vision"))),
+    )
+    t(
+        "policy: unknown config field",
+        lambda: load_policy(str(edited_copy(POLICY, tmp / "p-unknown.safetensors", edit_meta=unknown_config_field))),
+    )
+    t("policy: a tensor missing", lambda: load_policy(str(edited_copy(POLICY, tmp / "p-miss.safetensors", drop_first))))
+    t(
+        "policy: a wrong shape (first act)",
+        lambda: first_action(edited_copy(POLICY, tmp / "p-shape.safetensors", grow_first_matrix)),
+    )
+    t("policy: NaN weights", lambda: load_policy(str(edited_copy(POLICY, tmp / "p-nan.safetensors", nan_all))))
+    for label, raised, message in rows:
+        print(f"| {label} | {raised} | {message} |")
+
+
+if __name__ == "__main__":
+    main()
