@@ -42,7 +42,9 @@ from envs.shards import MANIFEST, check_shard, load_manifest, read_meta, shard_n
 from envs.specs import CameraConfig, LidarConfig
 from envs.world import World
 
-GENERATOR_VERSION = "1.0"
+# 1.1: the base controller's anti-windup (results version 8) moves the recording robot's path,
+# so a dataset of 1.0 cannot be resumed by this generator (its shards would mix two paths).
+GENERATOR_VERSION = "1.1"
 LEG_WIDTH_BINS = 12  # histogram of chair-leg run widths: 1..11 px, then >= 12
 
 

@@ -200,7 +200,8 @@ def _shapes(client: int, part: Part) -> tuple[int, int]:
 
 
 def spawn(client: int, spec: ObjectSpec) -> tuple[int, list[int]]:
-    """Create ``spec`` as one static multibody; returns (body id, semantic class per link + 1).
+    """Create ``spec`` as one multibody (fixed, or with ``spec.mass`` spread over its parts);
+    returns (body id, semantic class per link + 1).
 
     Index 0 of the class list is the base (link -1), matching the segmentation buffer's
     ``linkIndex + 1`` encoding.

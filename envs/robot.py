@@ -34,6 +34,10 @@ class RobotState:
     z: float = 0.0
 
 
+#: Time constant (s) with which the PI integral decays while the error is outside its band.
+INTEGRAL_LEAK_S = 0.5
+
+
 def _clip(x: float, limit: float) -> float:
     """``x`` clipped to [-limit, limit] — np.clip's value for a float, at a twentieth of its cost
     (the controller runs 240 times a second; np.clip on scalars was 5 % of an env step)."""
@@ -164,22 +168,34 @@ class Robot:
         yaw = p.getEulerFromQuaternion(orn)[2]
         v_meas = lin[0] * math.cos(yaw) + lin[1] * math.sin(yaw)
         err_v, err_w = v_ref - v_meas, w_ref - ang[2]
-        # Conditional integration (anti-windup): the integral is there to cancel the steady
-        # slip, so it only accumulates near the set point. Integrating through an acceleration
-        # transient — or while a bumper holds the robot still — winds it up, and the base then
-        # overshoots its limit (it reached 1.15 m/s from rest, and 1.4-1.7 m/s after breaking
-        # free of a box, with the old loop).
+        # Anti-windup. The integral is there to cancel the steady slip, so it accumulates only
+        # near the set point (conditional integration: integrating through an acceleration
+        # transient, or while a bumper holds the robot still, wound it up and the base overshot
+        # its limit — 1.15 m/s from rest, 1.4-1.7 m/s after breaking free of a box), and not
+        # while the forward command is held at the speed limit and the error pushes further
+        # into it (clamping). Away from the set point it leaks (time constant
+        # INTEGRAL_LEAK_S) instead of holding: a held integral larger than the band's worth
+        # would keep the error outside the band for good, and the base would not stop.
+        i_v, i_w = self._integral
+        leak = dt / INTEGRAL_LEAK_S
         if abs(err_v) < c.integral_band_linear:
-            self._integral[0] = _clip(self._integral[0] + err_v * dt, 0.5)
+            trial = _clip(i_v + err_v * dt, 0.5)
+            free = v_ref + c.kp_linear * err_v + c.ki_linear * trial
+            if abs(free) <= c.max_linear or (free > 0) != (err_v > 0):
+                i_v = trial
+        else:
+            i_v -= i_v * leak
         if abs(err_w) < c.integral_band_angular:
-            self._integral[1] = _clip(self._integral[1] + err_w * dt, 1.0)
-        v_cmd = v_ref + c.kp_linear * err_v + c.ki_linear * self._integral[0]
-        w_cmd = w_ref + c.kp_angular * err_w + c.ki_angular * self._integral[1]
-        # A speed governor, as on a real base: the loop may ask for more than the target to
-        # cancel slip, but never for a body speed above the limit.
+            i_w = _clip(i_w + err_w * dt, 1.0)
+        else:
+            i_w -= i_w * leak
+        self._integral = [i_v, i_w]
+        v_cmd = v_ref + c.kp_linear * err_v + c.ki_linear * i_v
+        w_cmd = w_ref + c.kp_angular * err_w + c.ki_angular * i_w
+        # Never ask for a forward speed above the limit (the body then cannot exceed it but by
+        # the wheels' slip). Turning is not clipped: a skid-steer base needs wheel speeds past
+        # the open-loop ones to turn at the commanded rate, and the yaw loop settles at it.
         v_cmd = _clip(v_cmd, c.max_linear)
-        if abs(v_meas) > c.max_linear:
-            v_cmd = min(v_cmd, v_ref) if v_meas > 0 else max(v_cmd, v_ref)
         wl, wr = self.wheel_speeds(v_cmd, w_cmd)
         limit = c.max_wheel_speed
         wl, wr = _clip(wl, limit), _clip(wr, limit)

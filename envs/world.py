@@ -115,6 +115,12 @@ class World:
         self._build_floors()
         self._build_walls()
         self.object_bodies = [self._add(*spawn(self.client, o)) for o in building.objects]
+        # Where each movable object (chair, stool, box) was put: reset_robot puts pushed ones back.
+        self._layout_poses = {
+            body: p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+            for body, spec in zip(self.object_bodies, building.objects)
+            if spec.mass > 0
+        }
         self.robot = Robot(self.client, robot)
         self._add(self.robot.body, [sem.ROBOT] * 6)
         self.camera = Camera(self.client, camera, renderer=self.renderer)
@@ -260,12 +266,35 @@ class World:
         classes = self._classes.get(body, [])
         return classes[link + 1] if 0 <= link + 1 < len(classes) else sem.VOID
 
+    def restore_objects(self, tolerance: float = 1e-3) -> int:
+        """Put every movable object the robot pushed back where the layout put it, at rest and
+        asleep; returns how many moved. Objects within ``tolerance`` metres of their place and
+        at rest (settled into the floor, untouched) are left alone, so an episode nobody pushed
+        anything in leaves the world exactly as it was. Called by :meth:`reset_robot`: episodes
+        that share a building must not inherit each other's pushes (the map, the start and goal
+        sampling and the gauntlet's legs are the layout's)."""
+        moved = 0
+        for body, (pos, orn) in self._layout_poses.items():
+            now, now_orn = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+            lin, ang = p.getBaseVelocity(body, physicsClientId=self.client)
+            shift = max(abs(a - b) for a, b in zip(now, pos))
+            turn = max(abs(a - b) for a, b in zip(now_orn, orn))
+            if shift <= tolerance and turn <= tolerance and max(map(abs, (*lin, *ang))) < 1e-3:
+                continue
+            p.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=self.client)
+            p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+            p.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_SLEEP, physicsClientId=self.client)
+            moved += 1
+        return moved
+
     def reset_robot(self, x: float, y: float, yaw: float, settle_steps: int = 12) -> None:
-        """Put the robot at rest at (x, y, yaw) and let it settle on its wheels.
+        """Put the robot at rest at (x, y, yaw) and let it settle on its wheels; objects it
+        pushed before go back to their places first (:meth:`restore_objects`).
 
         The clock restarts at 0 and the robot counts as having stood there before, so the lidar
         has a complete scan at once; the camera's imaging state (auto exposure) starts over.
         """
+        self.restore_objects()
         self.robot.reset_pose(x, y, yaw)
         for _ in range(settle_steps):
             self.robot.update(1.0 / self.physics_hz)
@@ -323,9 +352,9 @@ class World:
         when their last beam has fired (a full turn, or 3/4 of one for a 270° scanner); each is cast once,
         its native beams from the poses the robot had when they fired (scan skew), and returned
         again, older, until the next one completes — the scan arrives at its own rate, not once
-        per control step. Fixed bodies never move and movable ones only once the robot pushes them
-        (a collision, which ends an episode by default), so casting a past revolution now sees what
-        it saw.
+        per control step. Fixed bodies never move and movable ones only while the robot pushes
+        them (a collision, which ends an episode by default; they go back to their places at the
+        next reset), so casting a past revolution now sees what it saw but for what it is pushing.
         """
         rate = self.lidar.config.rate_hz
         sweep = self.lidar.config.fov_deg / 360.0  # a 270° scanner's last beam fires 3/4 into the turn

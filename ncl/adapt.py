@@ -115,11 +115,14 @@ class Adapted:
         10 Hz, so about every other step carries the previous step's scan; the depth module is a
         third of a frame's cost. Exact: the adapted model is frozen and a one-scan batch takes
         the same kernels each time, so a reused feature is the bytes it would compute again."""
-        if self.model.encoder.depth is None or scan.shape[0] != 1:
+        depth = self.model.encoder.depth
+        if depth is None or scan.shape[0] != 1:
             return None
-        key = scan.cpu().numpy().tobytes()
+        # The parameters' in-place version counters join the key: were the adapted model
+        # trained further or moved, its old feature would be stale (or on another device).
+        key = (scan.detach().cpu().numpy().tobytes(), str(scan.device), tuple(p._version for p in depth.parameters()))
         if self._last_depth is None or self._last_depth[0] != key:
-            self._last_depth = (key, self.model.encoder.depth(scan))
+            self._last_depth = (key, depth(scan))
         return self._last_depth[1]
 
     @property

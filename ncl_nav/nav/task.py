@@ -20,7 +20,8 @@ import numpy as np
 from envs.config import ConfigError
 from envs.planning import OccupancyGrid, astar, descend, distance_field, field_at, map_free_space
 
-#: Object kinds a building's map does not know (they move between mapping and driving).
+#: Object kinds a building's map does not know (they move between mapping and driving; people
+#: walk, the rest are moved by hand — cf. ``ObjectSpec.mass``, what the robot can push).
 MOVABLE = frozenset({"chair", "stool", "low_obstacle", "person"})
 #: Clearance kept around the robot's covering disc on the reachable floor (metres).
 FLOOR_CLEARANCE = 0.1

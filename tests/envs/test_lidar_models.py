@@ -221,17 +221,17 @@ def test_presets_validate_and_name_the_valid_choices():
 IDEAL_HASHES = [
     {
         "rgb": "a8e7ac467ce4ca85",
-        "scan": "9e50125daa93ef97",
+        "scan": "8882b4d0d36319e5",
         "scan_class": "e0f3c01e90a53ef4",
         "labels": "abdb2de198c405ce",
         "pose": "897fcb964c626bf9",
     },
     {
-        "rgb": "1c9104063d31049e",
-        "scan": "4f7315c2c9acd96c",
+        "rgb": "4017c77d3a103c47",
+        "scan": "6f3cf0d17f2f6e92",
         "scan_class": "54b915d1174ad4cf",
         "labels": "ac14867c39664900",
-        "pose": "bc2085882fbff973",
+        "pose": "59af49a3e5867ed2",
     },
 ]
 

@@ -99,3 +99,17 @@ def test_a_robot_held_still_does_not_wind_up_and_surge(world):
         p.stepSimulation(physicsClientId=world.client)
         peak = max(peak, _forward_and_yaw_rate(world)[0])
     assert peak <= 1.05 * world.robot.config.max_linear, peak
+
+
+@pytest.mark.parametrize("before, seconds", [((1.0, 1.5), 20.0), ((0.0, 1.5), 20.0)])
+def test_the_base_stops_when_told_after_a_long_full_speed_turn(world, before, seconds):
+    # A turn at the speed limit holds the forward command at its clip; an integral that kept
+    # growing there (or froze outside its band) left the base rolling at 0.15-0.6 m/s after
+    # a stop command — the shield's stop would not be obeyed.
+    world.reset_robot(15.0, 15.0, 0.0)
+    for _ in range(int(seconds * world.control_hz)):
+        world.step(*before)
+    for _ in range(3 * world.control_hz):
+        world.step(0.0, 0.0)
+    s = world.robot.state()
+    assert abs(s.v) < 0.02 and abs(s.omega) < 0.02, (s.v, s.omega)

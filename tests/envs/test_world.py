@@ -165,9 +165,9 @@ def _pushed(obj: ObjectSpec, width=12.0, depth=10.0, seconds=6.0):
 
 @pytest.mark.parametrize("h", [0.12, 0.20])
 def test_a_low_box_is_pushed_not_driven_over(h):
-    # The old world fixed every box in place: the robot climbed a 6-20 cm box and drove on
-    # 2.8-3 m past it at up to 1.7 m/s. A box taller than the chassis clearance now moves ahead
-    # of the bumper, and the robot stays on the floor and within its speed limit.
+    # The old world fixed every box in place: the robot climbed a 6-20 cm box (the generator's
+    # are 8-20 cm) and drove on 2.8-3 m past it at up to 1.7 m/s. A box taller than the chassis
+    # clearance now moves ahead of the bumper; the robot stays on the floor, within its limit.
     hx = 0.2
     box = dataclasses.replace(_box(6.0, 5.0, h=h, half=hx), half_extents=(hx, 0.4), mass=8.0)
     box = dataclasses.replace(box, parts=[dataclasses.replace(box.parts[0], size=(hx, 0.4, h / 2))])
@@ -191,9 +191,8 @@ def test_a_fixed_object_stays_put_and_a_chair_is_pushed():
 
 
 def test_movable_objects_rest_where_they_were_put():
-    # Dynamic chairs and boxes settle into their floor contact (a fraction of a millimetre) and
-    # go to sleep: with no one touching them they do not drift, so a building's geometry stays
-    # what its layout says.
+    # Woken, dynamic chairs and boxes settle into their floor contact (millimetres) and come to
+    # rest: untouched, they do not drift, so a building's geometry stays what its layout says.
     b = generate_building(builtin_domain("office"), 3)
     movable = [k for k, o in enumerate(b.objects) if o.mass > 0]
     assert movable
@@ -205,11 +204,33 @@ def test_movable_objects_rest_where_they_were_put():
 
     with World(b) as w:
         start = positions(w)
-        for _ in range(24):
+        for k in movable:
+            p.changeDynamics(
+                w.object_bodies[k], -1, activationState=p.ACTIVATION_STATE_WAKE_UP, physicsClientId=w.client
+            )
+        for _ in range(2 * w.physics_hz):
             p.stepSimulation(physicsClientId=w.client)
         settled = positions(w)
-        for _ in range(480):
+        for _ in range(w.physics_hz):
             p.stepSimulation(physicsClientId=w.client)
         later = positions(w)
-    assert np.abs(settled - start).max() < 1e-3
-    assert np.array_equal(settled, later)
+    assert np.abs(settled - start).max() < 5e-3
+    assert np.abs(later - settled).max() < 1e-4
+
+
+def test_a_pushed_object_is_back_in_its_place_at_the_next_reset():
+    # Episodes that share a building must not inherit a push: the map, the start/goal draws and
+    # the gauntlet's leg positions are the layout's.
+    box = dataclasses.replace(_box(6.0, 5.0, h=0.15, half=0.2), mass=5.0)
+    with World(single_room(builtin_domain("office"), 12, 10, [box])) as w:
+        body = w.object_bodies[0]
+        home = p.getBasePositionAndOrientation(body, physicsClientId=w.client)
+        w.reset_robot(3.0, 5.0, 0.0)
+        assert w.restore_objects() == 0  # nothing pushed yet: nothing to put back
+        for _ in range(40):
+            w.step(1.0, 0.0)
+        assert p.getBasePositionAndOrientation(body, physicsClientId=w.client)[0][0] > 6.5
+        w.reset_robot(3.0, 5.0, 0.0)
+        back = p.getBasePositionAndOrientation(body, physicsClientId=w.client)
+        assert np.allclose(back[0], home[0], atol=1e-3) and np.allclose(back[1], home[1], atol=1e-3)
+        assert w.restore_objects() == 0

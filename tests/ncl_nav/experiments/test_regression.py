@@ -3,7 +3,7 @@
 The shipped policy drives three novel-building episodes on the ``ideal`` sensors (the ones it
 was trained on) with oracle and with NCL perception behind the mask shield. Recorded on
 2026-12-17 (this project's 2-core x86_64 machine, torch 2.13.0 CPU, one torch thread) after the
-base controller's anti-windup and speed governor and the movable chairs and boxes (step 6: the
+base controller's anti-windup (clamped and leaking) and the movable chairs and boxes (step 6: the
 top speed fell from 1.15 to 1.0 m/s; NCL's warehouse episode, which used to hit a low box its
 mask calls free at 1 m/s, now reaches the goal on a longer path), with the NCL weights
 re-shipped on 2026-12-16 (pretrained on realistic sensors). A refactor that changes any step
@@ -33,8 +33,8 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 5.353103308585605,
-            "spl": 0.8264858370313994,
+            "path_length": 5.349020565349717,
+            "spl": 0.827116668305924,
             "interventions": 0,
             "steps": 54,
         },
@@ -44,8 +44,8 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 11.863032318156217,
-            "spl": 0.859916677059805,
+            "path_length": 11.847451467222305,
+            "spl": 0.8610475728982832,
             "interventions": 7,
             "steps": 128,
         },
@@ -55,10 +55,10 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 8.512580763502244,
+            "path_length": 8.598932903836326,
             "spl": 1.0,
             "interventions": 14,
-            "steps": 101,
+            "steps": 102,
         },
     ],
     "ncl": [  # the shipped NCL weights of 2026-12-16 (pretrained on realistic sensors)
@@ -68,8 +68,8 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 5.251210191559942,
-            "spl": 0.8425227532927303,
+            "path_length": 5.246897653023494,
+            "spl": 0.8432152409457562,
             "interventions": 0,
             "steps": 53,
         },
@@ -79,8 +79,8 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 11.841719351378826,
-            "spl": 0.8614643725443603,
+            "path_length": 11.83450933204493,
+            "spl": 0.8619892083957874,
             "interventions": 6,
             "steps": 128,
         },
@@ -90,10 +90,10 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 11.426253310732507,
-            "spl": 0.7853853133632706,
-            "interventions": 17,
-            "steps": 137,
+            "path_length": 13.275376668134811,
+            "spl": 0.6759892213498003,
+            "interventions": 59,
+            "steps": 207,
         },
     ],
 }
