@@ -23,16 +23,18 @@ from ncl.weights import load, provenance, shipped_path
 # printed by this test with -s; cwt and bam after BAM's leave-one-out adaptation, i.e. BAM 1-shot is
 # not trained at test time).
 STATED_MIOU = {"ncl": 98.14, "vision": 90.77, "panet": 97.52, "cwt": 97.07, "bam": 97.41}
-# The same to full precision with one torch thread (commit after 3f87b20, this project's 2-core x86_64
-# machine): a refactor of the segmenters must reproduce them. The tolerance (0.01 points, under a
-# hundred pixels of the 40-frame set) absorbs the last-bit differences of torch's CPU kernels between
-# processors.
+# The same to full precision with one torch thread (this project's 2-core x86_64 machine): a
+# refactor of the segmenters must reproduce them. The tolerance (0.01 points, under a hundred
+# pixels of the 40-frame set) absorbs the last-bit differences of torch's CPU kernels between
+# processors. Re-recorded on 2026-12-17 for generator 1.1: the base controller's anti-windup
+# moves the recording robot, so the fixed set's frames moved (ncl 98.135 -> 98.123, vision
+# 90.765 -> 90.778, panet 97.517 -> 97.204, cwt 97.070 -> 97.062, bam 97.408 -> 97.462).
 RECORDED_MIOU = {
-    "ncl": 98.13523367097163,
-    "vision": 90.76549733229416,
-    "panet": 97.51697572753193,
-    "cwt": 97.07016444517404,
-    "bam": 97.40839963386888,
+    "ncl": 98.12331784493256,
+    "vision": 90.77827156351029,
+    "panet": 97.20380139982171,
+    "cwt": 97.06201212193307,
+    "bam": 97.46240346615434,
 }
 # The shipped weights' own test set: the default (realistic) sensors, as their pretraining data.
 FIXED = DatasetConfig(domains="lab", samples=40, resolution=(160, 120), seed=99, samples_per_shard=40)
