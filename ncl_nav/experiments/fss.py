@@ -88,6 +88,17 @@ def standard_data(kind: str, quiet: bool = False, workers: int = 2) -> Path:
     spec = STANDARD_DATA[kind]
     out = Path(spec["out"])
     if (out / "manifest.json").is_file():
+        from envs.dataset import GENERATOR_VERSION
+
+        version = json.loads((out / "manifest.json").read_text()).get("config", {}).get("generator_version")
+        if version != GENERATOR_VERSION and not quiet:
+            # Still usable (labelled frames of the same buildings), but not what a fresh clone would
+            # generate: say so rather than mix generators silently.
+            print(
+                f"note: {out} was written by dataset generator {version}, this is {GENERATOR_VERSION} "
+                "(its robot drove another base controller); delete it to regenerate",
+                file=sys.stderr,
+            )
         return out
     print(f"generating the standard {kind} dataset in {out} (once; --data DIR uses another)", file=sys.stderr)
     generate_data(

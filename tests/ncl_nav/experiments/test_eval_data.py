@@ -36,3 +36,14 @@ def test_a_cached_set_serves_a_subset_of_its_domains_and_not_an_edited_one(tmp_p
     b.write_text('name = "wing_b"\nextends = "lobby"\n\n[layout]\nwidth = [15.0, 16.0]\n')  # edited: new frames
     root, names = fss.eval_data(str(b), workers=3)
     assert root != cached.relative_to(tmp_path) and len(generated) == 1 and generated[0][-1] == 3
+
+
+def test_a_standard_set_of_an_older_generator_is_used_but_named(tmp_path, monkeypatch, capsys):
+    from envs.dataset import GENERATOR_VERSION
+
+    for version, noted in (("1.0", True), (GENERATOR_VERSION, False)):
+        (tmp_path / "manifest.json").write_text(json.dumps({"config": {"generator_version": version}}))
+        monkeypatch.setitem(fss.STANDARD_DATA, "base", {**fss.STANDARD_DATA["base"], "out": str(tmp_path)})
+        assert fss.standard_data("base") == tmp_path  # reused, not regenerated
+        err = capsys.readouterr().err
+        assert (f"generator {version}, this is {GENERATOR_VERSION}" in err) is noted, err
