@@ -129,6 +129,8 @@ class World:
         self.lidar.set_misregistration(building.lidar_yaw_offset, building.lidar_offset_xy)
         self.label_lut = self._make_lut()
         self._filter_static_collisions()
+        for body in self._layout_poses:  # changing a body's collision filter may wake it: asleep again
+            p.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_SLEEP, physicsClientId=self.client)
         # Rays only see bodies after a collision-detection pass has built the broadphase.
         p.performCollisionDetection(physicsClientId=self.client)
         self.grid = building.grid
@@ -235,21 +237,28 @@ class World:
 
         Every table leg rests on the floor; without this Bullet computes those fixed-fixed
         contacts every physics step (most of the step time). Movable objects (chairs, stools,
-        boxes: ``ObjectSpec.mass > 0``) collide with everything, so they stand on the floor and
-        are stopped by walls when pushed; they start asleep, so their resting contacts cost
-        nothing until the robot wakes them. Rays cast with Bullet's default filter group (1),
-        which every body but the robot accepts — so the lidar sees the building but never its
-        own chassis.
+        boxes: ``ObjectSpec.mass > 0``) collide with the robot and the floor only, so they stand on
+        the floor and never jump out of an overlap with a table or a wall when woken; they start
+        asleep, so their resting contacts cost nothing until the robot wakes them. Rays cast with
+        Bullet's default filter group (1), which every body but the robot accepts — so the lidar
+        sees the building but never its own chassis.
         """
-        ray_group, robot_group, static_group, movable_group = 1, 2, 4, 8
+        ray_group, robot_group, static_group, movable_group, structure_group = 1, 2, 4, 8, 16
         movable = {body for body, spec in zip(self.object_bodies, self.building.objects) if spec.mass > 0}
         for body, classes in self._classes.items():
             if body == self.robot.body:
-                group, mask = robot_group, static_group | movable_group
+                group, mask = robot_group, static_group | movable_group | structure_group
             elif body in movable:
-                group, mask = movable_group, robot_group | ray_group | static_group | movable_group
-            else:
-                group, mask = static_group, robot_group | ray_group | movable_group
+                # The floor only among the building's bodies: a chair tucked under a table overlaps
+                # its top by design and one set against a wall may overlap it by a centimetre, and
+                # a solver pushing them apart would make the chair jump when it wakes — beside the
+                # robot, which wakes it. So a pushed chair passes through a table, a wall or another
+                # chair (after a collision, which ends an episode by default).
+                group, mask = movable_group, robot_group | ray_group | structure_group
+            elif body in self.floor_bodies:
+                group, mask = structure_group, robot_group | ray_group | movable_group
+            else:  # walls and fixed furniture
+                group, mask = static_group, robot_group | ray_group
             for link in range(-1, len(classes) - 1):
                 p.setCollisionFilterGroupMask(body, link, group, mask, physicsClientId=self.client)
 

@@ -220,18 +220,18 @@ def test_presets_validate_and_name_the_valid_choices():
 # robot settles at; re-recorded then, with the sensor models unchanged.
 IDEAL_HASHES = [
     {
-        "rgb": "a8e7ac467ce4ca85",
-        "scan": "8882b4d0d36319e5",
-        "scan_class": "e0f3c01e90a53ef4",
-        "labels": "abdb2de198c405ce",
-        "pose": "897fcb964c626bf9",
+        "rgb": "7b0c8ed3f5f3d9e7",
+        "scan": "34c31d3199581c26",
+        "scan_class": "1a89fda8434e0bc7",
+        "labels": "b39e17cb1ce8adde",
+        "pose": "30f717ec66006ca5",
     },
     {
-        "rgb": "4017c77d3a103c47",
-        "scan": "6f3cf0d17f2f6e92",
-        "scan_class": "54b915d1174ad4cf",
-        "labels": "ac14867c39664900",
-        "pose": "59af49a3e5867ed2",
+        "rgb": "7edc6b3d30ca0294",
+        "scan": "7fee72cb022d52a7",
+        "scan_class": "fe86daead73526e1",
+        "labels": "5901a0b8b98cef8f",
+        "pose": "fea6ef973382193a",
     },
 ]
 

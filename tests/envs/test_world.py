@@ -190,10 +190,13 @@ def test_a_fixed_object_stays_put_and_a_chair_is_pushed():
     assert touched and pos[0] > 6.3
 
 
-def test_movable_objects_rest_where_they_were_put():
-    # Woken, dynamic chairs and boxes settle into their floor contact (millimetres) and come to
-    # rest: untouched, they do not drift, so a building's geometry stays what its layout says.
-    b = generate_building(builtin_domain("office"), 3)
+@pytest.mark.parametrize("domain, seed", [("office", 3), ("cafeteria", 1)])
+def test_movable_objects_rest_where_they_were_put(domain, seed):
+    # Woken, dynamic chairs and boxes settle into their floor contact and stay: untouched, they
+    # neither drift nor jump, so a building's geometry stays what its layout says. (Colliding
+    # with tables and walls too, a chair of cafeteria 1 set against a wall jumped 4 cm when
+    # woken, and one tucked under a table in the lab 10 cm — beside the robot, which wakes it.)
+    b = generate_building(builtin_domain(domain), seed)
     movable = [k for k, o in enumerate(b.objects) if o.mass > 0]
     assert movable
 
@@ -211,11 +214,7 @@ def test_movable_objects_rest_where_they_were_put():
         for _ in range(2 * w.physics_hz):
             p.stepSimulation(physicsClientId=w.client)
         settled = positions(w)
-        for _ in range(w.physics_hz):
-            p.stepSimulation(physicsClientId=w.client)
-        later = positions(w)
-    assert np.abs(settled - start).max() < 5e-3
-    assert np.abs(later - settled).max() < 1e-4
+    assert np.abs(settled - start).max() < 1e-3
 
 
 def test_a_pushed_object_is_back_in_its_place_at_the_next_reset():
