@@ -244,7 +244,7 @@ class World:
         sees the building but never its own chassis.
         """
         ray_group, robot_group, static_group, movable_group, structure_group = 1, 2, 4, 8, 16
-        movable = {body for body, spec in zip(self.object_bodies, self.building.objects) if spec.mass > 0}
+        movable = self._layout_poses  # the movable objects' bodies (their layout poses)
         for body, classes in self._classes.items():
             if body == self.robot.body:
                 group, mask = robot_group, static_group | movable_group | structure_group
