@@ -79,6 +79,14 @@ class TrainConfig:
             "help": "where PPO's networks and a learned perception run: cpu, cuda, auto (CUDA when available)",
         },
     )
+    serve_perception: str = field(
+        default="auto",
+        metadata={
+            "choices": ("auto", "on", "off"),
+            "help": "one segmenter in the learner process predicts every worker's frames in batches "
+            "(ncl_nav.nav.perception.served): on, off, auto (on for a learned perception on CUDA with n_envs > 1)",
+        },
+    )
     target_kl: float | None = field(default=None, metadata={"help": "stop an update's epochs early past this KL"})
     bc_episodes: int = field(
         default=0,

@@ -1,13 +1,15 @@
 """PPO training for ``NCLIndoorNav-v0`` (Stable-Baselines3).
 
 :func:`train` builds ``n_envs`` envs in a ``SubprocVecEnv`` (each with its own perception
-plug-in), wraps them in ``VecNormalize`` on the vector keys only (the freespace mask is an
-image and is scaled by SB3), and trains ``MultiInputPolicy`` with
-:class:`~ncl_nav.rl.policy.NavExtractor`. Evaluation and checkpoint callbacks, TensorBoard
-logs and SB3's progress bar come with it. A run folder holds ``config.json``, SB3's
-``model.zip`` + ``vecnormalize.pkl`` (to resume training), and ``policy.safetensors``, the
-pickle-free export that ``ncl-nav evaluate`` and the shipped policy use. With
-``bc_episodes > 0`` the policy starts from a DAgger warm start (:mod:`ncl_nav.rl.imitation`).
+plug-in, or with clients of one segmenter served from the learner process:
+``TrainConfig.serve_perception``, :mod:`ncl_nav.nav.perception.served`), wraps them in
+``VecNormalize`` on the vector keys only (the freespace mask is an image and is scaled by
+SB3), and trains ``MultiInputPolicy`` with :class:`~ncl_nav.rl.policy.NavExtractor`.
+Evaluation and checkpoint callbacks, TensorBoard logs and SB3's progress bar come with it. A
+run folder holds ``config.json``, SB3's ``model.zip`` + ``vecnormalize.pkl`` (to resume
+training), and ``policy.safetensors``, the pickle-free export that ``ncl-nav evaluate`` and
+the shipped policy use. With ``bc_episodes > 0`` the policy starts from a DAgger warm start
+(:mod:`ncl_nav.rl.imitation`).
 
 A run resumes: the warm start is saved as ``checkpoints/warm_start.zip`` (+ its
 ``VecNormalize``) when it ends, PPO every ``checkpoint_every`` steps, and :func:`train` on a
@@ -28,7 +30,7 @@ import torch
 
 from envs.domains import resolve_domains
 from ncl.devices import resolve_device
-from ncl_nav.nav.perception import resolve_perception
+from ncl_nav.nav.perception import LEARNED, resolve_perception
 from ncl_nav.rl.config import ImitationConfig, TrainConfig
 from ncl_nav.rl.imitation import warm_start
 from ncl_nav.rl.policy import POLICY_KWARGS, VECTOR_KEYS, _sb3_extractor, export
@@ -69,10 +71,9 @@ def train(
     config: TrainConfig, out: str | Path, progress_bar: bool = True, verbose: int = 1, callbacks: list | None = None
 ):
     """Train a PPO agent; writes the run folder ``out``. Returns the SB3 model. ``callbacks``
-    (SB3 callbacks) run beside the evaluation and checkpoint ones."""
+    (SB3 callbacks) run beside the evaluation and checkpoint ones. With ``serve_perception``
+    (:func:`serves_perception`) one segmenter in this process predicts the workers' frames."""
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -84,6 +85,44 @@ def train(
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
     torch.set_num_threads(config.torch_threads)
     kwargs = env_kwargs(config)
+    server = perception_server(config)
+    if server is not None:  # the workers' envs get clients of one segmenter here
+        kwargs["perception"] = server.client()
+    try:
+        return _train(config, out, kwargs, resume, progress_bar, verbose, callbacks)
+    finally:
+        if server is not None:
+            server.close()
+            # how well the workers' frames batched: frames, batches, sizes, adaptations shared
+            stats = dataclasses.asdict(server.stats) | {"mean_batch": server.stats.mean_batch}
+            (out / "perception_server.json").write_text(json.dumps(stats, indent=2) + "\n")
+
+
+def serves_perception(config: TrainConfig) -> bool:
+    """Whether a run serves its perception from the learner process (``serve_perception``:
+    ``auto`` does for a learned perception on CUDA with more than one env — on the CPU each
+    worker predicting its own frames in parallel is faster: ``docs/results/ppo.md``)."""
+    if config.serve_perception != "auto":
+        return config.serve_perception == "on"
+    spec = resolve_perception(config.perception)
+    learned = spec.kind == "weights" or (spec.kind == "builtin" and spec.target in LEARNED)
+    return learned and config.n_envs > 1 and resolve_device(config.device) == "cuda"
+
+
+def perception_server(config: TrainConfig):
+    """The :class:`~ncl_nav.nav.perception.served.PerceptionServer` of a run, or None."""
+    if not serves_perception(config):
+        return None
+    from ncl_nav.nav.perception.served import PerceptionServer
+
+    return PerceptionServer(resolve_perception(config.perception), device=config.device)
+
+
+def _train(config: TrainConfig, out: Path, kwargs: dict, resume, progress_bar: bool, verbose: int, callbacks):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
     fns = [make_env_fn(kwargs, config.seed * 1000 + i) for i in range(config.n_envs)]
     venv = SubprocVecEnv(fns) if config.n_envs > 1 else DummyVecEnv(fns)
     keys = [k for k in VECTOR_KEYS if k in venv.observation_space.spaces]
@@ -180,10 +219,10 @@ def resume_point(config: TrainConfig, out: Path):
     if not stored.is_file():
         return None
     try:
-        # Where it runs is not the recipe: a run started on the CPU may resume on a GPU (and runs
-        # written before the device field have none).
+        # Where and how it runs is not the recipe: a run started on the CPU may resume on a GPU,
+        # served or not (and runs written before those fields have none).
         def recipe(d: dict) -> dict:
-            return {k: v for k, v in d.items() if k != "device"}
+            return {k: v for k, v in d.items() if k not in ("device", "serve_perception")}
 
         same = recipe(json.loads(stored.read_text())) == recipe(json.loads(json.dumps(dataclasses.asdict(config))))
     except json.JSONDecodeError:

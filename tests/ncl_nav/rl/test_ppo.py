@@ -246,6 +246,20 @@ def test_an_interrupted_run_resumes_from_its_latest_checkpoint_and_a_finished_on
         train(dataclasses.replace(config, timesteps=256), tmp_path, progress_bar=False, verbose=0)
 
 
+def test_a_served_perception_trains_its_workers_from_one_segmenter_and_resumes_as_the_same_recipe(tmp_path):
+    from ncl_nav.rl.ppo import resume_point
+
+    config = TrainConfig(
+        timesteps=64, n_envs=2, n_steps=32, batch_size=32, n_epochs=1, eval_every=10**9, checkpoint_every=10**9,
+        domains="office", serve_perception="on",
+    )  # fmt: skip
+    train(config, tmp_path, progress_bar=False, verbose=0)
+    stats = json.loads((tmp_path / "perception_server.json").read_text())
+    assert stats["frames"] >= 64 and stats["batches"] <= stats["frames"]  # every worker's frames came here
+    # how a run is executed is not its recipe: the same run unserved is finished, not another config
+    assert resume_point(dataclasses.replace(config, serve_perception="off"), tmp_path) == "finished"
+
+
 def test_train_seeds_runs_one_resumable_run_per_seed_in_its_own_folder(tmp_path):
     from envs.config import ConfigError
     from ncl_nav.experiments.execution import ExecutionConfig
