@@ -115,11 +115,15 @@ def resolve_perception(spec: str | PerceptionSpec) -> PerceptionSpec:
 
 
 def make_perception(spec: str | PerceptionSpec | Perception, device: str = "cpu") -> Perception:
-    """A fresh perception plug-in from a spec (an instance passes through). ``device`` is where a
+    """A fresh perception plug-in from a spec (an instance passes through; a
+    :class:`~ncl_nav.nav.perception.served.ServedPerception` client is copied, one per env). ``device`` is where a
     learned segmenter runs (``cpu``, ``cuda``, ``auto``: :mod:`ncl.devices`); the rule-based ones
     and import-path plug-ins ignore it."""
     if isinstance(spec, Perception):
-        return spec
+        from ncl_nav.nav.perception.served import ServedPerception
+
+        # A served client's state (the adaptation selected) is per env: each env its own copy.
+        return spec.detached() if isinstance(spec, ServedPerception) else spec
     spec = resolve_perception(spec)
     if spec.kind == "builtin":
         if spec.target in LEARNED:

@@ -12,7 +12,8 @@ A client is an ordinary :class:`~ncl_nav.nav.perception.Perception`: the env, it
 :class:`~ncl_nav.nav.support.DomainAdapter` and shield do not know the segmenter is elsewhere, so
 ``gym.make("NCLIndoorNav-v0", perception="ncl")`` is unchanged for a single env, and an env's
 masks are the ones its own plug-in would give (a learned segmenter's masks do not depend on the
-batch they are predicted in: ``tests/ncl_nav/nav/test_served.py`` checks it).
+batch they are predicted in on the CPU: ``tests/ncl_nav/nav/test_served.py`` checks it; on CUDA,
+cuDNN may pick other kernels for other batch sizes, which is not measured here).
 
 **Batching.** The envs of a vector env step in lockstep, so their frames reach the server
 within a few milliseconds of each other. The server waits for the first, then up to
@@ -40,8 +41,11 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+import os
+import pickle
 import queue
 import secrets
+import socket
 import threading
 import time
 import traceback
@@ -80,6 +84,20 @@ class ServerStats:
 
 
 _STOP = object()
+
+
+def _shut(conn: Connection) -> None:
+    """Close ``conn`` so that a thread blocked reading it wakes (on Linux, close() alone does not:
+    the blocked read keeps the socket open) and its peer sees the end of the stream."""
+    try:
+        with socket.socket(fileno=os.dup(conn.fileno())) as sock:
+            sock.shutdown(socket.SHUT_RDWR)
+    except (OSError, ValueError):  # not a socket (a Windows pipe) or already closed
+        pass
+    try:
+        conn.close()
+    except OSError:
+        pass
 
 
 class PerceptionServer:
@@ -136,11 +154,18 @@ class PerceptionServer:
         return ServedPerception(self.address, self._authkey, bool(p.needs_truth), bool(p.needs_support))
 
     def close(self) -> None:
-        """Stop serving; connected clients get an error on their next call."""
+        """Stop serving: requests still waiting get an error, connected clients an error on their
+        next call (their connections are shut down, which wakes the threads reading them)."""
         if self._closed:
             return
         self._closed = True
         self._queue.put(_STOP)
+        try:  # wake accept() (closing the listener does not) with a connection it then drops
+            Client(self.address, authkey=self._authkey).close()
+        except Exception:
+            pass
+        for t in self._threads:
+            t.join(timeout=5)
         try:
             self._listener.close()
         except OSError:
@@ -148,9 +173,7 @@ class PerceptionServer:
         with self._lock:
             conns = list(self._conns.values())
         for c in conns:
-            c.close()
-        for t in self._threads:
-            t.join(timeout=5)
+            _shut(c)
 
     def __enter__(self) -> PerceptionServer:
         return self
@@ -163,10 +186,15 @@ class PerceptionServer:
         while not self._closed:
             try:
                 conn = self._listener.accept()
-            except (OSError, EOFError):  # closed, or a client that failed the handshake
+            # OSError: the listener closed; AuthenticationError (a ProcessError) and EOFError: a
+            # client that failed the handshake. Neither may stop the server accepting the others.
+            except Exception:
                 if self._closed:
                     return
                 continue
+            if self._closed:
+                conn.close()
+                return
             with self._lock:
                 cid = next(self._ids)
                 self._conns[cid] = conn
@@ -176,19 +204,24 @@ class PerceptionServer:
         while True:
             try:
                 msg = conn.recv()
-            # TypeError: close() set the handle to None under a blocked read (the server closing)
+            # TypeError: the handle was closed under a blocked read (the server closing)
             except (EOFError, OSError, TypeError):
                 with self._lock:
                     self._conns.pop(cid, None)
                     self._last_ask.pop(cid, None)
+                try:
+                    conn.close()
+                except OSError:
+                    pass
                 return
             self._queue.put((cid, msg))
 
     def _serve(self) -> None:
-        while True:
+        stop = False
+        while not stop:
             item = self._queue.get()
             if item is _STOP:
-                return
+                break
             pending = [item]
             stop = item[1][0] == "predict" and self._gather(pending)
             predicts = []
@@ -199,8 +232,15 @@ class PerceptionServer:
                     self._reply(cid, self._answer(msg))
             if predicts:
                 self._predict(predicts)
-            if stop:
+        # Closed: whoever still waits gets an error rather than waiting forever.
+        closed = ("error", RuntimeError("perception server closed"), "")
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
                 return
+            if item is not _STOP:
+                self._reply(item[0], closed)
 
     def _gather(self, pending: list) -> bool:
         """Add the frames of the other active clients that arrive within ``max_wait`` (and any
@@ -256,7 +296,8 @@ class PerceptionServer:
         groups: dict[str | None, list] = defaultdict(list)
         for cid, msg in predicts:
             with self._lock:
-                self._last_ask[cid] = now
+                if cid in self._conns:  # not one that left while its frame waited
+                    self._last_ask[cid] = now
             groups[msg[1]].append((cid, msg))
         start = time.perf_counter()
         for key, items in groups.items():
@@ -290,12 +331,15 @@ class PerceptionServer:
             conn = self._conns.get(cid)
         if conn is None:  # the client went away while its request waited
             return
+        if reply[0] == "error":
+            try:  # the client must be able to rebuild it (an __init__ of several arguments cannot)
+                pickle.loads(pickle.dumps(reply[1]))
+            except Exception:
+                reply = ("error", RuntimeError(f"{type(reply[1]).__name__}: {reply[1]}"), reply[2])
         try:
             conn.send(reply)
-        except (OSError, ValueError):
+        except Exception:  # gone meanwhile (its reader drops it); the server serves on
             pass
-        except Exception as exc:  # an exception that does not pickle: send its text
-            conn.send(("error", RuntimeError(f"{type(exc).__name__}: {exc}"), traceback.format_exc()))
 
 
 def support_key(key: str | None, support: Sequence[SupportFrame]) -> str:
@@ -321,6 +365,7 @@ class ServedPerception(Perception):
         self.needs_truth, self.needs_support = needs_truth, needs_support
         self.max_kept = max_kept
         self._conn: Connection | None = None
+        self._pid = os.getpid()  # the process that made the connection
         self._supports: OrderedDict[str | None, tuple[str, tuple]] = OrderedDict()  # key → (server key, frames)
         self._current: str | None = None  # the selected domain key
 
@@ -329,10 +374,17 @@ class ServedPerception(Perception):
         state["_conn"] = None  # a connection does not travel; the copy connects on its first call
         return state
 
+    def detached(self) -> ServedPerception:
+        """A new client of the same server with none of this one's state (the adaptation an env
+        selected is the env's own: :func:`~ncl_nav.nav.perception.make_perception` gives every
+        env that is handed this instance its own detached copy)."""
+        return ServedPerception(self.address, self.authkey, self.needs_truth, self.needs_support, self.max_kept)
+
     def _call(self, *msg):
-        if self._conn is None:
+        # A connection made before a fork belongs to the parent: the child connects anew.
+        if self._conn is None or self._pid != os.getpid():
             try:
-                self._conn = Client(self.address, authkey=self.authkey)
+                self._conn, self._pid = Client(self.address, authkey=self.authkey), os.getpid()
             except OSError as exc:
                 raise RuntimeError(f"perception server at {self.address!r} is not reachable ({exc})") from None
         try:
@@ -341,6 +393,9 @@ class ServedPerception(Perception):
         except (EOFError, OSError) as exc:
             self._conn = None
             raise RuntimeError(f"perception server at {self.address!r} closed the connection ({exc!r})") from None
+        except BaseException:  # interrupted between request and reply: a late reply must not be
+            self._conn = None  # read as the answer to the next request, so drop the connection
+            raise
         if reply[0] == "error":
             raise reply[1] from RemoteTraceback(reply[2])
         return reply

@@ -6,6 +6,7 @@ from __future__ import annotations
 import pickle
 import sys
 import threading
+import time
 from pathlib import Path
 
 import gymnasium as gym
@@ -15,7 +16,7 @@ import pytest
 import ncl_nav  # noqa: F401  (registers the env)
 from envs.config import ConfigError
 from ncl.adapt import AdaptConfig
-from ncl_nav.nav.perception import SupportFrame
+from ncl_nav.nav.perception import NoPerception, SupportFrame
 from ncl_nav.nav.perception.learned import LearnedPerception
 from ncl_nav.nav.perception.served import PerceptionServer, RemoteTraceback, ServedPerception
 from ncl_nav.rl.config import TrainConfig
@@ -175,3 +176,50 @@ def test_training_serves_a_learned_perception_on_cuda_or_when_asked():
     assert serves_perception(TrainConfig(perception="oracle", n_envs=1, serve_perception="on"))
     with pytest.raises(ConfigError, match="serve_perception"):
         TrainConfig(serve_perception="sometimes")
+
+
+class _Slow(NoPerception):
+    """All free, after a pause: a request the server is still working on."""
+
+    def predict(self, rgb, scan, truth=None):
+        time.sleep(0.5)
+        return super().predict(rgb, scan, truth)
+
+
+def test_closing_wakes_a_waiting_client_and_a_bad_handshake_does_not_stop_the_server():
+    from multiprocessing import AuthenticationError
+    from multiprocessing.connection import Client
+
+    server = PerceptionServer(_Slow())
+    with pytest.raises(AuthenticationError):
+        Client(server.address, authkey=b"not the key")
+    c = server.client()
+    frame = (np.zeros((4, 4, 3), np.uint8), np.ones(360, np.float32))
+    assert c.predict(*frame).shape == (4, 4)  # served after the failed handshake
+    errors = []
+
+    def ask():
+        try:
+            for _ in range(3):
+                c.predict(*frame)
+        except RuntimeError as exc:
+            errors.append(str(exc))
+
+    t = threading.Thread(target=ask)
+    t.start()
+    time.sleep(0.2)
+    server.close()
+    t.join(timeout=10)
+    assert not t.is_alive() and errors and "perception server" in errors[0]
+
+
+def test_every_env_handed_one_client_gets_its_own_copy():
+    from ncl_nav.nav.perception import make_perception
+
+    with PerceptionServer("none") as server:
+        c = server.client()
+        a, b = make_perception(c), make_perception(c)
+        assert isinstance(a, ServedPerception) and a is not c and a is not b
+        a.adapt(_support(1), key="office")  # "none" does not adapt, but the client keeps the key
+        with pytest.raises(KeyError):
+            b.select("office")
