@@ -52,7 +52,7 @@ import traceback
 from collections import OrderedDict, defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from multiprocessing.connection import Client, Connection, Listener
+from multiprocessing.connection import Client, Connection, Listener, address_type
 
 import numpy as np
 
@@ -160,20 +160,40 @@ class PerceptionServer:
             return
         self._closed = True
         self._queue.put(_STOP)
-        try:  # wake accept() (closing the listener does not) with a connection it then drops
-            Client(self.address, authkey=self._authkey).close()
-        except Exception:
-            pass
+        self._wake_accept()
         for t in self._threads:
             t.join(timeout=5)
         try:
             self._listener.close()
         except OSError:
             pass
-        with self._lock:
+        with self._lock:  # taken from the table: their readers find them gone and leave them be
             conns = list(self._conns.values())
+            self._conns.clear()
+            self._last_ask.clear()
         for c in conns:
             _shut(c)
+
+    def _wake_accept(self) -> None:
+        """Wake a blocked ``accept()`` (closing the listener does not) with a bare connection that
+        fails its handshake. Bare: should the accept thread have left already, a connection with a
+        handshake would wait for it forever."""
+        family = address_type(self.address)
+        if family == "AF_PIPE":  # Windows: only a client can open the pipe; never wait on it
+            threading.Thread(target=self._connect_and_drop, daemon=True).start()
+            return
+        try:
+            with socket.socket(getattr(socket, family)) as sock:
+                sock.settimeout(1.0)
+                sock.connect(self.address)
+        except OSError:
+            pass
+
+    def _connect_and_drop(self) -> None:
+        try:
+            Client(self.address, authkey=self._authkey).close()
+        except Exception:
+            pass
 
     def __enter__(self) -> PerceptionServer:
         return self
@@ -207,12 +227,13 @@ class PerceptionServer:
             # TypeError: the handle was closed under a blocked read (the server closing)
             except (EOFError, OSError, TypeError):
                 with self._lock:
-                    self._conns.pop(cid, None)
+                    mine = self._conns.pop(cid, None) is not None
                     self._last_ask.pop(cid, None)
-                try:
-                    conn.close()
-                except OSError:
-                    pass
+                if mine:  # one closer per connection: a second close() could close a reused fd
+                    try:
+                        conn.close()
+                    except OSError:
+                        pass
                 return
             self._queue.put((cid, msg))
 

@@ -223,3 +223,22 @@ def test_every_env_handed_one_client_gets_its_own_copy():
         a.adapt(_support(1), key="office")  # "none" does not adapt, but the client keeps the key
         with pytest.raises(KeyError):
             b.select("office")
+
+
+def test_a_server_closed_as_its_first_client_connects_does_not_hang():
+    # close() once waited on a handshake that an accept thread, already told to stop, never made
+    # (this loop hung within 300 rounds then); a daemon thread turns a hang into a failure.
+    frame = (np.zeros((4, 4, 3), np.uint8), np.ones(360, np.float32))
+    done = []
+
+    def rounds():
+        for _ in range(300):
+            server = PerceptionServer("none")
+            server.client().predict(*frame)
+            server.close()
+        done.append(True)
+
+    t = threading.Thread(target=rounds, daemon=True)
+    t.start()
+    t.join(timeout=120)
+    assert done, "PerceptionServer.close() hung"
