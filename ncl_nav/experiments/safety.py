@@ -191,7 +191,9 @@ def evaluate(config: EvaluateConfig) -> dict:
 # admissible command nearest the policy's, the waypoint replans when stuck. (7 is skipped: stores
 # keyed 7 hold results of a seen_over=1.5 shield, briefly the default.) 8: the base controller's
 # anti-windup and speed governor (top speed 1.0 m/s, was 1.15), movable chairs, stools and boxes.
-RESULTS_VERSION = 8
+# 9: a domain's support building is seeded by its name, not by how many domains came before
+# (only perceptions that adapt change: oracle, none and rule-based rows of 8 stand under 9).
+RESULTS_VERSION = 9
 
 
 def policy_identity(spec: str | Path | None) -> str:

@@ -3,11 +3,16 @@
 When the robot arrives in a new kind of building an operator labels a few frames; here they
 are ``shots`` frames recorded with ground truth along a collision-free drive through a
 *separate* building of the domain (never the one the episodes run in), collected once per
-domain. The support buildings' seeds depend only on :data:`SUPPORT_SEED` and how many domains
-came before, not on the episode seeds, so every evaluation adapts from the same frames.
+domain. A domain's support building is seeded by :data:`SUPPORT_SEED` and the domain's name
+alone (:func:`support_seed`) — not by the episode seeds, nor by which domains an env met before
+— so every evaluation, every vector-env worker and every run adapts to a domain from the same
+frames (and workers in one domain can share one served adaptation,
+:mod:`ncl_nav.nav.perception.served`).
 """
 
 from __future__ import annotations
+
+import hashlib
 
 import numpy as np
 
@@ -22,6 +27,13 @@ from ncl_nav.nav.perception import Perception, SupportFrame
 SUPPORT_SEED = 12345
 #: Control steps of the drive between two support frames (2 s at 10 Hz: views that differ).
 FRAME_EVERY = 20
+
+
+def support_seed(domain_name: str, root: int = SUPPORT_SEED) -> int:
+    """The seed of ``domain_name``'s support building: a function of the name and ``root`` only
+    (a stable digest, not Python's per-process ``hash``)."""
+    name = int.from_bytes(hashlib.blake2b(domain_name.encode(), digest_size=8).digest(), "little")
+    return int(np.random.SeedSequence([root, name]).generate_state(1)[0])
 
 
 def support_frames(
@@ -72,7 +84,7 @@ class DomainAdapter:
             except KeyError:  # the perception dropped it (a bounded cache): adapt again, identically
                 pass
         else:
-            self._seeds[domain.name] = int(np.random.SeedSequence([self.seed, len(self._seeds)]).generate_state(1)[0])
+            self._seeds[domain.name] = support_seed(domain.name, self.seed)
         seed = self._seeds[domain.name]
         support = support_frames(domain, self.shots, seed, self.camera, self.lidar, self.robot, self.renderer)
         self.perception.adapt(support, key=domain.name)

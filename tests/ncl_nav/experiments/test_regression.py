@@ -6,7 +6,10 @@ was trained on) with oracle and with NCL perception behind the mask shield. Reco
 base controller's anti-windup (clamped and leaking) and the movable chairs and boxes (step 6: the
 top speed fell from 1.15 to 1.0 m/s; NCL's warehouse episode, which used to hit a low box its
 mask calls free at 1 m/s, now reaches the goal on a longer path), with the NCL weights
-re-shipped on 2026-12-16 (pretrained on realistic sensors). A refactor that changes any step
+re-shipped on 2026-12-16 (pretrained on realistic sensors). NCL's episodes were re-recorded on
+2026-12-21 when a domain's support building came to be seeded by the domain's name instead of
+its place in the visit order (results version 9): NCL adapts to lab, lobby and warehouse from
+other frames, and its lobby episode now ends on a low box. A refactor that changes any step
 of the env, the shield, the perception or the policy changes them.
 
 The episodes are not bit-exact across machines: the policy (and NCL) are torch networks, and
@@ -61,28 +64,28 @@ RECORDED = {
             "steps": 102,
         },
     ],
-    "ncl": [  # the shipped NCL weights of 2026-12-16 (pretrained on realistic sensors)
+    "ncl": [  # the shipped NCL weights of 2026-12-16; support seeded by domain name (results version 9)
         {
             "seed": 0,
             "domain": "lab",
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 5.328598076703897,
-            "spl": 0.8302866917387468,
+            "path_length": 5.090611239840246,
+            "spl": 0.8691027187632521,
             "interventions": 0,
-            "steps": 54,
+            "steps": 52,
         },
         {
             "seed": 1,
             "domain": "lobby",
-            "success": True,
-            "collision": False,
-            "collision_classes": [],
-            "path_length": 11.917281508239022,
-            "spl": 0.85600221189953,
-            "interventions": 7,
-            "steps": 129,
+            "success": False,
+            "collision": True,
+            "collision_classes": ["low_obstacle"],
+            "path_length": 11.029854922298464,
+            "spl": 0.0,
+            "interventions": 18,
+            "steps": 119,
         },
         {
             "seed": 2,
@@ -90,10 +93,10 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 11.379501711036589,
-            "spl": 0.7886119941714294,
-            "interventions": 11,
-            "steps": 135,
+            "path_length": 8.574476536821278,
+            "spl": 1.0,
+            "interventions": 18,
+            "steps": 105,
         },
     ],
 }

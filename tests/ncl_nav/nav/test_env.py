@@ -258,6 +258,35 @@ def test_adapting_perception_gets_support_frames_once_per_domain():
     assert all(len(c) == 2 and c[0][0] == (60, 80, 3) and c[0][2] == 1 for c in perception.calls)
 
 
+def test_a_domains_support_frames_do_not_depend_on_the_domains_met_before():
+    from envs.domains import builtin_domain
+    from envs.sensor_presets import lidar_preset
+    from envs.specs import CameraConfig
+    from ncl_nav.nav.perception import NoPerception
+    from ncl_nav.nav.support import DomainAdapter, support_seed
+
+    class Keep(NoPerception):
+        needs_support = True
+
+        def __init__(self):
+            self.support = {}
+
+        def adapt(self, support, key=None):
+            self.support[key] = np.stack([s.rgb for s in support])
+
+    office, lab = builtin_domain("office"), builtin_domain("lab")
+    seen = []
+    for order in ((office, lab), (lab, office)):
+        p = Keep()
+        adapter = DomainAdapter(p, 1, CameraConfig(width=32, height=24), lidar_preset("ideal"))
+        for d in order:
+            adapter.enter(d)
+        seen.append(p.support)
+    assert all(np.array_equal(seen[0][k], seen[1][k]) for k in ("office", "lab"))
+    assert not np.array_equal(seen[0]["office"], seen[0]["lab"])
+    assert support_seed("office") == support_seed("office") != support_seed("lab")
+
+
 def test_record_video_wrapper(tmp_path):
     pytest.importorskip("moviepy")  # RecordVideo's own dependency; not part of ncl-nav's
     from gymnasium.wrappers import RecordVideo
