@@ -21,10 +21,9 @@ within a few milliseconds of each other. The server waits for the first, then up
 ``active_window`` seconds (an idle client — an evaluation env between evaluations — does not
 hold the batch up), and predicts them with one :meth:`~Perception.predict_batch` per domain
 adaptation: frames of envs in different domains are different models after adaptation (the
-depth module and the fusion are fine-tuned per domain; only the RGB backbone is shared). Two
-envs share an adaptation only when they adapt the same domain from the same support frames
-(:class:`~ncl_nav.nav.support.DomainAdapter` seeds a domain's support building by how many
-domains the env met before it, so envs that meet the domains in another order do not).
+depth module and the fusion are fine-tuned per domain; only the RGB backbone is shared). Envs
+in the same domain share one adaptation and its batches: their support frames are the same
+(:func:`~ncl_nav.nav.support.support_seed` seeds a domain's support building by its name).
 
 **Adaptation.** A client's ``adapt(support, key)`` sends the support frames; the server adapts
 once per distinct support set (keyed by the domain name and a digest of the frames), so envs
