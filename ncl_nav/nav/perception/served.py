@@ -85,18 +85,17 @@ class ServerStats:
 _STOP = object()
 
 
-def _shut(conn: Connection) -> None:
-    """Close ``conn`` so that a thread blocked reading it wakes (on Linux, close() alone does not:
-    the blocked read keeps the socket open) and its peer sees the end of the stream."""
+def _shut(conn: Connection) -> bool:
+    """Shut ``conn``'s socket down so that the thread blocked reading it wakes (on Linux, close()
+    alone does not) and its peer sees the end of the stream; its reader then closes it, the only
+    one to (a second closer could close a descriptor already reused). False if it is not a
+    socket (a Windows pipe): the caller must close it."""
     try:
         with socket.socket(fileno=os.dup(conn.fileno())) as sock:
             sock.shutdown(socket.SHUT_RDWR)
-    except (OSError, ValueError):  # not a socket (a Windows pipe) or already closed
-        pass
-    try:
-        conn.close()
-    except OSError:
-        pass
+    except (OSError, ValueError):
+        return False
+    return True
 
 
 class PerceptionServer:
@@ -166,12 +165,17 @@ class PerceptionServer:
             self._listener.close()
         except OSError:
             pass
-        with self._lock:  # taken from the table: their readers find them gone and leave them be
-            conns = list(self._conns.values())
-            self._conns.clear()
-            self._last_ask.clear()
-        for c in conns:
-            _shut(c)
+        with self._lock:
+            conns = list(self._conns.items())
+        for cid, c in conns:
+            if not _shut(c):  # no socket to shut down: take it from its reader and close it here
+                with self._lock:
+                    mine = self._conns.pop(cid, None) is not None
+                if mine:
+                    try:
+                        c.close()
+                    except OSError:
+                        pass
 
     def _wake_accept(self) -> None:
         """Wake a blocked ``accept()`` (closing the listener does not) with a bare connection that
@@ -211,10 +215,10 @@ class PerceptionServer:
                 if self._closed:
                     return
                 continue
-            if self._closed:
-                conn.close()
-                return
-            with self._lock:
+            with self._lock:  # checked under the lock: close() collects the table under it
+                if self._closed:
+                    conn.close()
+                    return
                 cid = next(self._ids)
                 self._conns[cid] = conn
             threading.Thread(target=self._read, args=(cid, conn), name=f"perception-read-{cid}", daemon=True).start()
