@@ -30,7 +30,7 @@ import torch
 
 from envs.domains import resolve_domains
 from ncl.devices import resolve_device
-from ncl_nav.nav.perception import LEARNED, resolve_perception
+from ncl_nav.nav.perception import resolve_perception
 from ncl_nav.rl.config import ImitationConfig, TrainConfig
 from ncl_nav.rl.imitation import warm_start
 from ncl_nav.rl.policy import POLICY_KWARGS, VECTOR_KEYS, _sb3_extractor, export
@@ -104,8 +104,7 @@ def serves_perception(config: TrainConfig) -> bool:
     worker predicting its own frames in parallel is faster: ``docs/results/ppo.md``)."""
     if config.serve_perception != "auto":
         return config.serve_perception == "on"
-    spec = resolve_perception(config.perception)
-    learned = spec.kind == "weights" or (spec.kind == "builtin" and spec.target in LEARNED)
+    learned = resolve_perception(config.perception).learned
     return learned and config.n_envs > 1 and resolve_device(config.device) == "cuda"
 
 

@@ -61,6 +61,11 @@ class PerceptionSpec:
     target: str
 
     @property
+    def learned(self) -> bool:
+        """A few-shot segmenter (a shipped method or a weights file), which adapts and runs on a device."""
+        return self.kind == "weights" or (self.kind == "builtin" and self.target in LEARNED)
+
+    @property
     def name(self) -> str:
         """How reports name it: the registry name, the weights file's stem or the import path."""
         return Path(self.target).stem if self.kind == "weights" else self.target
@@ -126,7 +131,7 @@ def make_perception(spec: str | PerceptionSpec | Perception, device: str = "cpu"
         return spec.detached() if isinstance(spec, ServedPerception) else spec
     spec = resolve_perception(spec)
     if spec.kind == "builtin":
-        if spec.target in LEARNED:
+        if spec.learned:
             return _learned(spec.target, device=device)
         return PERCEPTIONS[spec.target]()  # constructed outside the lookup: its own errors stay its own
     if spec.kind == "weights":

@@ -130,7 +130,9 @@ class PerceptionServer:
         self._queue: queue.Queue = queue.Queue()
         self._conns: dict[int, Connection] = {}
         self._last_ask: dict[int, float] = {}  # client id → when it last asked for a mask
-        self._known: set[str] = set()  # support keys adapted at least once
+        # support keys adapted at least once: a plug-in whose select() is a no-op never says a key
+        # is missing, so "selectable" alone would skip its first adaptation
+        self._known: set[str] = set()
         self._ids = itertools.count()
         self._lock = threading.Lock()
         self._closed = False
