@@ -71,21 +71,18 @@ class DomainAdapter:
         self.perception, self.shots, self.seed = perception, shots, seed
         self.camera, self.lidar, self.robot, self.renderer = camera, lidar, robot, renderer
         self.adapted: list[str] = []  # domain names, in the order they were first adapted to
-        self._seeds: dict[str, int] = {}  # each domain's support seed, drawn on its first visit
 
     def enter(self, domain: Domain) -> None:
         """Make ``perception`` ready for ``domain``."""
         if not self.perception.needs_support:
             return
-        if domain.name in self._seeds:
+        if domain.name in self.adapted:
             try:
                 self.perception.select(domain.name)
                 return
             except KeyError:  # the perception dropped it (a bounded cache): adapt again, identically
                 pass
-        else:
-            self._seeds[domain.name] = support_seed(domain.name, self.seed)
-        seed = self._seeds[domain.name]
+        seed = support_seed(domain.name, self.seed)  # the name's alone: no per-visit state to keep
         support = support_frames(domain, self.shots, seed, self.camera, self.lidar, self.robot, self.renderer)
         self.perception.adapt(support, key=domain.name)
         if domain.name not in self.adapted:

@@ -85,7 +85,7 @@ def train(
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
     torch.set_num_threads(config.torch_threads)
     kwargs = env_kwargs(config)
-    server = perception_server(config)
+    server = perception_server(config, kwargs["perception"])
     if server is not None:  # the workers' envs get clients of one segmenter here
         kwargs["perception"] = server.client()
     try:
@@ -108,13 +108,14 @@ def serves_perception(config: TrainConfig) -> bool:
     return learned and config.n_envs > 1 and resolve_device(config.device) == "cuda"
 
 
-def perception_server(config: TrainConfig):
-    """The :class:`~ncl_nav.nav.perception.served.PerceptionServer` of a run, or None."""
+def perception_server(config: TrainConfig, spec):
+    """The :class:`~ncl_nav.nav.perception.served.PerceptionServer` of a run serving ``spec`` (its
+    resolved perception, :func:`env_kwargs`), or None."""
     if not serves_perception(config):
         return None
     from ncl_nav.nav.perception.served import PerceptionServer
 
-    return PerceptionServer(resolve_perception(config.perception), device=config.device)
+    return PerceptionServer(spec, device=config.device)
 
 
 def _train(config: TrainConfig, out: Path, kwargs: dict, resume, progress_bar: bool, verbose: int, callbacks):
