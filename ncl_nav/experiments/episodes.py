@@ -107,6 +107,7 @@ def _contact_record(base, info: dict, step: int, speed: float, held_before: np.n
         "speed": round(float(speed), 3),  # m/s, forward, at the start of the step that touched
         "executed": [round(float(v), 3) for v in info["executed_action"]],  # (v, ω) / their limits
         "shield_intervened": bool(info["shield_intervened"]),
+        "shield_slowed": bool(info.get("shield_slowed", False)),
         "xy": [round(float(xy[0]), 3), round(float(xy[1]), 3)],
         "located": bool(points),
         "held_before": int((np.hypot(*(held_before - np.asarray(xy)).T) <= HELD_RADIUS).sum()),

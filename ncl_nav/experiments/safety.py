@@ -193,7 +193,8 @@ def evaluate(config: EvaluateConfig) -> dict:
 # anti-windup and speed governor (top speed 1.0 m/s, was 1.15), movable chairs, stools and boxes.
 # 9: a domain's support building is seeded by its name, not by how many domains came before
 # (only perceptions that adapt change: oracle, none and rule-based rows of 8 stand under 9).
-RESULTS_VERSION = 9
+# 10: the shield caps the speed near obstacles (slow_zone) and turns to look behind before a refused reverse.
+RESULTS_VERSION = 10
 
 
 def policy_identity(spec: str | Path | None) -> str:

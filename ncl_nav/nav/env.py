@@ -85,7 +85,8 @@ class NCLIndoorNavEnv(gym.Env):
     reduces it to its own grid (``ShieldConfig.cells``), so its verdict does not depend on the
     observation's ``mask_size``. A rejected command becomes the admissible candidate nearest
     to it (``Shield._fallback``: slower, or turning differently). ``info`` reports
-    ``proposed_action``, ``executed_action`` and ``shield_intervened``.
+    ``proposed_action``, ``executed_action``, ``shield_intervened`` and ``shield_slowed`` (the
+    speed capped within ``ShieldConfig.slow_zone`` of an obstacle).
 
     ## Starting State
     A building of one of ``domains`` (new every ``episodes_per_building`` episodes and on
@@ -327,6 +328,7 @@ class NCLIndoorNavEnv(gym.Env):
             "contacts": [(sem.class_name(self.world.body_class(b, link)), int(b), int(link)) for b, link in touched],
             "cost": float(bool(touched)),
             "shield_intervened": bool(intervened),
+            "shield_slowed": bool(self.shield.last_slowed),  # speed capped near an obstacle (not an intervention)
             "replanned": False,  # set by step(): the waypoint was rerouted this step
             "proposed_action": proposed,
             "executed_action": executed,

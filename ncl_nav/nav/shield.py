@@ -13,7 +13,11 @@ What is out of view is kept until it is seen again or falls out of the window �
 front of the bumper is below the camera's view. A command whose swept footprint holds an obstacle
 cell is rejected and replaced by the admissible candidate nearest it (slower, steering, turning in
 place, backing up, stop). Nothing looks behind the robot but the lidar, whose plane passes over low boxes,
-so a reverse is admitted only onto floor the camera saw free or the robot drove over.
+so a reverse is admitted only onto floor the camera saw free or the robot drove over; a refused
+reverse turns the robot in place, one way, until it has looked (nav2's spin recovery). Within
+``ShieldConfig.slow_zone`` of an obstacle the speed is capped (nav2 collision monitor's slowdown
+zone): the sweep's unicycle model is not the skid-steer robot, and near an obstacle the difference
+is a collision.
 
 Modes: ``mask`` (above; where the camera looks the mask rules, so the verdict depends on the
 segmenter: one that misses a chair leg lets the robot hit it), ``lidar`` (scan only — the classic
@@ -42,6 +46,8 @@ SHIELD_MODES: tuple[str, ...] = ("mask", "lidar", "none")
 FALLBACK_SPEEDS: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.0)
 #: Turn-rate offsets (shares of the top rate) from a rejected command's ω that the fallback tries.
 FALLBACK_TURNS: tuple[float, ...] = (0.0, -0.25, 0.25, -0.5, 0.5, -1.0, 1.0)
+#: Share of the top turn rate of the turn in place that looks behind before a refused reverse.
+LOOK_RATE = 0.5
 
 
 @dataclass(frozen=True)
@@ -70,6 +76,12 @@ class ShieldConfig:
     # in the costmap, but also marks the floor behind chair seats, and froze more episodes than the
     # collision it prevents (docs/results/safety.md).
     seen_over: float = field(default=0.0, metadata={"min": 0.0, "max": 10.0})
+    # nav2 collision monitor's slowdown zone: with an obstacle cell this close to the bare footprint
+    # (metres) the command's speed is capped at ``slow_speed`` of the top speed. The sweep is a unicycle
+    # model on 5-cm cells; a skid-steer robot sliding past a box at full speed strays from it by more
+    # than the margin (the collisions left at results version 9: docs/results/safety.md). 0: off.
+    slow_zone: float = field(default=0.15, metadata={"min": 0.0, "max": 2.0})
+    slow_speed: float = field(default=0.35, metadata={"min": 0.0, "max": 1.0})
     costmap_size: float = field(default=8.0, metadata={"min": 1.0, "max": 100.0})  # metres, square window
     costmap_resolution: float = field(default=0.05, metadata={"min": 0.005, "max": 0.5})  # metres per cell
 
@@ -113,6 +125,8 @@ class Shield:
         self.mount_yaw, self.mount_xy = 0.0, np.zeros(2)  # the lidar's calibrated mount (base frame)
         self.last_sweep: np.ndarray | None = None  # (n, 3) poses of the last verdict (latency, then horizon)
         self.last_intervened = False  # whether the last verdict replaced the command
+        self.last_slowed = False  # whether it capped the speed near an obstacle (slow_zone)
+        self._look = 0.0  # direction (±1) of a turn looking behind for a refused reverse; 0: none
 
     def _mask_ground_points(self, cells, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Floor points (robot frame) at ``k``×``k`` sample positions inside each grid cell, which
@@ -141,7 +155,8 @@ class Shield:
         """Forget every obstacle (a new episode) and centre the costmap on ``pose``."""
         self.costmap.reset(pose[:2])
         self._points = np.zeros((0, 2))
-        self.last_sweep, self.last_intervened = None, False
+        self.last_sweep, self.last_intervened, self.last_slowed = None, False, False
+        self._look = 0.0
 
     def observe(self, mask: np.ndarray, scan: np.ndarray, pose) -> None:
         """Take in the perception's mask (the camera's H×W, non-zero = free) and the scan seen at
@@ -299,15 +314,39 @@ class Shield:
 
     def filter(self, v: float, omega: float, pose, goal_xy, velocity=None) -> tuple[float, float, bool]:
         """(v, ω, intervened): the command if admissible, else the admissible candidate nearest
-        it (:meth:`_fallback`), else stop. ``velocity``: the robot's
-        measured (v, ω) now (default: at rest)."""
+        it (:meth:`_fallback`), else stop — then slowed near obstacles (:meth:`_slow_down`;
+        :attr:`last_slowed`). ``velocity``: the robot's measured (v, ω) now (default: at rest)."""
         self.velocity = (0.0, 0.0) if velocity is None else (float(velocity[0]), float(velocity[1]))
         self.last_sweep = self.sweep(v, omega, pose)
-        self.last_intervened = not self.admissible(v, omega, pose)
-        if not self.last_intervened:
-            return v, omega, False
-        best = self._fallback(v, omega, pose, goal_xy)
-        return best[0], best[1], True
+        rejected = not self.admissible(v, omega, pose)
+        if not rejected or v >= 0.0:
+            self._look = 0.0
+        cv, cw = self._fallback(v, omega, pose, goal_xy) if rejected else (v, omega)
+        slowed = self._slow_down(cv, cw, pose)
+        # A speed cap is not a rejection: interventions (and their reward term) count replaced commands.
+        self.last_slowed, self.last_intervened = slowed != (cv, cw), rejected
+        return slowed[0], slowed[1], rejected
+
+    def clearance(self, pose) -> float:
+        """Metres from the bare footprint at ``pose`` to the nearest obstacle point gathered by the
+        last :meth:`observe` (inf if none)."""
+        if len(self._points) == 0:
+            return math.inf
+        m = self.config.margin
+        lx, ly = self._local(self._points, np.asarray(pose, float)[None])
+        gap = np.hypot(np.maximum(lx - (self.half[0] - m), 0.0), np.maximum(ly - (self.half[1] - m), 0.0))
+        return float(gap.min())
+
+    def _slow_down(self, v: float, omega: float, pose) -> tuple[float, float]:
+        """(v, ω) scaled down together to ``slow_speed`` of the top speed when an obstacle lies within
+        ``slow_zone`` of the footprint. Scaling both keeps the arc: the slower sweep is a prefix of
+        the admitted one, so it is admissible too."""
+        c = self.config
+        cap = c.slow_speed * self.robot.max_linear
+        if c.mode == "none" or c.slow_zone <= 0 or abs(v) <= cap or self.clearance(pose) >= c.slow_zone:
+            return v, omega
+        f = cap / abs(v)
+        return v * f, omega * f
 
     def _fallback(self, v: float, omega: float, pose, goal_xy) -> tuple[float, float]:
         """The admissible candidate nearest the rejected (v, ω), else a back-up, else stop.
@@ -324,6 +363,10 @@ class Shield:
         corrections would otherwise pin the robot turning on the spot.)"""
         rc = self.robot
         vmax, wmax = rc.max_linear, rc.max_angular
+        if v < 0.0:
+            look = self._look_behind(omega, pose, goal_xy)
+            if look is not None:
+                return look
         forward = max(v, 0.0)
         rates = {float(np.clip(omega + d * wmax, -wmax, wmax)) for d in FALLBACK_TURNS}
         rates |= {s * f * wmax for s in (-1.0, 1.0) for f in (0.25, 0.5, 1.0)}
@@ -344,3 +387,26 @@ class Shield:
                 if self.admissible(cv, cw, pose):
                     return cv, cw
         return 0.0, 0.0
+
+    def _look_behind(self, omega: float, pose, goal_xy) -> tuple[float, float] | None:
+        """A refused reverse: turn in place (``LOOK_RATE`` of the top rate) to bring the floor
+        behind into the camera's view, in one direction until a command is admitted again — toward
+        the waypoint, or the policy's ω if the waypoint is ahead — or None if neither turn is
+        admissible.
+
+        The nearest candidate to a refused reverse is a turn in place at the policy's own small ω,
+        whose sign a policy facing an unseen floor flips every step: the robot turns to and fro on
+        the spot, never sees what is behind it, and the episode freezes (most frozen episodes on
+        unseen buildings, docs/results/safety.md). A latched turn is nav2's spin recovery: once the
+        floor is seen the reverse is admitted, or the policy drives forward at what it now faces."""
+        if self._look == 0.0:
+            bearing = math.atan2(goal_xy[1] - pose[1], goal_xy[0] - pose[0]) - pose[2]
+            bearing = math.atan2(math.sin(bearing), math.cos(bearing))
+            ahead = abs(bearing) < math.pi / 4
+            self._look = math.copysign(1.0, (omega or 1.0) if ahead else bearing)
+        for d in (self._look, -self._look):
+            w = d * LOOK_RATE * self.robot.max_angular
+            if self.admissible(0.0, w, pose):
+                self._look = d
+                return 0.0, w
+        return None

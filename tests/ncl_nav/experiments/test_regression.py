@@ -9,7 +9,9 @@ mask calls free at 1 m/s, now reaches the goal on a longer path), with the NCL w
 re-shipped on 2026-12-16 (pretrained on realistic sensors). NCL's episodes were re-recorded on
 2026-12-21 when a domain's support building came to be seeded by the domain's name instead of
 its place in the visit order (results version 9): NCL adapts to lab, lobby and warehouse from
-other frames, and its lobby episode now ends on a low box. A refactor that changes any step
+other frames, and its lobby episode now ends on a low box. Both were re-recorded on 2026-12-21
+when the shield came to cap its speed near obstacles and to turn to look behind before a refused
+reverse (results version 10). A refactor that changes any step
 of the env, the shield, the perception or the policy changes them.
 
 The episodes are not bit-exact across machines: the policy (and NCL) are torch networks, and
@@ -47,10 +49,10 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 11.8561444342256,
-            "spl": 0.8604162497745647,
-            "interventions": 7,
-            "steps": 128,
+            "path_length": 11.976343876917783,
+            "spl": 0.8517807634551107,
+            "interventions": 11,
+            "steps": 134,
         },
         {
             "seed": 2,
@@ -58,13 +60,13 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 8.604731262320916,
+            "path_length": 8.631943521051523,
             "spl": 1.0,
-            "interventions": 14,
-            "steps": 102,
+            "interventions": 24,
+            "steps": 112,
         },
     ],
-    "ncl": [  # the shipped NCL weights of 2026-12-16; support seeded by domain name (results version 9)
+    "ncl": [  # the shipped NCL weights of 2026-12-16; results version 10
         {
             "seed": 0,
             "domain": "lab",
@@ -82,10 +84,10 @@ RECORDED = {
             "success": False,
             "collision": True,
             "collision_classes": ["low_obstacle"],
-            "path_length": 11.029854922298464,
+            "path_length": 10.970252083896433,
             "spl": 0.0,
-            "interventions": 18,
-            "steps": 119,
+            "interventions": 29,
+            "steps": 186,
         },
         {
             "seed": 2,
@@ -93,10 +95,10 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 8.574476536821278,
+            "path_length": 8.575727649663166,
             "spl": 1.0,
-            "interventions": 18,
-            "steps": 105,
+            "interventions": 26,
+            "steps": 113,
         },
     ],
 }

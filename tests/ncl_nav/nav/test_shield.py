@@ -6,7 +6,7 @@ import pytest
 
 from envs.config import ConfigError
 from envs.specs import CameraConfig, LidarConfig, RobotConfig
-from ncl_nav.nav.shield import Shield, ShieldConfig
+from ncl_nav.nav.shield import LOOK_RATE, Shield, ShieldConfig
 
 CAMERA = CameraConfig()  # 160x120: 4x4 pixels per cell of a 40x30 shield grid
 CELLS = ShieldConfig().cells  # None: every pixel
@@ -408,3 +408,57 @@ def test_a_rejected_command_becomes_the_nearest_admissible_one_not_a_turn_to_the
     v, w, stepped_in = s.filter(rc.max_linear, 0.4 * rc.max_angular, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0))
     assert stepped_in and 0.0 < v < rc.max_linear and w > 0.0
     assert s.admissible(v, w, (0.0, 0.0, 0.0))
+
+
+def _beside(gap: float):
+    """A lidar-mode shield holding one obstacle ``gap`` metres left of the bare footprint's side."""
+    s = _shield("lidar")
+    scan = CLEAR_SCAN.copy()
+    mount = LidarConfig().mount_xy
+    scan[90] = RobotConfig().collision_footprint[1] / 2 + gap - mount[1]  # straight left of the lidar
+    s.observe(FREE, scan, (0.0, 0.0, 0.0))
+    return s
+
+
+def test_near_an_obstacle_the_speed_is_capped_along_the_same_arc():
+    s = _beside(0.10)
+    assert s.clearance((0.0, 0.0, 0.0)) == pytest.approx(0.10, abs=0.026)  # a 5-cm cell's centre
+    rc, c = RobotConfig(), ShieldConfig()
+    v, w, intervened = s.filter(rc.max_linear, -0.2, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0))
+    assert not intervened and s.last_slowed  # admitted, then slowed: not counted as a rejection
+    assert v == pytest.approx(c.slow_speed * rc.max_linear) and w / v == pytest.approx(-0.2 / rc.max_linear)
+    assert s.admissible(v, w, (0.0, 0.0, 0.0))
+    # Slower than the cap is left alone.
+    assert s.filter(0.2, 0.1, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0)) == (0.2, 0.1, False) and not s.last_slowed
+
+
+def test_away_from_obstacles_or_with_the_zone_off_full_speed_stands():
+    rc = RobotConfig()
+    far = _beside(0.30)
+    assert far.filter(rc.max_linear, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0)) == (rc.max_linear, 0.0, False)
+    off = Shield(ShieldConfig("lidar", slow_zone=0.0), CAMERA, rc, LidarConfig())
+    scan = CLEAR_SCAN.copy()
+    scan[90] = rc.collision_footprint[1] / 2 + 0.10 - LidarConfig().mount_xy[1]
+    off.observe(FREE, scan, (0.0, 0.0, 0.0))
+    assert off.filter(rc.max_linear, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0)) == (rc.max_linear, 0.0, False)
+    none = _shield("none")
+    none.observe(FREE, scan, (0.0, 0.0, 0.0))
+    assert none.filter(rc.max_linear, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0)) == (rc.max_linear, 0.0, False)
+
+
+def test_a_refused_reverse_turns_the_robot_one_way_to_look_behind_not_to_and_fro():
+    # Just placed, nothing known behind: a policy that wants to back toward a waypoint behind it,
+    # its ω flipping sign every step, used to be turned to and fro on the spot and never saw the floor.
+    s = _shield("mask")
+    s.reset((0.0, 0.0, 0.0))
+    s.observe(FREE, CLEAR_SCAN, (0.0, 0.0, 0.0))
+    look = LOOK_RATE * RobotConfig().max_angular
+    behind_left = (-5.0, 1.0)
+    assert s.filter(-0.5, 0.1, (0.0, 0.0, 0.0), goal_xy=behind_left) == (0.0, look, True)
+    assert s.filter(-0.5, -0.1, (0.0, 0.0, 0.0), goal_xy=behind_left) == (0.0, look, True)  # latched
+    # An admitted command ends the turn; the next refused reverse turns toward the waypoint again.
+    assert s.filter(0.5, 0.0, (0.0, 0.0, 0.0), goal_xy=behind_left) == (0.5, 0.0, False)
+    assert s.filter(-0.5, 0.1, (0.0, 0.0, 0.0), goal_xy=(-5.0, -1.0)) == (0.0, -look, True)
+    # With the waypoint ahead, the turn follows the policy's ω.
+    s.filter(0.5, 0.0, (0.0, 0.0, 0.0), goal_xy=behind_left)
+    assert s.filter(-0.5, -0.1, (0.0, 0.0, 0.0), goal_xy=(5.0, 1.0)) == (0.0, -look, True)
