@@ -95,13 +95,18 @@ class RollingCostmap:
             return
         origin = np.asarray(origin_xy, float)
         length = np.hypot(*(end_xy - origin).T)
-        # Samples at half a cell along each beam, stopping a cell short of its end.
-        steps = np.arange(0.0, max(float(length.max()), 0.0), self.resolution / 2)
-        if len(steps):
-            frac = steps[None, :] / np.maximum(length[:, None], 1e-9)
-            keep = steps[None, :] < length[:, None] - self.resolution
-            pts = origin + frac[..., None] * (end_xy - origin)[:, None, :]
-            r, c, _ = self._index(pts[keep])
+        # Samples at half a cell along each beam, stopping a cell short of its end: beam i takes the
+        # first n[i] steps of one shared grid, gathered flat (a beams × longest-beam block would
+        # compute and then drop most of its 72k points: short beams indoors).
+        half = self.resolution / 2
+        steps = np.arange(0.0, max(float(length.max()), 0.0), half)
+        n = np.searchsorted(steps, length - self.resolution, side="left")
+        if n.sum():
+            beam = np.repeat(np.arange(len(length)), n)
+            at = steps[np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)]
+            frac = at / np.maximum(length[beam], 1e-9)
+            pts = origin + frac[:, None] * (end_xy - origin)[beam]
+            r, c, _ = self._index(pts)
             self.lidar[r, c] = FREE
         r, c, _ = self._index(end_xy[hit])
         self.lidar[r, c] = LETHAL
