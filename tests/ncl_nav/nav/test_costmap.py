@@ -9,7 +9,7 @@ def _reference(cm: RollingCostmap, origin, end, hit) -> np.ndarray:
     """Beam by beam: samples every half cell from the origin up to a cell short of the end clear
     their cells; a beam with a return marks its end cell."""
     layer = np.full_like(cm.lidar, UNKNOWN)
-    for e, h in zip(end, hit, strict=True):
+    for e in end:
         length = float(np.hypot(*(e - origin)))
         for s in np.arange(0.0, length, cm.resolution / 2):
             if s < length - cm.resolution:
