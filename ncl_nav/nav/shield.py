@@ -46,6 +46,8 @@ SHIELD_MODES: tuple[str, ...] = ("mask", "lidar", "none")
 FALLBACK_SPEEDS: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.0)
 #: Turn-rate offsets (shares of the top rate) from a rejected command's ω that the fallback tries.
 FALLBACK_TURNS: tuple[float, ...] = (0.0, -0.25, 0.25, -0.5, 0.5, -1.0, 1.0)
+#: Fallback candidates checked per batch (:meth:`Shield._admissible_ahead`).
+FALLBACK_CHUNK = 6
 #: Share of the top turn rate of the turn in place that looks behind before a refused reverse.
 LOOK_RATE = 0.5
 
@@ -290,6 +292,47 @@ class Shield:
         # around the point) would otherwise fail on rounding.
         return bool((gap >= gap0 - 1e-3).all() and (gap > 0.0).all())
 
+    def _admissible_ahead(self, vs: np.ndarray, omegas: np.ndarray, pose) -> np.ndarray:
+        """:meth:`admissible` of many candidates at once, none of them a reverse (the fallback
+        checks up to ~30 per rejected command, and one at a time they cost more than the rest of
+        the step): the same sweeps and tests, elementwise in the same order, so the same verdicts."""
+        if self.config.mode == "none" or len(self._points) == 0:
+            return np.ones(len(vs), bool)
+        if (vs < 0.0).any():
+            raise ValueError("_admissible_ahead takes no reverse: a reverse also needs the floor behind")
+        c = self.config
+        first = pose
+        lag = np.zeros((0, 3))
+        if c.latency > 0:
+            lag = self._arc(*self.velocity, pose, np.linspace(0.0, c.latency, 3))
+            first = tuple(lag[-1])
+            lag = lag[:-1]
+        x, y, yaw = first
+        t = np.linspace(0.0, c.horizon, c.samples)[None, :]
+        v, w = vs[:, None], omegas[:, None]
+        th = yaw + w * t
+        straight = np.abs(w) < 1e-6
+        safe_w = np.where(straight, 1.0, w)
+        px = np.where(straight, x + v * t * math.cos(yaw), x + v / safe_w * (np.sin(th) - math.sin(yaw)))
+        py = np.where(straight, y + v * t * math.sin(yaw), y - v / safe_w * (np.cos(th) - math.cos(yaw)))
+        arcs = np.stack([px, py, th], axis=2)  # candidates × samples × 3
+        poses = np.concatenate([np.broadcast_to(lag, (len(vs), *lag.shape)), arcs], axis=1)
+        k, n = poses.shape[:2]
+        hx, hy = self.half
+        m = c.margin
+        bx, by = hx - m, hy - m
+        lx, ly = self._local(self._points, poses.reshape(-1, 3))
+        lx, ly = lx.reshape(k, n, -1), ly.reshape(k, n, -1)
+        lx0, ly0 = self._local(self._points, np.asarray(pose, float)[None])
+        close = ((lx0 <= hx) & (ly0 <= hy))[0]
+        far = ~close
+        ok = ~((lx[:, :, far] <= hx) & (ly[:, :, far] <= hy)).any(axis=(1, 2))
+        if close.any():
+            gap = np.hypot(np.maximum(lx[:, :, close] - bx, 0.0), np.maximum(ly[:, :, close] - by, 0.0))
+            gap0 = np.hypot(np.maximum(lx0[:, close] - bx, 0.0), np.maximum(ly0[:, close] - by, 0.0))
+            ok &= ((gap >= gap0[None] - 1e-3) & (gap > 0.0)).all(axis=(1, 2))
+        return ok
+
     @staticmethod
     def _local(points: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """|x|, |y| (poses × points) of world points in each pose's body frame."""
@@ -383,7 +426,17 @@ class Shield:
                 to_goal = math.hypot(goal_xy[0] - end[0], goal_xy[1] - end[1])
                 change = ((cv - v) / vmax) ** 2 + ((cw - omega) / wmax) ** 2
                 costs.append((change, to_goal, cv, cw))
-            for *_, cv, cw in sorted(costs):
+            ranked = [(cv, cw) for *_, cv, cw in sorted(costs)]
+            if group is moving:
+                # In chunks: the nearest few usually hold the answer, and checking all ~30 at once
+                # costs more than stopping early.
+                for i in range(0, len(ranked), FALLBACK_CHUNK):
+                    chunk = ranked[i : i + FALLBACK_CHUNK]
+                    ok = self._admissible_ahead(*np.array(chunk).T, pose)
+                    if ok.any():
+                        return chunk[int(np.argmax(ok))]
+                continue
+            for cv, cw in ranked:
                 if self.admissible(cv, cw, pose):
                     return cv, cw
         return 0.0, 0.0

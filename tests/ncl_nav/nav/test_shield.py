@@ -462,3 +462,24 @@ def test_a_refused_reverse_turns_the_robot_one_way_to_look_behind_not_to_and_fro
     # With the waypoint ahead, the turn follows the policy's ω.
     s.filter(0.5, 0.0, (0.0, 0.0, 0.0), goal_xy=behind_left)
     assert s.filter(-0.5, -0.1, (0.0, 0.0, 0.0), goal_xy=(5.0, 1.0)) == (0.0, -look, True)
+
+
+def test_the_fallbacks_batched_check_gives_admissibles_verdicts():
+    rng = np.random.default_rng(3)
+    rc = RobotConfig()
+    mixed = 0  # trials with both verdicts
+    for trial in range(20):
+        s = _shield("lidar")
+        # A few returns, some inside the margin (the "never closer" rule), the rest 0.3-2.5 m off.
+        scan = np.where(rng.random(360) < 0.04, rng.uniform(0.3, 2.5, 360), 5.0).astype(np.float32)
+        s.observe(FREE, scan, (0.0, 0.0, 0.0))
+        s.velocity = (float(rng.uniform(0.0, rc.max_linear)), float(rng.uniform(-1.0, 1.0)))
+        vs = rng.uniform(0.0, rc.max_linear, 40) * (rng.random(40) > 0.2)
+        ws = rng.uniform(-rc.max_angular, rc.max_angular, 40) * (rng.random(40) > 0.2)
+        got = s._admissible_ahead(vs, ws, (0.0, 0.0, 0.0))
+        want = [s.admissible(float(v), float(w), (0.0, 0.0, 0.0)) for v, w in zip(vs, ws, strict=True)]
+        assert got.tolist() == want, trial
+        mixed += 0 < sum(want) < len(want)
+    assert mixed >= 5
+    with pytest.raises(ValueError, match="reverse"):
+        s._admissible_ahead(np.array([-0.1]), np.array([0.0]), (0.0, 0.0, 0.0))
