@@ -194,7 +194,8 @@ def evaluate(config: EvaluateConfig) -> dict:
 # 9: a domain's support building is seeded by its name, not by how many domains came before
 # (only perceptions that adapt change: oracle, none and rule-based rows of 8 stand under 9).
 # 10: the shield caps the speed near obstacles (slow_zone) and turns to look behind before a refused reverse.
-RESULTS_VERSION = 10
+# 11: a stuck robot backs up (Shield.recover) before the waypoint is replanned.
+RESULTS_VERSION = 11
 
 
 def policy_identity(spec: str | Path | None) -> str:

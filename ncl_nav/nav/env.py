@@ -195,7 +195,10 @@ class NCLIndoorNavEnv(gym.Env):
         touched = self.world.step(v, w)
         after = self.world.robot.state()
         progress = self.task.update(after.x, after.y)
-        replanned = self._stuck.update((after.x, after.y), intervened) and self._replan(after)
+        stuck = self._stuck.update((after.x, after.y), intervened)
+        if stuck:  # nav2's recoveries: back up a little, and replan around what the costmap holds
+            self.shield.recover()
+        replanned = stuck and self._replan(after)
         obs = self._observe(after)
         collision = bool(touched)
         terms = {
@@ -329,6 +332,7 @@ class NCLIndoorNavEnv(gym.Env):
             "cost": float(bool(touched)),
             "shield_intervened": bool(intervened),
             "shield_slowed": bool(self.shield.last_slowed),  # speed capped near an obstacle (not an intervention)
+            "shield_recovery": bool(self.shield.last_recovered),  # the stuck robot's back-up recovery
             "replanned": False,  # set by step(): the waypoint was rerouted this step
             "proposed_action": proposed,
             "executed_action": executed,

@@ -50,6 +50,10 @@ FALLBACK_TURNS: tuple[float, ...] = (0.0, -0.25, 0.25, -0.5, 0.5, -1.0, 1.0)
 FALLBACK_CHUNK = 6
 #: Share of the top turn rate of the turn in place that looks behind before a refused reverse.
 LOOK_RATE = 0.5
+#: The back-up recovery of a stuck robot (:meth:`Shield.recover`, nav2's BackUp behaviour): control
+#: steps, and its speed (share of the top speed) onto floor known to be free and, where the floor
+#: behind was never seen, by the sweep alone at a crawl.
+RECOVERY_STEPS, RECOVERY_SPEED, BLIND_RECOVERY_SPEED = 20, 0.25, 0.1
 
 
 @dataclass(frozen=True)
@@ -129,6 +133,8 @@ class Shield:
         self.last_intervened = False  # whether the last verdict replaced the command
         self.last_slowed = False  # whether it capped the speed near an obstacle (slow_zone)
         self._look = 0.0  # direction (±1) of a turn looking behind for a refused reverse; 0: none
+        self._recovery = 0  # control steps of back-up recovery left (recover())
+        self.last_recovered = False  # whether the last verdict was the back-up recovery's
 
     def _mask_ground_points(self, cells, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Floor points (robot frame) at ``k``×``k`` sample positions inside each grid cell, which
@@ -158,7 +164,7 @@ class Shield:
         self.costmap.reset(pose[:2])
         self._points = np.zeros((0, 2))
         self.last_sweep, self.last_intervened, self.last_slowed = None, False, False
-        self._look = 0.0
+        self._look, self._recovery, self.last_recovered = 0.0, 0, False
 
     def observe(self, mask: np.ndarray, scan: np.ndarray, pose) -> None:
         """Take in the perception's mask (the camera's H×W, non-zero = free) and the scan seen at
@@ -249,7 +255,28 @@ class Shield:
         parts.append(self._arc(v, omega, first, np.linspace(0.0, c.horizon, c.samples)))
         return np.concatenate(parts)
 
-    def admissible(self, v: float, omega: float, pose) -> bool:
+    def recover(self) -> None:
+        """The robot is stuck (the env's stuck detector): for the next ``RECOVERY_STEPS`` verdicts
+        the command is replaced by a straight back-up, while one is admissible — onto floor known
+        to be free at ``RECOVERY_SPEED``, else by the sweep alone (lidar and camera marks, nothing
+        known about a box below the scan plane) at ``BLIND_RECOVERY_SPEED``.
+
+        Stuck is the robot nose-in where no turn gets it out and the policy keeps pushing (the
+        fallback turns it a little each way), or placed facing a wall with the floor behind never
+        seen: the frozen episodes on unseen buildings (docs/results/safety.md). A few decimetres
+        back give the policy room to turn; the blind crawl is the one motion the shield allows onto
+        unseen floor, and only here."""
+        if self.config.mode != "none":
+            self._recovery = RECOVERY_STEPS
+
+    def _back_up(self, pose) -> tuple[float, float] | None:
+        vmax = self.robot.max_linear
+        for share, rear in ((RECOVERY_SPEED, True), (BLIND_RECOVERY_SPEED, False)):
+            if self.admissible(-share * vmax, 0.0, pose, rear=rear):
+                return -share * vmax, 0.0
+        return None
+
+    def admissible(self, v: float, omega: float, pose, rear: bool = True) -> bool:
         """True if the footprint swept by (v, ω) stays clear of every obstacle point, and a reverse
         only backs onto floor known to be free.
 
@@ -266,7 +293,7 @@ class Shield:
         if self.config.mode == "none":
             return True
         poses = None
-        if v < 0.0:
+        if v < 0.0 and rear:  # rear=False: the back-up recovery's blind crawl (recover())
             poses = self.sweep(v, omega, pose)
             if not self._rear_known(poses):
                 return False
@@ -360,6 +387,16 @@ class Shield:
         it (:meth:`_fallback`), else stop — then slowed near obstacles (:meth:`_slow_down`;
         :attr:`last_slowed`). ``velocity``: the robot's measured (v, ω) now (default: at rest)."""
         self.velocity = (0.0, 0.0) if velocity is None else (float(velocity[0]), float(velocity[1]))
+        self.last_recovered = False
+        if self._recovery > 0:
+            self._recovery -= 1
+            back = self._back_up(pose)
+            if back is not None:
+                self.last_sweep = self.sweep(*back, pose)
+                self.last_intervened, self.last_slowed, self.last_recovered = True, False, True
+                self._look = 0.0
+                return back[0], back[1], True
+            self._recovery = 0  # nothing behind is admissible: the policy's turn again
         self.last_sweep = self.sweep(v, omega, pose)
         rejected = not self.admissible(v, omega, pose)
         if not rejected or v >= 0.0:

@@ -11,7 +11,8 @@ re-shipped on 2026-12-16 (pretrained on realistic sensors). NCL's episodes were 
 its place in the visit order (results version 9): NCL adapts to lab, lobby and warehouse from
 other frames, and its lobby episode now ends on a low box. Both were re-recorded on 2026-12-21
 when the shield came to cap its speed near obstacles and to turn to look behind before a refused
-reverse (results version 10). A refactor that changes any step
+reverse (results version 10), and NCL's again when a stuck robot came to back up before
+replanning (version 11: its warehouse episode took 113 steps, now 135). A refactor that changes any step
 of the env, the shield, the perception or the policy changes them.
 
 The episodes are not bit-exact across machines: the policy (and NCL) are torch networks, and
@@ -66,7 +67,7 @@ RECORDED = {
             "steps": 112,
         },
     ],
-    "ncl": [  # the shipped NCL weights of 2026-12-16; results version 10
+    "ncl": [  # the shipped NCL weights of 2026-12-16; results version 11
         {
             "seed": 0,
             "domain": "lab",
@@ -95,10 +96,10 @@ RECORDED = {
             "success": True,
             "collision": False,
             "collision_classes": [],
-            "path_length": 8.575727649663166,
+            "path_length": 8.955523556258827,
             "spl": 1.0,
-            "interventions": 26,
-            "steps": 113,
+            "interventions": 46,
+            "steps": 135,
         },
     ],
 }

@@ -80,6 +80,11 @@ def test_the_env_replans_when_its_detector_says_stuck_and_reports_it():
         base.task.replan = lambda blocked, x, y, reach: calls.append(blocked.shape) or True
         _, _, _, _, info = env.step(np.zeros(2, np.float32))
         assert info["replanned"] is True and calls == [base.task.grid.occupied.shape]
+        # ... and the shield backs the stuck robot up on the next step (its recovery), whatever the policy asks.
+        assert info["shield_recovery"] is False
+        base._stuck.update = lambda xy, intervened: False
+        _, _, _, _, info = env.step(np.array([1.0, 0.0], np.float32))
+        assert info["shield_recovery"] and info["shield_intervened"] and info["executed_action"][0] < 0.0
     finally:
         env.close()
     never = gym.make("NCLIndoorNav-v0", perception="oracle", resolution=(80, 60), mask_size=(16, 12), replan_after=0)

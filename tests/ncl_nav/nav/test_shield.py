@@ -6,7 +6,14 @@ import pytest
 
 from envs.config import ConfigError
 from envs.specs import CameraConfig, LidarConfig, RobotConfig
-from ncl_nav.nav.shield import LOOK_RATE, Shield, ShieldConfig
+from ncl_nav.nav.shield import (
+    BLIND_RECOVERY_SPEED,
+    LOOK_RATE,
+    RECOVERY_SPEED,
+    RECOVERY_STEPS,
+    Shield,
+    ShieldConfig,
+)
 
 CAMERA = CameraConfig()  # 160x120: 4x4 pixels per cell of a 40x30 shield grid
 CELLS = ShieldConfig().cells  # None: every pixel
@@ -483,3 +490,38 @@ def test_the_fallbacks_batched_check_gives_admissibles_verdicts():
     assert mixed >= 5
     with pytest.raises(ValueError, match="reverse"):
         s._admissible_ahead(np.array([-0.1]), np.array([0.0]), (0.0, 0.0, 0.0))
+
+
+def test_a_stuck_robot_backs_up_onto_known_floor_then_blind_at_a_crawl_then_hands_back():
+    rc = RobotConfig()
+    s = _shield("lidar")
+    half = np.array(rc.collision_footprint) / 2
+    scan = CLEAR_SCAN.copy()
+    scan[0] = half[0] + 0.03 - LidarConfig().mount_xy[0]  # nose-in: 3 cm ahead of the bumper
+    _drive_in(s, scan, to_x=0.0, frm=-0.6)  # drove in: the floor behind is known
+    s.recover()
+    got = [s.filter(1.0, 0.5, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0)) for _ in range(RECOVERY_STEPS)]
+    assert got == [(-RECOVERY_SPEED * rc.max_linear, 0.0, True)] * RECOVERY_STEPS and s.last_recovered
+    assert s.filter(-0.2, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0)) == (-0.2, 0.0, False)  # the policy's again
+    # Just placed facing it, nothing known behind: the blind crawl.
+    placed = _shield("lidar")
+    placed.reset((0.0, 0.0, 0.0))
+    placed.observe(FREE, scan, (0.0, 0.0, 0.0))
+    placed.recover()
+    assert placed.filter(1.0, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0)) == (
+        -BLIND_RECOVERY_SPEED * rc.max_linear,
+        0.0,
+        True,
+    )
+    # A wall behind too: no back-up is admissible, and the recovery ends at once.
+    boxed = _shield("lidar")
+    scan2 = scan.copy()
+    scan2[180] = half[0] + 0.08 + LidarConfig().mount_xy[0]
+    boxed.reset((0.0, 0.0, 0.0))
+    boxed.observe(FREE, scan2, (0.0, 0.0, 0.0))
+    boxed.recover()
+    v, _, _ = boxed.filter(1.0, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0))
+    assert v >= 0.0 and not boxed.last_recovered and boxed._recovery == 0
+    none = _shield("none")
+    none.recover()
+    assert none.filter(1.0, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0)) == (1.0, 0.0, False)
