@@ -194,8 +194,10 @@ def evaluate(config: EvaluateConfig) -> dict:
 # 9: a domain's support building is seeded by its name, not by how many domains came before
 # (only perceptions that adapt change: oracle, none and rule-based rows of 8 stand under 9).
 # 10: the shield caps the speed near obstacles (slow_zone) and turns to look behind before a refused reverse.
-# 11: a stuck robot backs up (Shield.recover) before the waypoint is replanned.
-RESULTS_VERSION = 11
+# 11: a stuck robot backs up (Shield.recover) before the waypoint is replanned (bc23a93 alone: its
+# back-up counted toward being stuck again; no result was published under 11). 12: the back-up does
+# not count toward being stuck, the blind crawl has a budget, a slowed command is checked again.
+RESULTS_VERSION = 12
 
 
 def policy_identity(spec: str | Path | None) -> str:

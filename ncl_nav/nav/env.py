@@ -195,7 +195,8 @@ class NCLIndoorNavEnv(gym.Env):
         touched = self.world.step(v, w)
         after = self.world.robot.state()
         progress = self.task.update(after.x, after.y)
-        stuck = self._stuck.update((after.x, after.y), intervened)
+        # The back-up recovery's own steps do not count toward being stuck (Shield.recover).
+        stuck = self._stuck.update((after.x, after.y), intervened and not self.shield.last_recovered)
         if stuck:  # nav2's recoveries: back up a little, and replan around what the costmap holds
             self.shield.recover()
         replanned = stuck and self._replan(after)

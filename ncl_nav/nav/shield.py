@@ -54,6 +54,9 @@ LOOK_RATE = 0.5
 #: steps, and its speed (share of the top speed) onto floor known to be free and, where the floor
 #: behind was never seen, by the sweep alone at a crawl.
 RECOVERY_STEPS, RECOVERY_SPEED, BLIND_RECOVERY_SPEED = 20, 0.25, 0.1
+#: Control steps of blind crawl an episode allows (0.4 m at the crawl): a robot stuck again and again
+#: does not back up over floor it never saw metre after metre.
+BLIND_RECOVERY_BUDGET = 40
 
 
 @dataclass(frozen=True)
@@ -87,7 +90,7 @@ class ShieldConfig:
     # model on 5-cm cells; a skid-steer robot sliding past a box at full speed strays from it by more
     # than the margin (the collisions left at results version 9: docs/results/safety.md). 0: off.
     slow_zone: float = field(default=0.15, metadata={"min": 0.0, "max": 2.0})
-    slow_speed: float = field(default=0.35, metadata={"min": 0.0, "max": 1.0})
+    slow_speed: float = field(default=0.35, metadata={"min": 0.05, "max": 1.0})
     costmap_size: float = field(default=8.0, metadata={"min": 1.0, "max": 100.0})  # metres, square window
     costmap_resolution: float = field(default=0.05, metadata={"min": 0.005, "max": 0.5})  # metres per cell
 
@@ -134,6 +137,7 @@ class Shield:
         self.last_slowed = False  # whether it capped the speed near an obstacle (slow_zone)
         self._look = 0.0  # direction (±1) of a turn looking behind for a refused reverse; 0: none
         self._recovery = 0  # control steps of back-up recovery left (recover())
+        self._blind_left = BLIND_RECOVERY_BUDGET  # blind-crawl steps left this episode
         self.last_recovered = False  # whether the last verdict was the back-up recovery's
 
     def _mask_ground_points(self, cells, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -165,6 +169,7 @@ class Shield:
         self._points = np.zeros((0, 2))
         self.last_sweep, self.last_intervened, self.last_slowed = None, False, False
         self._look, self._recovery, self.last_recovered = 0.0, 0, False
+        self._blind_left = BLIND_RECOVERY_BUDGET
 
     def observe(self, mask: np.ndarray, scan: np.ndarray, pose) -> None:
         """Take in the perception's mask (the camera's H×W, non-zero = free) and the scan seen at
@@ -259,7 +264,10 @@ class Shield:
         """The robot is stuck (the env's stuck detector): for the next ``RECOVERY_STEPS`` verdicts
         the command is replaced by a straight back-up, while one is admissible — onto floor known
         to be free at ``RECOVERY_SPEED``, else by the sweep alone (lidar and camera marks, nothing
-        known about a box below the scan plane) at ``BLIND_RECOVERY_SPEED``.
+        known about a box below the scan plane) at ``BLIND_RECOVERY_SPEED``, for at most
+        ``BLIND_RECOVERY_BUDGET`` steps an episode. The back-up's steps are interventions (the
+        shield replaced the command) but the env's stuck detector does not count them, or 2 s of
+        backing up would make the robot "stuck" again before the policy has turned.
 
         Stuck is the robot nose-in where no turn gets it out and the policy keeps pushing (the
         fallback turns it a little each way), or placed facing a wall with the floor behind never
@@ -271,9 +279,11 @@ class Shield:
 
     def _back_up(self, pose) -> tuple[float, float] | None:
         vmax = self.robot.max_linear
-        for share, rear in ((RECOVERY_SPEED, True), (BLIND_RECOVERY_SPEED, False)):
-            if self.admissible(-share * vmax, 0.0, pose, rear=rear):
-                return -share * vmax, 0.0
+        if self.admissible(-RECOVERY_SPEED * vmax, 0.0, pose):
+            return -RECOVERY_SPEED * vmax, 0.0
+        if self._blind_left > 0 and self.admissible(-BLIND_RECOVERY_SPEED * vmax, 0.0, pose, rear=False):
+            self._blind_left -= 1
+            return -BLIND_RECOVERY_SPEED * vmax, 0.0
         return None
 
     def admissible(self, v: float, omega: float, pose, rear: bool = True) -> bool:
@@ -323,7 +333,7 @@ class Shield:
         """:meth:`admissible` of many candidates at once, none of them a reverse (the fallback
         checks up to ~30 per rejected command, and one at a time they cost more than the rest of
         the step): the same sweeps and tests, elementwise in the same order, so the same verdicts."""
-        if self.config.mode == "none" or len(self._points) == 0:
+        if self.config.mode == "none" or len(self._points) == 0 or len(vs) == 0:
             return np.ones(len(vs), bool)
         if (vs < 0.0).any():
             raise ValueError("_admissible_ahead takes no reverse: a reverse also needs the floor behind")
@@ -403,8 +413,15 @@ class Shield:
             self._look = 0.0
         cv, cw = self._fallback(v, omega, pose, goal_xy) if rejected else (v, omega)
         slowed = self._slow_down(cv, cw, pose)
+        capped = slowed != (cv, cw)
+        if capped and not self.admissible(*slowed, pose):
+            # The slower arc is a prefix of the admitted one, but its sweep's samples fall between
+            # the admitted sweep's: where they find what those stepped over, the slowed command is
+            # judged like any other (the fallback's candidates are all within the cap).
+            rejected = True
+            slowed = self._fallback(*slowed, pose, goal_xy)
         # A speed cap is not a rejection: interventions (and their reward term) count replaced commands.
-        self.last_slowed, self.last_intervened = slowed != (cv, cw), rejected
+        self.last_slowed, self.last_intervened = capped, rejected
         return slowed[0], slowed[1], rejected
 
     def clearance(self, pose) -> float:
@@ -419,8 +436,8 @@ class Shield:
 
     def _slow_down(self, v: float, omega: float, pose) -> tuple[float, float]:
         """(v, ω) scaled down together to ``slow_speed`` of the top speed when an obstacle lies within
-        ``slow_zone`` of the footprint. Scaling both keeps the arc: the slower sweep is a prefix of
-        the admitted one, so it is admissible too."""
+        ``slow_zone`` of the footprint. Scaling both keeps the arc: the slower motion covers the
+        first part of the admitted one (:meth:`filter` still checks it: the sweep is sampled)."""
         c = self.config
         cap = c.slow_speed * self.robot.max_linear
         if c.mode == "none" or c.slow_zone <= 0 or abs(v) <= cap or self.clearance(pose) >= c.slow_zone:

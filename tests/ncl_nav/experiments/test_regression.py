@@ -12,7 +12,8 @@ its place in the visit order (results version 9): NCL adapts to lab, lobby and w
 other frames, and its lobby episode now ends on a low box. Both were re-recorded on 2026-12-21
 when the shield came to cap its speed near obstacles and to turn to look behind before a refused
 reverse (results version 10), and NCL's again when a stuck robot came to back up before
-replanning (version 11: its warehouse episode took 113 steps, now 135). A refactor that changes any step
+replanning (versions 11 and 12: its warehouse episode took 113 steps, now 135; its lobby one ends
+on the box at step 180, not 186). A refactor that changes any step
 of the env, the shield, the perception or the policy changes them.
 
 The episodes are not bit-exact across machines: the policy (and NCL) are torch networks, and
@@ -67,7 +68,7 @@ RECORDED = {
             "steps": 112,
         },
     ],
-    "ncl": [  # the shipped NCL weights of 2026-12-16; results version 11
+    "ncl": [  # the shipped NCL weights of 2026-12-16; results version 10
         {
             "seed": 0,
             "domain": "lab",
@@ -85,10 +86,10 @@ RECORDED = {
             "success": False,
             "collision": True,
             "collision_classes": ["low_obstacle"],
-            "path_length": 10.970252083896433,
+            "path_length": 10.95375883322767,
             "spl": 0.0,
-            "interventions": 29,
-            "steps": 186,
+            "interventions": 31,
+            "steps": 180,
         },
         {
             "seed": 2,

@@ -85,6 +85,11 @@ def test_the_env_replans_when_its_detector_says_stuck_and_reports_it():
         base._stuck.update = lambda xy, intervened: False
         _, _, _, _, info = env.step(np.array([1.0, 0.0], np.float32))
         assert info["shield_recovery"] and info["shield_intervened"] and info["executed_action"][0] < 0.0
+        # The back-up's steps are interventions, but not toward being stuck again.
+        seen = []
+        base._stuck.update = lambda xy, intervened: seen.append(intervened) or False
+        _, _, _, _, info = env.step(np.array([1.0, 0.0], np.float32))
+        assert info["shield_recovery"] and info["shield_intervened"] and seen == [False]
     finally:
         env.close()
     never = gym.make("NCLIndoorNav-v0", perception="oracle", resolution=(80, 60), mask_size=(16, 12), replan_after=0)

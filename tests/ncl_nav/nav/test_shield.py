@@ -7,6 +7,7 @@ import pytest
 from envs.config import ConfigError
 from envs.specs import CameraConfig, LidarConfig, RobotConfig
 from ncl_nav.nav.shield import (
+    BLIND_RECOVERY_BUDGET,
     BLIND_RECOVERY_SPEED,
     LOOK_RATE,
     RECOVERY_SPEED,
@@ -525,3 +526,38 @@ def test_a_stuck_robot_backs_up_onto_known_floor_then_blind_at_a_crawl_then_hand
     none = _shield("none")
     none.recover()
     assert none.filter(1.0, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0)) == (1.0, 0.0, False)
+
+
+def test_a_slowed_command_is_checked_again_its_sweep_samples_other_poses():
+    # The admitted arc's 11 poses step over this point; the slowed arc's poses (the same curve,
+    # sampled closer) do not, so the slowed command is refused and the fallback's is used.
+    s = _shield("lidar")
+    s.observe(FREE, CLEAR_SCAN, (0.0, 0.0, 0.0))
+    s._points = np.array([[-0.025, -0.475]])
+    assert s.admissible(0.87, 1.27, (0.0, 0.0, 0.0))
+    assert not s.admissible(*s._slow_down(0.87, 1.27, (0.0, 0.0, 0.0)), (0.0, 0.0, 0.0))
+    v, w, intervened = s.filter(0.87, 1.27, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0))
+    assert intervened and s.admissible(v, w, (0.0, 0.0, 0.0))
+    assert abs(v) <= ShieldConfig().slow_speed * RobotConfig().max_linear + 1e-9
+
+
+def test_the_blind_crawl_has_a_budget_an_episode():
+    rc = RobotConfig()
+    s = _shield("lidar")
+    half = np.array(rc.collision_footprint) / 2
+    scan = CLEAR_SCAN.copy()
+    scan[0] = half[0] + 0.03 - LidarConfig().mount_xy[0]
+    s.reset((0.0, 0.0, 0.0))
+    s.observe(FREE, scan, (0.0, 0.0, 0.0))
+    crawled = 0
+    for _ in range(BLIND_RECOVERY_BUDGET // RECOVERY_STEPS + 2):  # stuck again and again, never moving
+        s.recover()
+        for _ in range(RECOVERY_STEPS):
+            s.filter(1.0, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0))
+            crawled += s.last_recovered
+    assert crawled == BLIND_RECOVERY_BUDGET
+    s.reset((0.0, 0.0, 0.0))  # a new episode, a new budget
+    s.observe(FREE, scan, (0.0, 0.0, 0.0))
+    s.recover()
+    s.filter(1.0, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0))
+    assert s.last_recovered
