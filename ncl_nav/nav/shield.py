@@ -312,27 +312,35 @@ class Shield:
             return True
         if poses is None:
             poses = self.sweep(v, omega, pose)
+        return bool(self._clear(poses[None], pose)[0])
+
+    def _clear(self, sweeps: np.ndarray, pose) -> np.ndarray:
+        """Per sweep (sweeps × samples × 3 poses from ``pose``): its footprint, margin included,
+        meets no obstacle point, and none already inside the margin comes closer to the bare
+        footprint (the rules of :meth:`admissible`)."""
+        k, n = sweeps.shape[:2]
         hx, hy = self.half
         m = self.config.margin
         bx, by = hx - m, hy - m  # the bare footprint
-        lx, ly = self._local(points, poses)
-        lx0, ly0 = self._local(points, np.asarray(pose, float)[None])
+        lx, ly = self._local(self._points, sweeps.reshape(-1, 3))
+        lx, ly = lx.reshape(k, n, -1), ly.reshape(k, n, -1)
+        lx0, ly0 = self._local(self._points, np.asarray(pose, float)[None])
         close = ((lx0 <= hx) & (ly0 <= hy))[0]  # inside the margin now
         far = ~close
-        if ((lx[:, far] <= hx) & (ly[:, far] <= hy)).any():
-            return False
-        if not close.any():
-            return True
-        gap = np.hypot(np.maximum(lx[:, close] - bx, 0.0), np.maximum(ly[:, close] - by, 0.0))
-        gap0 = np.hypot(np.maximum(lx0[:, close] - bx, 0.0), np.maximum(ly0[:, close] - by, 0.0))
-        # A millimetre of slack: the sweep's samples of a motion that keeps its distance (an arc
-        # around the point) would otherwise fail on rounding.
-        return bool((gap >= gap0 - 1e-3).all() and (gap > 0.0).all())
+        ok = ~((lx[:, :, far] <= hx) & (ly[:, :, far] <= hy)).any(axis=(1, 2))
+        if close.any():
+            gap = np.hypot(np.maximum(lx[:, :, close] - bx, 0.0), np.maximum(ly[:, :, close] - by, 0.0))
+            gap0 = np.hypot(np.maximum(lx0[:, close] - bx, 0.0), np.maximum(ly0[:, close] - by, 0.0))
+            # A millimetre of slack: the sweep's samples of a motion that keeps its distance (an arc
+            # around the point) would otherwise fail on rounding.
+            ok &= ((gap >= gap0[None] - 1e-3) & (gap > 0.0)).all(axis=(1, 2))
+        return ok
 
     def _admissible_ahead(self, vs: np.ndarray, omegas: np.ndarray, pose) -> np.ndarray:
         """:meth:`admissible` of many candidates at once, none of them a reverse (the fallback
         checks up to ~30 per rejected command, and one at a time they cost more than the rest of
-        the step): the same sweeps and tests, elementwise in the same order, so the same verdicts."""
+        the step): :meth:`sweep`'s arcs built for all at once, elementwise in the same order, and
+        the same :meth:`_clear`, so the same verdicts."""
         if self.config.mode == "none" or len(self._points) == 0 or len(vs) == 0:
             return np.ones(len(vs), bool)
         if (vs < 0.0).any():
@@ -353,22 +361,7 @@ class Shield:
         px = np.where(straight, x + v * t * math.cos(yaw), x + v / safe_w * (np.sin(th) - math.sin(yaw)))
         py = np.where(straight, y + v * t * math.sin(yaw), y - v / safe_w * (np.cos(th) - math.cos(yaw)))
         arcs = np.stack([px, py, th], axis=2)  # candidates × samples × 3
-        poses = np.concatenate([np.broadcast_to(lag, (len(vs), *lag.shape)), arcs], axis=1)
-        k, n = poses.shape[:2]
-        hx, hy = self.half
-        m = c.margin
-        bx, by = hx - m, hy - m
-        lx, ly = self._local(self._points, poses.reshape(-1, 3))
-        lx, ly = lx.reshape(k, n, -1), ly.reshape(k, n, -1)
-        lx0, ly0 = self._local(self._points, np.asarray(pose, float)[None])
-        close = ((lx0 <= hx) & (ly0 <= hy))[0]
-        far = ~close
-        ok = ~((lx[:, :, far] <= hx) & (ly[:, :, far] <= hy)).any(axis=(1, 2))
-        if close.any():
-            gap = np.hypot(np.maximum(lx[:, :, close] - bx, 0.0), np.maximum(ly[:, :, close] - by, 0.0))
-            gap0 = np.hypot(np.maximum(lx0[:, close] - bx, 0.0), np.maximum(ly0[:, close] - by, 0.0))
-            ok &= ((gap >= gap0[None] - 1e-3) & (gap > 0.0)).all(axis=(1, 2))
-        return ok
+        return self._clear(np.concatenate([np.broadcast_to(lag, (len(vs), *lag.shape)), arcs], axis=1), pose)
 
     @staticmethod
     def _local(points: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
