@@ -113,10 +113,10 @@ def markdown(report: dict) -> str:
             "",
             "**Paired tests** (same episodes): McNemar's exact test on safe success (episodes safe only "
             "with a / only with b); chair-leg contacts per 100 encounters, a − b with its 95 % paired-bootstrap "
-            "interval and paired permutation p",
+            "interval and the exact conditional p of equal per-encounter rates (episodes as strata)",
             "",
             "| shield | a | b | safe only a / only b | McNemar p | Δ contacts / 100 encounters [95 %] "
-            "| permutation p |",
+            "| conditional p |",
             "|---|---|---|---|---|---|---|",
         ]
         for t in report["paired"]:

@@ -10,8 +10,9 @@
 * time to goal (successes), interventions per metre, metres driven.
 
 Two perceptions run the *same* episodes, so they are also compared pairwise
-(:func:`paired_tests`): McNemar's exact test on safe success, and a paired bootstrap (interval) and
-paired permutation test (p) on the difference of chair-leg contacts per 100 encounters.
+(:func:`paired_tests`): McNemar's exact test on safe success; on the difference of chair-leg contacts
+per 100 encounters, a paired bootstrap interval and an exact conditional test (p) of equal
+per-encounter contact rates, stratified by episode (:func:`conditional_rate_p`).
 
 Across **training seeds** (:func:`seed_aggregate`), a figure is aggregated as rliable does
 (Agarwal et al., NeurIPS 2021): the interquartile mean of the seeds × strata scores (strata:
@@ -165,8 +166,8 @@ def paired_tests(a: Sequence[dict], b: Sequence[dict], leg: str = "chair_leg", s
     ``safe_success``: McNemar's exact test — a two-sided binomial test on the discordant pairs
     (a safe and b not, and the reverse). ``contacts``: the difference a − b of contacts per 100
     encounters, its 95 % paired-bootstrap percentile interval (episodes resampled together;
-    resamples without encounters on one side are left out and counted) and a two-sided paired
-    permutation p (each episode's two results swapped at random; likewise)."""
+    resamples without encounters on one side are left out and counted) and the two-sided p of
+    :func:`conditional_rate_p`."""
     from scipy import stats as st
 
     if len(a) != len(b) or any((x["seed"], x["domain"]) != (y["seed"], y["domain"]) for x, y in zip(a, b)):
@@ -205,13 +206,7 @@ def paired_tests(a: Sequence[dict], b: Sequence[dict], leg: str = "chair_leg", s
             contacts["low"], contacts["high"] = (float(v) for v in np.percentile(finite, [2.5, 97.5]))
             contacts["resamples_without_encounters"] = int(len(boot) - len(finite))
 
-            def stat(x, y, axis=-1):  # x, y: (…, n, 2) stacks of (contacts, encounters)
-                return contacts_per_100(x[..., 0], x[..., 1], axis) - contacts_per_100(y[..., 0], y[..., 1], axis)
-
-            # Swap each episode's pair of (contacts, encounters) between the two configurations.
-            pa, pb = np.stack([ca, ea], 1), np.stack([cb, eb], 1)
-            perm = _paired_permutation(pa, pb, stat, rng)
-            contacts["p"] = perm
+            contacts["p"] = conditional_rate_p(ca, ea, cb, eb)
         else:
             contacts.update(low=0.0, high=0.0, p=1.0)
     return {
@@ -221,16 +216,28 @@ def paired_tests(a: Sequence[dict], b: Sequence[dict], leg: str = "chair_leg", s
     }
 
 
-def _paired_permutation(pa: np.ndarray, pb: np.ndarray, stat, rng, n: int = 4999) -> float:
-    """Two-sided p of ``stat`` under random within-episode swaps (Monte Carlo, with the observed
-    arrangement counted)."""
-    observed = abs(float(stat(pa, pb, axis=0)))
-    swap = rng.random((n, len(pa))) < 0.5
-    xa = np.where(swap[..., None], pb[None], pa[None])
-    xb = np.where(swap[..., None], pa[None], pb[None])
-    values = np.abs(stat(xa, xb, axis=1))
-    values = values[np.isfinite(values)]  # an arrangement without encounters on one side has no rate
-    return float((1 + np.sum(values >= observed - 1e-12)) / (len(values) + 1))
+def conditional_rate_p(ca, ea, cb, eb) -> float:
+    """Two-sided exact p that a and b have the same per-encounter contact rate, conditional on
+    each episode's contacts and encounters (the exact stratified test for a rate ratio of 1).
+
+    Under the null, episode *i*'s K_i = ca_i + cb_i contacts split between a and b in proportion
+    to their encounters there: ca_i ~ Binomial(K_i, ea_i / (ea_i + eb_i)). The sum of ca_i has the
+    convolution of those binomials; p sums the outcomes no likelier than the observed one (as
+    :func:`scipy.stats.binomtest` does). Why conditional: a configuration that stalls meets fewer
+    legs, and a test that swaps whole episodes (contacts with encounters) between a and b rejects
+    on that difference in exposure alone — it found p = 0.0002 for 0 contacts in 426 encounters
+    against 1 in 232."""
+    from scipy.stats import binom
+
+    ca, ea, cb, eb = (np.asarray(x, float) for x in (ca, ea, cb, eb))
+    k = np.rint(ca + cb).astype(int)
+    met = ea + eb
+    use = (k > 0) & (met > 0)
+    pmf = np.ones(1)
+    for ki, pi in zip(k[use], ea[use] / met[use]):
+        pmf = np.convolve(pmf, binom.pmf(np.arange(ki + 1), ki, pi))
+    observed = int(round(float(ca[use].sum())))
+    return float(min(1.0, pmf[pmf <= pmf[observed] * (1 + 1e-7)].sum()))
 
 
 def iqm(scores) -> float:

@@ -58,6 +58,26 @@ def test_paired_contact_difference_is_significant_only_when_it_is_large():
     assert small["p"] > 0.5 and small["low"] <= 0 <= small["high"]
 
 
+def test_contact_p_does_not_reject_on_fewer_encounters_alone():
+    # a meets twice the legs and touches none; b touches one leg once: no evidence of a rate gap.
+    # Swapping whole episodes between a and b (the old permutation test) gave p ~ 2e-4 here.
+    n = 40
+    a = [_rec(i, True, contacts=0, met=4) for i in range(n)]
+    b = [_rec(i, i > 0, contacts=int(i == 0), met=2) for i in range(n)]
+    c = paired_tests(a, b)["contacts_per_100_encounters"]
+    assert c["p"] == pytest.approx(1 / 3)  # the one contact falls on b with probability 2 / 6
+
+
+def test_conditional_rate_p_matches_the_binomial_test_in_one_stratum():
+    from scipy.stats import binomtest
+
+    from ncl_nav.experiments.stats import conditional_rate_p
+
+    p = conditional_rate_p([7], [30], [1], [10])  # 8 contacts split 30 : 10
+    assert p == pytest.approx(binomtest(7, 8, 0.75).pvalue)
+    assert conditional_rate_p([0, 0], [3, 0], [0, 0], [2, 0]) == 1.0  # no contacts: no evidence
+
+
 def test_paired_tests_refuse_different_episodes():
     with pytest.raises(ValueError, match="same episodes"):
         paired_tests([_rec(0, True)], [_rec(1, True)])
