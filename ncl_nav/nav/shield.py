@@ -237,28 +237,35 @@ class Shield:
             return over & (depth <= self.config.seen_over)
 
     @staticmethod
-    def _arc(v: float, omega: float, pose, t: np.ndarray) -> np.ndarray:
+    def _arcs(vs: np.ndarray, omegas: np.ndarray, pose, t: np.ndarray) -> np.ndarray:
+        """Poses (candidates × len(t) × 3) of the unicycle model from ``pose`` under each (v, ω)."""
         x, y, yaw = pose
-        th = yaw + omega * t
-        if abs(omega) < 1e-6:
-            px, py = x + v * t * math.cos(yaw), y + v * t * math.sin(yaw)
-        else:
-            px = x + v / omega * (np.sin(th) - math.sin(yaw))
-            py = y - v / omega * (np.cos(th) - math.cos(yaw))
-        return np.stack([px, py, th], axis=1)
+        v, w = np.asarray(vs, float)[:, None], np.asarray(omegas, float)[:, None]
+        t = np.asarray(t, float)[None, :]
+        th = yaw + w * t
+        straight = np.abs(w) < 1e-6
+        turn = np.where(straight, 1.0, w)  # any non-zero: the straight rows take the other branch
+        px = np.where(straight, x + v * t * math.cos(yaw), x + v / turn * (np.sin(th) - math.sin(yaw)))
+        py = np.where(straight, y + v * t * math.sin(yaw), y - v / turn * (np.cos(th) - math.cos(yaw)))
+        return np.stack([px, py, np.broadcast_to(th, px.shape)], axis=2)
+
+    def _sweeps(self, vs: np.ndarray, omegas: np.ndarray, pose) -> np.ndarray:
+        """Poses (candidates × samples × 3, world frame) of the unicycle model: the robot's current
+        velocity (:attr:`velocity`) for ``latency`` seconds, then each (v, ω) over the horizon."""
+        c = self.config
+        first = pose
+        lag = np.zeros((0, 3))
+        if c.latency > 0:
+            lag = self._arcs([self.velocity[0]], [self.velocity[1]], pose, np.linspace(0.0, c.latency, 3))[0]
+            first = tuple(lag[-1])
+            lag = lag[:-1]
+        arcs = self._arcs(vs, omegas, first, np.linspace(0.0, c.horizon, c.samples))
+        return np.concatenate([np.broadcast_to(lag, (len(arcs), *lag.shape)), arcs], axis=1)
 
     def sweep(self, v: float, omega: float, pose) -> np.ndarray:
         """Poses (samples × 3, world frame) of the unicycle model: the robot's current velocity
         (:attr:`velocity`) for ``latency`` seconds, then (v, ω) over the horizon."""
-        c = self.config
-        first = pose
-        parts = []
-        if c.latency > 0:
-            lag = self._arc(*self.velocity, pose, np.linspace(0.0, c.latency, 3))
-            parts.append(lag[:-1])
-            first = tuple(lag[-1])
-        parts.append(self._arc(v, omega, first, np.linspace(0.0, c.horizon, c.samples)))
-        return np.concatenate(parts)
+        return self._sweeps([v], [omega], pose)[0]
 
     def recover(self) -> None:
         """The robot is stuck (the env's stuck detector): for the next ``RECOVERY_STEPS`` verdicts
@@ -320,8 +327,6 @@ class Shield:
         footprint (the rules of :meth:`admissible`)."""
         k, n = sweeps.shape[:2]
         hx, hy = self.half
-        m = self.config.margin
-        bx, by = hx - m, hy - m  # the bare footprint
         lx, ly = self._local(self._points, sweeps.reshape(-1, 3))
         lx, ly = lx.reshape(k, n, -1), ly.reshape(k, n, -1)
         lx0, ly0 = self._local(self._points, np.asarray(pose, float)[None])
@@ -329,8 +334,8 @@ class Shield:
         far = ~close
         ok = ~((lx[:, :, far] <= hx) & (ly[:, :, far] <= hy)).any(axis=(1, 2))
         if close.any():
-            gap = np.hypot(np.maximum(lx[:, :, close] - bx, 0.0), np.maximum(ly[:, :, close] - by, 0.0))
-            gap0 = np.hypot(np.maximum(lx0[:, close] - bx, 0.0), np.maximum(ly0[:, close] - by, 0.0))
+            gap = self._gap(lx[:, :, close], ly[:, :, close])
+            gap0 = self._gap(lx0[:, close], ly0[:, close])
             # A millimetre of slack: the sweep's samples of a motion that keeps its distance (an arc
             # around the point) would otherwise fail on rounding.
             ok &= ((gap >= gap0[None] - 1e-3) & (gap > 0.0)).all(axis=(1, 2))
@@ -339,29 +344,18 @@ class Shield:
     def _admissible_ahead(self, vs: np.ndarray, omegas: np.ndarray, pose) -> np.ndarray:
         """:meth:`admissible` of many candidates at once, none of them a reverse (the fallback
         checks up to ~30 per rejected command, and one at a time they cost more than the rest of
-        the step): :meth:`sweep`'s arcs built for all at once, elementwise in the same order, and
-        the same :meth:`_clear`, so the same verdicts."""
+        the step): the same :meth:`_sweeps` (:meth:`sweep` is its one-candidate case) and the same
+        :meth:`_clear`, so the same verdicts."""
         if self.config.mode == "none" or len(self._points) == 0 or len(vs) == 0:
             return np.ones(len(vs), bool)
         if (vs < 0.0).any():
             raise ValueError("_admissible_ahead takes no reverse: a reverse also needs the floor behind")
-        c = self.config
-        first = pose
-        lag = np.zeros((0, 3))
-        if c.latency > 0:
-            lag = self._arc(*self.velocity, pose, np.linspace(0.0, c.latency, 3))
-            first = tuple(lag[-1])
-            lag = lag[:-1]
-        x, y, yaw = first
-        t = np.linspace(0.0, c.horizon, c.samples)[None, :]
-        v, w = vs[:, None], omegas[:, None]
-        th = yaw + w * t
-        straight = np.abs(w) < 1e-6
-        safe_w = np.where(straight, 1.0, w)
-        px = np.where(straight, x + v * t * math.cos(yaw), x + v / safe_w * (np.sin(th) - math.sin(yaw)))
-        py = np.where(straight, y + v * t * math.sin(yaw), y - v / safe_w * (np.cos(th) - math.cos(yaw)))
-        arcs = np.stack([px, py, th], axis=2)  # candidates × samples × 3
-        return self._clear(np.concatenate([np.broadcast_to(lag, (len(vs), *lag.shape)), arcs], axis=1), pose)
+        return self._clear(self._sweeps(vs, omegas, pose), pose)
+
+    def _gap(self, lx: np.ndarray, ly: np.ndarray) -> np.ndarray:
+        """Metres from the bare footprint (margin left out) to points at body-frame |x|, |y|."""
+        m = self.config.margin
+        return np.hypot(np.maximum(lx - (self.half[0] - m), 0.0), np.maximum(ly - (self.half[1] - m), 0.0))
 
     @staticmethod
     def _local(points: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -422,10 +416,8 @@ class Shield:
         last :meth:`observe` (inf if none)."""
         if len(self._points) == 0:
             return math.inf
-        m = self.config.margin
         lx, ly = self._local(self._points, np.asarray(pose, float)[None])
-        gap = np.hypot(np.maximum(lx - (self.half[0] - m), 0.0), np.maximum(ly - (self.half[1] - m), 0.0))
-        return float(gap.min())
+        return float(self._gap(lx, ly).min())
 
     def _slow_down(self, v: float, omega: float, pose) -> tuple[float, float]:
         """(v, ω) scaled down together to ``slow_speed`` of the top speed when an obstacle lies within
@@ -469,7 +461,7 @@ class Shield:
         for group in (moving, reverse):
             costs = []
             for cv, cw in group:
-                end = self._arc(cv, cw, pose, np.array([self.config.horizon]))[-1]
+                end = self._arcs([cv], [cw], pose, [self.config.horizon])[0, -1]
                 to_goal = math.hypot(goal_xy[0] - end[0], goal_xy[1] - end[1])
                 change = ((cv - v) / vmax) ** 2 + ((cw - omega) / wmax) ** 2
                 costs.append((change, to_goal, cv, cw))
