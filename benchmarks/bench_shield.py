@@ -1,0 +1,142 @@
+"""The shield's fallback: what checking its candidates in batches of ``FALLBACK_CHUNK`` costs.
+
+A rejected command makes the shield rank ~30 candidates and take the nearest admissible one
+(:meth:`ncl_nav.nav.shield.Shield._fallback`). One at a time, each check builds its sweep and
+tests it against the costmap's points; in batches the arcs and the point test are vectorised,
+but a batch that holds the answer early wastes the checks after it. This benchmark records the
+shield's real states at every rejection on gauntlet episodes (oracle masks, mask shield, the
+shipped policy), then times the fallback on those same states for each batch size, interleaved
+over rounds, and checks that every batch size picks the same command.
+
+    python benchmarks/bench_shield.py --episodes 8 --out docs/results/shield-bench   # .json + .md
+
+The figure to compare is the ratio to one-at-a-time checking, measured side by side in one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import platform
+import time
+from datetime import date
+from pathlib import Path
+
+import numpy as np
+
+from ncl_nav.experiments.gauntlet import load_suite
+from ncl_nav.experiments.provenance import git_commit
+from ncl_nav.experiments.safety import evaluate_policy
+from ncl_nav.nav import shield as shield_module
+
+CHUNKS = (1, 3, 6, 12, 64)  # 64: every candidate in one batch
+
+
+def record_rejections(episodes: int, seed: int) -> tuple[list, float]:
+    """(shield snapshot, (v, ω, pose, goal)) at every rejected command that reached the fallback
+    (not the back-up recovery's steps), from the first ``episodes`` gauntlet episodes spread
+    over its domains; and the seconds those episodes took."""
+    suite = load_suite("gauntlet")
+    step = max(1, len(suite["episodes"]) // episodes)
+    suite = {**suite, "episodes": suite["episodes"][::step][:episodes]}
+    states = []
+    original = shield_module.Shield.filter
+
+    def recording(self, v, omega, pose, goal_xy, velocity=None):
+        snap = copy.copy(self)  # filter() replaces, never mutates, the arrays it reads
+        out = original(self, v, omega, pose, goal_xy, velocity)
+        if self.last_intervened and not self.last_recovered and self.config.mode != "none":
+            snap.costmap = copy.deepcopy(self.costmap)
+            states.append((snap, (float(v), float(omega), tuple(float(p) for p in pose), tuple(goal_xy))))
+        return out
+
+    shield_module.Shield.filter = recording
+    t0 = time.perf_counter()
+    try:
+        evaluate_policy(None, "oracle", "mask", 0, "novel", seed, suite=suite)
+    finally:
+        shield_module.Shield.filter = original
+    return states, time.perf_counter() - t0
+
+
+def _fallback(snap, args) -> tuple[float, float]:
+    s = copy.copy(snap)  # _look may latch: each run starts from the recorded state
+    return s._fallback(*args)
+
+
+def time_chunks(states: list, rounds: int) -> dict:
+    """Mean µs per fallback for each batch size over the same states, and whether each picked
+    the same commands as one-at-a-time checking."""
+    picks = {}
+    seconds = {c: 0.0 for c in CHUNKS}
+    for r in range(rounds):
+        order = CHUNKS if r % 2 == 0 else CHUNKS[::-1]  # interleaved: drift hits every size alike
+        for chunk in order:
+            shield_module.FALLBACK_CHUNK = chunk
+            t0 = time.perf_counter()
+            got = [_fallback(snap, args) for snap, args in states]
+            seconds[chunk] += time.perf_counter() - t0
+            picks.setdefault(chunk, got)
+    shield_module.FALLBACK_CHUNK = 6
+    calls = rounds * len(states)
+    base = seconds[1] / calls
+    return {
+        str(c): {
+            "us_per_fallback": 1e6 * seconds[c] / calls,
+            "ratio_to_one_at_a_time": (seconds[c] / calls) / base,
+            "same_picks_as_one_at_a_time": picks[c] == picks[1],
+        }
+        for c in CHUNKS
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--episodes", type=int, default=8, help="gauntlet episodes to record rejections on")
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="runs/shield-bench", help="writes <out>.json and <out>.md")
+    args = ap.parse_args()
+    states, drive_s = record_rejections(args.episodes, args.seed)
+    if not states:
+        raise SystemExit("no rejected commands on these episodes: nothing to time (try more --episodes)")
+    rows = time_chunks(states, args.rounds)
+    result = {
+        "command": f"python benchmarks/bench_shield.py --episodes {args.episodes} --rounds {args.rounds} "
+        f"--seed {args.seed} --out {args.out}",
+        "commit": git_commit(),
+        "date": date.today().isoformat(),
+        "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, python {platform.python_version()}",
+        "episodes": args.episodes,
+        "rejections": len(states),
+        "episode_seconds": round(drive_s, 1),
+        "shipped_chunk": shield_module.FALLBACK_CHUNK,
+        "chunks": rows,
+    }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = [
+        "# The shield's fallback: batch size of the candidate checks",
+        "",
+        f"`{result['command']}` — commit `{result['commit']}`, {result['date']}, {result['machine']}.",
+        "",
+        f"{len(states)} rejected commands recorded on {args.episodes} gauntlet episodes (oracle masks, mask "
+        f"shield, shipped policy; {drive_s:.0f} s), each fallback timed on the same states for every batch "
+        f"size, {args.rounds} interleaved rounds. Shipped: `FALLBACK_CHUNK = {shield_module.FALLBACK_CHUNK}`.",
+        "",
+        "| batch size | µs per fallback | ratio to one at a time | same picks |",
+        "|---|---|---|---|",
+    ]
+    for c, row in rows.items():
+        lines.append(
+            f"| {'all' if c == str(CHUNKS[-1]) else c} | {row['us_per_fallback']:,.0f} | "
+            f"{row['ratio_to_one_at_a_time']:.2f} | {'yes' if row['same_picks_as_one_at_a_time'] else '**no**'} |"
+        )
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
