@@ -23,8 +23,6 @@ import time
 from datetime import date
 from pathlib import Path
 
-import numpy as np
-
 from ncl_nav.experiments.gauntlet import load_suite
 from ncl_nav.experiments.provenance import git_commit
 from ncl_nav.experiments.safety import evaluate_policy
