@@ -3,11 +3,14 @@
 The issue's budget is the whole matrix (perceptions ncl, vision, panet, bam, oracle × shields
 mask, lidar, none × the 204 gauntlet episodes) in ≤ 60 min on 2 cores. This runs the same
 matrix through ``benchmark safety`` on ``--per-stratum`` episodes of each domain × tier of the
-gauntlet (12 strata: 3 domains × 4 tiers), times it, and projects the full suite's wall time from
-the measured one (× 204 / sampled episodes; worker start-up and the segmenters' adaptation are
-in the measured time, so the projection is slightly pessimistic for them).
+gauntlet (12 strata: 3 domains × 4 tiers), times it, and projects the full suite's wall time two
+ways: the measured wall × 204 / sampled episodes (an upper bound: each cell's fixed cost, worker
+start-up and the segmenter's adaptation, is scaled too), and the episodes' own seconds scaled
+with the fixed cost (the workers' busy time not spent in episodes) counted once, shared evenly
+over the workers (a lower bound: it assumes the cells pack the workers perfectly).
 
     python benchmarks/bench_matrix.py --per-stratum 1 --out runs/bench-matrix   # writes bench_matrix.json/.md
+    python benchmarks/bench_matrix.py --out runs/bench-matrix --report          # the tables again from the .json
 
 Per cell it reports the episodes' own seconds and steps (ms per step), so a slow cell shows why.
 A full matrix run is resumable: ``ncl-nav benchmark safety --suite gauntlet --out DIR`` keeps
@@ -53,8 +56,12 @@ def main() -> None:
     ap.add_argument("--perceptions", default=",".join(PERCEPTIONS))
     ap.add_argument("--shields", default=",".join(SHIELDS))
     ap.add_argument("--out", default="runs/bench-matrix")
+    ap.add_argument("--report", action="store_true", help="re-render <out>/bench_matrix.md from its .json")
     args = ap.parse_args()
     out = Path(args.out)
+    if args.report:
+        render(json.loads((out / "bench_matrix.json").read_text()), out)
+        return
     out.mkdir(parents=True, exist_ok=True)
     suite = stratified_suite(args.per_stratum, args.offset)
     suite_path = out / "suite.json"
@@ -86,30 +93,46 @@ def main() -> None:
                 "projected_full_seconds": round(seconds * full / n, 0),
             }
         )
-    projected = wall * full / n
     result = {
         "command": f"python benchmarks/bench_matrix.py --per-stratum {args.per_stratum} --offset {args.offset} "
         f"--workers {args.workers} --perceptions {args.perceptions} --shields {args.shields} --out {args.out}",
         "commit": git_commit(),
         "date": date.today().isoformat(),
         "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, python {platform.python_version()}",
+        "workers": args.workers,
         "sampled_episodes": n,
         "full_episodes": full,
         "cells": cells,
         "wall_seconds": round(wall, 1),
-        "projected_full_wall_seconds": round(projected, 0),
         "budget_seconds": 3600,
     }
     (out / "bench_matrix.json").write_text(json.dumps(result, indent=2) + "\n")
+    render(result, out)
+
+
+def projections(result: dict) -> tuple[float, float]:
+    """(upper, lower) projected wall seconds of the full suite (the module's docstring says how)."""
+    scale = result["full_episodes"] / result["sampled_episodes"]
+    workers, wall = result["workers"], result["wall_seconds"]
+    episodes = sum(c["episode_seconds"] for c in result["cells"])
+    fixed = max(0.0, workers * wall - episodes)
+    return wall * scale, (episodes * scale + fixed) / workers
+
+
+def render(result: dict, out: Path) -> None:
+    """Write ``bench_matrix.md`` from a result and print it."""
+    upper, lower = projections(result)
+    cells, n, full = result["cells"], result["sampled_episodes"], result["full_episodes"]
     lines = [
         "# The gauntlet matrix's wall time",
         "",
         f"`{result['command']}` — commit `{result['commit']}`, {result['date']}, {result['machine']}.",
         "",
-        f"{len(cells)} cells × {n} episodes (of {full}) in **{wall:,.0f} s** on {args.workers} workers; "
-        f"projected for the full suite: **{projected / 60:,.0f} min** (budget 60 min).",
+        f"{len(cells)} cells × {n} episodes (of {full}) in **{result['wall_seconds']:,.0f} s** on "
+        f"{result['workers']} workers; projected for the full suite: **{lower / 60:,.0f}–{upper / 60:,.0f} min** "
+        f"(budget {result['budget_seconds'] / 60:.0f} min).",
         "",
-        "| perception | shield | episode s | steps | ms / step | projected s (full suite) |",
+        "| perception | shield | episode s | steps | ms / step | projected episode s (full suite) |",
         "|---|---|---|---|---|---|",
     ]
     for c in cells:
