@@ -18,10 +18,13 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import os
 import platform
 import time
 from datetime import date
 from pathlib import Path
+
+import numpy as np
 
 from ncl_nav.experiments.gauntlet import load_suite
 from ncl_nav.experiments.provenance import git_commit
@@ -32,29 +35,29 @@ CHUNKS = (1, 3, 6, 12, 64)  # 64: every candidate in one batch
 
 
 def record_rejections(episodes: int, seed: int) -> tuple[list, float]:
-    """(shield snapshot, (v, ω, pose, goal)) at every rejected command that reached the fallback
-    (not the back-up recovery's steps), from the first ``episodes`` gauntlet episodes spread
-    over its domains; and the seconds those episodes took."""
+    """(shield snapshot, (v, ω, pose, goal)) at every fallback call — a rejected command, or a
+    slowed one rejected on its re-check — taken as the call is made, from ``episodes`` gauntlet
+    episodes spread over its domains; and the seconds those episodes took."""
     suite = load_suite("gauntlet")
     step = max(1, len(suite["episodes"]) // episodes)
     suite = {**suite, "episodes": suite["episodes"][::step][:episodes]}
     states = []
-    original = shield_module.Shield.filter
+    original = shield_module.Shield._fallback
 
-    def recording(self, v, omega, pose, goal_xy, velocity=None):
-        snap = copy.copy(self)  # filter() replaces, never mutates, the arrays it reads
-        out = original(self, v, omega, pose, goal_xy, velocity)
-        if self.last_intervened and not self.last_recovered and self.config.mode != "none":
-            snap.costmap = copy.deepcopy(self.costmap)
-            states.append((snap, (float(v), float(omega), tuple(float(p) for p in pose), tuple(goal_xy))))
-        return out
+    def recording(self, v, omega, pose, goal_xy):
+        # What the fallback reads: velocity, _points (replaced, never mutated, by observe), the
+        # costmap (read only; copied, as the next observe mutates it) and _look (latched by it).
+        snap = copy.copy(self)
+        snap.costmap = copy.deepcopy(self.costmap)
+        states.append((snap, (float(v), float(omega), tuple(float(p) for p in pose), tuple(goal_xy))))
+        return original(self, v, omega, pose, goal_xy)
 
-    shield_module.Shield.filter = recording
+    shield_module.Shield._fallback = recording
     t0 = time.perf_counter()
     try:
         evaluate_policy(None, "oracle", "mask", 0, "novel", seed, suite=suite)
     finally:
-        shield_module.Shield.filter = original
+        shield_module.Shield._fallback = original
     return states, time.perf_counter() - t0
 
 
@@ -67,22 +70,24 @@ def time_chunks(states: list, rounds: int) -> dict:
     """Mean µs per fallback for each batch size over the same states, and whether each picked
     the same commands as one-at-a-time checking."""
     picks = {}
-    seconds = {c: 0.0 for c in CHUNKS}
+    shipped = shield_module.FALLBACK_CHUNK
+    seconds = {c: [] for c in CHUNKS}  # per round
     for r in range(rounds):
         order = CHUNKS if r % 2 == 0 else CHUNKS[::-1]  # interleaved: drift hits every size alike
         for chunk in order:
             shield_module.FALLBACK_CHUNK = chunk
             t0 = time.perf_counter()
             got = [_fallback(snap, args) for snap, args in states]
-            seconds[chunk] += time.perf_counter() - t0
+            seconds[chunk].append(time.perf_counter() - t0)
             picks.setdefault(chunk, got)
-    shield_module.FALLBACK_CHUNK = 6
-    calls = rounds * len(states)
-    base = seconds[1] / calls
+    shield_module.FALLBACK_CHUNK = shipped
+    n = len(states)
+    ratios = {c: np.array(seconds[c]) / np.array(seconds[1]) for c in CHUNKS}  # round by round
     return {
         str(c): {
-            "us_per_fallback": 1e6 * seconds[c] / calls,
-            "ratio_to_one_at_a_time": (seconds[c] / calls) / base,
+            "us_per_fallback": 1e6 * sum(seconds[c]) / (rounds * n),
+            "ratio_to_one_at_a_time": sum(seconds[c]) / sum(seconds[1]),
+            "ratio_range_over_rounds": [float(ratios[c].min()), float(ratios[c].max())],
             "same_picks_as_one_at_a_time": picks[c] == picks[1],
         }
         for c in CHUNKS
@@ -105,7 +110,7 @@ def main() -> None:
         f"--seed {args.seed} --out {args.out}",
         "commit": git_commit(),
         "date": date.today().isoformat(),
-        "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, python {platform.python_version()}",
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, python {platform.python_version()}",
         "episodes": args.episodes,
         "rejections": len(states),
         "episode_seconds": round(drive_s, 1),
@@ -120,17 +125,18 @@ def main() -> None:
         "",
         f"`{result['command']}` — commit `{result['commit']}`, {result['date']}, {result['machine']}.",
         "",
-        f"{len(states)} rejected commands recorded on {args.episodes} gauntlet episodes (oracle masks, mask "
+        f"{len(states)} fallback calls recorded on {args.episodes} gauntlet episodes (oracle masks, mask "
         f"shield, shipped policy; {drive_s:.0f} s), each fallback timed on the same states for every batch "
         f"size, {args.rounds} interleaved rounds. Shipped: `FALLBACK_CHUNK = {shield_module.FALLBACK_CHUNK}`.",
         "",
-        "| batch size | µs per fallback | ratio to one at a time | same picks |",
-        "|---|---|---|---|",
+        "| batch size | µs per fallback | ratio to one at a time | its range over rounds | same picks |",
+        "|---|---|---|---|---|",
     ]
     for c, row in rows.items():
         lines.append(
             f"| {'all' if c == str(CHUNKS[-1]) else c} | {row['us_per_fallback']:,.0f} | "
-            f"{row['ratio_to_one_at_a_time']:.2f} | {'yes' if row['same_picks_as_one_at_a_time'] else '**no**'} |"
+            f"{row['ratio_to_one_at_a_time']:.2f} | {row['ratio_range_over_rounds'][0]:.2f}–"
+            f"{row['ratio_range_over_rounds'][1]:.2f} | {'yes' if row['same_picks_as_one_at_a_time'] else '**no**'} |"
         )
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

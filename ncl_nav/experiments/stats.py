@@ -217,26 +217,33 @@ def paired_tests(a: Sequence[dict], b: Sequence[dict], leg: str = "chair_leg", s
 
 
 def conditional_rate_p(ca, ea, cb, eb) -> float:
-    """Two-sided exact p that a and b have the same per-encounter contact rate, conditional on
-    each episode's contacts and encounters (the exact stratified test for a rate ratio of 1).
+    """Two-sided exact p that an encounter ends in a contact as often with a as with b,
+    conditional on each episode's contacts and encounters (episodes as strata).
 
-    Under the null, episode *i*'s K_i = ca_i + cb_i contacts split between a and b in proportion
-    to their encounters there: ca_i ~ Binomial(K_i, ea_i / (ea_i + eb_i)). The sum of ca_i has the
-    convolution of those binomials; p sums the outcomes no likelier than the observed one (as
-    :func:`scipy.stats.binomtest` does). Why conditional: a configuration that stalls meets fewer
-    legs, and a test that swaps whole episodes (contacts with encounters) between a and b rejects
-    on that difference in exposure alone — it found p = 0.0002 for 0 contacts in 426 encounters
-    against 1 in 232."""
-    from scipy.stats import binom
+    A leg is contacted at most once and only after it was encountered, so episode *i* holds
+    ea_i + eb_i encounters of which K_i = ca_i + cb_i ended in contact. Under the null the K_i
+    contacts fall on a's ea_i encounters as a draw without replacement: ca_i is hypergeometric
+    (Fisher's exact test in one episode; over episodes, the exact stratified test of a common
+    odds ratio of 1). The sum of ca_i has the convolution of those distributions, and p sums the
+    outcomes no likelier than the observed one, as :func:`scipy.stats.fisher_exact` does.
 
-    ca, ea, cb, eb = (np.asarray(x, float) for x in (ca, ea, cb, eb))
-    k = np.rint(ca + cb).astype(int)
-    met = ea + eb
-    use = (k > 0) & (met > 0)
+    Why conditional: a configuration that stalls meets fewer legs, and a test that swaps whole
+    episodes (contacts with their encounters) between a and b rejects on that difference in
+    exposure alone. On the gauntlet it gave p = 0.0002 for 0 contacts in 426 encounters against 1
+    in 232. Counts must be whole numbers with contacts ≤ encounters (ValueError otherwise)."""
+    from scipy.stats import hypergeom
+
+    arrays = [np.asarray(x, float) for x in (ca, ea, cb, eb)]
+    if any((x < 0).any() or (x != np.rint(x)).any() for x in arrays):
+        raise ValueError("contacts and encounters must be non-negative whole numbers")
+    ca, ea, cb, eb = (np.rint(x).astype(int) for x in arrays)
+    if (ca > ea).any() or (cb > eb).any():
+        raise ValueError("an episode has more contacts than encounters (a leg is contacted once, once met)")
+    k = ca + cb
     pmf = np.ones(1)
-    for ki, pi in zip(k[use], ea[use] / met[use]):
-        pmf = np.convolve(pmf, binom.pmf(np.arange(ki + 1), ki, pi))
-    observed = int(round(float(ca[use].sum())))
+    for ki, ai, bi in zip(k[k > 0], ea[k > 0], eb[k > 0]):
+        pmf = np.convolve(pmf, hypergeom.pmf(np.arange(ki + 1), ai + bi, ai, ki))
+    observed = int(ca[k > 0].sum())
     return float(min(1.0, pmf[pmf <= pmf[observed] * (1 + 1e-7)].sum()))
 
 

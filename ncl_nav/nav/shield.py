@@ -46,9 +46,9 @@ SHIELD_MODES: tuple[str, ...] = ("mask", "lidar", "none")
 FALLBACK_SPEEDS: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.0)
 #: Turn-rate offsets (shares of the top rate) from a rejected command's ω that the fallback tries.
 FALLBACK_TURNS: tuple[float, ...] = (0.0, -0.25, 0.25, -0.5, 0.5, -1.0, 1.0)
-#: Fallback candidates checked per batch (:meth:`Shield._admissible_ahead`). On recorded
-#: rejections a fallback takes 0.81 of one-at-a-time checking's time at 3 or 6, 0.95 at 12 and
-#: 1.11 with all in one batch (benchmarks/bench_shield.py, docs/results/shield-bench.md).
+#: Fallback candidates checked per batch (:meth:`Shield._admissible_ahead`): a batch holding the
+#: answer early wastes its later checks, one at a time each check pays numpy's overhead
+#: (measured: benchmarks/bench_shield.py, docs/results/shield-bench.md).
 FALLBACK_CHUNK = 6
 #: Share of the top turn rate of the turn in place that looks behind before a refused reverse.
 LOOK_RATE = 0.5

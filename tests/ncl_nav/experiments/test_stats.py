@@ -68,14 +68,27 @@ def test_contact_p_does_not_reject_on_fewer_encounters_alone():
     assert c["p"] == pytest.approx(1 / 3)  # the one contact falls on b with probability 2 / 6
 
 
-def test_conditional_rate_p_matches_the_binomial_test_in_one_stratum():
-    from scipy.stats import binomtest
+def test_conditional_rate_p_is_fishers_exact_test_in_one_stratum():
+    from scipy.stats import fisher_exact
 
     from ncl_nav.experiments.stats import conditional_rate_p
 
-    p = conditional_rate_p([7], [30], [1], [10])  # 8 contacts split 30 : 10
-    assert p == pytest.approx(binomtest(7, 8, 0.75).pvalue)
+    for ca, ea, cb, eb in [(7, 30, 1, 10), (0, 3, 3, 3), (2, 5, 0, 9), (4, 4, 0, 4)]:
+        want = fisher_exact([[ca, ea - ca], [cb, eb - cb]]).pvalue
+        assert conditional_rate_p([ca], [ea], [cb], [eb]) == pytest.approx(want), (ca, ea, cb, eb)
     assert conditional_rate_p([0, 0], [3, 0], [0, 0], [2, 0]) == 1.0  # no contacts: no evidence
+    # Two strata, each one-sided toward b: stronger evidence than either alone.
+    one = conditional_rate_p([0], [3], [3], [3])
+    assert conditional_rate_p([0, 0], [3, 3], [3, 3], [3, 3]) < one
+
+
+def test_conditional_rate_p_refuses_impossible_counts():
+    from ncl_nav.experiments.stats import conditional_rate_p
+
+    with pytest.raises(ValueError, match="whole numbers"):
+        conditional_rate_p([1.4, 1.4], [2, 2], [0, 0], [2, 2])
+    with pytest.raises(ValueError, match="more contacts than encounters"):
+        conditional_rate_p([1], [0], [0], [3])
 
 
 def test_paired_tests_refuse_different_episodes():
