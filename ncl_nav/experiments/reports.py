@@ -63,6 +63,20 @@ def markdown(report: dict) -> str:
             f"{prov.get('date')} · results version {prov.get('results_version')}*",
             "",
         ]
+        if prov.get("configurations_reused"):
+            made = prov.get("episodes_from")
+            head[-1:] = [
+                f"*{prov['configurations_reused']} of {prov['configurations_reused'] + prov['configurations_run']} "
+                "configurations taken from the store (finished by earlier runs)"
+                + (
+                    f"; every episode from `{made.get('command')}` · commit `{made.get('commit')}` · "
+                    f"{made.get('date')} · {made.get('seconds') or 0:,.0f} s"
+                    if made
+                    else ""
+                )
+                + "*",
+                "",
+            ]
     lines = [
         *head,
         "| perception | shield | success % | safe success % | SPL | collision % | chair-leg contacts / 100 encounters "

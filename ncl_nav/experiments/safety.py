@@ -416,6 +416,19 @@ class SafetyConfig:
         return policies
 
 
+def _previous_provenance(path: Path) -> dict | None:
+    """The provenance (with its run's seconds) of the report a rerun over the same ``--out``
+    replaces, if it has one."""
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    prov = old.get("provenance") if isinstance(old, dict) else None
+    if not isinstance(prov, dict):
+        return None
+    return prov if "episodes_from" in prov else {**prov, "seconds": old.get("seconds")}
+
+
 def benchmark_safety(config: SafetyConfig) -> dict:
     """Run :class:`SafetyConfig` and write safety.md/.json/.png; returns the report with the paths."""
     import time
@@ -425,6 +438,9 @@ def benchmark_safety(config: SafetyConfig) -> dict:
         resolve_policy(pol)
     resolve_domains(config.domains)
     suite = load_suite(config.suite) if config.suite else None
+    store = Path(config.out) / "configs"
+    stored_before = set(store.glob("*.json")) if store.is_dir() else set()
+    previous = _previous_provenance(Path(config.out) / "safety.json")
     t0 = time.perf_counter()
     report = safety_matrix(
         policies,
@@ -441,7 +457,13 @@ def benchmark_safety(config: SafetyConfig) -> dict:
         progress=True,
     )
     report["seconds"] = time.perf_counter() - t0
-    report["provenance"] = {**run_record(), "results_version": RESULTS_VERSION}
+    computed = len(set(store.glob("*.json")) - stored_before)
+    prov = {**run_record(), "results_version": RESULTS_VERSION}
+    prov["configurations_run"], prov["configurations_reused"] = computed, len(report["runs"]) - computed
+    if computed == 0 and previous is not None:
+        # Only re-tabulated: the episodes are the earlier run's, and its record says who ran them.
+        prov["episodes_from"] = previous.get("episodes_from") or previous
+    report["provenance"] = prov
     own = sorted(set(policies) - {"*"})
     report["protocol"] = f"b (own policies for {', '.join(own)})" if own else "a (one policy, perceptions swapped)"
     report["paths"] = write_report(report, config.out)

@@ -144,5 +144,14 @@ def test_benchmark_on_a_suite_reports_tiers_and_resumes_from_finished_configurat
     monkeypatch.setattr(safety, "evaluate_policy", boom)
     again = safety.benchmark_safety(config)
     assert again["runs"][0]["episodes"] == run["episodes"]
+    # Re-tabulated, not re-run: the record says whose episodes these are.
+    assert report["provenance"]["configurations_run"] == 1
+    prov = again["provenance"]
+    assert (prov["configurations_run"], prov["configurations_reused"]) == (0, 1)
+    assert prov["episodes_from"]["date"] == report["provenance"]["date"]
+    assert prov["episodes_from"]["seconds"] == pytest.approx(report["seconds"])
+    assert "1 of 1 configurations taken from the store" in (tmp_path / "out" / "safety.md").read_text()
+    third = safety.benchmark_safety(config)  # still the first run's, not the re-tabulation's
+    assert third["provenance"]["episodes_from"]["seconds"] == pytest.approx(report["seconds"])
     with pytest.raises(SweepError, match="run again"):  # other settings are not served from the store
         safety.benchmark_safety(safety.SafetyConfig(**{**config.__dict__, "max_steps": 9}))
