@@ -4,10 +4,11 @@ The issue's budget is the whole matrix (perceptions ncl, vision, panet, bam, ora
 mask, lidar, none × the 204 gauntlet episodes) in ≤ 60 min on 2 cores. This runs the same
 matrix through ``benchmark safety`` on ``--per-stratum`` episodes of each domain × tier of the
 gauntlet (12 strata: 3 domains × 4 tiers), times it, and projects the full suite's wall time two
-ways: the measured wall × 204 / sampled episodes (an upper bound: each cell's fixed cost, worker
-start-up and the segmenter's adaptation, is scaled too), and the episodes' own seconds scaled
-with the fixed cost (the workers' busy time not spent in episodes) counted once, shared evenly
-over the workers (a lower bound: it assumes the cells pack the workers perfectly).
+ways: the measured wall × 204 / sampled episodes (each cell's fixed cost, worker start-up and the
+segmenter's adaptation, and the workers' idle time scaled too), and the episodes' own seconds
+scaled with the rest (workers × wall − episode seconds) counted once, shared evenly over the
+workers (as if the cells packed the workers perfectly). The two bound only how that fixed cost
+is counted; a small sample's error is not in them.
 
     python benchmarks/bench_matrix.py --per-stratum 1 --out runs/bench-matrix   # writes bench_matrix.json/.md
     python benchmarks/bench_matrix.py --out runs/bench-matrix --report          # the tables again from the .json
