@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint setup bench figures weights fss tables policy gauntlet clean bag-demo
+.PHONY: demo test lint setup bench figures weights fss tables policy seeds gauntlet clean bag-demo
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -48,13 +48,34 @@ bench: $(STAMP)
 gauntlet: $(STAMP)
 	$(BIN)/ncl-nav benchmark gauntlet --out ncl_nav/suites/gauntlet.json
 
-# The shipped policy (about 37 min on 2 cores): DAgger warm start + PPO, oracle masks, mask shield.
+# The shipped policy's recipe: DAgger warm start + PPO, oracle masks, mask shield (37 min on 2 cores
+# when it was made). The shipped file was made on the ideal sensors, before the realistic preset
+# became the default; this target now trains on the realistic ones (as `make seeds` does).
 policy: $(STAMP)
 	$(BIN)/ncl-nav train --perception oracle --shield mask --timesteps 150000 --n-envs 2 --seed 0 \
 		--bc-episodes 200 --dagger-rounds 3 --dagger-episodes 80 --learning-rate 1e-4 --target-kl 0.02 \
 		--eval-every 25000 --out runs/ppo/oracle-mask-dagger
 	cp runs/ppo/oracle-mask-dagger/policy.safetensors ncl_nav/policies/oracle-mask.safetensors
 	cp runs/ppo/oracle-mask-dagger/provenance.json ncl_nav/policies/oracle-mask.json
+
+# Step 3's multi-seed campaign: the shipped recipe with three seeds (protocol a; on the realistic
+# sensors, the default since step 2 — the shipped file was trained on the ideal ones) and the
+# own-perception recipe for ncl, vision and panet with three seeds each (protocol b), then both
+# protocols on the gauntlet. About 1.5 h of 2 cores per training run and
+# 15-30 min per gauntlet configuration: many sessions. Every step resumes where it stopped (PPO
+# from its 25k-step checkpoints, the warm start once saved, finished gauntlet configurations from
+# their stores), so run it again after an interruption.
+RECIPE := --shield mask --timesteps 150000 --n-envs 2 --bc-episodes 200 --dagger-rounds 3 \
+	--dagger-episodes 80 --learning-rate 1e-4 --target-kl 0.02 --eval-every 25000 --workers 1
+seeds: $(STAMP)
+	$(BIN)/ncl-nav train --perception oracle $(RECIPE) --seeds 0,1,2 --out runs/ppo/oracle-mask-seeds
+	for p in ncl vision panet; do \
+		$(BIN)/ncl-nav train --perception $$p $(RECIPE) --seeds 0,1,2 --out runs/ppo/$$p-mask-seeds || exit 1; done
+	$(BIN)/ncl-nav benchmark seeds --suite gauntlet --perceptions ncl,vision,oracle --shields mask --workers 1 \
+		--policies runs/ppo/oracle-mask-seeds/seed0,runs/ppo/oracle-mask-seeds/seed1,runs/ppo/oracle-mask-seeds/seed2 \
+		--out runs/seeds-a
+	$(BIN)/ncl-nav benchmark seeds --suite gauntlet --shields mask --workers 1 --out runs/seeds-b --own-policies \
+		$$(for p in ncl vision panet; do for s in 0 1 2; do printf '%s=runs/ppo/%s-mask-seeds/seed%s,' $$p $$p $$s; done; done | sed 's/,$$//')
 
 # The shipped few-shot weights (ncl/weights/), each with its provenance JSON, pretrained on the
 # standard base set on the default (realistic) sensors, one torch thread each (so two can run side
