@@ -77,6 +77,17 @@ def markdown(report: dict) -> str:
                 + "*",
                 "",
             ]
+            made_by = [
+                f"{r['perception']} + {r['shield']}: "
+                + (
+                    f"`{r['provenance'].get('commit')}`, {r['provenance'].get('date')}, "
+                    f"{r['provenance'].get('seconds') or 0:,.0f} s"
+                    if isinstance(r.get("provenance"), dict)
+                    else "not recorded (stored before configurations kept their provenance)"
+                )
+                for r in report.get("runs", [])
+            ]
+            head[-1:] = ["", "*Each configuration was run by: " + "; ".join(made_by) + ".*", ""]
     lines = [
         *head,
         "| perception | shield | success % | safe success % | SPL | collision % | chair-leg contacts / 100 encounters "

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -115,6 +116,7 @@ def evaluate_policy(
     )
     name = perception if isinstance(perception, str) else spec.name
     bar = _progress_bar(len(plan), f"{name} + {shield}") if progress else None
+    t0 = time.perf_counter()
     try:
         obs_space, act_space = env.observation_space, env.action_space
         records = run_episodes(
@@ -131,6 +133,11 @@ def evaluate_policy(
         "policy": str(path),
         "summary": summarise(records),
         "episodes": records,
+        # Who ran this configuration: a report may take it from a store that an earlier run filled.
+        "provenance": {
+            **{k: v for k, v in run_record().items() if k != "command"},
+            "seconds": time.perf_counter() - t0,
+        },
     }
 
 
@@ -161,7 +168,6 @@ class _progress_bar:
 
 def evaluate(config: EvaluateConfig) -> dict:
     """Run :class:`EvaluateConfig`; writes ``config.out`` (JSON) if set; returns the result."""
-    import time
 
     resolve_policy(config.policy)  # a missing file fails before any world is built
     t0 = time.perf_counter()
@@ -431,7 +437,6 @@ def _previous_provenance(path: Path) -> dict | None:
 
 def benchmark_safety(config: SafetyConfig) -> dict:
     """Run :class:`SafetyConfig` and write safety.md/.json/.png; returns the report with the paths."""
-    import time
 
     policies = config.policy_map()
     for pol in policies.values():

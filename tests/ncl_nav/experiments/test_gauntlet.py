@@ -150,7 +150,10 @@ def test_benchmark_on_a_suite_reports_tiers_and_resumes_from_finished_configurat
     assert (prov["configurations_run"], prov["configurations_reused"]) == (0, 1)
     assert prov["episodes_from"]["date"] == report["provenance"]["date"]
     assert prov["episodes_from"]["seconds"] == pytest.approx(report["seconds"])
-    assert "1 of 1 configurations taken from the store" in (tmp_path / "out" / "safety.md").read_text()
+    text = (tmp_path / "out" / "safety.md").read_text()
+    assert "1 of 1 configurations taken from the store" in text
+    made = run["provenance"]
+    assert made["seconds"] > 0 and f"oracle + mask: `{made['commit']}`, {made['date']}" in text
     third = safety.benchmark_safety(config)  # still the first run's, not the re-tabulation's
     assert third["provenance"]["episodes_from"]["seconds"] == pytest.approx(report["seconds"])
     with pytest.raises(SweepError, match="run again"):  # other settings are not served from the store
