@@ -13,7 +13,9 @@ from envs.config import ConfigError
 from envs.domains import GROUPS, domain_from_dict, randomized_domains, resolve_domains
 from envs.randomization import parse_token
 
-UNSEEN = sorted((Path(__file__).resolve().parents[2] / "benchmarks" / "domains" / "unseen").glob("*.toml"))
+_FILES = Path(__file__).resolve().parents[2] / "benchmarks" / "domains"
+UNSEEN = sorted((_FILES / "unseen").glob("*.toml"))
+HELDOUT = sorted((_FILES / "heldout").glob("*.toml"))
 
 
 def test_a_count_and_seed_give_the_same_domains_and_another_seed_others():
@@ -52,8 +54,8 @@ def test_bad_tokens_are_one_line_errors_naming_the_forms(token):
     assert parse_token("random") is None and "randomized" not in GROUPS
 
 
-@pytest.mark.parametrize("path", UNSEEN, ids=[p.stem for p in UNSEEN])
-def test_unseen_domain_files_load_and_build(path):
+@pytest.mark.parametrize("path", UNSEEN + HELDOUT, ids=[f"{p.parent.name}-{p.stem}" for p in UNSEEN + HELDOUT])
+def test_unseen_and_heldout_domain_files_load_and_build(path):
     (d,) = resolve_domains(str(path))
     assert d.name == path.stem and d.name not in GROUPS["all"]
     building = generate_building(d, 0)
