@@ -13,7 +13,7 @@ from pathlib import Path
 from envs.config import ConfigError, check_bounds
 from envs.domains import resolve_domains
 from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, run_items
-from ncl_nav.experiments.provenance import command_line
+from ncl_nav.experiments.provenance import command_line, git_commit
 from ncl_nav.nav.perception import resolve_perception
 from ncl_nav.rl.config import TrainConfig
 
@@ -70,7 +70,10 @@ def train_run(run: TrainRun) -> dict:
     sessions = json.loads(sessions_path.read_text()) if resumed else []
     if not finished:  # an entry now, its seconds at the end: an interrupted session keeps None
         out.mkdir(parents=True, exist_ok=True)
-        sessions.append({"started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "seconds": None})
+        # The commit at the start: a worktree may move on while a long run trains from it.
+        sessions.append(
+            {"started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": git_commit(), "seconds": None}
+        )
         sessions_path.write_text(json.dumps(sessions, indent=2) + "\n")
     t0 = time.perf_counter()
     train(run.train, run.out, progress_bar=run.progress, verbose=1 if run.verbose else 0)
@@ -81,6 +84,8 @@ def train_run(run: TrainRun) -> dict:
         sessions_path.write_text(json.dumps(sessions, indent=2) + "\n")
         wall = sum(x["seconds"] or 0.0 for x in sessions)
         record = provenance(run.out, run.command or command_line() or f"train {run.train}", wall)
+        commits = list(dict.fromkeys(x.get("commit") or "unrecorded" for x in sessions))
+        record["commit"] = commits[0] if len(commits) == 1 else ", ".join(commits)
         if len(sessions) > 1:  # resumed: the seconds count only the sessions that finished
             record["sessions"] = sessions
             record["interrupted_sessions"] = sum(x["seconds"] is None for x in sessions)

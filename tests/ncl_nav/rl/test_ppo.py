@@ -263,6 +263,7 @@ def test_a_served_perception_trains_its_workers_from_one_segmenter_and_resumes_a
 def test_train_seeds_runs_one_resumable_run_per_seed_in_its_own_folder(tmp_path):
     from envs.config import ConfigError
     from ncl_nav.experiments.execution import ExecutionConfig
+    from ncl_nav.experiments.provenance import git_commit
     from ncl_nav.experiments.training import TrainRun, train_seeds
 
     config = TrainConfig(
@@ -275,6 +276,7 @@ def test_train_seeds_runs_one_resumable_run_per_seed_in_its_own_folder(tmp_path)
     for seed in (3, 5):
         record = json.loads((tmp_path / f"seed{seed}" / "provenance.json").read_text())
         assert record["config"]["seed"] == seed and record["command"].endswith(f"(seed {seed})")
+        assert record["commit"] == git_commit()  # the commit the run started at
     first = (tmp_path / "seed3" / "policy.safetensors").read_bytes()
     assert first != (tmp_path / "seed5" / "policy.safetensors").read_bytes()  # the seeds differ
     again = train_seeds(dataclasses.replace(run, execution=ExecutionConfig(workers=1)))  # finished: kept
