@@ -22,15 +22,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from collections import defaultdict
-from datetime import date
 from pathlib import Path
 
 from ncl_nav.experiments.execution import ExecutionConfig
 from ncl_nav.experiments.gauntlet import load_suite
-from ncl_nav.experiments.provenance import git_commit
+from ncl_nav.experiments.provenance import run_record
 from ncl_nav.experiments.safety import SafetyConfig, benchmark_safety
 
 PERCEPTIONS = ("ncl", "vision", "panet", "bam", "oracle")
@@ -95,11 +93,9 @@ def main() -> None:
             }
         )
     result = {
+        **run_record(),  # commit, machine, date
         "command": f"python benchmarks/bench_matrix.py --per-stratum {args.per_stratum} --offset {args.offset} "
         f"--workers {args.workers} --perceptions {args.perceptions} --shields {args.shields} --out {args.out}",
-        "commit": git_commit(),
-        "date": date.today().isoformat(),
-        "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, python {platform.python_version()}",
         "workers": args.workers,
         "sampled_episodes": n,
         "full_episodes": full,

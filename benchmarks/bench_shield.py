@@ -18,16 +18,13 @@ from __future__ import annotations
 import argparse
 import copy
 import json
-import os
-import platform
 import time
-from datetime import date
 from pathlib import Path
 
 import numpy as np
 
 from ncl_nav.experiments.gauntlet import load_suite
-from ncl_nav.experiments.provenance import git_commit
+from ncl_nav.experiments.provenance import run_record
 from ncl_nav.experiments.safety import evaluate_policy
 from ncl_nav.nav import shield as shield_module
 
@@ -106,11 +103,9 @@ def main() -> None:
         raise SystemExit("no rejected commands on these episodes: nothing to time (try more --episodes)")
     rows = time_chunks(states, args.rounds)
     result = {
+        **run_record(),  # commit, machine, date
         "command": f"python benchmarks/bench_shield.py --episodes {args.episodes} --rounds {args.rounds} "
         f"--seed {args.seed} --out {args.out}",
-        "commit": git_commit(),
-        "date": date.today().isoformat(),
-        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, python {platform.python_version()}",
         "episodes": args.episodes,
         "rejections": len(states),
         "episode_seconds": round(drive_s, 1),
