@@ -51,6 +51,35 @@ def _pct(s: dict, key: str) -> str:
     return _cell(s[key]) if key in s else "–"
 
 
+def _reuse_lines(prov: dict, runs: list) -> list[str]:
+    """Header lines of a report that took configurations from its store: how many, whose episodes
+    (a pure re-tabulation's source run) and who ran each configuration."""
+    made = prov.get("episodes_from")
+    source = (
+        f"; every episode from `{made.get('command')}` · commit `{made.get('commit')}` · "
+        f"{made.get('date')} · {made.get('seconds') or 0:,.0f} s"
+        if made
+        else ""
+    )
+    total = prov["configurations_reused"] + prov["configurations_run"]
+    made_by = [
+        f"{r['perception']} + {r['shield']}: "
+        + (
+            f"`{r['provenance'].get('commit')}`, {r['provenance'].get('date')}, "
+            f"{r['provenance'].get('seconds') or 0:,.0f} s"
+            if isinstance(r.get("provenance"), dict)
+            else "not recorded (stored before configurations kept their provenance)"
+        )
+        for r in runs
+    ]
+    return [
+        f"*{prov['configurations_reused']} of {total} configurations taken from the store (finished by earlier runs)"
+        f"{source}*",
+        "",
+        "*Each configuration was run by: " + "; ".join(made_by) + ".*",
+    ]
+
+
 def markdown(report: dict) -> str:
     """The safety tables: one row per perception × shield (95 % intervals in brackets), then the
     same figures per domain and per tier, then the paired tests; headed by the command, commit,
@@ -61,33 +90,10 @@ def markdown(report: dict) -> str:
         head = [
             f"*`{prov.get('command') or '(from Python)'}` · commit `{prov.get('commit')}` · {prov.get('machine')} · "
             f"{prov.get('date')} · results version {prov.get('results_version')}*",
-            "",
         ]
         if prov.get("configurations_reused"):
-            made = prov.get("episodes_from")
-            head[-1:] = [
-                f"*{prov['configurations_reused']} of {prov['configurations_reused'] + prov['configurations_run']} "
-                "configurations taken from the store (finished by earlier runs)"
-                + (
-                    f"; every episode from `{made.get('command')}` · commit `{made.get('commit')}` · "
-                    f"{made.get('date')} · {made.get('seconds') or 0:,.0f} s"
-                    if made
-                    else ""
-                )
-                + "*",
-                "",
-            ]
-            made_by = [
-                f"{r['perception']} + {r['shield']}: "
-                + (
-                    f"`{r['provenance'].get('commit')}`, {r['provenance'].get('date')}, "
-                    f"{r['provenance'].get('seconds') or 0:,.0f} s"
-                    if isinstance(r.get("provenance"), dict)
-                    else "not recorded (stored before configurations kept their provenance)"
-                )
-                for r in report.get("runs", [])
-            ]
-            head[-1:] = ["", "*Each configuration was run by: " + "; ".join(made_by) + ".*", ""]
+            head += _reuse_lines(prov, report.get("runs", []))
+        head.append("")
     lines = [
         *head,
         "| perception | shield | success % | safe success % | SPL | collision % | chair-leg contacts / 100 encounters "
