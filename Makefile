@@ -61,21 +61,27 @@ policy: $(STAMP)
 # Step 3's multi-seed campaign: the shipped recipe with three seeds (protocol a; on the realistic
 # sensors, the default since step 2 — the shipped file was trained on the ideal ones) and the
 # own-perception recipe for ncl, vision and panet with three seeds each (protocol b), then both
-# protocols on the gauntlet. About 1.5 h of 2 cores per training run and
-# 15-30 min per gauntlet configuration: many sessions. Every step resumes where it stopped (PPO
-# from its 25k-step checkpoints, the warm start once saved, finished gauntlet configurations from
-# their stores), so run it again after an interruption.
+# protocols on the gauntlet. About 1.5-2 h of 2 cores per training run and 15-30 min per gauntlet
+# configuration: many sessions, and a session's runs/ folder does not outlive it. So each finished
+# policy is copied with its provenance into $(SEED_POLICIES)/<perception>-mask/seed<N> (committed:
+# a later run skips it), and the gauntlet reports and their stores of finished configurations are
+# written into docs/results/seeds-{a,b} (committed: a later run reuses them). Within a session,
+# PPO resumes from its 25k-step checkpoints and the warm start once saved.
 RECIPE := --shield mask --timesteps 150000 --n-envs 2 --bc-episodes 200 --dagger-rounds 3 \
 	--dagger-episodes 80 --learning-rate 1e-4 --target-kl 0.02 --eval-every 25000 --workers 1
+SEED_POLICIES := benchmarks/policies
 seeds: $(STAMP)
-	$(BIN)/ncl-nav train --perception oracle $(RECIPE) --seeds 0,1,2 --out runs/ppo/oracle-mask-seeds
-	for p in ncl vision panet; do \
-		$(BIN)/ncl-nav train --perception $$p $(RECIPE) --seeds 0,1,2 --out runs/ppo/$$p-mask-seeds || exit 1; done
+	for p in oracle ncl vision panet; do for s in 0 1 2; do f=$(SEED_POLICIES)/$$p-mask/seed$$s; \
+		test -f $$f.safetensors && continue; \
+		$(BIN)/ncl-nav train --perception $$p $(RECIPE) --seeds $$s --out runs/ppo/$$p-mask-seeds || exit 1; \
+		mkdir -p $(SEED_POLICIES)/$$p-mask; \
+		cp runs/ppo/$$p-mask-seeds/seed$$s/policy.safetensors $$f.safetensors; \
+		cp runs/ppo/$$p-mask-seeds/seed$$s/provenance.json $$f.json; done; done
 	$(BIN)/ncl-nav benchmark seeds --suite gauntlet --perceptions ncl,vision,oracle --shields mask --workers 1 \
-		--policies runs/ppo/oracle-mask-seeds/seed0,runs/ppo/oracle-mask-seeds/seed1,runs/ppo/oracle-mask-seeds/seed2 \
-		--out runs/seeds-a
-	$(BIN)/ncl-nav benchmark seeds --suite gauntlet --shields mask --workers 1 --out runs/seeds-b --own-policies \
-		$$(for p in ncl vision panet; do for s in 0 1 2; do printf '%s=runs/ppo/%s-mask-seeds/seed%s,' $$p $$p $$s; done; done | sed 's/,$$//')
+		--policies $$(for s in 0 1 2; do printf '%s,' $(SEED_POLICIES)/oracle-mask/seed$$s.safetensors; done | sed 's/,$$//') \
+		--out docs/results/seeds-a
+	$(BIN)/ncl-nav benchmark seeds --suite gauntlet --shields mask --workers 1 --out docs/results/seeds-b --own-policies \
+		$$(for p in ncl vision panet; do for s in 0 1 2; do printf '%s=$(SEED_POLICIES)/%s-mask/seed%s.safetensors,' $$p $$p $$s; done; done | sed 's/,$$//')
 
 # The shipped few-shot weights (ncl/weights/), each with its provenance JSON, pretrained on the
 # standard base set on the default (realistic) sensors, one torch thread each (so two can run side

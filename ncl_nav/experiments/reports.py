@@ -140,23 +140,29 @@ def markdown(report: dict) -> str:
                 )
     lines += collision_lines(report)
     if report.get("paired"):
-        lines += [
-            "",
-            "**Paired tests** (same episodes): McNemar's exact test on safe success (episodes safe only "
-            "with a / only with b); chair-leg contacts per 100 encounters, a − b with its 95 % paired-bootstrap "
-            "interval and the exact conditional p of equal per-encounter rates (episodes as strata)",
-            "",
-            "| shield | a | b | safe only a / only b | McNemar p | Δ contacts / 100 encounters [95 %] "
-            "| conditional p |",
-            "|---|---|---|---|---|---|---|",
-        ]
-        for t in report["paired"]:
-            ss, c = t["safe_success"], t["contacts_per_100_encounters"]
-            lines.append(
-                f"| {t['shield']} | {t['a']} | {t['b']} | {ss['a_only']} / {ss['b_only']} | {ss['p']:.3g} | "
-                f"{c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}] | {c['p']:.3g} |"
-            )
+        lines += ["", *paired_lines(report["paired"])]
     return "\n".join(lines)
+
+
+def paired_lines(paired: list[dict], first: tuple[str, ...] = ("shield",)) -> list[str]:
+    """The paired-tests table: one row per pair of perceptions that ran the same episodes, led by
+    the columns ``first`` of each test record (e.g. protocol and seed in the seeds report)."""
+    lines = [
+        "**Paired tests** (same episodes): McNemar's exact test on safe success (episodes safe only "
+        "with a / only with b); chair-leg contacts per 100 encounters, a − b with its 95 % paired-bootstrap "
+        "interval and the exact conditional p of equal per-encounter rates (episodes as strata)",
+        "",
+        f"| {' | '.join(first)} | a | b | safe only a / only b | McNemar p | Δ contacts / 100 encounters [95 %] "
+        "| conditional p |",
+        "|" + "---|" * (len(first) + 6),
+    ]
+    for t in paired:
+        ss, c = t["safe_success"], t["contacts_per_100_encounters"]
+        lines.append(
+            f"| {' | '.join(str(t[k]) for k in first)} | {t['a']} | {t['b']} | {ss['a_only']} / {ss['b_only']} | "
+            f"{ss['p']:.3g} | {c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}] | {c['p']:.3g} |"
+        )
+    return lines
 
 
 _CELL = {-1: "unknown", 0: "free", 1: "obstacle"}

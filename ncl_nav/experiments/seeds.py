@@ -10,9 +10,11 @@ protocols —
 * **(b)** ``own_policies``: ``PERCEPTION=PATH`` items, one per seed, each perception under the
   policies trained with it —
 
-and reports one row per seed, then, per perception × shield, the interquartile mean across
-seeds × strata (domains or tiers) with a stratified-bootstrap 95 % interval
-(:func:`~ncl_nav.experiments.stats.seed_aggregate`). Finished configurations are stored by
+and reports one row per seed (labelled by the training seed in the policy file's config), then,
+per perception × shield, the interquartile mean across seeds × strata (domains or tiers) with a
+stratified-bootstrap 95 % interval (:func:`~ncl_nav.experiments.stats.seed_aggregate`), then the
+paired tests (:func:`~ncl_nav.experiments.stats.paired_tests`) between the perceptions of each
+seed and over all seeds' episodes pooled. Finished configurations are stored by
 :func:`~ncl_nav.experiments.safety.safety_matrix` in ``<out>/configs`` (keyed by the policy
 file's hash), so a rerun, or a run with one more seed, redoes nothing.
 """
@@ -30,10 +32,10 @@ from ncl_nav import MAX_EPISODE_STEPS
 from ncl_nav.experiments.execution import ExecutionConfig
 from ncl_nav.experiments.gauntlet import load_suite
 from ncl_nav.experiments.provenance import command_line, git_commit
-from ncl_nav.experiments.stats import seed_aggregate
+from ncl_nav.experiments.stats import paired_tests, seed_aggregate
 from ncl_nav.nav.perception import perception_help, resolve_perception
 from ncl_nav.nav.shield import SHIELD_MODES
-from ncl_nav.rl.policy import resolve_policy
+from ncl_nav.rl.policy import RANDOM, Policy, resolve_policy
 
 #: Figures aggregated across seeds: (summary key, column label).
 METRICS = (
@@ -111,6 +113,52 @@ def _value(summary: dict, key: str) -> float:
     return float("nan") if m is None else float(m["value"])
 
 
+def training_seed(policy: str | Path | None) -> int | str:
+    """The seed a policy was trained with (its file's training config), or ``random`` for the
+    random adversary: what a row is labelled by, since the order the policies are given in says
+    nothing about how they were trained."""
+    return RANDOM if policy is not None and str(policy) == RANDOM else Policy(resolve_policy(policy)).config.seed
+
+
+def _check_distinct(label: str, pols: list) -> None:
+    """The same policy file twice among one perception's seeds would count one sample twice."""
+    from ncl_nav.experiments.safety import policy_identity
+
+    ids = [policy_identity(p) for p in pols]
+    for i, x in enumerate(ids):
+        if x in ids[:i]:
+            raise ConfigError(
+                f"{label}: policy {pols[i]!r} is the same file as {pols[ids.index(x)]!r}; give each seed once"
+            )
+
+
+def _paired(rows: list[dict]) -> list[dict]:
+    """Paired tests between the perceptions of each protocol × seed × shield, then over the episodes
+    of all seeds pooled (seed by seed in the same order on both sides; only where both perceptions
+    have every seed)."""
+    tests = []
+    groups = dict.fromkeys((r["protocol"], r["shield"]) for r in rows)
+    for protocol, shield in groups:
+        same = [r for r in rows if (r["protocol"], r["shield"]) == (protocol, shield)]
+        perceptions = list(dict.fromkeys(r["perception"] for r in same))
+        by = {(r["perception"], r["seed_index"]): r for r in same}
+        indices = sorted({r["seed_index"] for r in same})
+        for i, a in enumerate(perceptions):
+            for b in perceptions[i + 1 :]:
+                both = [k for k in indices if (a, k) in by and (b, k) in by]
+                for k in both:
+                    ra, rb = by[(a, k)], by[(b, k)]
+                    seed = ra["seed"] if ra["seed"] == rb["seed"] else f"{ra['seed']} / {rb['seed']}"
+                    test = paired_tests(ra["episodes"], rb["episodes"])
+                    tests.append({"protocol": protocol, "seed": seed, "shield": shield, "a": a, "b": b, **test})
+                if len(both) > 1 and len(both) == len(indices):
+                    ea = [e for k in both for e in by[(a, k)]["episodes"]]
+                    eb = [e for k in both for e in by[(b, k)]["episodes"]]
+                    test = paired_tests(ea, eb)
+                    tests.append({"protocol": protocol, "seed": "all", "shield": shield, "a": a, "b": b, **test})
+    return tests
+
+
 def run_seeds(config: SeedsConfig) -> dict:
     """Run every seed's configurations, then aggregate; writes ``seeds.md`` and ``seeds.json``."""
     from ncl_nav.experiments.safety import safety_matrices
@@ -118,6 +166,10 @@ def run_seeds(config: SeedsConfig) -> dict:
     suite = load_suite(config.suite) if config.suite not in (None, "none") else None
     for pol in (*config.policies, *(p for ps in config.own_map().values() for p in ps)):
         resolve_policy(pol)  # a missing policy fails before anything runs
+    _check_distinct("--policies", list(config.policies))
+    for perception, pols in config.own_map().items():
+        _check_distinct(f"--own-policies {perception}", pols)
+    seeds = {str(p): training_seed(p) for p in (*config.policies, *(p for ps in config.own_map().values() for p in ps))}
     common = dict(
         shields=config.shields,
         episodes=config.episodes,
@@ -137,7 +189,7 @@ def run_seeds(config: SeedsConfig) -> dict:
         specs += [("b", i, pol, ({perception: pol}, (perception,))) for i, pol in enumerate(pols)]
     reports = safety_matrices([spec for *_, spec in specs], **common)
     rows = [
-        {"protocol": protocol, "seed_index": i, "policy": str(pol), **r}
+        {"protocol": protocol, "seed_index": i, "seed": seeds[str(pol)], "policy": str(pol), **r}
         for (protocol, i, pol, _), report in zip(specs, reports)
         for r in report["runs"]
     ]
@@ -162,6 +214,7 @@ def run_seeds(config: SeedsConfig) -> dict:
         "strata_by": config.strata,
         "rows": [{k: v for k, v in r.items() if k != "episodes"} for r in rows],
         "aggregates": aggregates,
+        "paired": _paired(rows),
         "episodes": {f"{r['protocol']}/{r['perception']}/{r['shield']}/{r['seed_index']}": r["episodes"] for r in rows},
     }
     out = Path(config.out)
@@ -177,7 +230,9 @@ def _fmt(m: dict) -> str:
 
 
 def seeds_markdown(report: dict) -> str:
-    """Per-seed rows, then the across-seed IQM table."""
+    """Per-seed rows (by training seed), then the across-seed IQM table, then the paired tests."""
+    from ncl_nav.experiments.reports import paired_lines
+
     head = " | ".join(label for _, label in METRICS)
     lines = [
         f"| protocol | perception | shield | seed | {head} |",
@@ -186,9 +241,7 @@ def seeds_markdown(report: dict) -> str:
     for r in report["rows"]:
         s = r["summary"]
         cells = [f"{_value(s, k):.1f}" if _value(s, k) == _value(s, k) else "–" for k, _ in METRICS]
-        lines.append(
-            f"| {r['protocol']} | {r['perception']} | {r['shield']} | {r['seed_index']} | {' | '.join(cells)} |"
-        )
+        lines.append(f"| {r['protocol']} | {r['perception']} | {r['shield']} | {r['seed']} | {' | '.join(cells)} |")
     lines += [
         "",
         f"**Across seeds**: interquartile mean over seeds × {report['strata_by']}s, 95 % stratified-bootstrap "
@@ -201,4 +254,6 @@ def seeds_markdown(report: dict) -> str:
         cells = [_fmt(a[k]) for k, _ in METRICS]
         seeds = a[METRICS[0][0]]["seeds"]
         lines.append(f"| {a['protocol']} | {a['perception']} | {a['shield']} | {seeds} | {' | '.join(cells)} |")
+    if report.get("paired"):
+        lines += ["", *paired_lines(report["paired"], ("protocol", "seed", "shield"))]
     return "\n".join(lines)

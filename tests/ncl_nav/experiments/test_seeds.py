@@ -11,13 +11,14 @@ from envs.config import ConfigError
 from ncl_nav.experiments import safety
 from ncl_nav.experiments.execution import ExecutionConfig
 from ncl_nav.experiments.seeds import SeedsConfig, run_seeds
+from ncl_nav.rl.policy import SHIPPED_POLICY
 
 
 def test_two_seeds_in_both_protocols_give_per_seed_rows_and_an_aggregate(tmp_path, monkeypatch):
     config = SeedsConfig(
         policies=("random", ""),  # two "seeds": the random adversary and the shipped policy
         own_policies=("vision=random",),
-        perceptions=("oracle",),
+        perceptions=("oracle", "none"),
         shields=("mask",),
         suite="none",
         episodes=2,
@@ -27,16 +28,32 @@ def test_two_seeds_in_both_protocols_give_per_seed_rows_and_an_aggregate(tmp_pat
         out=str(tmp_path),
     )
     report = run_seeds(config)
-    rows = [(r["protocol"], r["perception"], r["seed_index"]) for r in report["rows"]]
-    assert rows == [("a", "oracle", 0), ("a", "oracle", 1), ("b", "vision", 0)]
-    (a, b) = report["aggregates"]
+    rows = [(r["protocol"], r["perception"], r["seed_index"], r["seed"]) for r in report["rows"]]
+    # Labelled by the training seed in the policy file (the shipped one's is 0), not by position.
+    assert rows == [
+        ("a", "oracle", 0, "random"),
+        ("a", "none", 0, "random"),
+        ("a", "oracle", 1, 0),
+        ("a", "none", 1, 0),
+        ("b", "vision", 0, "random"),
+    ]
+    (a, _, b) = report["aggregates"]
     assert a["strata"] == ["lab", "lobby"] and a["safe_success"]["seeds"] == 2 and b["frozen"]["seeds"] == 1
     assert a["collision"]["low"] <= a["collision"]["iqm"] <= a["collision"]["high"]
+    # oracle against none within each seed, then over both seeds' episodes pooled.
+    pairs = [(t["protocol"], t["seed"], t["a"], t["b"]) for t in report["paired"]]
+    assert pairs == [("a", "random", "oracle", "none"), ("a", 0, "oracle", "none"), ("a", "all", "oracle", "none")]
+    per_seed = [t["safe_success"]["a_only"] for t in report["paired"][:2]]
+    assert report["paired"][2]["safe_success"]["a_only"] == sum(per_seed)
     text = (tmp_path / "seeds.md").read_text()
-    assert "**Across seeds**" in text and "| b | vision | mask | 1 |" in text
+    assert (
+        "**Across seeds**" in text
+        and "| b | vision | mask | 1 |" in text
+        and "| a | all | mask | oracle | none |" in text
+    )
     assert json.loads((tmp_path / "seeds.json").read_text())["rows"][0]["policy"] == "random"
     # Each seed's configuration was stored apart (the policy is in the key): a rerun runs none.
-    assert len(list((tmp_path / "configs").glob("*.json"))) == 3
+    assert len(list((tmp_path / "configs").glob("*.json"))) == 5
 
     def boom(*a, **k):
         raise AssertionError("a stored configuration was run again")
@@ -44,6 +61,13 @@ def test_two_seeds_in_both_protocols_give_per_seed_rows_and_an_aggregate(tmp_pat
     monkeypatch.setattr(safety, "evaluate_policy", boom)
     again = run_seeds(config)["aggregates"]
     assert json.dumps(again) == json.dumps(report["aggregates"])  # NaN-safe: NaN where no leg was met
+
+
+def test_the_same_policy_twice_is_refused_before_anything_runs(tmp_path):
+    config = SeedsConfig(policies=("", str(SHIPPED_POLICY)), suite="none", episodes=1, out=str(tmp_path))
+    with pytest.raises(ConfigError, match="is the same file as"):
+        run_seeds(config)
+    assert not (tmp_path / "configs").exists()
 
 
 def test_bad_seed_configs_are_one_line_errors():
