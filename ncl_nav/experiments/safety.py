@@ -314,13 +314,7 @@ def add_breakdowns(report: dict) -> None:
     """Per-domain and per-tier summaries of every run, and the paired tests between perceptions
     on each shield (same episodes, so pairwise)."""
     for r in report["runs"]:
-        eps = r["episodes"]
-        r["by_domain"] = {
-            d: summarise([e for e in eps if e["domain"] == d]) for d in dict.fromkeys(e["domain"] for e in eps)
-        }
-        tiers = [e.get("tier") for e in eps]
-        if any(tiers):
-            r["by_tier"] = {t: summarise([e for e in eps if e.get("tier") == t]) for t in dict.fromkeys(tiers)}
+        add_strata(r)
     paired = []
     if all("safe_success" in e for r in report["runs"] for e in r["episodes"]):
         for shield in dict.fromkeys(r["shield"] for r in report["runs"]):
@@ -334,6 +328,17 @@ def add_breakdowns(report: dict) -> None:
                     test = paired_tests(a["episodes"], b["episodes"])
                     paired.append({"shield": shield, "a": a["perception"], "b": b["perception"], **test})
     report["paired"] = paired
+
+
+def add_strata(run: dict) -> None:
+    """A run's per-domain (``by_domain``) and, for a suite with tiers, per-tier (``by_tier``) summaries."""
+    eps = run["episodes"]
+    run["by_domain"] = {
+        d: summarise([e for e in eps if e["domain"] == d]) for d in dict.fromkeys(e["domain"] for e in eps)
+    }
+    tiers = [e.get("tier") for e in eps]
+    if any(tiers):
+        run["by_tier"] = {t: summarise([e for e in eps if e.get("tier") == t]) for t in dict.fromkeys(tiers)}
 
 
 def parse_own_policies(items) -> list[tuple[str, str]]:

@@ -32,7 +32,7 @@ from ncl_nav import MAX_EPISODE_STEPS
 from ncl_nav.experiments.execution import ExecutionConfig
 from ncl_nav.experiments.gauntlet import load_suite
 from ncl_nav.experiments.provenance import command_line, git_commit
-from ncl_nav.experiments.stats import paired_tests, seed_aggregate
+from ncl_nav.experiments.stats import paired_tests, seed_aggregate, summarise
 from ncl_nav.nav.perception import perception_help, resolve_perception
 from ncl_nav.nav.shield import SHIELD_MODES
 from ncl_nav.rl.policy import RANDOM, Policy, resolve_policy
@@ -80,9 +80,20 @@ class SeedsConfig:
         default=None, metadata={"choices": tuple(SENSOR_PRESETS), "help": "sensor preset (default: the policy's)"}
     )
     out: str = field(default="runs/seeds", metadata={"help": "output directory (finished configurations kept)"})
+    retabulate: bool = field(
+        default=False,
+        metadata={
+            "help": "re-tabulate <out>/seeds.json from the episodes it stores (no episode runs, no policy is needed): "
+            "the current statistics and labels on an earlier run"
+        },
+    )
 
     def __post_init__(self):
         check_bounds(self)
+        if self.retabulate:
+            if not (Path(self.out) / "seeds.json").is_file():
+                raise ConfigError(f"--retabulate: {Path(self.out) / 'seeds.json'} does not exist")
+            return
         if not self.policies and not self.own_policies:
             raise ConfigError("give --policies (protocol a), --own-policies (protocol b) or both")
         if self.suite is not None and self.suite != "none":
@@ -160,9 +171,12 @@ def _paired(rows: list[dict]) -> list[dict]:
 
 
 def run_seeds(config: SeedsConfig) -> dict:
-    """Run every seed's configurations, then aggregate; writes ``seeds.md`` and ``seeds.json``."""
+    """Run every seed's configurations, then aggregate; writes ``seeds.md`` and ``seeds.json``
+    (with ``config.retabulate``: :func:`retabulate_seeds`)."""
     from ncl_nav.experiments.safety import safety_matrices
 
+    if config.retabulate:
+        return retabulate_seeds(config)
     suite = load_suite(config.suite) if config.suite not in (None, "none") else None
     for pol in (*config.policies, *(p for ps in config.own_map().values() for p in ps)):
         resolve_policy(pol)  # a missing policy fails before anything runs
@@ -193,36 +207,95 @@ def run_seeds(config: SeedsConfig) -> dict:
         for (protocol, i, pol, _), report in zip(specs, reports)
         for r in report["runs"]
     ]
-    aggregates = []
-    groups = dict.fromkeys((r["protocol"], r["perception"], r["shield"]) for r in rows)
-    for protocol, perception, shield in groups:
-        same = [r for r in rows if (r["protocol"], r["perception"], r["shield"]) == (protocol, perception, shield)]
-        strata = list(dict.fromkeys(name for r in same for name in _strata(r, config.strata)))
-        figures = {}
-        for key, _ in METRICS:
-            matrix = [[_value(_strata(r, config.strata).get(s, {}), key) for s in strata] for r in same]
-            figures[key] = seed_aggregate(matrix)
-        aggregates.append(
-            {"protocol": protocol, "perception": perception, "shield": shield, "strata": strata, **figures}
-        )
-    report = {
+    meta = {
         "command": command_line() or "benchmark seeds",
         "commit": git_commit(),
         "date": time.strftime("%Y-%m-%d", time.gmtime()),
         "seconds": time.perf_counter() - t0,
         "suite": None if suite is None else {k: suite.get(k) for k in ("suite", "version", "command")},
-        "strata_by": config.strata,
+    }
+    return _write(_tabulate(rows, config.strata, meta), config.out)
+
+
+def _tabulate(rows: list[dict], strata_by: str, meta: dict) -> dict:
+    """The report of ``rows`` (one per protocol × perception × shield × seed, with its episodes):
+    the across-seed aggregates and the paired tests."""
+    aggregates = []
+    groups = dict.fromkeys((r["protocol"], r["perception"], r["shield"]) for r in rows)
+    for protocol, perception, shield in groups:
+        same = [r for r in rows if (r["protocol"], r["perception"], r["shield"]) == (protocol, perception, shield)]
+        strata = list(dict.fromkeys(name for r in same for name in _strata(r, strata_by)))
+        figures = {}
+        for key, _ in METRICS:
+            matrix = [[_value(_strata(r, strata_by).get(s, {}), key) for s in strata] for r in same]
+            figures[key] = seed_aggregate(matrix)
+        aggregates.append(
+            {"protocol": protocol, "perception": perception, "shield": shield, "strata": strata, **figures}
+        )
+    return {
+        **meta,
+        "strata_by": strata_by,
         "rows": [{k: v for k, v in r.items() if k != "episodes"} for r in rows],
         "aggregates": aggregates,
         "paired": _paired(rows),
-        "episodes": {f"{r['protocol']}/{r['perception']}/{r['shield']}/{r['seed_index']}": r["episodes"] for r in rows},
+        "episodes": {_row_key(r): r["episodes"] for r in rows},
     }
-    out = Path(config.out)
+
+
+def _row_key(r: dict) -> str:
+    return f"{r['protocol']}/{r['perception']}/{r['shield']}/{r['seed_index']}"
+
+
+def _write(report: dict, out: str | Path) -> dict:
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "seeds.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
     (out / "seeds.md").write_text(seeds_markdown(report) + "\n")
     report["paths"] = {"markdown": str(out / "seeds.md"), "json": str(out / "seeds.json")}
     return report
+
+
+def retabulate_seeds(config: SeedsConfig) -> dict:
+    """``--retabulate``: rebuild ``<out>/seeds.json`` and ``seeds.md`` from the episodes the file
+    stores, with the current figures, aggregates and paired tests; nothing runs. The rows keep
+    their training seeds (a row without one takes it from its policy file, which must then exist),
+    and the report keeps the run that made the episodes as ``episodes_from``."""
+    from ncl_nav.experiments.safety import add_strata
+
+    path = Path(config.out) / "seeds.json"
+    old = json.loads(path.read_text())
+    rows = []
+    for r in old["rows"]:
+        row = {**r, "episodes": old["episodes"][_row_key(r)]}
+        if "seed" not in row:
+            if not _readable(row["policy"]):
+                raise ConfigError(
+                    f"{path}: row {_row_key(r)} records no training seed and its policy {row['policy']} is gone; "
+                    "add its 'seed' to the row"
+                )
+            row["seed"] = training_seed(row["policy"])
+        row["summary"] = summarise(row["episodes"])
+        add_strata(row)  # the per-domain and per-tier figures of the current code
+        rows.append(row)
+    source = old.get("episodes_from") or {k: old.get(k) for k in ("command", "commit", "date", "seconds")}
+    meta = {
+        "command": command_line() or "benchmark seeds --retabulate",
+        "commit": git_commit(),
+        "date": time.strftime("%Y-%m-%d", time.gmtime()),
+        "seconds": 0.0,
+        "suite": old.get("suite"),
+        "episodes_from": source,
+    }
+    return _write(_tabulate(rows, old.get("strata_by", config.strata), meta), config.out)
+
+
+def _readable(policy: str) -> bool:
+    """Whether ``policy`` (``random``, a file or a run folder) can still be read."""
+    try:
+        resolve_policy(policy)
+    except FileNotFoundError:
+        return False
+    return True
 
 
 def _fmt(m: dict) -> str:
@@ -234,7 +307,15 @@ def seeds_markdown(report: dict) -> str:
     from ncl_nav.experiments.reports import paired_lines
 
     head = " | ".join(label for _, label in METRICS)
-    lines = [
+    lines = [f"*`{report.get('command')}` · commit `{report.get('commit')}` · {report.get('date')}*", ""]
+    src = report.get("episodes_from")
+    if src:
+        lines[-1:] = [
+            f"*Re-tabulated; the episodes are those of `{src.get('command')}` · commit `{src.get('commit')}` · "
+            f"{src.get('date')}*",
+            "",
+        ]
+    lines += [
         f"| protocol | perception | shield | seed | {head} |",
         "|---|---|---|---|" + "---|" * len(METRICS),
     ]

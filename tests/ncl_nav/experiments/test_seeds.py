@@ -62,6 +62,23 @@ def test_two_seeds_in_both_protocols_give_per_seed_rows_and_an_aggregate(tmp_pat
     again = run_seeds(config)["aggregates"]
     assert json.dumps(again) == json.dumps(report["aggregates"])  # NaN-safe: NaN where no leg was met
 
+    # --retabulate rebuilds the figures from the stored episodes alone, keeping who ran them.
+    stored = json.loads((tmp_path / "seeds.json").read_text())
+    for r in stored["rows"]:
+        r["summary"] = {}  # stale figures: rebuilt from the episodes
+    del stored["rows"][0]["seed"]  # a row of an older run: its seed comes from its policy file
+    (tmp_path / "seeds.json").write_text(json.dumps(stored))
+    redo = run_seeds(SeedsConfig(retabulate=True, out=str(tmp_path)))
+    assert json.dumps(redo["aggregates"]) == json.dumps(report["aggregates"])
+    assert [r["seed"] for r in redo["rows"]] == [r["seed"] for r in report["rows"]]
+    assert redo["episodes_from"]["commit"] == report["commit"] and redo["seconds"] == 0.0
+    assert "*Re-tabulated; the episodes are those of" in (tmp_path / "seeds.md").read_text()
+    stored["rows"][2]["policy"] = str(tmp_path / "gone.safetensors")
+    del stored["rows"][2]["seed"]
+    (tmp_path / "seeds.json").write_text(json.dumps(stored))
+    with pytest.raises(ConfigError, match="records no training seed and its policy .* is gone"):
+        run_seeds(SeedsConfig(retabulate=True, out=str(tmp_path)))
+
 
 def test_the_same_policy_twice_is_refused_before_anything_runs(tmp_path):
     config = SeedsConfig(policies=("", str(SHIPPED_POLICY)), suite="none", episodes=1, out=str(tmp_path))
@@ -75,5 +92,7 @@ def test_bad_seed_configs_are_one_line_errors():
         SeedsConfig()
     with pytest.raises(ConfigError, match="must be PERCEPTION=PATH"):
         SeedsConfig(own_policies=("ncl",))
+    with pytest.raises(ConfigError, match="--retabulate: .*seeds.json does not exist"):
+        SeedsConfig(retabulate=True, out="/nonexistent/seeds")
     with pytest.raises(ConfigError, match="strata = 'tier' needs a suite"):
         SeedsConfig(policies=("random",), suite="none", strata="tier")
