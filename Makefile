@@ -59,7 +59,8 @@ policy: $(STAMP)
 	cp runs/ppo/oracle-mask-dagger/provenance.json ncl_nav/policies/oracle-mask.json
 
 # Step 3's multi-seed campaign: the shipped recipe with three seeds (protocol a; on the realistic
-# sensors, the default since step 2 — the shipped file was trained on the ideal ones) and the
+# sensors, the default since step 2 — the shipped file was trained on the ideal ones — and on
+# randomised buildings, as step 3 asks, where the shipped file saw the four base domains) and the
 # own-perception recipe for ncl, vision and panet with three seeds each (protocol b), then both
 # protocols on the gauntlet. About 1.5-2 h of 2 cores per training run and 15-30 min per gauntlet
 # configuration: many sessions, and a session's runs/ folder does not outlive it. So each finished
@@ -67,7 +68,7 @@ policy: $(STAMP)
 # a later run skips it), and the gauntlet reports and their stores of finished configurations are
 # written into docs/results/seeds-{a,b} (committed: a later run reuses them). Within a session,
 # PPO resumes from its 25k-step checkpoints and the warm start once saved.
-RECIPE := --shield mask --timesteps 150000 --n-envs 2 --bc-episodes 200 --dagger-rounds 3 \
+RECIPE := --shield mask --domains randomized --timesteps 150000 --n-envs 2 --bc-episodes 200 --dagger-rounds 3 \
 	--dagger-episodes 80 --learning-rate 1e-4 --target-kl 0.02 --eval-every 25000 --workers 1
 SEED_POLICIES := benchmarks/policies
 seeds: $(STAMP)
