@@ -67,7 +67,8 @@ policy: $(STAMP)
 # policy is copied with its provenance into $(SEED_POLICIES)/<perception>-mask/seed<N> (committed:
 # a later run skips it), and the gauntlet reports and their stores of finished configurations are
 # written into docs/results/seeds-{a,b} (committed: a later run reuses them). Within a session,
-# PPO resumes from its 25k-step checkpoints and the warm start once saved.
+# PPO resumes from its 25k-step checkpoints and the warm start once saved. A kept policy is not
+# checked against RECIPE: after changing the recipe, delete the kept files to train them anew.
 RECIPE := --shield mask --domains randomized --timesteps 150000 --n-envs 2 --bc-episodes 200 --dagger-rounds 3 \
 	--dagger-episodes 80 --learning-rate 1e-4 --target-kl 0.02 --eval-every 25000 --workers 1
 SEED_POLICIES := benchmarks/policies
@@ -75,9 +76,9 @@ seeds: $(STAMP)
 	for p in oracle ncl vision panet; do for s in 0 1 2; do f=$(SEED_POLICIES)/$$p-mask/seed$$s; \
 		test -f $$f.safetensors && continue; \
 		$(BIN)/ncl-nav train --perception $$p $(RECIPE) --seeds $$s --out runs/ppo/$$p-mask-seeds || exit 1; \
-		mkdir -p $(SEED_POLICIES)/$$p-mask; \
-		cp runs/ppo/$$p-mask-seeds/seed$$s/policy.safetensors $$f.safetensors; \
-		cp runs/ppo/$$p-mask-seeds/seed$$s/provenance.json $$f.json; done; done
+		mkdir -p $(SEED_POLICIES)/$$p-mask && cp runs/ppo/$$p-mask-seeds/seed$$s/provenance.json $$f.json && \
+		cp runs/ppo/$$p-mask-seeds/seed$$s/policy.safetensors $$f.tmp && mv $$f.tmp $$f.safetensors || exit 1; \
+		done; done
 	$(BIN)/ncl-nav benchmark seeds --suite gauntlet --perceptions ncl,vision,oracle --shields mask --workers 1 \
 		--policies $$(for s in 0 1 2; do printf '%s,' $(SEED_POLICIES)/oracle-mask/seed$$s.safetensors; done | sed 's/,$$//') \
 		--out docs/results/seeds-a

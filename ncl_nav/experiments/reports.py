@@ -158,9 +158,13 @@ def paired_lines(paired: list[dict], first: tuple[str, ...] = ("shield",)) -> li
     ]
     for t in paired:
         ss, c = t["safe_success"], t["contacts_per_100_encounters"]
+        # No encounters on a side: no rate, no interval, no test.
+        diff = "–" if c["difference"] != c["difference"] else f"{c['difference']:+.1f}"
+        band = "" if c["low"] != c["low"] else f" [{c['low']:+.1f}, {c['high']:+.1f}]"
+        p = "–" if c["p"] != c["p"] else f"{c['p']:.3g}"
         lines.append(
             f"| {' | '.join(str(t[k]) for k in first)} | {t['a']} | {t['b']} | {ss['a_only']} / {ss['b_only']} | "
-            f"{ss['p']:.3g} | {c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}] | {c['p']:.3g} |"
+            f"{ss['p']:.3g} | {diff}{band} | {p} |"
         )
     return lines
 

@@ -84,7 +84,7 @@ class SeedsConfig:
         default=False,
         metadata={
             "help": "re-tabulate <out>/seeds.json from the episodes it stores (no episode runs, no policy is needed): "
-            "the current statistics and labels on an earlier run"
+            "the current statistics and labels, stratified by --strata, on an earlier run"
         },
     )
 
@@ -93,7 +93,17 @@ class SeedsConfig:
         if self.retabulate:
             if not (Path(self.out) / "seeds.json").is_file():
                 raise ConfigError(f"--retabulate: {Path(self.out) / 'seeds.json'} does not exist")
+            if self.policies or self.own_policies:
+                raise ConfigError(
+                    "--retabulate runs nothing: it takes --out (and --strata), not --policies/--own-policies"
+                )
             return
+        if not self.shields:
+            raise ConfigError(f"shields must name at least one of: {', '.join(SHIELD_MODES)}")
+        for name in ("perceptions", "shields"):
+            values = getattr(self, name)
+            if len(set(values)) != len(values):
+                raise ConfigError(f"{name} = {','.join(values)} names one twice")
         if not self.policies and not self.own_policies:
             raise ConfigError("give --policies (protocol a), --own-policies (protocol b) or both")
         if self.suite is not None and self.suite != "none":
@@ -132,37 +142,45 @@ def training_seed(policy: str | Path | None) -> int | str:
 
 
 def _check_distinct(label: str, pols: list) -> None:
-    """The same policy file twice among one perception's seeds would count one sample twice."""
+    """The same policy file twice among one perception's seeds would count one sample twice, and
+    two files of one training seed would make two rows that cannot be told apart."""
     from ncl_nav.experiments.safety import policy_identity
 
     ids = [policy_identity(p) for p in pols]
-    for i, x in enumerate(ids):
+    seeds = [training_seed(p) for p in pols]
+    for i, (x, seed) in enumerate(zip(ids, seeds)):
         if x in ids[:i]:
             raise ConfigError(
                 f"{label}: policy {pols[i]!r} is the same file as {pols[ids.index(x)]!r}; give each seed once"
             )
+        if seed in seeds[:i]:
+            raise ConfigError(
+                f"{label}: policies {pols[seeds.index(seed)]!r} and {pols[i]!r} were both trained with seed {seed}; "
+                "give one policy per training seed"
+            )
 
 
 def _paired(rows: list[dict]) -> list[dict]:
-    """Paired tests between the perceptions of each protocol × seed × shield, then over the episodes
-    of all seeds pooled (seed by seed in the same order on both sides; only where both perceptions
-    have every seed)."""
+    """Paired tests between the perceptions of each protocol × shield, training seed by training
+    seed, then over the episodes of the seeds both have, pooled (where that is two or more).
+
+    In protocol (a) the two sides of a test share one policy; in protocol (b) each side is its own
+    perception's policy of that training seed, so the test compares policy + perception."""
     tests = []
     groups = dict.fromkeys((r["protocol"], r["shield"]) for r in rows)
     for protocol, shield in groups:
         same = [r for r in rows if (r["protocol"], r["shield"]) == (protocol, shield)]
         perceptions = list(dict.fromkeys(r["perception"] for r in same))
-        by = {(r["perception"], r["seed_index"]): r for r in same}
-        indices = sorted({r["seed_index"] for r in same})
+        by = {(r["perception"], str(r["seed"])): r for r in same}
+        seeds = list(dict.fromkeys(str(r["seed"]) for r in same))
         for i, a in enumerate(perceptions):
             for b in perceptions[i + 1 :]:
-                both = [k for k in indices if (a, k) in by and (b, k) in by]
+                both = [k for k in seeds if (a, k) in by and (b, k) in by]
                 for k in both:
-                    ra, rb = by[(a, k)], by[(b, k)]
-                    seed = ra["seed"] if ra["seed"] == rb["seed"] else f"{ra['seed']} / {rb['seed']}"
-                    test = paired_tests(ra["episodes"], rb["episodes"])
+                    test = paired_tests(by[(a, k)]["episodes"], by[(b, k)]["episodes"])
+                    seed = by[(a, k)]["seed"]
                     tests.append({"protocol": protocol, "seed": seed, "shield": shield, "a": a, "b": b, **test})
-                if len(both) > 1 and len(both) == len(indices):
+                if len(both) > 1:
                     ea = [e for k in both for e in by[(a, k)]["episodes"]]
                     eb = [e for k in both for e in by[(b, k)]["episodes"]]
                     test = paired_tests(ea, eb)
@@ -173,7 +191,7 @@ def _paired(rows: list[dict]) -> list[dict]:
 def run_seeds(config: SeedsConfig) -> dict:
     """Run every seed's configurations, then aggregate; writes ``seeds.md`` and ``seeds.json``
     (with ``config.retabulate``: :func:`retabulate_seeds`)."""
-    from ncl_nav.experiments.safety import safety_matrices
+    from ncl_nav.experiments.safety import policy_identity, safety_matrices
 
     if config.retabulate:
         return retabulate_seeds(config)
@@ -183,7 +201,9 @@ def run_seeds(config: SeedsConfig) -> dict:
     _check_distinct("--policies", list(config.policies))
     for perception, pols in config.own_map().items():
         _check_distinct(f"--own-policies {perception}", pols)
-    seeds = {str(p): training_seed(p) for p in (*config.policies, *(p for ps in config.own_map().values() for p in ps))}
+    every = (*config.policies, *(p for ps in config.own_map().values() for p in ps))
+    seeds = {str(p): training_seed(p) for p in every}
+    ids = {str(p): policy_identity(p) for p in every}
     common = dict(
         shields=config.shields,
         episodes=config.episodes,
@@ -203,7 +223,14 @@ def run_seeds(config: SeedsConfig) -> dict:
         specs += [("b", i, pol, ({perception: pol}, (perception,))) for i, pol in enumerate(pols)]
     reports = safety_matrices([spec for *_, spec in specs], **common)
     rows = [
-        {"protocol": protocol, "seed_index": i, "seed": seeds[str(pol)], "policy": str(pol), **r}
+        {
+            "protocol": protocol,
+            "seed_index": i,
+            "seed": seeds[str(pol)],
+            "policy": str(pol),
+            "policy_sha256": ids[str(pol)],
+            **r,
+        }
         for (protocol, i, pol, _), report in zip(specs, reports)
         for r in report["runs"]
     ]
@@ -257,25 +284,37 @@ def _write(report: dict, out: str | Path) -> dict:
 
 def retabulate_seeds(config: SeedsConfig) -> dict:
     """``--retabulate``: rebuild ``<out>/seeds.json`` and ``seeds.md`` from the episodes the file
-    stores, with the current figures, aggregates and paired tests; nothing runs. The rows keep
-    their training seeds (a row without one takes it from its policy file, which must then exist),
-    and the report keeps the run that made the episodes as ``episodes_from``."""
-    from ncl_nav.experiments.safety import add_strata
+    stores, with the current figures, aggregates (stratified by ``config.strata``) and paired tests;
+    nothing runs. The rows keep their training seeds (a row without one takes it from its policy
+    file, which must then exist and, where the row records its hash, be the same file), and the
+    report keeps the run that made the episodes as ``episodes_from``."""
+    from ncl_nav.experiments.safety import add_strata, policy_identity
 
     path = Path(config.out) / "seeds.json"
     old = json.loads(path.read_text())
     rows = []
     for r in old["rows"]:
-        row = {**r, "episodes": old["episodes"][_row_key(r)]}
+        key = _row_key(r)
+        if key not in old.get("episodes", {}):
+            raise ConfigError(f"{path}: row {key} has no stored episodes; it cannot be re-tabulated")
+        row = {**r, "episodes": old["episodes"][key]}
         if "seed" not in row:
-            if not _readable(row["policy"]):
+            try:
+                found = policy_identity(row["policy"])
+            except (FileNotFoundError, ConfigError):
                 raise ConfigError(
-                    f"{path}: row {_row_key(r)} records no training seed and its policy {row['policy']} is gone; "
+                    f"{path}: row {key} records no training seed and its policy {row['policy']} cannot be read; "
                     "add its 'seed' to the row"
-                )
+                ) from None
+            if row.get("policy_sha256") not in (None, found):
+                raise ConfigError(f"{path}: row {key}'s policy {row['policy']} is not the file that ran its episodes")
             row["seed"] = training_seed(row["policy"])
         row["summary"] = summarise(row["episodes"])
         add_strata(row)  # the per-domain and per-tier figures of the current code
+        if config.strata == "tier" and "by_tier" not in row:
+            raise ConfigError(
+                f"--strata tier: row {key}'s episodes have no tiers (drawn episodes); use --strata domain"
+            )
         rows.append(row)
     source = old.get("episodes_from") or {k: old.get(k) for k in ("command", "commit", "date", "seconds")}
     meta = {
@@ -286,16 +325,7 @@ def retabulate_seeds(config: SeedsConfig) -> dict:
         "suite": old.get("suite"),
         "episodes_from": source,
     }
-    return _write(_tabulate(rows, old.get("strata_by", config.strata), meta), config.out)
-
-
-def _readable(policy: str) -> bool:
-    """Whether ``policy`` (``random``, a file or a run folder) can still be read."""
-    try:
-        resolve_policy(policy)
-    except FileNotFoundError:
-        return False
-    return True
+    return _write(_tabulate(rows, config.strata, meta), config.out)
 
 
 def _fmt(m: dict) -> str:
@@ -337,4 +367,11 @@ def seeds_markdown(report: dict) -> str:
         lines.append(f"| {a['protocol']} | {a['perception']} | {a['shield']} | {seeds} | {' | '.join(cells)} |")
     if report.get("paired"):
         lines += ["", *paired_lines(report["paired"], ("protocol", "seed", "shield"))]
+        lines += [
+            "",
+            "Seed *all*: the episodes of the seeds both sides have, pooled. An episode appears once per seed and "
+            "the bootstrap resamples them as independent, so its interval is narrower than a seed-level one "
+            "(the across-seed table above is that). In protocol b the two sides are different policies: the "
+            "test compares policy + perception.",
+        ]
     return "\n".join(lines)

@@ -62,21 +62,32 @@ def test_two_seeds_in_both_protocols_give_per_seed_rows_and_an_aggregate(tmp_pat
     again = run_seeds(config)["aggregates"]
     assert json.dumps(again) == json.dumps(report["aggregates"])  # NaN-safe: NaN where no leg was met
 
-    # --retabulate rebuilds the figures from the stored episodes alone, keeping who ran them.
+    # --retabulate rebuilds every figure from the stored episodes alone, keeping who ran them.
     stored = json.loads((tmp_path / "seeds.json").read_text())
     for r in stored["rows"]:
-        r["summary"] = {}  # stale figures: rebuilt from the episodes
+        r["summary"], r["by_domain"] = {}, {}  # stale figures: rebuilt from the episodes
     del stored["rows"][0]["seed"]  # a row of an older run: its seed comes from its policy file
+    stored["paired"] = []
     (tmp_path / "seeds.json").write_text(json.dumps(stored))
     redo = run_seeds(SeedsConfig(retabulate=True, out=str(tmp_path)))
     assert json.dumps(redo["aggregates"]) == json.dumps(report["aggregates"])
-    assert [r["seed"] for r in redo["rows"]] == [r["seed"] for r in report["rows"]]
+    assert json.dumps(redo["rows"], sort_keys=True) == json.dumps(report["rows"], sort_keys=True)
+    assert json.dumps(redo["paired"]) == json.dumps(report["paired"])
     assert redo["episodes_from"]["commit"] == report["commit"] and redo["seconds"] == 0.0
     assert "*Re-tabulated; the episodes are those of" in (tmp_path / "seeds.md").read_text()
+    twice = run_seeds(SeedsConfig(retabulate=True, out=str(tmp_path)))  # the source run stays the first one
+    assert twice["episodes_from"] == redo["episodes_from"]
+    with pytest.raises(ConfigError, match="--strata tier: row a/oracle/mask/0's episodes have no tiers"):
+        run_seeds(SeedsConfig(retabulate=True, strata="tier", out=str(tmp_path)))
     stored["rows"][2]["policy"] = str(tmp_path / "gone.safetensors")
     del stored["rows"][2]["seed"]
     (tmp_path / "seeds.json").write_text(json.dumps(stored))
-    with pytest.raises(ConfigError, match="records no training seed and its policy .* is gone"):
+    with pytest.raises(ConfigError, match="records no training seed and its policy .* cannot be read"):
+        run_seeds(SeedsConfig(retabulate=True, out=str(tmp_path)))
+    stored["rows"][2]["policy"] = str(SHIPPED_POLICY)
+    stored["rows"][2]["policy_sha256"] = "0" * 64  # a row whose file was since replaced
+    (tmp_path / "seeds.json").write_text(json.dumps(stored))
+    with pytest.raises(ConfigError, match="is not the file that ran its episodes"):
         run_seeds(SeedsConfig(retabulate=True, out=str(tmp_path)))
 
 
@@ -87,12 +98,48 @@ def test_the_same_policy_twice_is_refused_before_anything_runs(tmp_path):
     assert not (tmp_path / "configs").exists()
 
 
-def test_bad_seed_configs_are_one_line_errors():
+def test_protocol_b_pairs_policies_by_training_seed_not_by_position():
+    from ncl_nav.experiments.seeds import _paired
+
+    def row(perception, seed, safe):
+        eps = [
+            {
+                "seed": i,
+                "domain": "lab",
+                "safe_success": s,
+                "leg_contacts": {"chair_leg": 0},
+                "leg_encounters": {"chair_leg": 1},
+            }
+            for i, s in enumerate(safe)
+        ]
+        return {"protocol": "b", "shield": "mask", "perception": perception, "seed": seed, "episodes": eps}
+
+    # ncl's policies given as seeds 0, 1; vision's as 1, 0: each seed meets its own.
+    rows = [
+        row("ncl", 0, [1, 1, 0]),
+        row("ncl", 1, [1, 0, 0]),
+        row("vision", 1, [0, 0, 0]),
+        row("vision", 0, [1, 1, 1]),
+    ]
+    tests = {t["seed"]: t["safe_success"] for t in _paired(rows)}
+    assert (tests[0]["a_only"], tests[0]["b_only"]) == (0, 1)
+    assert (tests[1]["a_only"], tests[1]["b_only"]) == (1, 0)
+    assert (tests["all"]["a_only"], tests["all"]["b_only"]) == (1, 1)
+
+
+def test_bad_seed_configs_are_one_line_errors(tmp_path):
+    (tmp_path / "seeds.json").write_text("{}")
     with pytest.raises(ConfigError, match="give --policies"):
         SeedsConfig()
     with pytest.raises(ConfigError, match="must be PERCEPTION=PATH"):
         SeedsConfig(own_policies=("ncl",))
     with pytest.raises(ConfigError, match="--retabulate: .*seeds.json does not exist"):
         SeedsConfig(retabulate=True, out="/nonexistent/seeds")
+    with pytest.raises(ConfigError, match="--retabulate runs nothing"):
+        SeedsConfig(retabulate=True, policies=("random",), out=str(tmp_path))
+    with pytest.raises(ConfigError, match="perceptions = oracle,oracle names one twice"):
+        SeedsConfig(policies=("random",), perceptions=("oracle", "oracle"), suite="none")
+    with pytest.raises(ConfigError, match="shields must name at least one"):
+        SeedsConfig(policies=("random",), shields=(), suite="none")
     with pytest.raises(ConfigError, match="strata = 'tier' needs a suite"):
         SeedsConfig(policies=("random",), suite="none", strata="tier")
