@@ -204,6 +204,10 @@ def _build(cls: type, args: argparse.Namespace, dest: str, base: Any = None) -> 
     kwargs = {}
     for f in dataclasses.fields(cls):
         key = f"{dest}.{f.name}" if dest else f.name
+        if f.metadata.get("cli") is False:
+            # No flag of its own, so a namespace entry of that name is someone else's: the
+            # subcommand's name sits in ``args.command``, which ``TrainRun.command`` must not take.
+            continue
         if dataclasses.is_dataclass(hints[f.name]):
             sub = getattr(base, f.name) if base is not None else _default(f)
             kwargs[f.name] = _build(hints[f.name], args, key, sub if dataclasses.is_dataclass(sub) else None)

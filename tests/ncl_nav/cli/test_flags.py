@@ -90,6 +90,13 @@ def test_a_bare_command_builds_its_dataclass_default():
     assert from_args(args.config_class, args) == args.config_class()
 
 
+def test_a_field_without_a_flag_keeps_its_default_whatever_the_namespace_holds():
+    # argparse puts the subcommand's name in args.command; TrainRun.command (no flag) is the
+    # command line its provenance records and must not become "train".
+    args = build_parser().parse_args(["train", "--out", "runs/x", "--seeds", "0"])
+    assert args.command == "train" and from_args(args.config_class, args).command is None
+
+
 def test_known_flag_spellings_and_defaults():
     """The shipped recipe and the flags the Makefile and docs use."""
     parser = build_parser()
