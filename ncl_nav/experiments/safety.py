@@ -341,6 +341,18 @@ def add_strata(run: dict) -> None:
         run["by_tier"] = {t: summarise([e for e in eps if e.get("tier") == t]) for t in dict.fromkeys(tiers)}
 
 
+def check_sweep_names(perceptions: Sequence[str], shields: Sequence[str]) -> None:
+    """A sweep's perceptions and shields: at least one each, none named twice (a name twice would
+    run, and count, one configuration twice)."""
+    if not shields:
+        raise ConfigError(f"shields must name at least one of: {', '.join(SHIELD_MODES)}")
+    if not perceptions:
+        raise ConfigError(f"perceptions must name at least one; {perception_help()}")
+    for name, values in (("perceptions", perceptions), ("shields", shields)):
+        if len(set(values)) != len(values):
+            raise ConfigError(f"{name} = {','.join(values)} names one twice")
+
+
 def parse_own_policies(items) -> list[tuple[str, str]]:
     """(perception, policy path) of each ``PERCEPTION=PATH`` item of ``--own-policies``."""
     pairs = []
@@ -402,14 +414,7 @@ class SafetyConfig:
         check_bounds(self)  # every shield is one of SHIELD_MODES
         if self.suite is not None:
             load_suite(self.suite)
-        if not self.shields:
-            raise ConfigError(f"shields must name at least one of: {', '.join(SHIELD_MODES)}")
-        if not self.perceptions:
-            raise ConfigError(f"perceptions must name at least one; {perception_help()}")
-        for name in ("perceptions", "shields"):
-            values = getattr(self, name)
-            if len(set(values)) != len(values):
-                raise ConfigError(f"{name} = {','.join(values)} names one twice")
+        check_sweep_names(self.perceptions, self.shields)
         for p in self.perceptions:
             resolve_perception(p)
         self.policy_map()

@@ -98,12 +98,9 @@ class SeedsConfig:
                     "--retabulate runs nothing: it takes --out (and --strata), not --policies/--own-policies"
                 )
             return
-        if not self.shields:
-            raise ConfigError(f"shields must name at least one of: {', '.join(SHIELD_MODES)}")
-        for name in ("perceptions", "shields"):
-            values = getattr(self, name)
-            if len(set(values)) != len(values):
-                raise ConfigError(f"{name} = {','.join(values)} names one twice")
+        from ncl_nav.experiments.safety import check_sweep_names
+
+        check_sweep_names(self.perceptions, self.shields)
         if not self.policies and not self.own_policies:
             raise ConfigError("give --policies (protocol a), --own-policies (protocol b) or both")
         if self.suite is not None and self.suite != "none":
@@ -141,23 +138,19 @@ def training_seed(policy: str | Path | None) -> int | str:
     return RANDOM if policy is not None and str(policy) == RANDOM else Policy(resolve_policy(policy)).config.seed
 
 
-def _check_distinct(label: str, pols: list) -> None:
-    """The same policy file twice among one perception's seeds would count one sample twice, and
-    two files of one training seed would make two rows that cannot be told apart."""
-    from ncl_nav.experiments.safety import policy_identity
-
-    ids = [policy_identity(p) for p in pols]
-    seeds = [training_seed(p) for p in pols]
-    for i, (x, seed) in enumerate(zip(ids, seeds)):
-        if x in ids[:i]:
-            raise ConfigError(
-                f"{label}: policy {pols[i]!r} is the same file as {pols[ids.index(x)]!r}; give each seed once"
-            )
-        if seed in seeds[:i]:
-            raise ConfigError(
-                f"{label}: policies {pols[seeds.index(seed)]!r} and {pols[i]!r} were both trained with seed {seed}; "
-                "give one policy per training seed"
-            )
+def _check_distinct(label: str, pols: list, ids: dict, seeds: dict) -> None:
+    """The same policy file twice among one perception's seeds (``ids``: each policy's file hash)
+    would count one sample twice, and two files of one training seed (``seeds``) would make two
+    rows that cannot be told apart."""
+    for i, pol in enumerate(pols):
+        for earlier in pols[:i]:
+            if ids[str(pol)] == ids[str(earlier)]:
+                raise ConfigError(f"{label}: policy {pol!r} is the same file as {earlier!r}; give each seed once")
+            if seeds[str(pol)] == seeds[str(earlier)]:
+                raise ConfigError(
+                    f"{label}: policies {earlier!r} and {pol!r} were both trained with seed {seeds[str(pol)]}; "
+                    "give one policy per training seed"
+                )
 
 
 def _paired(rows: list[dict]) -> list[dict]:
@@ -198,12 +191,12 @@ def run_seeds(config: SeedsConfig) -> dict:
     suite = load_suite(config.suite) if config.suite not in (None, "none") else None
     for pol in (*config.policies, *(p for ps in config.own_map().values() for p in ps)):
         resolve_policy(pol)  # a missing policy fails before anything runs
-    _check_distinct("--policies", list(config.policies))
-    for perception, pols in config.own_map().items():
-        _check_distinct(f"--own-policies {perception}", pols)
     every = (*config.policies, *(p for ps in config.own_map().values() for p in ps))
     seeds = {str(p): training_seed(p) for p in every}
     ids = {str(p): policy_identity(p) for p in every}
+    _check_distinct("--policies", list(config.policies), ids, seeds)
+    for perception, pols in config.own_map().items():
+        _check_distinct(f"--own-policies {perception}", pols, ids, seeds)
     common = dict(
         shields=config.shields,
         episodes=config.episodes,
