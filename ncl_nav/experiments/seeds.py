@@ -31,7 +31,7 @@ from envs.sensor_presets import SENSOR_PRESETS
 from ncl_nav import MAX_EPISODE_STEPS
 from ncl_nav.experiments.execution import ExecutionConfig
 from ncl_nav.experiments.gauntlet import load_suite
-from ncl_nav.experiments.provenance import command_line, git_commit
+from ncl_nav.experiments.provenance import run_record
 from ncl_nav.experiments.stats import paired_tests, seed_aggregate, summarise
 from ncl_nav.nav.perception import perception_help, resolve_perception
 from ncl_nav.nav.shield import SHIELD_MODES
@@ -228,13 +228,18 @@ def run_seeds(config: SeedsConfig) -> dict:
         for r in report["runs"]
     ]
     meta = {
-        "command": command_line() or "benchmark seeds",
-        "commit": git_commit(),
-        "date": time.strftime("%Y-%m-%d", time.gmtime()),
+        **_made_by("benchmark seeds"),
         "seconds": time.perf_counter() - t0,
         "suite": None if suite is None else {k: suite.get(k) for k in ("suite", "version", "command")},
     }
     return _write(_tabulate(rows, config.strata, meta), config.out)
+
+
+def _made_by(fallback: str) -> dict:
+    """The project's record of who made a result (command, commit, machine, date:
+    :func:`~ncl_nav.experiments.provenance.run_record`), the command ``fallback`` when run from Python."""
+    record = run_record()
+    return {**record, "command": record["command"] or fallback}
 
 
 def _tabulate(rows: list[dict], strata_by: str, meta: dict) -> dict:
@@ -309,11 +314,11 @@ def retabulate_seeds(config: SeedsConfig) -> dict:
                 f"--strata tier: row {key}'s episodes have no tiers (drawn episodes); use --strata domain"
             )
         rows.append(row)
-    source = old.get("episodes_from") or {k: old.get(k) for k in ("command", "commit", "date", "seconds")}
+    source = old.get("episodes_from") or {
+        k: old.get(k) for k in ("command", "commit", "machine", "date", "seconds") if k in old
+    }
     meta = {
-        "command": command_line() or "benchmark seeds --retabulate",
-        "commit": git_commit(),
-        "date": time.strftime("%Y-%m-%d", time.gmtime()),
+        **_made_by("benchmark seeds --retabulate"),
         "seconds": 0.0,
         "suite": old.get("suite"),
         "episodes_from": source,
@@ -330,7 +335,8 @@ def seeds_markdown(report: dict) -> str:
     from ncl_nav.experiments.reports import paired_lines
 
     head = " | ".join(label for _, label in METRICS)
-    lines = [f"*`{report.get('command')}` · commit `{report.get('commit')}` · {report.get('date')}*", ""]
+    made = [f"`{report.get('command')}`", f"commit `{report.get('commit')}`", report.get("machine"), report.get("date")]
+    lines = [f"*{' · '.join(x for x in made if x)}*", ""]
     src = report.get("episodes_from")
     if src:
         lines[-1:] = [
