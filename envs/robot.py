@@ -32,6 +32,9 @@ class RobotState:
     v: float
     omega: float
     z: float = 0.0
+    # Body-frame sideways velocity (m/s, left positive): a skid-steer base slides in a fast turn,
+    # and the shield's sweep starts from the motion the robot really has.
+    v_lat: float = 0.0
 
 
 #: Time constant (s) with which the PI integral decays while the error is outside its band.
@@ -211,12 +214,13 @@ class Robot:
         )
 
     def state(self) -> RobotState:
-        """Current planar pose and body-frame (v, ω)."""
+        """Current planar pose and body-frame velocity (v, ω and the sideways slide)."""
         pos, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
         lin, ang = p.getBaseVelocity(self.body, physicsClientId=self.client)
         yaw = p.getEulerFromQuaternion(orn)[2]
-        v = lin[0] * math.cos(yaw) + lin[1] * math.sin(yaw)
-        return RobotState(pos[0], pos[1], yaw, v, ang[2], z=pos[2])
+        c, s = math.cos(yaw), math.sin(yaw)
+        v, v_lat = lin[0] * c + lin[1] * s, -lin[0] * s + lin[1] * c
+        return RobotState(pos[0], pos[1], yaw, v, ang[2], z=pos[2], v_lat=v_lat)
 
     def contacts(self, floor_bodies: set[int]) -> list[tuple[int, int]]:
         """(body, link) pairs the robot touches, excluding floor bodies."""

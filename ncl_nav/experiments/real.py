@@ -375,7 +375,7 @@ class Replay:
         self.shield.set_mount(yaw, lidar.mount_xy)
         self.rows: list[dict] = []
         self.skipped = 0
-        self._fresh, self._previous = True, (0.0, 0.0)
+        self._fresh, self._previous = True, (0.0, 0.0, 0.0)
 
     def step(self, index: int, mask: np.ndarray, scan: np.ndarray, pose, velocity) -> None:
         pose = tuple(float(v) for v in pose)
@@ -391,7 +391,8 @@ class Replay:
         commanded = bool(np.isfinite([v, w]).all())
         self.shield.velocity = self._previous
         vetoed = commanded and not self.shield.admissible(v, w, pose)
-        self._previous = (v, w) if commanded else (0.0, 0.0)
+        # The previous command stands for the measured velocity; a bag carries no sideways slide.
+        self._previous = (v, w, 0.0) if commanded else (0.0, 0.0, 0.0)
         self.rows.append(
             {"frame": index, "v": v, "omega": w, "vetoed": bool(vetoed), "free": float((mask != 0).mean())}
         )

@@ -203,7 +203,9 @@ def evaluate(config: EvaluateConfig) -> dict:
 # 11: a stuck robot backs up (Shield.recover) before the waypoint is replanned (bc23a93 alone: its
 # back-up counted toward being stuck again; no result was published under 11). 12: the back-up does
 # not count toward being stuck, the blind crawl has a budget, a slowed command is checked again.
-RESULTS_VERSION = 12
+# 13: the sweep carries the robot's sideways slide, the slow zone looks 0.5 s along the sweep, and
+# boxes seen over are marked up to 0.3 m beyond their lower edge (seen_over, off before).
+RESULTS_VERSION = 13
 
 
 def policy_identity(spec: str | Path | None) -> str:

@@ -190,7 +190,7 @@ class NCLIndoorNavEnv(gym.Env):
             float(proposed[1]) * rc.max_angular,
             (before.x, before.y, before.yaw),
             self.task.waypoint,
-            velocity=(before.v, before.omega),
+            velocity=(before.v, before.omega, before.v_lat),
         )
         touched = self.world.step(v, w)
         after = self.world.robot.state()

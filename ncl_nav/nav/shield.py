@@ -5,9 +5,10 @@ short horizon against a rolling local costmap in the world frame
 (:class:`~ncl_nav.nav.costmap.RollingCostmap`): every mask pixel is projected onto the floor with
 the known camera geometry (a homography: the mask is about the floor); a free one clears its cell,
 and an obstacle's lower edge in the image — where it stands on the floor — marks its cell (the
-pixels above the edge would land behind the obstacle); with ``ShieldConfig.seen_over`` (off by
-default) an obstacle the camera sees over (a box: free floor above it in the image) is marked up
-to where the floor shows again, so its far end is in the costmap too. Every lidar beam clears the cells it crosses
+pixels above the edge would land behind the obstacle); an obstacle the camera sees over (a box:
+free floor above it in the image) is marked beyond its lower edge up to where the floor shows
+again, at most ``ShieldConfig.seen_over`` metres, so more of a box than its near face is in the
+costmap. Every lidar beam clears the cells it crosses
 and marks the one it ends in.
 What is out of view is kept until it is seen again or falls out of the window — the floor right in
 front of the bumper is below the camera's view. A command whose swept footprint holds an obstacle
@@ -15,9 +16,12 @@ cell is rejected and replaced by the admissible candidate nearest it (slower, st
 place, backing up, stop). Nothing looks behind the robot but the lidar, whose plane passes over low boxes,
 so a reverse is admitted only onto floor the camera saw free or the robot drove over; a refused
 reverse turns the robot in place, one way, until it has looked (nav2's spin recovery). Within
-``ShieldConfig.slow_zone`` of an obstacle the speed is capped (nav2 collision monitor's slowdown
+``ShieldConfig.slow_zone`` of an obstacle — now or along the command's next
+``ShieldConfig.slow_lookahead`` seconds — the speed is capped (nav2 collision monitor's slowdown
 zone): the sweep's unicycle model is not the skid-steer robot, and near an obstacle the difference
-is a collision.
+is a collision. The sweep carries the robot's measured sideways slide, dying away
+(``ShieldConfig.slip_decay``), because a skid-steer base leaving a fast turn slides toward its
+outside.
 
 Modes: ``mask`` (above; where the camera looks the mask rules, so the verdict depends on the
 segmenter: one that misses a chair leg lets the robot hit it), ``lidar`` (scan only — the classic
@@ -83,16 +87,27 @@ class ShieldConfig:
     max_range: float = field(default=4.0, metadata={"min": 0.0})  # ignore projected mask points beyond (metres)
     # Metres beyond an obstacle's lower edge that an obstacle the camera sees over (free floor above it
     # in the image: lower than the camera, a box) is marked, up to where the floor shows again: its top
-    # and the floor it hides (0: off, only lower edges mark). Off by default: it keeps a pallet's far end
-    # in the costmap, but also marks the floor behind chair seats, and froze more episodes than the
-    # collision it prevents (docs/results/safety.md).
-    seen_over: float = field(default=0.0, metadata={"min": 0.0, "max": 10.0})
+    # and the floor it hides (0: off, only lower edges mark). A box seen from one side is otherwise
+    # only its near face, and a robot swinging round it meets what was never marked. Bounded, because
+    # a chair seat has floor above it in the image too, and its run projects metres behind the chair:
+    # 1.5 m (results version 7) froze more episodes than it saved; 0.3 m is the default since
+    # version 13 (docs/results/safety.md).
+    seen_over: float = field(default=0.3, metadata={"min": 0.0, "max": 10.0})
     # nav2 collision monitor's slowdown zone: with an obstacle cell this close to the bare footprint
     # (metres) the command's speed is capped at ``slow_speed`` of the top speed. The sweep is a unicycle
     # model on 5-cm cells; a skid-steer robot sliding past a box at full speed strays from it by more
     # than the margin (the collisions left at results version 9: docs/results/safety.md). 0: off.
     slow_zone: float = field(default=0.15, metadata={"min": 0.0, "max": 2.0})
     slow_speed: float = field(default=0.35, metadata={"min": 0.05, "max": 1.0})
+    # Seconds of the command's sweep (after the latency) that the slow zone looks along: a fast turn
+    # that will bring the footprint's flank within ``slow_zone`` of an obstacle is slowed before it
+    # gets there, not once it is alongside and sliding (a skid-steer base slides sideways in a fast
+    # turn: docs/results/safety.md, results version 13). 0: the robot's pose now only.
+    slow_lookahead: float = field(default=0.5, metadata={"min": 0.0, "max": 10.0})
+    # Time constant (s) with which the robot's measured sideways slide dies away along the sweep:
+    # the sweep is a unicycle model, and a skid-steer base leaving a fast turn slides 2-3 cm per
+    # control step toward the outside of it. 0: the slide is ignored.
+    slip_decay: float = field(default=0.3, metadata={"min": 0.0, "max": 5.0})
     costmap_size: float = field(default=8.0, metadata={"min": 1.0, "max": 100.0})  # metres, square window
     costmap_resolution: float = field(default=0.05, metadata={"min": 0.005, "max": 0.5})  # metres per cell
 
@@ -131,7 +146,8 @@ class Shield:
         # (The velocity loop overshoots max_linear by up to ~15 %.)
         travel = (config.horizon + config.latency) * 1.2 * robot.max_linear
         self._reach = travel + math.hypot(*self.half) + config.costmap_resolution
-        self.velocity = (0.0, 0.0)  # the robot's measured (v, ω) when the next verdict is made
+        # The robot's measured body-frame (v, ω, sideways v) when the next verdict is made.
+        self.velocity = (0.0, 0.0, 0.0)
         self._points = np.zeros((0, 2))  # obstacle cell centres near the robot, world frame
         self.mount_yaw, self.mount_xy = 0.0, np.zeros(2)  # the lidar's calibrated mount (base frame)
         self.last_sweep: np.ndarray | None = None  # (n, 3) poses of the last verdict (latency, then horizon)
@@ -261,8 +277,21 @@ class Shield:
             lag = self._arcs([self.velocity[0]], [self.velocity[1]], pose, np.linspace(0.0, c.latency, 3))[0]
             first = tuple(lag[-1])
             lag = lag[:-1]
-        arcs = self._arcs(vs, omegas, first, np.linspace(0.0, c.horizon, c.samples))
-        return np.concatenate([np.broadcast_to(lag, (len(arcs), *lag.shape)), arcs], axis=1)
+        t = np.linspace(0.0, c.horizon, c.samples)
+        arcs = self._arcs(vs, omegas, first, t)
+        sweeps = np.concatenate([np.broadcast_to(lag, (len(arcs), *lag.shape)), arcs], axis=1)
+        slide = self.velocity[2]
+        if c.slip_decay > 0 and slide != 0.0:
+            # The slide carries on and dies away: its offset at time τ along the sweep is
+            # v_lat · decay · (1 − e^(−τ/decay)), sideways from the heading now (it is over within a
+            # few tenths of a second, in which the heading turns little).
+            tau = np.concatenate([np.linspace(0.0, c.latency, 3)[:-1] if c.latency > 0 else [], c.latency + t])
+            off = slide * c.slip_decay * (1.0 - np.exp(-tau / c.slip_decay))
+            yaw = pose[2]
+            sweeps = sweeps.copy()
+            sweeps[:, :, 0] -= off * math.sin(yaw)
+            sweeps[:, :, 1] += off * math.cos(yaw)
+        return sweeps
 
     def sweep(self, v: float, omega: float, pose) -> np.ndarray:
         """Poses (samples × 3, world frame) of the unicycle model: the robot's current velocity
@@ -384,8 +413,11 @@ class Shield:
     def filter(self, v: float, omega: float, pose, goal_xy, velocity=None) -> tuple[float, float, bool]:
         """(v, ω, intervened): the command if admissible, else the admissible candidate nearest
         it (:meth:`_fallback`), else stop — then slowed near obstacles (:meth:`_slow_down`;
-        :attr:`last_slowed`). ``velocity``: the robot's measured (v, ω) now (default: at rest)."""
-        self.velocity = (0.0, 0.0) if velocity is None else (float(velocity[0]), float(velocity[1]))
+        :attr:`last_slowed`). ``velocity``: the robot's measured body-frame (v, ω) now, optionally
+        with its sideways velocity (default: at rest)."""
+        if velocity is None:
+            velocity = (0.0, 0.0)
+        self.velocity = (float(velocity[0]), float(velocity[1]), float(velocity[2]) if len(velocity) > 2 else 0.0)
         self.last_recovered = False
         if self._recovery > 0:
             self._recovery -= 1
@@ -423,14 +455,35 @@ class Shield:
 
     def _slow_down(self, v: float, omega: float, pose) -> tuple[float, float]:
         """(v, ω) scaled down together to ``slow_speed`` of the top speed when an obstacle lies within
-        ``slow_zone`` of the footprint. Scaling both keeps the arc: the slower motion covers the
-        first part of the admitted one (:meth:`filter` still checks it: the sweep is sampled)."""
+        ``slow_zone`` of the footprint, now or along the next ``slow_lookahead`` seconds of the
+        sweep. Scaling both keeps the arc: the slower motion covers the first part of the admitted
+        one (:meth:`filter` still checks it: the sweep is sampled)."""
         c = self.config
         cap = c.slow_speed * self.robot.max_linear
-        if c.mode == "none" or c.slow_zone <= 0 or abs(v) <= cap or self.clearance(pose) >= c.slow_zone:
+        if (
+            c.mode == "none"
+            or c.slow_zone <= 0
+            or abs(v) <= cap
+            or self._swept_clearance(v, omega, pose) >= c.slow_zone
+        ):
             return v, omega
         f = cap / abs(v)
         return v * f, omega * f
+
+    def _swept_clearance(self, v: float, omega: float, pose) -> float:
+        """Metres from the bare footprint to the nearest obstacle point, the least over the pose now
+        and the sweep of (v, ω) up to ``slow_lookahead`` seconds past the latency (inf if none)."""
+        c = self.config
+        if len(self._points) == 0:
+            return math.inf
+        poses = np.asarray(pose, float)[None]
+        if c.slow_lookahead > 0:
+            sweep = self.sweep(v, omega, pose)
+            lag = 2 if c.latency > 0 else 0  # the latency's samples come first (_sweeps)
+            t = np.linspace(0.0, c.horizon, c.samples)
+            poses = np.concatenate([poses, sweep[: lag + int(np.searchsorted(t, c.slow_lookahead, "right"))]])
+        lx, ly = self._local(self._points, poses)
+        return float(self._gap(lx, ly).min())
 
     def _fallback(self, v: float, omega: float, pose, goal_xy) -> tuple[float, float]:
         """The admissible candidate nearest the rejected (v, ω), else a back-up, else stop.

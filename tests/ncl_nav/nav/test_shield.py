@@ -161,7 +161,7 @@ def test_a_box_the_camera_sees_over_is_marked_from_its_lower_edge_to_where_the_f
     near = np.hypot(*pts[band & (rows == 89)].T).max()
     far = np.hypot(*pts[band & (rows == 70)].T).max()
     assert far - near > 0.3  # the run spans floor well beyond the lower edge's
-    assert ShieldConfig().seen_over == 0.0  # off by default (it freezes more than it saves)
+    assert 0.0 < ShieldConfig().seen_over < far - near  # on by default, bounded (chair seats: safety.md)
     for seen_over, reach in ((1.5, far), (0.0, near)):
         s = Shield(ShieldConfig("mask", seen_over=seen_over), CAMERA, RobotConfig(), LidarConfig())
         s.observe(mask, CLEAR_SCAN, (0.0, 0.0, 0.0))
@@ -440,6 +440,51 @@ def test_near_an_obstacle_the_speed_is_capped_along_the_same_arc():
     assert s.filter(0.2, 0.1, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0)) == (0.2, 0.1, False) and not s.last_slowed
 
 
+def _ahead_left(x: float, y: float, **kw):
+    """A lidar-mode shield holding one return at base-frame (x, y)."""
+    lidar = LidarConfig()
+    s = Shield(ShieldConfig("lidar", **kw), CAMERA, RobotConfig(), lidar)
+    d = np.array([x, y]) - np.asarray(lidar.mount_xy)
+    beam = int(np.argmin(np.abs(np.angle(np.exp(1j * (lidar.angles - np.arctan2(d[1], d[0])))))))
+    scan = CLEAR_SCAN.copy()
+    scan[beam] = np.hypot(*d)
+    s.observe(FREE, scan, (0.0, 0.0, 0.0))
+    return s
+
+
+def test_the_slow_zone_looks_along_the_sweep_not_only_at_the_pose_now():
+    # An obstacle ahead and to the left: 0.3 m off the footprint now, but a straight run at full
+    # speed brings the left flank within the slow zone (outside the margin) within half a second.
+    rc, c = RobotConfig(), ShieldConfig()
+    s = _ahead_left(0.7, 0.46)
+    assert s.clearance((0.0, 0.0, 0.0)) > c.slow_zone
+    v, w, intervened = s.filter(rc.max_linear, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0))
+    assert (v, w) == (pytest.approx(c.slow_speed * rc.max_linear), 0.0) and s.last_slowed and not intervened
+    # Looking at the pose now only (the rule before results version 13): full speed.
+    now = _ahead_left(0.7, 0.46, slow_lookahead=0.0)
+    assert now.filter(rc.max_linear, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0)) == (rc.max_linear, 0.0, False)
+
+
+def test_a_sideways_slide_carries_the_sweep_toward_the_side_it_slides_to():
+    # 8 cm left of the footprint: a straight crawl is admissible for a robot moving straight, not for
+    # one sliding left at 0.25 m/s (its slide dies away over slip_decay, ~7.5 cm), and admissible
+    # again for one sliding right, or with the slide left out of the model.
+    s = _beside(0.08)
+    assert s.admissible(0.35, 0.0, (0.0, 0.0, 0.0))
+    s.velocity = (0.35, 0.0, 0.25)
+    assert not s.admissible(0.35, 0.0, (0.0, 0.0, 0.0))
+    poses = s.sweep(0.35, 0.0, (0.0, 0.0, 0.0))
+    assert np.all(np.diff(poses[:, 1]) >= 0) and 0.05 < poses[-1, 1] < 0.25 * ShieldConfig().slip_decay + 1e-9
+    s.velocity = (0.35, 0.0, -0.25)
+    assert s.admissible(0.35, 0.0, (0.0, 0.0, 0.0))
+    off = Shield(ShieldConfig("lidar", slip_decay=0.0), CAMERA, RobotConfig(), LidarConfig())
+    scan = CLEAR_SCAN.copy()
+    scan[90] = RobotConfig().collision_footprint[1] / 2 + 0.08 - LidarConfig().mount_xy[1]
+    off.observe(FREE, scan, (0.0, 0.0, 0.0))
+    off.velocity = (0.35, 0.0, 0.25)
+    assert off.admissible(0.35, 0.0, (0.0, 0.0, 0.0))
+
+
 def test_away_from_obstacles_or_with_the_zone_off_full_speed_stands():
     rc = RobotConfig()
     far = _beside(0.30)
@@ -481,7 +526,9 @@ def test_the_fallbacks_batched_check_gives_admissibles_verdicts():
         # A few returns, some inside the margin (the "never closer" rule), the rest 0.3-2.5 m off.
         scan = np.where(rng.random(360) < 0.04, rng.uniform(0.3, 2.5, 360), 5.0).astype(np.float32)
         s.observe(FREE, scan, (0.0, 0.0, 0.0))
-        s.velocity = (float(rng.uniform(0.0, rc.max_linear)), float(rng.uniform(-1.0, 1.0)))
+        # Moving, and sliding sideways in some trials: the batched sweeps carry the slide as one does.
+        slide = float(rng.uniform(-0.3, 0.3)) * (rng.random() > 0.5)
+        s.velocity = (float(rng.uniform(0.0, rc.max_linear)), float(rng.uniform(-1.0, 1.0)), slide)
         vs = rng.uniform(0.0, rc.max_linear, 40) * (rng.random(40) > 0.2)
         ws = rng.uniform(-rc.max_angular, rc.max_angular, 40) * (rng.random(40) > 0.2)
         got = s._admissible_ahead(vs, ws, (0.0, 0.0, 0.0))
