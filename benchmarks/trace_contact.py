@@ -13,9 +13,11 @@ a picture of the costmap around the contact with the touched body's outline and 
         --index 45 --shield seen_over=0.0   # a ShieldConfig field changed, to compare
 
 ``--index`` is the episode's position in the benchmark's plan (its record's ``seed`` with the
-default first seed 0). Episodes are replayed one at a time in a fresh env; a benchmark run in
-workers usually replays exactly (checked on the records traced so far), but a long episode may
-part from its record where physics differ in the last bits.
+default first seed 0). Episodes are replayed one at a time in a fresh env. The replay often
+matches the benchmark's record step for step, but not always: gauntlet lab 6 under version 13
+reaches the goal at step 129 here and at 133 in the suite run, lobby 129 under version 12 touches
+at step 256 here and 197 there. Read a trace for how a contact of this kind happens, and check
+its step against the record.
 """
 
 from __future__ import annotations
@@ -147,8 +149,8 @@ def _run(args, shield, watch: _CellLog | None):
 
 def _picture(base, contact_xy, rows, path: Path, window: float = 3.0, px: int = 200) -> None:
     """The costmap around the contact (grey: camera free; red: camera obstacle; blue: lidar
-    obstacle; white: never seen), the touched body's bounding boxes (green), the last 30
-    footprints (the last one black) and the contact (orange)."""
+    obstacle; white: never seen), the touched body's bounding boxes (green), the footprints at
+    the start of the last 30 steps (that of the touching step black) and the contact (orange)."""
     import cv2
     import pybullet as p
 
@@ -218,6 +220,7 @@ def main() -> None:
         if args.out:
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
             Path(args.out).with_suffix(".txt").write_text("\n".join(lines) + "\n")
+        env.close()
         return
     base = env.unwrapped
     contacts = [(sem.class_name(base.world.body_class(b, k)), xy) for (b, k), xy in base.world.last_contacts.items()]
@@ -228,13 +231,14 @@ def main() -> None:
         lines.append(
             f"  {r['step']:3d} pose ({x:.3f}, {y:.3f}, {yaw:+.3f}) v {r['v']:+.2f} slide {r['v_lat']:+.2f} m/s "
             f"policy {r['proposed']} executed {r['executed']} stepped in {r['intervened']} slowed {r['slowed']} "
-            f"clearance {r['clearance']:.3f} m"
+            f"clearance after {r['clearance']:.3f} m"
         )
     # Replay once more with the cells at the contact watched (the same episode: same seeds).
     watch = _CellLog(xy, args.radius)
     watch.install()
     try:
-        _run(args, shield, watch)
+        _, _, again = _run(args, shield, watch)
+        again.close()
     finally:
         watch.remove()
     lines.append(f"history of the costmap cells within {args.radius} of the contact (cell (0, 0) holds it):")
@@ -247,6 +251,7 @@ def main() -> None:
         out.with_suffix(".txt").write_text(text + "\n")
         _picture(base, xy, rows, out.with_suffix(".png"))
         print(f"wrote {out.with_suffix('.txt')} and {out.with_suffix('.png')}")
+    env.close()
 
 
 if __name__ == "__main__":

@@ -391,7 +391,7 @@ class Replay:
         commanded = bool(np.isfinite([v, w]).all())
         self.shield.velocity = self._previous
         vetoed = commanded and not self.shield.admissible(v, w, pose)
-        # The previous command stands for the measured velocity; a bag carries no sideways slide.
+        # The previous command stands for the measured velocity; a recorded (v, ω) has no sideways slide.
         self._previous = (v, w, 0.0) if commanded else (0.0, 0.0, 0.0)
         self.rows.append(
             {"frame": index, "v": v, "omega": w, "vetoed": bool(vetoed), "free": float((mask != 0).mean())}

@@ -134,7 +134,7 @@ class Shield:
         self.cells = tuple(config.cells) if config.cells else (camera.width, camera.height)
         self._ground = self._mask_ground_points(self.cells, config.cell_samples)
         # The floor point of every grid cell's centre (NaN where its ray misses the floor in range):
-        # only the seen-over marking (off by default) needs it.
+        # only the seen-over marking (``seen_over`` > 0) needs it.
         self._cell_xy = None
         if config.seen_over > 0:
             pts, hits, _ = self._mask_ground_points(self.cells, 1)
@@ -146,7 +146,13 @@ class Shield:
         # (The velocity loop overshoots max_linear by up to ~15 %.)
         travel = (config.horizon + config.latency) * 1.2 * robot.max_linear
         self._reach = travel + math.hypot(*self.half) + config.costmap_resolution
-        # The robot's measured body-frame (v, ω, sideways v) when the next verdict is made.
+        # Sample times of a sweep: the latency's (its last is the horizon's first pose), the
+        # horizon's, and each pose's time from now, in the order :meth:`_sweeps` lays them out.
+        self._lag_t = np.linspace(0.0, config.latency, 3) if config.latency > 0 else np.zeros(0)
+        self._horizon_t = np.linspace(0.0, config.horizon, config.samples)
+        self._tau = np.concatenate([self._lag_t[:-1], config.latency + self._horizon_t])
+        # The robot's measured body-frame (v, ω, sideways v) when the next verdict is made (a
+        # (v, ω) pair set directly is read as without slide).
         self.velocity = (0.0, 0.0, 0.0)
         self._points = np.zeros((0, 2))  # obstacle cell centres near the robot, world frame
         self.mount_yaw, self.mount_xy = 0.0, np.zeros(2)  # the lidar's calibrated mount (base frame)
@@ -235,9 +241,10 @@ class Shield:
 
         A low box shows its near face and its top, then the floor beyond it. Only the lower edge
         is where it stands; its top projects onto the floor a little behind its true place, up to
-        where the floor shows again — its depth and the floor it hides. Marking the run keeps the
-        box's far end in the costmap (a lower edge alone is its near face: a robot swinging round
-        its end would hit what was never marked). A run that reaches the image's top, or has no
+        where the floor shows again — its depth and the floor it hides. Marking the run, up to the
+        bound, keeps more of the box than its near face in the costmap (a lower edge alone is its
+        near face: a robot swinging round its end would hit what was never marked; a box deeper
+        than the bound keeps its far part unmarked). A run that reaches the image's top, or has no
         free cell above it (a wall, a cabinet), marks only its lower edge as before."""
         obstacle = ~free
         h = obstacle.shape[0]
@@ -269,33 +276,31 @@ class Shield:
 
     def _sweeps(self, vs: np.ndarray, omegas: np.ndarray, pose) -> np.ndarray:
         """Poses (candidates × samples × 3, world frame) of the unicycle model: the robot's current
-        velocity (:attr:`velocity`) for ``latency`` seconds, then each (v, ω) over the horizon."""
+        velocity (:attr:`velocity`) for ``latency`` seconds, then each (v, ω) over the horizon —
+        all shifted by the robot's sideways slide, dying away over ``slip_decay``."""
         c = self.config
         first = pose
         lag = np.zeros((0, 3))
         if c.latency > 0:
-            lag = self._arcs([self.velocity[0]], [self.velocity[1]], pose, np.linspace(0.0, c.latency, 3))[0]
+            lag = self._arcs([self.velocity[0]], [self.velocity[1]], pose, self._lag_t)[0]
             first = tuple(lag[-1])
             lag = lag[:-1]
-        t = np.linspace(0.0, c.horizon, c.samples)
-        arcs = self._arcs(vs, omegas, first, t)
+        arcs = self._arcs(vs, omegas, first, self._horizon_t)
         sweeps = np.concatenate([np.broadcast_to(lag, (len(arcs), *lag.shape)), arcs], axis=1)
-        slide = self.velocity[2]
+        slide = self.velocity[2] if len(self.velocity) > 2 else 0.0
         if c.slip_decay > 0 and slide != 0.0:
             # The slide carries on and dies away: its offset at time τ along the sweep is
             # v_lat · decay · (1 − e^(−τ/decay)), sideways from the heading now (it is over within a
             # few tenths of a second, in which the heading turns little).
-            tau = np.concatenate([np.linspace(0.0, c.latency, 3)[:-1] if c.latency > 0 else [], c.latency + t])
-            off = slide * c.slip_decay * (1.0 - np.exp(-tau / c.slip_decay))
+            off = slide * c.slip_decay * (1.0 - np.exp(-self._tau / c.slip_decay))
             yaw = pose[2]
-            sweeps = sweeps.copy()
             sweeps[:, :, 0] -= off * math.sin(yaw)
             sweeps[:, :, 1] += off * math.cos(yaw)
         return sweeps
 
     def sweep(self, v: float, omega: float, pose) -> np.ndarray:
-        """Poses (samples × 3, world frame) of the unicycle model: the robot's current velocity
-        (:attr:`velocity`) for ``latency`` seconds, then (v, ω) over the horizon."""
+        """Poses (samples × 3, world frame) of :meth:`_sweeps` for one (v, ω): the robot's current
+        velocity (:attr:`velocity`) for ``latency`` seconds, then (v, ω) over the horizon."""
         return self._sweeps([v], [omega], pose)[0]
 
     def recover(self) -> None:
@@ -478,10 +483,9 @@ class Shield:
             return math.inf
         poses = np.asarray(pose, float)[None]
         if c.slow_lookahead > 0:
-            sweep = self.sweep(v, omega, pose)
-            lag = 2 if c.latency > 0 else 0  # the latency's samples come first (_sweeps)
-            t = np.linspace(0.0, c.horizon, c.samples)
-            poses = np.concatenate([poses, sweep[: lag + int(np.searchsorted(t, c.slow_lookahead, "right"))]])
+            # A microsecond of slack: linspace puts 0.3 s at 0.30000000000000004.
+            within = self._tau <= c.latency + c.slow_lookahead + 1e-6
+            poses = np.concatenate([poses, self.sweep(v, omega, pose)[within]])
         lx, ly = self._local(self._points, poses)
         return float(self._gap(lx, ly).min())
 

@@ -113,3 +113,14 @@ def test_the_base_stops_when_told_after_a_long_full_speed_turn(world, before, se
         world.step(0.0, 0.0)
     s = world.robot.state()
     assert abs(s.v) < 0.02 and abs(s.omega) < 0.02, (s.v, s.omega)
+
+
+@pytest.mark.parametrize("yaw, world_velocity", [(0.0, (0.0, 0.6)), (math.pi / 2, (-0.6, 0.0)), (math.pi, (0.0, -0.6))])
+def test_the_state_reads_the_sideways_slide_in_the_body_frame_left_positive(world, yaw, world_velocity):
+    # The shield's sweep carries RobotState.v_lat: a slide read with the wrong sign or frame would
+    # push the sweep away from the side the robot really slides to.
+    world.reset_robot(15.0, 15.0, yaw)
+    body = world.robot.body
+    p.resetBaseVelocity(body, [*world_velocity, 0.0], [0.0, 0.0, 0.0], physicsClientId=world.client)
+    s = world.robot.state()
+    assert s.v_lat == pytest.approx(0.6, abs=1e-6) and s.v == pytest.approx(0.0, abs=1e-6)

@@ -453,16 +453,21 @@ def _ahead_left(x: float, y: float, **kw):
 
 
 def test_the_slow_zone_looks_along_the_sweep_not_only_at_the_pose_now():
-    # An obstacle ahead and to the left: 0.3 m off the footprint now, but a straight run at full
-    # speed brings the left flank within the slow zone (outside the margin) within half a second.
+    # An obstacle ahead and to the left: 0.5 m off the footprint now, and a straight run at full
+    # speed from rest brings the left flank within the slow zone (outside the margin) between 0.4
+    # and 0.5 s along the sweep: slowed when the look-ahead reaches that far, not when it stops short.
     rc, c = RobotConfig(), ShieldConfig()
-    s = _ahead_left(0.7, 0.46)
-    assert s.clearance((0.0, 0.0, 0.0)) > c.slow_zone
-    v, w, intervened = s.filter(rc.max_linear, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0))
-    assert (v, w) == (pytest.approx(c.slow_speed * rc.max_linear), 0.0) and s.last_slowed and not intervened
+    go = (rc.max_linear, 0.0, (0.0, 0.0, 0.0))
+    for kw in ({}, {"latency": 0.0}):  # at rest the latency adds poses but no motion
+        s = _ahead_left(0.9, 0.46, **kw)
+        assert s.clearance((0.0, 0.0, 0.0)) > c.slow_zone
+        v, w, intervened = s.filter(*go, goal_xy=(5.0, 0.0))
+        assert (v, w) == (pytest.approx(c.slow_speed * rc.max_linear), 0.0) and s.last_slowed and not intervened
+        short = _ahead_left(0.9, 0.46, slow_lookahead=0.4, **kw)
+        assert short.filter(*go, goal_xy=(5.0, 0.0)) == (rc.max_linear, 0.0, False) and not short.last_slowed
     # Looking at the pose now only (the rule before results version 13): full speed.
-    now = _ahead_left(0.7, 0.46, slow_lookahead=0.0)
-    assert now.filter(rc.max_linear, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0)) == (rc.max_linear, 0.0, False)
+    now = _ahead_left(0.9, 0.46, slow_lookahead=0.0)
+    assert now.filter(*go, goal_xy=(5.0, 0.0)) == (rc.max_linear, 0.0, False)
 
 
 def test_a_sideways_slide_carries_the_sweep_toward_the_side_it_slides_to():
@@ -477,6 +482,19 @@ def test_a_sideways_slide_carries_the_sweep_toward_the_side_it_slides_to():
     assert np.all(np.diff(poses[:, 1]) >= 0) and 0.05 < poses[-1, 1] < 0.25 * ShieldConfig().slip_decay + 1e-9
     s.velocity = (0.35, 0.0, -0.25)
     assert s.admissible(0.35, 0.0, (0.0, 0.0, 0.0))
+    # Without the latency's samples the slide is laid on the horizon's alone, the same way.
+    lag0 = Shield(ShieldConfig("lidar", latency=0.0), CAMERA, RobotConfig(), LidarConfig())
+    scan = CLEAR_SCAN.copy()
+    scan[90] = RobotConfig().collision_footprint[1] / 2 + 0.08 - LidarConfig().mount_xy[1]
+    lag0.observe(FREE, scan, (0.0, 0.0, 0.0))
+    assert lag0.admissible(0.35, 0.0, (0.0, 0.0, 0.0))
+    lag0.velocity = (0.35, 0.0, 0.25)
+    assert not lag0.admissible(0.35, 0.0, (0.0, 0.0, 0.0)) and len(lag0.sweep(0.35, 0.0, (0.0, 0.0, 0.0))) == 11
+    # filter() takes the measured slide with the velocity, and a (v, ω) pair as without one.
+    s.filter(0.35, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0), velocity=(0.35, 0.0, 0.25))
+    assert s.velocity == (0.35, 0.0, 0.25) and s.last_intervened
+    s.filter(0.35, 0.0, (0.0, 0.0, 0.0), goal_xy=(5.0, 0.0), velocity=(0.35, 0.0))
+    assert s.velocity == (0.35, 0.0, 0.0) and not s.last_intervened
     off = Shield(ShieldConfig("lidar", slip_decay=0.0), CAMERA, RobotConfig(), LidarConfig())
     scan = CLEAR_SCAN.copy()
     scan[90] = RobotConfig().collision_footprint[1] / 2 + 0.08 - LidarConfig().mount_xy[1]
