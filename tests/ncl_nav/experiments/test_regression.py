@@ -13,7 +13,9 @@ other frames, and its lobby episode now ends on a low box. Both were re-recorded
 when the shield came to cap its speed near obstacles and to turn to look behind before a refused
 reverse (results version 10), and NCL's again when a stuck robot came to back up before
 replanning (versions 11 and 12: its warehouse episode took 113 steps, now 135; its lobby one ends
-on the box at step 180, not 186). A refactor that changes any step
+on the box at step 180, not 186), and NCL's again under version 13 (the sweep's slide, the slow
+zone's look-ahead, boxes seen over marked: its lobby episode ends on the same box at step 211,
+nothing held where it touched; the oracle's three are unchanged). A refactor that changes any step
 of the env, the shield, the perception or the policy changes them.
 
 The episodes are not bit-exact across machines: the policy (and NCL) are torch networks, and
@@ -68,7 +70,7 @@ RECORDED = {
             "steps": 112,
         },
     ],
-    "ncl": [  # the shipped NCL weights of 2026-12-16; results version 10
+    "ncl": [  # the shipped NCL weights of 2026-12-16; results version 13
         {
             "seed": 0,
             "domain": "lab",
@@ -86,10 +88,10 @@ RECORDED = {
             "success": False,
             "collision": True,
             "collision_classes": ["low_obstacle"],
-            "path_length": 10.95375883322767,
+            "path_length": 10.877949597801935,
             "spl": 0.0,
-            "interventions": 31,
-            "steps": 180,
+            "interventions": 46,
+            "steps": 211,
         },
         {
             "seed": 2,
