@@ -483,9 +483,9 @@ class Shield:
             return math.inf
         poses = np.asarray(pose, float)[None]
         if c.slow_lookahead > 0:
-            # A microsecond of slack: linspace puts 0.3 s at 0.30000000000000004.
-            within = self._tau <= c.latency + c.slow_lookahead + 1e-6
-            poses = np.concatenate([poses, self.sweep(v, omega, pose)[within]])
+            # The sweep's first pose is the pose now (τ = 0, no slide yet). A microsecond of slack:
+            # linspace puts 0.3 s at 0.30000000000000004.
+            poses = self.sweep(v, omega, pose)[self._tau <= c.latency + c.slow_lookahead + 1e-6]
         lx, ly = self._local(self._points, poses)
         return float(self._gap(lx, ly).min())
 
