@@ -9,6 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ncl_nav.experiments.goals import goal_lines
 from ncl_nav.experiments.stats import wilson
 
 
@@ -141,6 +142,8 @@ def markdown(report: dict) -> str:
     lines += collision_lines(report)
     if report.get("paired"):
         lines += ["", *paired_lines(report["paired"])]
+    if report.get("goals"):
+        lines += ["", *goal_lines(report["goals"])]
     return "\n".join(lines)
 
 

@@ -26,6 +26,7 @@ from ncl_nav import MAX_EPISODE_STEPS
 from ncl_nav.experiments.episodes import episode_plan, run_episodes, suite_plan
 from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, key_text, run_items
 from ncl_nav.experiments.gauntlet import load_suite
+from ncl_nav.experiments.goals import goal_checks
 from ncl_nav.experiments.provenance import file_sha256, run_record
 from ncl_nav.experiments.reports import write_report
 from ncl_nav.experiments.stats import paired_tests, summarise
@@ -330,6 +331,7 @@ def add_breakdowns(report: dict) -> None:
                     test = paired_tests(a["episodes"], b["episodes"])
                     paired.append({"shield": shield, "a": a["perception"], "b": b["perception"], **test})
     report["paired"] = paired
+    report["goals"] = goal_checks(paired)
 
 
 def add_strata(run: dict) -> None:

@@ -31,6 +31,7 @@ from envs.sensor_presets import SENSOR_PRESETS
 from ncl_nav import MAX_EPISODE_STEPS
 from ncl_nav.experiments.execution import ExecutionConfig
 from ncl_nav.experiments.gauntlet import load_suite
+from ncl_nav.experiments.goals import goal_checks, goal_lines
 from ncl_nav.experiments.provenance import run_record
 from ncl_nav.experiments.stats import paired_tests, seed_aggregate, summarise
 from ncl_nav.nav.perception import perception_help, resolve_perception
@@ -38,6 +39,9 @@ from ncl_nav.nav.shield import SHIELD_MODES
 from ncl_nav.rl.policy import RANDOM, Policy, resolve_policy
 
 #: Figures aggregated across seeds: (summary key, column label).
+#: The columns a goal check is reported by (one check per protocol × training seed × shield).
+GOAL_GROUP = ("protocol", "seed", "shield")
+
 METRICS = (
     ("safe_success", "safe success %"),
     ("success", "success %"),
@@ -257,12 +261,14 @@ def _tabulate(rows: list[dict], strata_by: str, meta: dict) -> dict:
         aggregates.append(
             {"protocol": protocol, "perception": perception, "shield": shield, "strata": strata, **figures}
         )
+    paired = _paired(rows)
     return {
         **meta,
         "strata_by": strata_by,
         "rows": [{k: v for k, v in r.items() if k != "episodes"} for r in rows],
         "aggregates": aggregates,
-        "paired": _paired(rows),
+        "paired": paired,
+        "goals": goal_checks(paired, GOAL_GROUP),
         "episodes": {_row_key(r): r["episodes"] for r in rows},
     }
 
@@ -373,4 +379,6 @@ def seeds_markdown(report: dict) -> str:
             "(the across-seed table above is that). In protocol b the two sides are different policies: the "
             "test compares policy + perception.",
         ]
+    if report.get("goals"):
+        lines += ["", *goal_lines(report["goals"], GOAL_GROUP)]
     return "\n".join(lines)

@@ -167,7 +167,8 @@ def paired_tests(a: Sequence[dict], b: Sequence[dict], leg: str = "chair_leg", s
     (a safe and b not, and the reverse). ``contacts``: the difference a − b of contacts per 100
     encounters, its 95 % paired-bootstrap percentile interval (episodes resampled together;
     resamples without encounters on one side are left out and counted) and the two-sided p of
-    :func:`conditional_rate_p`."""
+    :func:`conditional_rate_p`. Both carry each side's own figures (``a``, ``b``): its safe
+    success %, and its contacts and encounters."""
     from scipy import stats as st
 
     if len(a) != len(b) or any((x["seed"], x["domain"]) != (y["seed"], y["domain"]) for x, y in zip(a, b)):
@@ -209,11 +210,16 @@ def paired_tests(a: Sequence[dict], b: Sequence[dict], leg: str = "chair_leg", s
             contacts["p"] = conditional_rate_p(ca, ea, cb, eb)
         else:
             contacts.update(low=0.0, high=0.0, p=1.0)
-    return {
-        "episodes": len(a),
-        "safe_success": {"a_only": only_a, "b_only": only_b, "p": p_mcnemar},
-        "contacts_per_100_encounters": contacts,
-    }
+    # Each side's own figures beside the test, so a reader (and the goal checks) need not pool
+    # the episodes again to know what was compared.
+    contacts["a"] = {"contacts": int(ca.sum()), "encounters": int(ea.sum())}
+    contacts["b"] = {"contacts": int(cb.sum()), "encounters": int(eb.sum())}
+    safe = {"a_only": only_a, "b_only": only_b, "p": p_mcnemar, "a": _pct(sa), "b": _pct(sb)}
+    return {"episodes": len(a), "safe_success": safe, "contacts_per_100_encounters": contacts}
+
+
+def _pct(flags: np.ndarray) -> float:
+    return 100.0 * float(flags.mean()) if len(flags) else float("nan")
 
 
 def conditional_rate_p(ca, ea, cb, eb) -> float:

@@ -125,6 +125,12 @@ def test_protocol_b_pairs_policies_by_training_seed_not_by_position():
     assert (tests[0]["a_only"], tests[0]["b_only"]) == (0, 1)
     assert (tests[1]["a_only"], tests[1]["b_only"]) == (1, 0)
     assert (tests["all"]["a_only"], tests["all"]["b_only"]) == (1, 1)
+    # The goals are checked per training seed and on the pooled seeds, on those same pairs.
+    from ncl_nav.experiments.goals import goal_checks
+    from ncl_nav.experiments.seeds import GOAL_GROUP
+
+    safe = [(c["seed"], c["subject"], c["other"], c["held"]) for c in goal_checks(_paired(rows), GOAL_GROUP)[1::2]]
+    assert safe == [(0, "66.7 %", "100.0 %", False), (1, "33.3 %", "0.0 %", True), ("all", "50.0 %", "50.0 %", True)]
 
 
 def test_bad_seed_configs_are_one_line_errors(tmp_path):
