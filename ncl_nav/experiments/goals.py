@@ -1,25 +1,30 @@
 """The issue's headline goals, checked on a report's own paired tests.
 
-Step 3 asks, on the gauntlet with the mask shield: are NCL's chair-leg contacts per 100
-encounters at most a third of vision-only's, at a safe success at least vision-only's, with the
-paired test at p < 0.05, and is NCL's safe success within 5 points of the oracle's? Each check
-here reads one paired-test record (:func:`ncl_nav.experiments.stats.paired_tests`, which carries
-both sides' figures), so a verdict always rests on the same episodes as the test beside it. The
-checks say what held and how strong the evidence is; they never round a lack of evidence into a
-finding: with no chair-leg contact on either side the ratio "holds" only trivially, and the
-table says so.
+Step 3 asks, on the gauntlet with protocol (a) and the mask shield: are NCL's chair-leg contacts
+per 100 encounters at most a third of vision-only's, at a safe success at least vision-only's,
+with the paired test at p < 0.05, and is NCL's safe success within 5 points of the oracle's?
+Each check reads one paired-test record (:func:`ncl_nav.experiments.stats.paired_tests`, which
+carries both sides' counts), so a verdict rests on the same episodes as the test beside it, and
+compares whole counts, so a case on the boundary is decided exactly.
+
+A verdict is ``True`` (held), ``False`` (did not) or ``None`` (not shown): a contact ratio within
+the bound but not significant at :data:`ALPHA`, or no contact on either side, is not rounded
+into a finding.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from fractions import Fraction
 
 #: The contact-rate goal: the subject's rate at most this fraction of the baseline's.
-RATIO = 1 / 3
+RATIO = Fraction(1, 3)
 #: The near-oracle goal: the subject's safe success at most this many points below the reference's.
-MARGIN = 5.0
+MARGIN = 5
 #: The significance level the goal names.
 ALPHA = 0.05
+#: The shields the goals are checked on (the issue names the mask shield).
+GOAL_SHIELDS = ("mask",)
 
 
 def _test(paired: Sequence[dict], where: dict, a: str, b: str) -> tuple[dict, bool] | None:
@@ -35,19 +40,27 @@ def _test(paired: Sequence[dict], where: dict, a: str, b: str) -> tuple[dict, bo
     return None
 
 
-def _sides(t: dict, flipped: bool) -> tuple[dict, dict, dict, dict]:
+def _sides(t: dict, flipped: bool) -> tuple[dict, dict]:
+    """(subject, other): each side's safe episodes, safe %, discordant count, contacts, encounters."""
     ss, c = t["safe_success"], t["contacts_per_100_encounters"]
-    first, second = ("b", "a") if flipped else ("a", "b")
-    return (
-        {"safe": ss[first], **c[first]},
-        {"safe": ss[second], **c[second]},
-        ss,
-        c,
-    )
+    if "a_safe" not in ss or "a_counts" not in c:
+        raise KeyError("a paired test made before the tests carried each side's figures")
+    one, two = ("b", "a") if flipped else ("a", "b")
+
+    def side(x):
+        return {
+            "safe": ss[f"{x}_safe"],
+            "percent": ss[f"{x}_percent"],
+            "only": ss[f"{x}_only"],
+            **c[f"{x}_counts"],
+        }
+
+    return side(one), side(two)
 
 
-def _rate(side: dict) -> float:
-    return float("nan") if not side["encounters"] else 100.0 * side["contacts"] / side["encounters"]
+def _rate(side: dict) -> str:
+    rate = 100.0 * side["contacts"] / side["encounters"] if side["encounters"] else float("nan")
+    return f"{rate:.2f} ({side['contacts']} / {side['encounters']})"
 
 
 def goal_checks(
@@ -56,70 +69,89 @@ def goal_checks(
     subject: str = "ncl",
     baseline: str = "vision",
     reference: str = "oracle",
+    shields: Sequence[str] = GOAL_SHIELDS,
 ) -> list[dict]:
     """The three goals for every group (the values of ``group``'s keys, e.g. protocol × seed ×
-    shield) whose paired tests include ``subject`` against ``baseline`` (the first two) or
-    ``reference`` (the third). Records made before the tests carried each side's figures are
-    skipped. Each check: the group's keys, ``goal``, ``subject`` and ``other`` (their figures, as
-    text), ``held`` (bool), ``evidence`` (text) and ``p``."""
+    shield) on ``shields`` whose paired tests include ``subject`` against ``baseline`` (the first
+    two) or ``reference`` (the third). Records made before the tests carried each side's figures
+    are skipped. Each check: the group's keys, ``goal``, ``subject`` and ``other`` (their figures,
+    as text), ``held`` (True, False, or None: not shown), ``evidence`` (text) and ``p``."""
     checks: list[dict] = []
-    groups = dict.fromkeys(tuple(t.get(k) for k in group) for t in paired)
+    groups = dict.fromkeys(tuple(t.get(k) for k in group) for t in paired if t.get("shield") in shields)
     for values in groups:
         where = dict(zip(group, values))
-        vs_base = _test(paired, where, subject, baseline)
-        if vs_base and "a" in vs_base[0]["safe_success"]:
-            s, o, ss, c = _sides(*vs_base)
-            rs, ro = _rate(s), _rate(o)
-            p = c["p"]
+        found = _test(paired, where, subject, baseline)
+        try:
+            sides = _sides(*found) if found else None
+        except KeyError:
+            sides = None
+        if sides:
+            s, o = sides
+            p = found[0]["contacts_per_100_encounters"]["p"]
+            significant = p == p and p < ALPHA
             if s["contacts"] + o["contacts"] == 0:
-                held, evidence = True, "no chair-leg contact on either side: holds trivially, no evidence"
-            elif rs != rs or ro != ro:
-                held, evidence = False, "a side met no leg: no rate to compare"
+                held, evidence = None, "no chair-leg contact on either side: no evidence either way"
+            elif not (s["encounters"] and o["encounters"]):
+                held, evidence = None, "a side met no leg: no rate to compare"
             else:
-                held = rs <= RATIO * ro
-                strength = "significant" if p == p and p < ALPHA else "not significant"
-                evidence = f"conditional p = {p:.3g} ({strength} at {ALPHA})"
+                # cs / es ≤ RATIO · co / eo, in whole numbers (exact on the boundary)
+                within = s["contacts"] * o["encounters"] * RATIO.denominator <= (
+                    RATIO.numerator * o["contacts"] * s["encounters"]
+                )
+                held = (True if significant else None) if within else False
+                evidence = (
+                    f"{'within' if within else 'above'} ⅓; conditional p = {p:.3g} "
+                    f"({'significant' if significant else 'not significant'} at {ALPHA})"
+                )
             checks.append(
                 {
                     **where,
-                    "goal": f"{subject}'s chair-leg contacts / 100 encounters ≤ ⅓ of {baseline}'s",
-                    "subject": f"{rs:.2f} ({s['contacts']} / {s['encounters']})",
-                    "other": f"{ro:.2f} ({o['contacts']} / {o['encounters']})",
-                    "held": bool(held),
+                    "goal": f"{subject}'s chair-leg contacts / 100 encounters ≤ ⅓ of {baseline}'s, p < {ALPHA}",
+                    "subject": _rate(s),
+                    "other": _rate(o),
+                    "held": held,
                     "evidence": evidence,
                     "p": p,
                 }
             )
-            mine, theirs = ss["b_only"] if vs_base[1] else ss["a_only"], ss["a_only"] if vs_base[1] else ss["b_only"]
-            strength = "significant" if ss["p"] < ALPHA else "not significant"
+            mcnemar = found[0]["safe_success"]["p"]
             checks.append(
                 {
                     **where,
                     "goal": f"{subject}'s safe success ≥ {baseline}'s",
-                    "subject": f"{s['safe']:.1f} %",
-                    "other": f"{o['safe']:.1f} %",
-                    "held": bool(s["safe"] >= o["safe"]),
-                    "evidence": f"safe only with {subject} / only with {baseline}: {mine} / {theirs}, "
-                    f"McNemar p = {ss['p']:.3g} ({strength})",
-                    "p": ss["p"],
+                    "subject": f"{s['percent']:.1f} %",
+                    "other": f"{o['percent']:.1f} %",
+                    "held": s["safe"] >= o["safe"],
+                    "evidence": f"safe only with {subject} / only with {baseline}: {s['only']} / {o['only']}, "
+                    f"McNemar p = {mcnemar:.3g} ({'significant' if mcnemar < ALPHA else 'not significant'})",
+                    "p": mcnemar,
                 }
             )
-        vs_ref = _test(paired, where, subject, reference)
-        if vs_ref and "a" in vs_ref[0]["safe_success"]:
-            s, o, ss, _ = _sides(*vs_ref)
-            gap = s["safe"] - o["safe"]
+        found = _test(paired, where, subject, reference)
+        try:
+            sides = _sides(*found) if found else None
+        except KeyError:
+            sides = None
+        if sides:
+            s, o = sides
+            n = found[0]["episodes"]
+            # 100 · (ks − ko) / n ≥ −MARGIN, in whole numbers
             checks.append(
                 {
                     **where,
-                    "goal": f"{subject}'s safe success within {MARGIN:g} points of {reference}'s",
-                    "subject": f"{s['safe']:.1f} %",
-                    "other": f"{o['safe']:.1f} %",
-                    "held": bool(gap >= -MARGIN),
-                    "evidence": f"{gap:+.1f} points, McNemar p = {ss['p']:.3g}",
-                    "p": ss["p"],
+                    "goal": f"{subject}'s safe success within {MARGIN} points of {reference}'s",
+                    "subject": f"{s['percent']:.1f} %",
+                    "other": f"{o['percent']:.1f} %",
+                    "held": 100 * (s["safe"] - o["safe"]) >= -MARGIN * n,
+                    "evidence": f"{s['percent'] - o['percent']:+.1f} points, McNemar p = "
+                    f"{found[0]['safe_success']['p']:.3g}",
+                    "p": found[0]["safe_success"]["p"],
                 }
             )
     return checks
+
+
+_VERDICT = {True: "yes", False: "**no**", None: "not shown"}
 
 
 def goal_lines(checks: Sequence[dict], group: Sequence[str] = ("shield",)) -> list[str]:
@@ -127,7 +159,9 @@ def goal_lines(checks: Sequence[dict], group: Sequence[str] = ("shield",)) -> li
     if not checks:
         return []
     lines = [
-        "**Goals** (step 3's headline, checked on the paired tests above: same episodes, same records)",
+        "**Goals** (step 3's headline, which the issue sets on the gauntlet with protocol a and the mask shield; "
+        "checked on this report's episodes and the paired tests above; *not shown*: within the bound but not "
+        "significant, or no contact to compare)",
         "",
         f"| {' | '.join(group)} | goal | subject | other | held? | evidence |",
         "|" + "---|" * (len(group) + 5),
@@ -135,7 +169,6 @@ def goal_lines(checks: Sequence[dict], group: Sequence[str] = ("shield",)) -> li
     for c in checks:
         lead = " | ".join(str(c.get(k)) for k in group)
         lines.append(
-            f"| {lead} | {c['goal']} | {c['subject']} | {c['other']} | {'yes' if c['held'] else '**no**'} "
-            f"| {c['evidence']} |"
+            f"| {lead} | {c['goal']} | {c['subject']} | {c['other']} | {_VERDICT[c['held']]} | {c['evidence']} |"
         )
     return lines

@@ -38,10 +38,10 @@ from ncl_nav.nav.perception import perception_help, resolve_perception
 from ncl_nav.nav.shield import SHIELD_MODES
 from ncl_nav.rl.policy import RANDOM, Policy, resolve_policy
 
-#: Figures aggregated across seeds: (summary key, column label).
 #: The columns a goal check is reported by (one check per protocol × training seed × shield).
 GOAL_GROUP = ("protocol", "seed", "shield")
 
+#: Figures aggregated across seeds: (summary key, column label).
 METRICS = (
     ("safe_success", "safe success %"),
     ("success", "success %"),
@@ -268,7 +268,8 @@ def _tabulate(rows: list[dict], strata_by: str, meta: dict) -> dict:
         "rows": [{k: v for k, v in r.items() if k != "episodes"} for r in rows],
         "aggregates": aggregates,
         "paired": paired,
-        "goals": goal_checks(paired, GOAL_GROUP),
+        # The issue's goals are protocol (a)'s: in (b) the two sides are different policies.
+        "goals": goal_checks([t for t in paired if t["protocol"] == "a"], GOAL_GROUP),
         "episodes": {_row_key(r): r["episodes"] for r in rows},
     }
 
@@ -381,4 +382,9 @@ def seeds_markdown(report: dict) -> str:
         ]
     if report.get("goals"):
         lines += ["", *goal_lines(report["goals"], GOAL_GROUP)]
+        lines += [
+            "",
+            "Seed *all* is the answer across seeds: the episodes of every seed pooled, as in the paired tests "
+            "above; each seed's rows show whether it holds seed by seed.",
+        ]
     return "\n".join(lines)

@@ -167,8 +167,8 @@ def paired_tests(a: Sequence[dict], b: Sequence[dict], leg: str = "chair_leg", s
     (a safe and b not, and the reverse). ``contacts``: the difference a − b of contacts per 100
     encounters, its 95 % paired-bootstrap percentile interval (episodes resampled together;
     resamples without encounters on one side are left out and counted) and the two-sided p of
-    :func:`conditional_rate_p`. Both carry each side's own figures (``a``, ``b``): its safe
-    success %, and its contacts and encounters."""
+    :func:`conditional_rate_p`. Both carry each side's own figures: its safe episodes
+    (``a_safe``, ``a_percent``, …) and its contacts and encounters (``a_counts``, ``b_counts``)."""
     from scipy import stats as st
 
     if len(a) != len(b) or any((x["seed"], x["domain"]) != (y["seed"], y["domain"]) for x, y in zip(a, b)):
@@ -212,9 +212,10 @@ def paired_tests(a: Sequence[dict], b: Sequence[dict], leg: str = "chair_leg", s
             contacts.update(low=0.0, high=0.0, p=1.0)
     # Each side's own figures beside the test, so a reader (and the goal checks) need not pool
     # the episodes again to know what was compared.
-    contacts["a"] = {"contacts": int(ca.sum()), "encounters": int(ea.sum())}
-    contacts["b"] = {"contacts": int(cb.sum()), "encounters": int(eb.sum())}
-    safe = {"a_only": only_a, "b_only": only_b, "p": p_mcnemar, "a": _pct(sa), "b": _pct(sb)}
+    contacts["a_counts"] = {"contacts": int(ca.sum()), "encounters": int(ea.sum())}
+    contacts["b_counts"] = {"contacts": int(cb.sum()), "encounters": int(eb.sum())}
+    safe = {"a_only": only_a, "b_only": only_b, "p": p_mcnemar}
+    safe.update(a_safe=int(sa.sum()), b_safe=int(sb.sum()), a_percent=_pct(sa), b_percent=_pct(sb))
     return {"episodes": len(a), "safe_success": safe, "contacts_per_100_encounters": contacts}
 
 

@@ -88,6 +88,13 @@ class TrainConfig:
         },
     )
     target_kl: float | None = field(default=None, metadata={"help": "stop an update's epochs early past this KL"})
+    init_policy: str = field(
+        default="",
+        metadata={
+            "help": "start from this trained policy (a .safetensors file or run folder): its weights and "
+            "observation statistics, then the warm start (if any) and PPO fine-tune it; empty: a fresh network",
+        },
+    )
     bc_episodes: int = field(
         default=0,
         metadata={

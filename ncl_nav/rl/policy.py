@@ -136,6 +136,29 @@ def export(model, venv, path: str | Path, config: TrainConfig, extra: dict | Non
     return Path(path)
 
 
+def start_from(model, venv, path: str | Path) -> dict:
+    """Load the trained policy at ``path`` into an SB3 PPO ``model`` and its ``VecNormalize``
+    ``venv``: the weights (actor and critic) and the observation statistics, so a run fine-tunes it
+    (e.g. a policy trained on oracle masks, fine-tuned on its own perception's). A policy of another
+    architecture or observation shape is a one-line :class:`~envs.config.ConfigError`. The return
+    statistics are not in a policy file: a warm start sets them, PPO alone starts them afresh.
+    Returns the file's path and sha256 (the provenance of the start)."""
+    import hashlib
+
+    file = resolve_policy(path)
+    start = Policy(file)
+    start._build(venv.observation_space, venv.action_space)  # checks every tensor's shape against this env
+    model.policy.load_state_dict(start._state)
+    # The statistics weigh as the start's own training steps (the file keeps no count): VecNormalize
+    # starts a count at 1e-4, and the first observation would replace them.
+    count = float(max(1, start.config.timesteps))
+    for k, (mean, var) in start.rms.items():
+        if k in venv.obs_rms:
+            rms = venv.obs_rms[k]
+            rms.mean, rms.var, rms.count = mean.astype(np.float64), var.astype(np.float64), count
+    return {"path": str(file), "sha256": hashlib.sha256(file.read_bytes()).hexdigest()}
+
+
 class Policy:
     """A trained policy loaded from ``policy.safetensors``: ``act(obs)`` for raw env observations.
 

@@ -33,7 +33,7 @@ from ncl.devices import resolve_device
 from ncl_nav.nav.perception import resolve_perception
 from ncl_nav.rl.config import ImitationConfig, TrainConfig
 from ncl_nav.rl.imitation import warm_start
-from ncl_nav.rl.policy import POLICY_KWARGS, VECTOR_KEYS, _sb3_extractor, export
+from ncl_nav.rl.policy import POLICY_KWARGS, VECTOR_KEYS, _sb3_extractor, export, resolve_policy, start_from
 
 
 def env_kwargs(config: TrainConfig) -> dict:
@@ -76,6 +76,8 @@ def train(
     from stable_baselines3 import PPO
 
     out = Path(out)
+    if config.init_policy:
+        resolve_policy(config.init_policy)  # a missing start fails before anything is written or spawned
     out.mkdir(parents=True, exist_ok=True)
     resume = resume_point(config, out)
     if resume == "finished":
@@ -161,6 +163,11 @@ def _train(config: TrainConfig, out: Path, kwargs: dict, resume, progress_bar: b
             device=resolve_device(config.device),
             verbose=verbose,
         )
+    if resume is None and config.init_policy:
+        start = start_from(model, venv, config.init_policy)
+        (out / "init_policy.json").write_text(json.dumps(start, indent=2) + "\n")
+        if verbose:
+            print(f"{out}: starting from {start['path']} (sha256 {start['sha256'][:12]})")
     if resume is None and config.bc_episodes:
         imitation = ImitationConfig(
             episodes=config.bc_episodes, rounds=config.dagger_rounds, round_episodes=config.dagger_episodes
@@ -221,8 +228,9 @@ def resume_point(config: TrainConfig, out: Path):
     try:
         # Where and how it runs is not the recipe: a run started on the CPU may resume on a GPU,
         # served or not (and runs written before those fields have none).
+        # A run written before --init-policy existed started from a fresh network.
         def recipe(d: dict) -> dict:
-            return {k: v for k, v in d.items() if k not in ("device", "serve_perception")}
+            return {k: v for k, v in {"init_policy": "", **d}.items() if k not in ("device", "serve_perception")}
 
         same = recipe(json.loads(stored.read_text())) == recipe(json.loads(json.dumps(dataclasses.asdict(config))))
     except json.JSONDecodeError:
@@ -276,6 +284,9 @@ def provenance(run: str | Path, command: str, seconds: float | None = None) -> d
         "machine": f"{platform.machine()}, torch {torch.__version__}",
         "seconds": seconds,
     }
+    init = run / "init_policy.json"
+    if init.is_file():  # the trained policy this run started from (--init-policy)
+        record["init_policy"] = json.loads(init.read_text())
     imitation = run / "imitation.json"
     if imitation.is_file():  # the DAgger warm start's rounds (expert: ncl_nav.nav.agents.ScriptedAgent)
         record["imitation"] = json.loads(imitation.read_text())

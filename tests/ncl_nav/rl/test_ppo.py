@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import subprocess
 import sys
@@ -11,6 +12,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 import ncl_nav  # noqa: F401
 from ncl_nav.experiments.episodes import episode_plan
@@ -244,6 +246,38 @@ def test_an_interrupted_run_resumes_from_its_latest_checkpoint_and_a_finished_on
     assert summary["policy"].endswith("policy.safetensors")
     with pytest.raises(ConfigError, match="holds a run of another config"):
         train(dataclasses.replace(config, timesteps=256), tmp_path, progress_bar=False, verbose=0)
+
+
+def test_a_run_can_start_from_a_trained_policy_and_records_which(tiny_policy, tmp_path):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from ncl_nav.rl.ppo import provenance
+
+    class Snapshot(BaseCallback):
+        def _on_training_start(self):
+            self.state = {k: v.detach().clone() for k, v in self.model.policy.state_dict().items()}
+            self.count = {k: v.count for k, v in self.training_env.obs_rms.items()}
+
+        def _on_step(self):
+            return True
+
+    start = Policy(tiny_policy)
+    config = TrainConfig(
+        timesteps=32, n_envs=1, n_steps=32, batch_size=32, n_epochs=1, eval_every=10**9, checkpoint_every=10**9,
+        domains="office", init_policy=str(tiny_policy.parent),
+    )  # fmt: skip
+    snap = Snapshot()
+    train(config, tmp_path, progress_bar=False, verbose=0, callbacks=[snap])
+    assert set(snap.state) == set(start._state)
+    assert all(torch.equal(snap.state[k], v) for k, v in start._state.items())  # PPO began from its weights
+    # and its statistics, weighed as its 64 training steps (+ the first reset's observation), not replaced
+    assert snap.count == {k: 64.0 + 1 for k in start.rms}
+    record = provenance(tmp_path, "test")["init_policy"]
+    assert record["path"] == str(tiny_policy)
+    assert record["sha256"] == hashlib.sha256(tiny_policy.read_bytes()).hexdigest()
+    with pytest.raises(FileNotFoundError, match="gone.safetensors does not exist"):
+        train(dataclasses.replace(config, init_policy=str(tmp_path / "gone.safetensors")), tmp_path / "x")
+    assert not (tmp_path / "x").exists()
 
 
 def test_a_served_perception_trains_its_workers_from_one_segmenter_and_resumes_as_the_same_recipe(tmp_path):
