@@ -92,7 +92,8 @@ class TrainConfig:
         default="",
         metadata={
             "help": "start from this trained policy (a .safetensors file or run folder): its weights and "
-            "observation statistics, then the warm start (if any) and PPO fine-tune it; empty: a fresh network",
+            "observation statistics, which the warm start (if any) keeps while it and PPO fine-tune the "
+            "weights; empty: a fresh network",
         },
     )
     bc_episodes: int = field(

@@ -167,10 +167,21 @@ def fit(
 
 
 def warm_start(
-    model, venv, env_kwargs: dict, config: ImitationConfig, seed: int, workers: int = 2, log=print
+    model,
+    venv,
+    env_kwargs: dict,
+    config: ImitationConfig,
+    seed: int,
+    workers: int = 2,
+    log=print,
+    obs_stats: dict | None = None,
 ) -> list[dict]:
     """DAgger into ``model.policy``; sets ``venv``'s observation and return statistics.
-    Returns one record per round (samples, expert/student success, losses)."""
+    Returns one record per round (samples, expert/student success, losses).
+
+    ``obs_stats`` ({key: (mean, var)}): observation statistics to keep instead of the expert
+    data's, for a policy that starts from a trained one (``--init-policy``): its weights were
+    fitted to those, and the rounds fine-tune it. The return statistics are always the data's."""
     if config.episodes < 1:
         raise ValueError(f"the warm start needs expert episodes, got episodes = {config.episodes}")
     # Seeds of their own: the warm start never drives the episodes PPO or evaluation will.
@@ -178,6 +189,8 @@ def warm_start(
     data = collect(env_kwargs, seeds, max_steps=config.max_steps, workers=workers)
     history = []
     rms, ret_var = statistics(data, model.gamma)
+    if obs_stats is not None:
+        rms = {k: obs_stats.get(k, v) for k, v in rms.items()}
     for r in range(config.rounds + 1):
         if r:
             start = seeds[-1] + 1 + (r - 1) * config.round_episodes

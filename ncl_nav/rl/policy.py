@@ -142,7 +142,7 @@ def start_from(model, venv, path: str | Path) -> dict:
     (e.g. a policy trained on oracle masks, fine-tuned on its own perception's). A policy of another
     architecture or observation shape is a one-line :class:`~envs.config.ConfigError`. The return
     statistics are not in a policy file: a warm start sets them, PPO alone starts them afresh.
-    Returns the file's path and sha256 (the provenance of the start)."""
+    Returns the file's path, sha256 and how it was trained (the provenance of the start)."""
     import hashlib
 
     file = resolve_policy(path)
@@ -156,7 +156,8 @@ def start_from(model, venv, path: str | Path) -> dict:
         if k in venv.obs_rms:
             rms = venv.obs_rms[k]
             rms.mean, rms.var, rms.count = mean.astype(np.float64), var.astype(np.float64), count
-    return {"path": str(file), "sha256": hashlib.sha256(file.read_bytes()).hexdigest()}
+    trained = {k: getattr(start.config, k) for k in ("perception", "domains", "sensors", "env_config", "seed")}
+    return {"path": str(file), "sha256": hashlib.sha256(file.read_bytes()).hexdigest(), "trained": trained}
 
 
 class Policy:

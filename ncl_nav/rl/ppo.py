@@ -28,12 +28,13 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from envs.config import ConfigError
 from envs.domains import resolve_domains
 from ncl.devices import resolve_device
 from ncl_nav.nav.perception import resolve_perception
 from ncl_nav.rl.config import ImitationConfig, TrainConfig
 from ncl_nav.rl.imitation import warm_start
-from ncl_nav.rl.policy import POLICY_KWARGS, VECTOR_KEYS, _sb3_extractor, export, resolve_policy, start_from
+from ncl_nav.rl.policy import POLICY_KWARGS, RANDOM, VECTOR_KEYS, _sb3_extractor, export, resolve_policy, start_from
 
 
 def env_kwargs(config: TrainConfig) -> dict:
@@ -76,10 +77,12 @@ def train(
     from stable_baselines3 import PPO
 
     out = Path(out)
-    if config.init_policy:
+    resume = resume_point(config, out)
+    if resume is None and config.init_policy:
+        if config.init_policy == RANDOM:
+            raise ConfigError("--init-policy random: the random adversary has no weights to start from")
         resolve_policy(config.init_policy)  # a missing start fails before anything is written or spawned
     out.mkdir(parents=True, exist_ok=True)
-    resume = resume_point(config, out)
     if resume == "finished":
         if verbose:
             print(f"{out}: already trained (policy.safetensors of this config); nothing to do")
@@ -163,8 +166,12 @@ def _train(config: TrainConfig, out: Path, kwargs: dict, resume, progress_bar: b
             device=resolve_device(config.device),
             verbose=verbose,
         )
+    start_stats = None
+    if resume is None:
+        (out / "init_policy.json").unlink(missing_ok=True)  # an earlier attempt's start is not this run's
     if resume is None and config.init_policy:
         start = start_from(model, venv, config.init_policy)
+        start_stats = {k: (rms.mean.copy(), rms.var.copy()) for k, rms in venv.obs_rms.items()}
         (out / "init_policy.json").write_text(json.dumps(start, indent=2) + "\n")
         if verbose:
             print(f"{out}: starting from {start['path']} (sha256 {start['sha256'][:12]})")
@@ -180,6 +187,7 @@ def _train(config: TrainConfig, out: Path, kwargs: dict, resume, progress_bar: b
             config.seed,
             workers=config.n_envs,
             log=print if verbose else lambda *_: None,
+            obs_stats=start_stats,
         )
         (out / "imitation.json").write_text(json.dumps(history, indent=2) + "\n")
         (out / "checkpoints").mkdir(exist_ok=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -257,6 +258,7 @@ def test_a_run_can_start_from_a_trained_policy_and_records_which(tiny_policy, tm
         def _on_training_start(self):
             self.state = {k: v.detach().clone() for k, v in self.model.policy.state_dict().items()}
             self.count = {k: v.count for k, v in self.training_env.obs_rms.items()}
+            self.rms = {k: (v.mean.copy(), v.var.copy()) for k, v in self.training_env.obs_rms.items()}
 
         def _on_step(self):
             return True
@@ -272,12 +274,31 @@ def test_a_run_can_start_from_a_trained_policy_and_records_which(tiny_policy, tm
     assert all(torch.equal(snap.state[k], v) for k, v in start._state.items())  # PPO began from its weights
     # and its statistics, weighed as its 64 training steps (+ the first reset's observation), not replaced
     assert snap.count == {k: 64.0 + 1 for k in start.rms}
+    for k, (mean, var) in start.rms.items():  # moved by that one observation only
+        assert np.allclose(snap.rms[k][0], mean, atol=0.1 * (np.abs(mean) + np.sqrt(var)).max())
+    # With a warm start the rounds fit the loaded weights and keep the loaded statistics exactly
+    # (its VecNormalize is saved as the warm start ends, before PPO's first observation moves them).
+    warm = dataclasses.replace(config, bc_episodes=1, dagger_rounds=0)
+    train(warm, tmp_path / "warm", progress_bar=False, verbose=0)
+    with open(tmp_path / "warm" / "checkpoints" / "warm_start_vecnormalize.pkl", "rb") as f:
+        kept = pickle.load(f).obs_rms
+    for k, (mean, var) in start.rms.items():
+        assert np.array_equal(kept[k].mean, mean) and np.array_equal(kept[k].var, var)
     record = provenance(tmp_path, "test")["init_policy"]
-    assert record["path"] == str(tiny_policy)
+    assert record["path"] == str(tiny_policy) and record["trained"]["domains"] == "office"
     assert record["sha256"] == hashlib.sha256(tiny_policy.read_bytes()).hexdigest()
     with pytest.raises(FileNotFoundError, match="gone.safetensors does not exist"):
         train(dataclasses.replace(config, init_policy=str(tmp_path / "gone.safetensors")), tmp_path / "x")
     assert not (tmp_path / "x").exists()
+    from envs.config import ConfigError
+
+    with pytest.raises(ConfigError, match="random adversary has no weights"):
+        train(dataclasses.replace(config, init_policy="random"), tmp_path / "x")
+    # The same folder trained again from a fresh network forgets the start.
+    (tmp_path / "policy.safetensors").unlink()
+    (tmp_path / "config.json").unlink()
+    train(dataclasses.replace(config, init_policy=""), tmp_path, progress_bar=False, verbose=0)
+    assert "init_policy" not in provenance(tmp_path, "test")
 
 
 def test_a_served_perception_trains_its_workers_from_one_segmenter_and_resumes_as_the_same_recipe(tmp_path):
