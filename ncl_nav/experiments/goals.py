@@ -27,35 +27,25 @@ ALPHA = 0.05
 GOAL_SHIELDS = ("mask",)
 
 
-def _test(paired: Sequence[dict], where: dict, a: str, b: str) -> tuple[dict, bool] | None:
-    """The paired test of ``a`` against ``b`` among the records matching ``where``, and whether it
-    was run the other way round (b against a)."""
+def _test(paired: Sequence[dict], where: dict, a: str, b: str) -> tuple[dict, dict, dict] | None:
+    """The paired test of ``a`` against ``b`` (in either order) among the records matching
+    ``where``, with ``a``'s and ``b``'s figures: (test, a's side, b's side). None without one, or
+    for a record made before the tests carried each side's figures."""
     for t in paired:
-        if any(t.get(k) != v for k, v in where.items()):
+        if any(t.get(k) != v for k, v in where.items()) or {t["a"], t["b"]} != {a, b}:
             continue
-        if (t["a"], t["b"]) == (a, b):
-            return t, False
-        if (t["a"], t["b"]) == (b, a):
-            return t, True
+        ss, c = t["safe_success"], t["contacts_per_100_encounters"]
+        if "a_safe" not in ss or "a_counts" not in c:
+            return None
+        one, two = ("a", "b") if t["a"] == a else ("b", "a")
+        return t, _side(ss, c, one), _side(ss, c, two)
     return None
 
 
-def _sides(t: dict, flipped: bool) -> tuple[dict, dict]:
-    """(subject, other): each side's safe episodes, safe %, discordant count, contacts, encounters."""
-    ss, c = t["safe_success"], t["contacts_per_100_encounters"]
-    if "a_safe" not in ss or "a_counts" not in c:
-        raise KeyError("a paired test made before the tests carried each side's figures")
-    one, two = ("b", "a") if flipped else ("a", "b")
-
-    def side(x):
-        return {
-            "safe": ss[f"{x}_safe"],
-            "percent": ss[f"{x}_percent"],
-            "only": ss[f"{x}_only"],
-            **c[f"{x}_counts"],
-        }
-
-    return side(one), side(two)
+def _side(ss: dict, c: dict, x: str) -> dict:
+    """One side (``x``: ``a`` or ``b``) of a paired test: safe episodes and %, discordant episodes,
+    chair-leg contacts and encounters."""
+    return {"safe": ss[f"{x}_safe"], "percent": ss[f"{x}_percent"], "only": ss[f"{x}_only"], **c[f"{x}_counts"]}
 
 
 def _rate(side: dict) -> str:
@@ -81,13 +71,9 @@ def goal_checks(
     for values in groups:
         where = dict(zip(group, values))
         found = _test(paired, where, subject, baseline)
-        try:
-            sides = _sides(*found) if found else None
-        except KeyError:
-            sides = None
-        if sides:
-            s, o = sides
-            p = found[0]["contacts_per_100_encounters"]["p"]
+        if found:
+            test, s, o = found
+            p = test["contacts_per_100_encounters"]["p"]
             significant = p == p and p < ALPHA
             if s["contacts"] + o["contacts"] == 0:
                 held, evidence = None, "no chair-leg contact on either side: no evidence either way"
@@ -114,7 +100,7 @@ def goal_checks(
                     "p": p,
                 }
             )
-            mcnemar = found[0]["safe_success"]["p"]
+            mcnemar = test["safe_success"]["p"]
             checks.append(
                 {
                     **where,
@@ -128,13 +114,9 @@ def goal_checks(
                 }
             )
         found = _test(paired, where, subject, reference)
-        try:
-            sides = _sides(*found) if found else None
-        except KeyError:
-            sides = None
-        if sides:
-            s, o = sides
-            n = found[0]["episodes"]
+        if found:
+            test, s, o = found
+            n = test["episodes"]
             # 100 · (ks − ko) / n ≥ −MARGIN, in whole numbers
             checks.append(
                 {
@@ -144,8 +126,8 @@ def goal_checks(
                     "other": f"{o['percent']:.1f} %",
                     "held": 100 * (s["safe"] - o["safe"]) >= -MARGIN * n,
                     "evidence": f"{s['percent'] - o['percent']:+.1f} points, McNemar p = "
-                    f"{found[0]['safe_success']['p']:.3g}",
-                    "p": found[0]["safe_success"]["p"],
+                    f"{test['safe_success']['p']:.3g}",
+                    "p": test["safe_success"]["p"],
                 }
             )
     return checks
