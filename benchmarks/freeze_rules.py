@@ -109,7 +109,8 @@ def main() -> None:
         sensors=pol.config.sensors,
         max_episode_steps=report["max_steps"],
     )
-    recs = run_episodes(env, lambda o: pol.act(o, env.observation_space, env.action_space), [plan[i] for i in frozen])
+    act = lambda o: pol.act(o, env.observation_space, env.action_space)  # noqa: E731
+    recs = run_episodes(env, act, [plan[i] for i in frozen], begin=pol.reset)
     env.close()
     out = {
         "variant": args.variant,

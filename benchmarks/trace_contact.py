@@ -13,11 +13,11 @@ a picture of the costmap around the contact with the touched body's outline and 
         --index 45 --shield seen_over=0.0   # a ShieldConfig field changed, to compare
 
 ``--index`` is the episode's position in the benchmark's plan (its record's ``seed`` with the
-default first seed 0). Episodes are replayed one at a time in a fresh env. The replay often
-matches the benchmark's record step for step, but not always: gauntlet lab 6 under version 13
-reaches the goal at step 129 here and at 133 in the suite run, lobby 129 under version 12 touches
-at step 256 here and 197 there. Read a trace for how a contact of this kind happens, and check
-its step against the record.
+default first seed 0). Episodes are replayed one at a time in a fresh env. Since results version
+14 that is the benchmark's episode step for step: a suite's episode starts in a new simulator and
+the random policy draws from the episode's seed. Records of earlier versions part from their
+replays (gauntlet lab 6 under version 13 reaches the goal at step 129 here and 133 in the suite
+run: it followed lab 5 in the same building).
 """
 
 from __future__ import annotations
@@ -110,6 +110,7 @@ def _run(args, shield, watch: _CellLog | None):
 
     pol = load_policy(args.policy, args.seed)
     s, options, domains = _episode(args)
+    pol.reset(s)  # as the benchmark does before each episode
     env = gym.make(
         "NCLIndoorNav-v0",
         config=pol.config.env_config,

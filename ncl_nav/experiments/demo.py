@@ -114,7 +114,9 @@ def _drive(job: tuple) -> list[dict]:
         writer.clear()
 
     try:
-        return run_episodes(env, lambda o: pol.act(o, env.observation_space, env.action_space), plan, close, film)
+        return run_episodes(
+            env, lambda o: pol.act(o, env.observation_space, env.action_space), plan, close, film, begin=pol.reset
+        )
     finally:
         close(None)
         env.close()

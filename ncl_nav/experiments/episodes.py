@@ -123,10 +123,12 @@ def run_episodes(
     plan: Sequence[tuple[int, Domain | str | dict]],
     progress: Callable[[dict], None] | None = None,
     on_step: Callable[[int], None] | None = None,
+    begin: Callable[[int], None] | None = None,
 ) -> list[dict]:
     """Drive ``act`` (raw observation → action) through the planned episodes of one env;
-    ``on_step(episode_index)`` runs after every step (e.g. to grab ``env.render()``);
-    ``progress(record)`` after every episode."""
+    ``begin(seed)`` runs before each episode's reset (a policy's ``reset``: one with state of
+    its own starts the episode from its seed); ``on_step(episode_index)`` after every step
+    (e.g. to grab ``env.render()``); ``progress(record)`` after every episode."""
     records = []
     dt = None
     for index, (s, item) in enumerate(plan):
@@ -134,6 +136,8 @@ def run_episodes(
         options = {"episode": {k: item[k] for k in ("domain", "building", "start", "yaw", "goal")}} if fixed else {}
         if not fixed:
             options["domain"] = item
+        if begin:
+            begin(s)
         obs, info = env.reset(seed=s, options=options)
         base = env.unwrapped
         dt = dt or 1.0 / base.world.control_hz

@@ -121,7 +121,7 @@ def evaluate_policy(
     try:
         obs_space, act_space = env.observation_space, env.action_space
         records = run_episodes(
-            env, lambda o: pol.act(o, obs_space, act_space), plan, progress=bar.record if bar else None
+            env, lambda o: pol.act(o, obs_space, act_space), plan, progress=bar.record if bar else None, begin=pol.reset
         )
     finally:
         env.close()
@@ -206,7 +206,10 @@ def evaluate(config: EvaluateConfig) -> dict:
 # not count toward being stuck, the blind crawl has a budget, a slowed command is checked again.
 # 13: the sweep carries the robot's sideways slide, the slow zone looks 0.5 s along the sweep, and
 # boxes seen over are marked up to 0.3 m beyond their lower edge (seen_over, off before).
-RESULTS_VERSION = 13
+# 14: a seeded fixed episode (a suite's) starts in a new simulator, not after the episode before it
+# in the same building, and the random policy draws each episode's actions from its seed: an
+# episode is the same wherever it falls in a plan (only suites and the random policy change).
+RESULTS_VERSION = 14
 
 
 def policy_identity(spec: str | Path | None) -> str:

@@ -115,7 +115,10 @@ class NCLIndoorNavEnv(gym.Env):
     ``shield_horizon``, ``shield_margin``). A bad value is an ``envs.config.ConfigError``.
     ``reset(options={"domain": d})`` switches the domain for the next episode: ``d`` is a domain
     name (looked up among the env's own ``domains`` first, then the built-ins), a domain file
-    path or a ``Domain``.
+    path or a ``Domain``. ``reset(seed=s, options={"episode": {...}})`` runs a suite's fixed
+    episode; a seeded reset always starts in a new simulator (of the same drawn building, if the
+    env is in it), so an episode is a function of its seed and options alone, not of the episodes
+    before it.
 
     ## Version History
     - v0: initial version.
@@ -154,7 +157,7 @@ class NCLIndoorNavEnv(gym.Env):
         c = self.config
         self._ended = "after a reset() that failed"
         if episode is not None:  # a fixed episode: its building, start, heading and goal
-            self._new_world(episode["domain"], episode["building"])
+            self._new_world(episode["domain"], episode["building"], fresh=seed is not None)
             self._episodes_here += 1
             self.task = self.floor.task(episode["start"], episode["goal"], c.success_radius, c.waypoint_lookahead)
             yaw = episode["yaw"]
@@ -262,31 +265,41 @@ class NCLIndoorNavEnv(gym.Env):
             )
         return found[0]
 
-    def _new_world(self, domain: Domain, building: int | None = None) -> None:
-        """Enter a new building of ``domain`` (seed ``building``, else drawn); a fixed episode in
-        the building the env is in keeps it."""
+    def _new_world(self, domain: Domain, building: int | None = None, fresh: bool = False) -> None:
+        """Enter a new building of ``domain`` (seed ``building``, else drawn). A fixed episode in
+        the building the env is in keeps its drawn layout, and keeps the simulator too unless
+        ``fresh``: a seeded reset wants a new one (see :meth:`reset`)."""
         c = self.config
         seed = int(self.np_random.integers(2**31)) if building is None else int(building)
-        if (
-            building is not None
-            and self.world is not None
-            and (self.domain, self.world.building.seed) == (domain, seed)
-        ):
+        world = self.world
+        here = building is not None and world is not None and (self.domain, world.building.seed) == (domain, seed)
+        if here and not fresh:
             return
-        if self.world is not None:
-            self.world.close()
-        self.world = World(
-            generate_building(domain, seed), camera=c.camera, lidar=c.lidar, robot=c.robot, renderer=c.renderer
-        )
+        drawn = world.building if here else generate_building(domain, seed)
+        if world is not None:
+            world.close()
+        # A new PyBullet client, not the old one with the robot teleported back: the solver keeps
+        # state that resetting the bodies does not clear (contact caches, sleeping bodies; setting
+        # deterministicOverlappingPairs was not enough), and an episode that followed another in
+        # the same building parted from itself run alone (gauntlet lab 6: 133 steps against 129).
+        self.world = World(drawn, camera=c.camera, lidar=c.lidar, robot=c.robot, renderer=c.renderer)
+        if here:  # the same layout: the same floor, no new domain to adapt to
+            self._set_mount()
+            return
         self.domain = domain
         self.adapter.enter(domain)
         self.floor = Floor.of(self.world)
+        self._set_mount()
+        self._episodes_here = 0
+
+    def _set_mount(self) -> None:
+        """Tell the shield where the lidar is mounted on this world's robot."""
+        c = self.config
         mount = np.asarray(c.lidar.mount_xy, float)
         if c.lidar_calibration == "calibrated":  # the robot knows its lidar's true mount
             self.shield.set_mount(self.world.lidar.yaw_offset, mount + self.world.lidar.offset_xy)
         else:
             self.shield.set_mount(0.0, mount)
-        self._episodes_here = 0
 
     @staticmethod
     def _check_action(action) -> np.ndarray:

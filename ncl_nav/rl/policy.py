@@ -245,6 +245,10 @@ class Policy:
         """The observation as the policy saw it in training (VecNormalize's statistics)."""
         return normalise(obs, self.rms, self.clip, self.eps)
 
+    def reset(self, seed: int) -> None:
+        """A new episode (``seed``: its reset seed). Nothing to forget: the policy acts on the
+        observation alone."""
+
     def act(
         self, obs: dict, observation_space: spaces.Dict, action_space: spaces.Box, deterministic: bool = True
     ) -> np.ndarray:
@@ -268,6 +272,10 @@ def _number(meta: dict, key: str, path: Path) -> float:
     return value
 
 
+#: Mixed into the random policy's per-episode seed (``RandomPolicy.reset``): "RAND".
+_RANDOM_STREAM = 0x52414E44
+
+
 class RandomPolicy:
     """Random actions held for ``hold`` steps each: the shield-soundness adversary.
 
@@ -282,6 +290,13 @@ class RandomPolicy:
         self.path, self.hold = Path(RANDOM), hold
         self.config = Policy(SHIPPED_POLICY).config
         self.rng = np.random.default_rng(seed)
+        self._action, self._left = None, 0
+
+    def reset(self, seed: int) -> None:
+        """A new episode: its draws come from its reset ``seed`` alone, so an episode is the same
+        wherever it falls in a benchmark's plan (and a replay of it is the same episode). The
+        constant keeps the draws apart from the env's own generator, which the same seed seeds."""
+        self.rng = np.random.default_rng([seed, _RANDOM_STREAM])
         self._action, self._left = None, 0
 
     def act(self, obs: dict, observation_space: spaces.Dict, action_space: spaces.Box, **_) -> np.ndarray:

@@ -55,6 +55,28 @@ def test_the_random_policy_holds_each_draw_and_stays_in_bounds():
         RandomPolicy(hold=0)
 
 
+def test_a_random_policy_episode_is_the_same_wherever_it_falls_in_the_plan():
+    """``begin`` reseeds the policy from the episode's seed: episode 1 of a plan is the episode a
+    replay of it alone drives (under results version 13 its draws went on from episode 0's)."""
+    plan = episode_plan(["office"], 2, 0)
+    records = []
+    for part in (plan, plan[1:]):
+        env, pol = _env("mask", 40), RandomPolicy(seed=0, hold=5)
+        try:
+            act = lambda o, pol=pol, space=env.action_space: pol.act(o, None, space)  # noqa: E731
+            records.append(run_episodes(env, act, part, begin=pol.reset)[-1])
+        finally:
+            env.close()
+    whole, alone = records
+    assert whole["seed"] == alone["seed"] == plan[1][0]
+    assert (whole["steps"], whole["path_length"], whole["interventions"]) == (
+        alone["steps"],
+        alone["path_length"],
+        alone["interventions"],
+    )
+    assert whole["path_length"] > 0.1  # it drove somewhere
+
+
 def test_the_safety_benchmark_takes_the_random_policy(tmp_path):
     from ncl_nav.experiments import safety
     from ncl_nav.experiments.execution import ExecutionConfig

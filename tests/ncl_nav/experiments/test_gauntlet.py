@@ -92,8 +92,10 @@ def test_a_suite_episode_resets_the_env_to_its_building_start_heading_and_goal()
     assert math.hypot(s.x - ep["start"][0], s.y - ep["start"][1]) < 0.05 and abs(s.yaw - ep["yaw"]) < 0.05
     assert np.allclose(base.task.goal, ep["goal"])
     world = base.world
+    env.reset(options={"episode": {k: ep[k] for k in keys}})
+    assert base.world is world  # an unseeded reset keeps the simulator of the same building
     env.reset(seed=1, options={"episode": {k: ep[k] for k in keys}})
-    assert base.world is world  # the same building is kept
+    assert base.world is not world and base.world.building is world.building  # a seeded one: a new simulator
     with pytest.raises(ConfigError, match="keys domain, building"):
         env.reset(options={"episode": {"domain": "lab"}})
     with pytest.raises(ConfigError, match="exclude each other"):
@@ -158,3 +160,47 @@ def test_benchmark_on_a_suite_reports_tiers_and_resumes_from_finished_configurat
     assert third["provenance"]["episodes_from"]["seconds"] == pytest.approx(report["seconds"])
     with pytest.raises(SweepError, match="run again"):  # other settings are not served from the store
         safety.benchmark_safety(safety.SafetyConfig(**{**config.__dict__, "max_steps": 9}))
+
+
+def test_a_suite_episode_runs_the_same_after_another_in_its_building_as_alone():
+    """PyBullet keeps solver state that teleporting the robot back does not reset: under results
+    version 13 gauntlet lab 6 parted from itself at step 29 when one step of lab 5 (the same
+    building) came first, with this policy."""
+    import gymnasium as gym
+    import torch
+
+    import ncl_nav  # noqa: F401
+    from ncl_nav.experiments.episodes import suite_plan
+    from ncl_nav.rl.policy import load_policy
+
+    torch.set_num_threads(1)
+    pol = load_policy("benchmarks/policies/oracle-mask/seed0.safetensors")
+    plan = suite_plan(load_suite("gauntlet"), 0)
+    keys = ("domain", "building", "start", "yaw", "goal")
+    (s5, ep5), (s6, ep6) = plan[5], plan[6]
+    assert (ep5["domain"], ep5["building"]) == (ep6["domain"], ep6["building"]) == ("lab", 34)
+
+    def drive(env, seed, ep, steps):
+        obs, _ = env.reset(seed=seed, options={"episode": {k: ep[k] for k in keys}})
+        poses = []
+        for _ in range(steps):
+            obs, _, terminated, truncated, _ = env.step(pol.act(obs, env.observation_space, env.action_space))
+            st = env.unwrapped.world.robot.state()
+            poses.append((st.x, st.y, st.yaw, st.v, st.omega))
+            if terminated or truncated:
+                break
+        return np.array(poses)
+
+    def env():
+        c = pol.config
+        return gym.make("NCLIndoorNav-v0", config=c.env_config, sensors=c.sensors, shield="mask", domains="lab")
+
+    alone, after = env(), env()
+    try:
+        first = drive(alone, s6, ep6, 40)
+        drive(after, s5, ep5, 1)
+        second = drive(after, s6, ep6, 40)
+    finally:
+        alone.close()
+        after.close()
+    assert len(first) == 40 and np.array_equal(first, second)
