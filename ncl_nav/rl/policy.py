@@ -282,6 +282,8 @@ class RandomPolicy:
     A uniform draw every step jitters in place and meets nothing; held actions drive arcs and
     straight runs at full speed into whatever is there, as a bad policy would. ``config`` is the
     shipped policy's (env preset, sensors), so it runs in the same env as the trained policies.
+    ``seed`` seeds the draws until the first :meth:`reset`; the benchmark resets it before every
+    episode, so there each episode's draws come from that episode's seed alone.
     """
 
     def __init__(self, seed: int = 0, hold: int = 10):

@@ -69,11 +69,8 @@ def test_a_random_policy_episode_is_the_same_wherever_it_falls_in_the_plan():
             env.close()
     whole, alone = records
     assert whole["seed"] == alone["seed"] == plan[1][0]
-    assert (whole["steps"], whole["path_length"], whole["interventions"]) == (
-        alone["steps"],
-        alone["path_length"],
-        alone["interventions"],
-    )
+    keys = ("steps", "path_length", "interventions", "first_contact", "collision_classes")
+    assert [whole[k] for k in keys] == [alone[k] for k in keys]
     assert whole["path_length"] > 0.1  # it drove somewhere
 
 

@@ -96,6 +96,7 @@ def test_a_suite_episode_resets_the_env_to_its_building_start_heading_and_goal()
     assert base.world is world  # an unseeded reset keeps the simulator of the same building
     env.reset(seed=1, options={"episode": {k: ep[k] for k in keys}})
     assert base.world is not world and base.world.building is world.building  # a seeded one: a new simulator
+    assert world._closed  # and the old one is gone
     with pytest.raises(ConfigError, match="keys domain, building"):
         env.reset(options={"episode": {"domain": "lab"}})
     with pytest.raises(ConfigError, match="exclude each other"):
