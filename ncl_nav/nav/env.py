@@ -283,23 +283,17 @@ class NCLIndoorNavEnv(gym.Env):
         # deterministicOverlappingPairs was not enough), and an episode that followed another in
         # the same building parted from itself run alone (gauntlet lab 6: 133 steps against 129).
         self.world = World(drawn, camera=c.camera, lidar=c.lidar, robot=c.robot, renderer=c.renderer)
-        if here:  # the same layout: the same floor, no new domain to adapt to
-            self._set_mount()
-            return
-        self.domain = domain
-        self.adapter.enter(domain)
-        self.floor = Floor.of(self.world)
-        self._set_mount()
-        self._episodes_here = 0
-
-    def _set_mount(self) -> None:
-        """Tell the shield where the lidar is mounted on this world's robot."""
-        c = self.config
         mount = np.asarray(c.lidar.mount_xy, float)
         if c.lidar_calibration == "calibrated":  # the robot knows its lidar's true mount
             self.shield.set_mount(self.world.lidar.yaw_offset, mount + self.world.lidar.offset_xy)
         else:
             self.shield.set_mount(0.0, mount)
+        if here:  # the same layout: the same floor, no new domain to adapt to
+            return
+        self.domain = domain
+        self.adapter.enter(domain)
+        self.floor = Floor.of(self.world)
+        self._episodes_here = 0
 
     @staticmethod
     def _check_action(action) -> np.ndarray:
