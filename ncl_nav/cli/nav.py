@@ -1,5 +1,5 @@
-"""``ncl-nav env render``, ``train``, ``evaluate``, ``demo``, ``benchmark safety``, ``benchmark seeds`` and
-``benchmark gauntlet``."""
+"""``ncl-nav env render``, ``train``, ``policy export``, ``evaluate``, ``demo``, ``benchmark safety``,
+``benchmark seeds`` and ``benchmark gauntlet``."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from ncl_nav.experiments.render import RenderConfig, render_frame
 from ncl_nav.experiments.reports import line, markdown
 from ncl_nav.experiments.safety import EvaluateConfig, SafetyConfig, benchmark_safety, evaluate
 from ncl_nav.experiments.seeds import SeedsConfig, run_seeds, seeds_markdown
-from ncl_nav.experiments.training import TrainRun, train_run, train_seeds
+from ncl_nav.experiments.training import PolicyExportRun, TrainRun, export_policy, train_run, train_seeds
 
 
 def cmd_render(args: argparse.Namespace) -> None:
@@ -41,6 +41,11 @@ def cmd_train(args: argparse.Namespace) -> None:
             f"policy at {s['policy']}"
         ],
     )
+
+
+def cmd_export(args: argparse.Namespace) -> None:
+    s = export_policy(from_args(PolicyExportRun, args))
+    emit(args, s, [f"wrote {s['policy']} ({s['checkpoint']}: {s['ppo_timesteps']} PPO steps) and {s['provenance']}"])
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
@@ -126,6 +131,15 @@ def add_parsers(sub) -> None:
     )
     add_command(
         sub, "train", TrainRun, cmd_train, "train a PPO agent (Stable-Baselines3) with a perception in the loop"
+    )
+    policy = sub.add_parser("policy", help="trained policy files")
+    policy_sub = policy.add_subparsers(dest="action", required=True, metavar="ACTION")
+    add_command(
+        policy_sub,
+        "export",
+        PolicyExportRun,
+        cmd_export,
+        "a training run's warm start, checkpoint or final policy as a policy file (+ provenance)",
     )
     add_command(
         sub,

@@ -132,3 +132,36 @@ def train_seeds(run: TrainRun) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     (out / "seeds.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
     return report
+
+
+@dataclass(frozen=True, kw_only=True)
+class PolicyExportRun:
+    """``ncl-nav policy export``: one stage of a training run (its warm start, a checkpoint, or
+    the finished run) as a policy file, with its provenance beside it."""
+
+    run: str = field(metadata={"help": "run folder written by ncl-nav train (one seed's: <out>/seed<N>)"})
+    checkpoint: str = field(
+        default="final",
+        metadata={"help": "the stage: warm_start (the DAgger warm start), final, or a checkpoint's PPO steps (25000)"},
+    )
+    out: str = field(metadata={"help": "policy file to write (.safetensors; its provenance goes beside as .json)"})
+
+    def __post_init__(self):
+        if not self.out.endswith(".safetensors"):
+            raise ConfigError(f"out = {self.out!r}: a policy file ends in .safetensors")
+
+
+def export_policy(run: PolicyExportRun) -> dict:
+    """Export ``run.checkpoint`` of ``run.run`` (:func:`ncl_nav.rl.ppo.export_checkpoint`); returns
+    a summary."""
+    from ncl_nav.rl.ppo import export_checkpoint
+
+    record = export_checkpoint(run.run, run.checkpoint, run.out, command_line() or f"policy export {run}")
+    return {
+        "command": "policy export",
+        "run": run.run,
+        "checkpoint": run.checkpoint,
+        "ppo_timesteps": record["stage"]["ppo_timesteps"],
+        "policy": run.out,
+        "provenance": str(Path(run.out).with_suffix(".json")),
+    }

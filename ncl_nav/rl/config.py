@@ -55,7 +55,13 @@ class TrainConfig:
     sensors: str = field(
         default=DEFAULT_SENSORS, metadata={"choices": tuple(SENSOR_PRESETS), "help": "sensor preset of the env"}
     )
-    timesteps: int = field(default=300_000, metadata={"min": 1, "help": "PPO environment steps"})
+    timesteps: int = field(
+        default=300_000,
+        metadata={
+            "min": 0,
+            "help": "PPO environment steps (0: the warm start alone, no PPO: needs --bc-episodes or --init-policy)",
+        },
+    )
     n_envs: int = field(default=2, metadata={"min": 1, "help": "SubprocVecEnv workers"})
     seed: int = field(default=0, metadata={"min": 0})
     n_steps: int = field(default=512, metadata={"min": 1, "help": "rollout steps per env and update"})
@@ -111,6 +117,11 @@ class TrainConfig:
     )
 
     def __post_init__(self):
-        from envs.config import check_bounds
+        from envs.config import ConfigError, check_bounds
 
         check_bounds(self)
+        if self.timesteps == 0 and not (self.bc_episodes or self.init_policy):
+            # Nothing would train: the export would be a fresh, random network.
+            raise ConfigError(
+                "timesteps = 0 keeps the warm start alone, and this run has none: give --bc-episodes or --init-policy"
+            )

@@ -210,9 +210,11 @@ def _train(config: TrainConfig, out: Path, kwargs: dict, resume, progress_bar: b
     # A resumed run keeps the evaluation and checkpoint grid of the uninterrupted one.
     evaluation.n_calls = checkpoint.n_calls = done // per_env
     callbacks = list(callbacks or []) + [evaluation, checkpoint]
-    model.learn(
-        max(0, config.timesteps - done), callback=callbacks, progress_bar=progress_bar, reset_num_timesteps=done == 0
-    )
+    # Not learn(0): its first reset would move the warm start's observation statistics.
+    if config.timesteps > done:  # timesteps = 0: the warm start alone is the policy
+        model.learn(
+            config.timesteps - done, callback=callbacks, progress_bar=progress_bar, reset_num_timesteps=done == 0
+        )
     model.save(out / "model.zip")
     venv.save(str(out / "vecnormalize.pkl"))
     export(model, venv, out / "policy.safetensors", config)
@@ -314,4 +316,62 @@ def provenance(run: str | Path, command: str, seconds: float | None = None) -> d
             f"EvalCallback: {record['config']['eval_episodes']} deterministic episodes on "
             f"{record['config']['domains']}-domain buildings (env seeds offset 10000)"
         )
+    return record
+
+
+def checkpoint_files(run: str | Path, checkpoint: str) -> tuple[Path, Path, int | None]:
+    """The SB3 model zip and ``VecNormalize`` pickle of one of a run folder's stages, and its PPO
+    steps: ``warm_start`` (the DAgger warm start, 0 steps), ``final`` (the finished run; its steps
+    are the config's) or a checkpoint's step count (``"25000"``). A stage the folder lacks is a
+    one-line :class:`~envs.config.ConfigError` naming the ones it has."""
+    run = Path(run)
+    ckpt = run / "checkpoints"
+    stages = {"final": (run / "model.zip", run / "vecnormalize.pkl", None)}
+    stages[WARM_START.removesuffix(".zip")] = (ckpt / WARM_START, ckpt / WARM_START_STATS, 0)
+    for zip_path in sorted(ckpt.glob("rl_model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[2])):
+        steps = int(zip_path.stem.split("_")[2])
+        stages[str(steps)] = (zip_path, ckpt / f"rl_model_vecnormalize_{steps}_steps.pkl", steps)
+    have = [k for k, (z, v, _) in stages.items() if z.is_file() and v.is_file()]
+    if checkpoint not in have:
+        raise ConfigError(
+            f"checkpoint = {checkpoint!r}: {run} has {', '.join(have) or 'no stage to export'}"
+            + ("" if have else " (not a run folder?)")
+        )
+    return stages[checkpoint]
+
+
+def export_checkpoint(run: str | Path, checkpoint: str, out: str | Path, command: str) -> dict:
+    """Write one stage of a run folder (:func:`checkpoint_files`) as a policy file, as the run's own
+    ``policy.safetensors`` is written, with its provenance (:func:`provenance`, with the stage, its
+    PPO steps as the config's ``timesteps`` and the evaluations up to them) in ``<out>.json``.
+    Returns the provenance record. So a run's warm start or a checkpoint can be evaluated and
+    shipped without training it again."""
+    import pickle
+
+    from stable_baselines3 import PPO
+
+    run, out = Path(run), Path(out)
+    config_path = run / "config.json"
+    if not config_path.is_file():
+        raise ConfigError(f"run = {str(run)!r}: no config.json there (not a run folder written by ncl-nav train)")
+    stored = json.loads(config_path.read_text())
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    config = TrainConfig(**{k: v for k, v in stored.items() if k in known})
+    model_path, stats_path, steps = checkpoint_files(run, checkpoint)
+    steps = config.timesteps if steps is None else steps
+    config = dataclasses.replace(config, timesteps=steps)
+    model = PPO.load(model_path, device="cpu")
+    with open(stats_path, "rb") as f:  # VecNormalize pickles itself without its envs: the statistics
+        stats = pickle.load(f)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    export(model, stats, out, config, extra={"stage": checkpoint, "run": str(run)})
+    record = provenance(run, command)
+    record["config"] = dataclasses.asdict(config)
+    record["stage"] = {"run": str(run), "checkpoint": checkpoint, "file": str(model_path), "ppo_timesteps": steps}
+    if "eval_curve" in record:  # what the stage had seen, not the run's later evaluations
+        record["eval_curve"] = [e for e in record["eval_curve"] if e["timesteps"] <= steps]
+    sessions = run / "sessions.json"
+    if sessions.is_file():  # the stage's own training seconds are not recorded: the run's sessions are
+        record["run_sessions"] = json.loads(sessions.read_text())
+    out.with_suffix(".json").write_text(json.dumps(record, indent=2) + "\n")
     return record
