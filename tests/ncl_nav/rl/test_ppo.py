@@ -301,6 +301,45 @@ def test_a_run_can_start_from_a_trained_policy_and_records_which(tiny_policy, tm
     assert "init_policy" not in provenance(tmp_path, "test")
 
 
+def test_a_run_of_no_ppo_steps_keeps_its_warm_start_and_any_stage_exports_as_a_policy(tiny_policy, tmp_path):
+    from envs.config import ConfigError
+    from ncl_nav.rl.ppo import export_checkpoint
+
+    with pytest.raises(ConfigError, match="keeps the warm start alone, and this run has none"):
+        TrainConfig(timesteps=0)  # a fresh network, exported untrained
+    config = TrainConfig(
+        timesteps=0, n_envs=1, n_steps=32, batch_size=32, n_epochs=1, eval_every=10**9, checkpoint_every=10**9,
+        domains="office", init_policy=str(tiny_policy.parent), bc_episodes=1, dagger_rounds=0,
+    )  # fmt: skip
+    run = tmp_path / "warm"
+    train(config, run, progress_bar=False, verbose=0)
+    shipped = Policy(run / "policy.safetensors")
+    assert shipped.config.timesteps == 0 and not (run / "eval" / "evaluations.npz").exists()  # no PPO, no eval
+    # The warm start exported as the run's stage is the run's policy, statistics and all: no PPO
+    # rollout (not even its first reset) moved them after the warm start was saved.
+    stage = export_checkpoint(run, "warm_start", tmp_path / "stage.safetensors", "test")
+    again = Policy(tmp_path / "stage.safetensors")
+    assert set(again._state) == set(shipped._state)
+    assert all(torch.equal(again._state[k], v) for k, v in shipped._state.items())
+    assert not all(torch.equal(Policy(tiny_policy)._state[k], v) for k, v in shipped._state.items())  # it trained
+    for k, (mean, var) in shipped.rms.items():
+        assert np.array_equal(again.rms[k][0], mean) and np.array_equal(again.rms[k][1], var)
+    assert stage["stage"]["ppo_timesteps"] == 0 and stage["init_policy"]["path"] == str(tiny_policy)
+    assert json.loads((tmp_path / "stage.json").read_text())["stage"]["checkpoint"] == "warm_start"
+    # A finished PPO run's final stage is its policy file, with the run's PPO steps.
+    final = export_checkpoint(tiny_policy.parent, "final", tmp_path / "final.safetensors", "test")
+    assert final["config"]["timesteps"] == 64 and Policy(tmp_path / "final.safetensors").config.timesteps == 64
+    a, b = Policy(tmp_path / "final.safetensors"), Policy(tiny_policy)
+    assert all(torch.equal(a._state[k], v) for k, v in b._state.items())
+    with pytest.raises(ConfigError, match=r"checkpoint = '25000': .* has final, warm_start$"):
+        export_checkpoint(run, "25000", tmp_path / "x.safetensors", "test")
+    res = _cli("policy", "export", "--run", str(tmp_path), "--out", str(tmp_path / "x.safetensors"))
+    assert res.returncode == 2 and "no config.json there" in res.stderr.strip().splitlines()[-1]
+    res = _cli("policy", "export", "--run", str(run), "--out", str(tmp_path / "x.pt"))
+    assert res.returncode == 2 and "ends in .safetensors" in res.stderr
+    assert not (tmp_path / "x.safetensors").exists() and not (tmp_path / "x.pt").exists()
+
+
 def test_a_served_perception_trains_its_workers_from_one_segmenter_and_resumes_as_the_same_recipe(tmp_path):
     from ncl_nav.rl.ppo import resume_point
 
