@@ -157,31 +157,57 @@ def _check_distinct(label: str, pols: list, ids: dict, seeds: dict) -> None:
                 )
 
 
+#: The protocol label of the tests between the two protocols (one perception, one training seed).
+CROSS = "a vs b"
+
+
+def _pair(a_rows: dict, b_rows: dict, protocol: str, shield: str, a: str, b: str) -> list[dict]:
+    """The paired tests of two sides (``{training seed: row}`` each) on the seeds both have, seed by
+    seed, then over those seeds' episodes pooled (where that is two or more)."""
+    both = [k for k in a_rows if k in b_rows]
+
+    def record(seed, ea: list, eb: list) -> dict:
+        return {"protocol": protocol, "seed": seed, "shield": shield, "a": a, "b": b, **paired_tests(ea, eb)}
+
+    tests = [record(a_rows[k]["seed"], a_rows[k]["episodes"], b_rows[k]["episodes"]) for k in both]
+    if len(both) > 1:
+        ea = [e for k in both for e in a_rows[k]["episodes"]]
+        eb = [e for k in both for e in b_rows[k]["episodes"]]
+        tests.append(record("all", ea, eb))
+    return tests
+
+
 def _paired(rows: list[dict]) -> list[dict]:
     """Paired tests between the perceptions of each protocol × shield, training seed by training
-    seed, then over the episodes of the seeds both have, pooled (where that is two or more).
+    seed, then over the episodes of the seeds both have, pooled (where that is two or more); then,
+    for a perception in both protocols, protocol (a) against (b) the same way (protocol
+    :data:`CROSS`).
 
     In protocol (a) the two sides of a test share one policy; in protocol (b) each side is its own
-    perception's policy of that training seed, so the test compares policy + perception."""
+    perception's policy of that training seed, so the test compares policy + perception. The
+    cross-protocol test compares the two policies of one perception and training seed: what
+    training on the perception's own masks did for it."""
     tests = []
     groups = dict.fromkeys((r["protocol"], r["shield"]) for r in rows)
+
+    def side(protocol: str, shield: str, perception: str) -> dict:
+        return {
+            str(r["seed"]): r
+            for r in rows
+            if (r["protocol"], r["shield"], r["perception"]) == (protocol, shield, perception)
+        }
+
     for protocol, shield in groups:
-        same = [r for r in rows if (r["protocol"], r["shield"]) == (protocol, shield)]
-        perceptions = list(dict.fromkeys(r["perception"] for r in same))
-        by = {(r["perception"], str(r["seed"])): r for r in same}
-        seeds = list(dict.fromkeys(str(r["seed"]) for r in same))
+        perceptions = list(
+            dict.fromkeys(r["perception"] for r in rows if (r["protocol"], r["shield"]) == (protocol, shield))
+        )
         for i, a in enumerate(perceptions):
             for b in perceptions[i + 1 :]:
-                both = [k for k in seeds if (a, k) in by and (b, k) in by]
-                for k in both:
-                    test = paired_tests(by[(a, k)]["episodes"], by[(b, k)]["episodes"])
-                    seed = by[(a, k)]["seed"]
-                    tests.append({"protocol": protocol, "seed": seed, "shield": shield, "a": a, "b": b, **test})
-                if len(both) > 1:
-                    ea = [e for k in both for e in by[(a, k)]["episodes"]]
-                    eb = [e for k in both for e in by[(b, k)]["episodes"]]
-                    test = paired_tests(ea, eb)
-                    tests.append({"protocol": protocol, "seed": "all", "shield": shield, "a": a, "b": b, **test})
+                tests += _pair(side(protocol, shield, a), side(protocol, shield, b), protocol, shield, a, b)
+    for shield in dict.fromkeys(r["shield"] for r in rows):
+        for perception in dict.fromkeys(r["perception"] for r in rows if r["protocol"] == "b"):
+            a, b = side("a", shield, perception), side("b", shield, perception)
+            tests += _pair(a, b, CROSS, shield, f"{perception} (a)", f"{perception} (b)")
     return tests
 
 
@@ -378,7 +404,8 @@ def seeds_markdown(report: dict) -> str:
             "Seed *all*: the episodes of the seeds both sides have, pooled. An episode appears once per seed and "
             "the bootstrap resamples them as independent, so its interval is narrower than a seed-level one "
             "(the across-seed table above is that). In protocol b the two sides are different policies: the "
-            "test compares policy + perception.",
+            "test compares policy + perception. Protocol *a vs b* pairs one perception's two policies of one "
+            "training seed, protocol a's and protocol b's: what training with its own perception did.",
         ]
     if report.get("goals"):
         lines += ["", *goal_lines(report["goals"], GOAL_GROUP)]

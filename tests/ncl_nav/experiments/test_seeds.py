@@ -133,6 +133,33 @@ def test_protocol_b_pairs_policies_by_training_seed_not_by_position():
     assert safe == [(0, "66.7 %", "100.0 %", False), (1, "33.3 %", "0.0 %", True), ("all", "50.0 %", "50.0 %", True)]
 
 
+def test_the_two_protocols_of_one_perception_are_paired_by_training_seed():
+    from ncl_nav.experiments.seeds import CROSS, _paired
+
+    def row(protocol, perception, seed, safe):
+        eps = [
+            {"seed": i, "domain": "lab", "safe_success": s, "leg_contacts": {"chair_leg": c},
+             "leg_encounters": {"chair_leg": 2}}
+            for i, (s, c) in enumerate(safe)
+        ]  # fmt: skip
+        return {"protocol": protocol, "shield": "mask", "perception": perception, "seed": seed, "episodes": eps}
+
+    rows = [
+        row("a", "ncl", 1, [(1, 0), (0, 1), (0, 1)]),
+        row("a", "ncl", 0, [(1, 0), (1, 0), (0, 0)]),
+        row("a", "vision", 0, [(0, 0), (0, 0), (0, 0)]),  # in (a) only: no cross-protocol test
+        row("b", "ncl", 0, [(0, 1), (1, 0), (1, 0)]),
+        row("b", "ncl", 1, [(1, 0), (1, 0), (1, 0)]),
+    ]
+    cross = {t["seed"]: t for t in _paired(rows) if t["protocol"] == CROSS}
+    assert set(cross) == {0, 1, "all"}
+    assert {(t["a"], t["b"]) for t in cross.values()} == {("ncl (a)", "ncl (b)")}
+    safe = {k: (t["safe_success"]["a_only"], t["safe_success"]["b_only"]) for k, t in cross.items()}
+    assert safe == {0: (1, 1), 1: (0, 2), "all": (1, 3)}  # seed 0 (a) met seed 0 (b), not position 0
+    # 2 of 6 encounters touched in (a) seed 1 against none in (b) seed 1: +33.3 per 100 encounters
+    assert cross[1]["contacts_per_100_encounters"]["difference"] == pytest.approx(100 * 2 / 6)
+
+
 def test_bad_seed_configs_are_one_line_errors(tmp_path):
     (tmp_path / "seeds.json").write_text("{}")
     with pytest.raises(ConfigError, match="give --policies"):
