@@ -60,30 +60,46 @@ policy: $(STAMP)
 
 # Step 3's multi-seed campaign: the shipped recipe with three seeds (protocol a; on the realistic
 # sensors, the default since step 2 — the shipped file was trained on the ideal ones — and on
-# randomised buildings, as step 3 asks, where the shipped file saw the four base domains) and the
-# own-perception recipe for ncl, vision and panet with three seeds each (protocol b), then both
-# protocols on the gauntlet. About 1.5-2 h of 2 cores per training run and 15-30 min per gauntlet
-# configuration: many sessions, and a session's runs/ folder does not outlive it. So each finished
-# policy is copied with its provenance into $(SEED_POLICIES)/<perception>-mask/seed<N> (committed:
-# a later run skips it), and the gauntlet reports and their stores of finished configurations are
-# written into docs/results/seeds-{a,b} (committed: a later run reuses them). Within a session,
-# PPO resumes from its 25k-step checkpoints and the warm start once saved. A kept policy is not
-# checked against RECIPE: after changing the recipe, delete the kept files to train them anew.
+# randomised buildings, as step 3 asks, where the shipped file saw the four base domains); then
+# protocol b for ncl, vision and panet: each seed's protocol-(a) policy trained on for OWN_RECIPE's
+# 50k PPO steps with the perception's own masks in the loop (no DAgger round: the pilots in
+# docs/results/ppo.md found that a DAgger warm start on the own masks does harm, and training from
+# scratch costs 2-3.5 h a run); then both protocols on the gauntlet. About 1.5-2 h of 2 cores per
+# protocol-(a) run, 30-45 min per protocol-(b) run and 15-45 min per gauntlet configuration: many
+# sessions, and a session's runs/ folder may not outlive it. So each finished policy is copied
+# with its provenance into $(SEED_POLICIES)/<perception>-mask/seed<N> (committed: a later run
+# skips it), and the gauntlet reports and their stores of finished configurations are written
+# into docs/results/seeds-{a,b} (committed: a later run reuses them; seeds-b starts from seeds-a's,
+# the protocol-(a) rows it pairs with). Within a session, PPO resumes from its 25k-step
+# checkpoints and the warm start once saved. A kept policy is not checked against the recipe:
+# after changing one, delete the kept files to train them anew.
 RECIPE := --shield mask --domains randomized --timesteps 150000 --n-envs 2 --bc-episodes 200 --dagger-rounds 3 \
 	--dagger-episodes 80 --learning-rate 1e-4 --target-kl 0.02 --eval-every 25000 --workers 1
+OWN_RECIPE := --shield mask --domains randomized --timesteps 50000 --n-envs 2 --learning-rate 1e-4 --target-kl 0.02 \
+	--eval-every 25000 --workers 1
 SEED_POLICIES := benchmarks/policies
+OWN := ncl vision panet
 seeds: $(STAMP)
-	for p in oracle ncl vision panet; do for s in 0 1 2; do f=$(SEED_POLICIES)/$$p-mask/seed$$s; \
-		test -f $$f.safetensors && continue; \
-		$(BIN)/ncl-nav train --perception $$p $(RECIPE) --seeds $$s --out runs/ppo/$$p-mask-seeds || exit 1; \
-		mkdir -p $(SEED_POLICIES)/$$p-mask && cp runs/ppo/$$p-mask-seeds/seed$$s/provenance.json $$f.json && \
-		cp runs/ppo/$$p-mask-seeds/seed$$s/policy.safetensors $$f.tmp && mv $$f.tmp $$f.safetensors || exit 1; \
+	for s in 0 1 2; do f=$(SEED_POLICIES)/oracle-mask/seed$$s; test -f $$f.safetensors && continue; \
+		$(BIN)/ncl-nav train --perception oracle $(RECIPE) --seeds $$s --out runs/ppo/oracle-mask-seeds || exit 1; \
+		mkdir -p $(SEED_POLICIES)/oracle-mask && cp runs/ppo/oracle-mask-seeds/seed$$s/provenance.json $$f.json && \
+		cp runs/ppo/oracle-mask-seeds/seed$$s/policy.safetensors $$f.tmp && mv $$f.tmp $$f.safetensors || exit 1; \
+		done
+	for s in 0 1 2; do for p in $(OWN); do f=$(SEED_POLICIES)/$$p-mask/seed$$s; test -f $$f.safetensors && continue; \
+		$(BIN)/ncl-nav train --perception $$p --init-policy $(SEED_POLICIES)/oracle-mask/seed$$s.safetensors \
+			$(OWN_RECIPE) --seeds $$s --out runs/ppo/$$p-mask-own || exit 1; \
+		mkdir -p $(SEED_POLICIES)/$$p-mask && cp runs/ppo/$$p-mask-own/seed$$s/provenance.json $$f.json && \
+		cp runs/ppo/$$p-mask-own/seed$$s/policy.safetensors $$f.tmp && mv $$f.tmp $$f.safetensors || exit 1; \
 		done; done
 	$(BIN)/ncl-nav benchmark seeds --suite gauntlet --perceptions ncl,vision,oracle --shields mask --workers 1 \
 		--policies $$(for s in 0 1 2; do printf '%s,' $(SEED_POLICIES)/oracle-mask/seed$$s.safetensors; done | sed 's/,$$//') \
 		--out docs/results/seeds-a
-	$(BIN)/ncl-nav benchmark seeds --suite gauntlet --shields mask --workers 1 --out docs/results/seeds-b --own-policies \
-		$$(for p in ncl vision panet; do for s in 0 1 2; do printf '%s=$(SEED_POLICIES)/%s-mask/seed%s.safetensors,' $$p $$p $$s; done; done | sed 's/,$$//')
+	mkdir -p docs/results/seeds-b/configs && for c in docs/results/seeds-a/configs/*.json; do \
+		test -e docs/results/seeds-b/configs/$$(basename $$c) || cp $$c docs/results/seeds-b/configs/ || exit 1; done
+	$(BIN)/ncl-nav benchmark seeds --suite gauntlet --perceptions $$(echo $(OWN) | tr ' ' ,) --shields mask --workers 1 \
+		--policies $$(for s in 0 1 2; do printf '%s,' $(SEED_POLICIES)/oracle-mask/seed$$s.safetensors; done | sed 's/,$$//') \
+		--out docs/results/seeds-b --own-policies \
+		$$(for p in $(OWN); do for s in 0 1 2; do printf '%s=$(SEED_POLICIES)/%s-mask/seed%s.safetensors,' $$p $$p $$s; done; done | sed 's/,$$//')
 
 # The shipped few-shot weights (ncl/weights/), each with its provenance JSON, pretrained on the
 # standard base set on the default (realistic) sensors, one torch thread each (so two can run side
