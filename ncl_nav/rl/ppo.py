@@ -370,6 +370,9 @@ def export_checkpoint(run: str | Path, checkpoint: str, out: str | Path, command
     record["stage"] = {"run": str(run), "checkpoint": checkpoint, "file": str(model_path), "ppo_timesteps": steps}
     if "eval_curve" in record:  # what the stage had seen, not the run's later evaluations
         record["eval_curve"] = [e for e in record["eval_curve"] if e["timesteps"] <= steps]
+    finished = run / "provenance.json"
+    if finished.is_file():  # the command is the export's; the run's own is the training command
+        record["stage"]["run_command"] = json.loads(finished.read_text()).get("command")
     sessions = run / "sessions.json"
     if sessions.is_file():  # the stage's own training seconds are not recorded: the run's sessions are
         record["run_sessions"] = json.loads(sessions.read_text())

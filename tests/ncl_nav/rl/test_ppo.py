@@ -326,6 +326,10 @@ def test_a_run_of_no_ppo_steps_keeps_its_warm_start_and_any_stage_exports_as_a_p
         assert np.array_equal(again.rms[k][0], mean) and np.array_equal(again.rms[k][1], var)
     assert stage["stage"]["ppo_timesteps"] == 0 and stage["init_policy"]["path"] == str(tiny_policy)
     assert json.loads((tmp_path / "stage.json").read_text())["stage"]["checkpoint"] == "warm_start"
+    (run / "provenance.json").write_text(json.dumps({"command": "ncl-nav train --timesteps 0"}))
+    record = export_checkpoint(run, "warm_start", tmp_path / "stage.safetensors", "ncl-nav policy export")
+    assert record["command"] == "ncl-nav policy export"  # the export's, and the run's training command beside
+    assert record["stage"]["run_command"] == "ncl-nav train --timesteps 0"
     # A finished PPO run's final stage is its policy file, with the run's PPO steps.
     final = export_checkpoint(tiny_policy.parent, "final", tmp_path / "final.safetensors", "test")
     assert final["config"]["timesteps"] == 64 and Policy(tmp_path / "final.safetensors").config.timesteps == 64
