@@ -255,15 +255,23 @@ def resume_point(config: TrainConfig, out: Path):
         return None
     if (out / "policy.safetensors").is_file() and (out / "model.zip").is_file():
         return "finished"
-    latest = None
-    for zip_path in ckpt.glob("rl_model_*_steps.zip") if ckpt.is_dir() else ():
-        steps = int(zip_path.stem.split("_")[2])
-        stats = ckpt / f"rl_model_vecnormalize_{steps}_steps.pkl"
-        if stats.is_file() and (latest is None or steps > latest[2]):
-            latest = (zip_path, stats, steps)
+    saved = _ppo_checkpoints(ckpt)
+    latest = saved[-1] if saved else None
     if latest is None and (ckpt / WARM_START).is_file() and (ckpt / WARM_START_STATS).is_file():
         latest = (ckpt / WARM_START, ckpt / WARM_START_STATS, 0)
     return latest
+
+
+def _ppo_checkpoints(ckpt: Path) -> list[tuple[Path, Path, int]]:
+    """The PPO checkpoints in a run's ``checkpoints`` folder that have their ``VecNormalize``
+    statistics beside them, as (model zip, statistics pickle, PPO steps), by steps."""
+    found = []
+    for zip_path in ckpt.glob("rl_model_*_steps.zip") if ckpt.is_dir() else ():
+        steps = int(zip_path.stem.split("_")[2])
+        stats = ckpt / f"rl_model_vecnormalize_{steps}_steps.pkl"
+        if stats.is_file():
+            found.append((zip_path, stats, steps))
+    return sorted(found, key=lambda c: c[2])
 
 
 def _keep_eval_history(callback, path: Path, done: int) -> None:
@@ -328,9 +336,7 @@ def checkpoint_files(run: str | Path, checkpoint: str) -> tuple[Path, Path, int 
     ckpt = run / "checkpoints"
     stages = {"final": (run / "model.zip", run / "vecnormalize.pkl", None)}
     stages[WARM_START.removesuffix(".zip")] = (ckpt / WARM_START, ckpt / WARM_START_STATS, 0)
-    for zip_path in sorted(ckpt.glob("rl_model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[2])):
-        steps = int(zip_path.stem.split("_")[2])
-        stages[str(steps)] = (zip_path, ckpt / f"rl_model_vecnormalize_{steps}_steps.pkl", steps)
+    stages |= {str(steps): (zip_path, stats, steps) for zip_path, stats, steps in _ppo_checkpoints(ckpt)}
     have = [k for k, (z, v, _) in stages.items() if z.is_file() and v.is_file()]
     if checkpoint not in have:
         raise ConfigError(
