@@ -117,6 +117,15 @@ def make_policy(observation_space: spaces.Dict, action_space: spaces.Box):
     )
 
 
+def stored_train_config(stored) -> TrainConfig:
+    """The :class:`TrainConfig` of a stored training config (a policy file's metadata, a run
+    folder's ``config.json``), validated; one that names no sensors was trained on the legacy
+    ones (:data:`~ncl_nav.rl.config.LEGACY_SENSORS`)."""
+    if isinstance(stored, dict):
+        stored = {"sensors": LEGACY_SENSORS, **stored}
+    return from_dict(TrainConfig, stored, "config")
+
+
 def export(model, venv, path: str | Path, config: TrainConfig, extra: dict | None = None) -> Path:
     """Write the policy weights and observation statistics as safetensors (no pickle)."""
     from safetensors.torch import save_file
@@ -187,10 +196,7 @@ class Policy:
         if "config" not in meta:
             raise ConfigError(f"{path} holds no training config (metadata key 'config'); export it with ncl-nav train")
         try:
-            stored = json.loads(meta["config"])
-            if isinstance(stored, dict):
-                stored.setdefault("sensors", LEGACY_SENSORS)
-            self.config = from_dict(TrainConfig, stored, "config")
+            self.config = stored_train_config(json.loads(meta["config"]))
         except (ConfigError, json.JSONDecodeError) as exc:
             raise ConfigError(f"{path} holds no valid ncl-nav training config: {exc}") from None
         self.clip, self.eps = (_number(meta, k, path) for k in ("clip_obs", "epsilon"))

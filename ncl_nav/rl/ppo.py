@@ -34,7 +34,16 @@ from ncl.devices import resolve_device
 from ncl_nav.nav.perception import resolve_perception
 from ncl_nav.rl.config import ImitationConfig, TrainConfig
 from ncl_nav.rl.imitation import warm_start
-from ncl_nav.rl.policy import POLICY_KWARGS, RANDOM, VECTOR_KEYS, _sb3_extractor, export, resolve_policy, start_from
+from ncl_nav.rl.policy import (
+    POLICY_KWARGS,
+    RANDOM,
+    VECTOR_KEYS,
+    _sb3_extractor,
+    export,
+    resolve_policy,
+    start_from,
+    stored_train_config,
+)
 
 
 def env_kwargs(config: TrainConfig) -> dict:
@@ -360,9 +369,10 @@ def export_checkpoint(run: str | Path, checkpoint: str, out: str | Path, command
     config_path = run / "config.json"
     if not config_path.is_file():
         raise ConfigError(f"run = {str(run)!r}: no config.json there (not a run folder written by ncl-nav train)")
-    stored = json.loads(config_path.read_text())
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
-    config = TrainConfig(**{k: v for k, v in stored.items() if k in known})
+    try:
+        config = stored_train_config(json.loads(config_path.read_text()))
+    except (ConfigError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{config_path} holds no valid ncl-nav training config: {exc}") from None
     model_path, stats_path, steps = checkpoint_files(run, checkpoint)
     steps = config.timesteps if steps is None else steps
     config = dataclasses.replace(config, timesteps=steps)
