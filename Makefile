@@ -65,14 +65,14 @@ policy: $(STAMP)
 # 50k PPO steps with the perception's own masks in the loop (no DAgger round: the pilots in
 # docs/results/ppo.md found that a DAgger warm start on the own masks does harm, and training from
 # scratch costs 2-3.5 h a run); then both protocols on the gauntlet. About 1.5-2 h of 2 cores per
-# protocol-(a) run, 25-40 min per protocol-(b) run (23-39 measured) and 15-45 min per gauntlet
-# configuration: many sessions, and a session's runs/ folder may not outlive it. So each finished policy is copied
-# with its provenance into $(SEED_POLICIES)/<perception>-mask/seed<N> (committed: a later run
-# skips it), and the gauntlet reports and their stores of finished configurations are written
-# into docs/results/seeds-{a,b} (committed: a later run reuses them; seeds-b starts from seeds-a's,
-# the protocol-(a) rows it pairs with). Within a session, PPO resumes from its 25k-step
-# checkpoints and the warm start once saved. A kept policy is not checked against the recipe:
-# after changing one, delete the kept files to train them anew.
+# protocol-(a) run, 25-45 min per protocol-(b) run (23-45 measured) and 15-45 min per gauntlet
+# configuration: many sessions, and a session's runs/ folder may not outlive it. So each
+# finished policy is copied with its provenance into $(SEED_POLICIES)/<perception>-mask/seed<N>
+# (committed: a later run skips it), and the gauntlet reports and their stores of finished
+# configurations are written into docs/results/seeds-{a,b} (committed: a later run reuses them;
+# seeds-b starts from seeds-a's, the protocol-(a) rows it pairs with). Within a session, PPO
+# resumes from its 25k-step checkpoints and the warm start once saved. A kept policy is not
+# checked against the recipe: after changing one, delete the kept files to train them anew.
 RECIPE := --shield mask --domains randomized --timesteps 150000 --n-envs 2 --bc-episodes 200 --dagger-rounds 3 \
 	--dagger-episodes 80 --learning-rate 1e-4 --target-kl 0.02 --eval-every 25000 --workers 1
 OWN_RECIPE := --shield mask --domains randomized --timesteps 50000 --n-envs 2 --learning-rate 1e-4 --target-kl 0.02 \
