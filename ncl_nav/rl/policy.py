@@ -117,13 +117,18 @@ def make_policy(observation_space: spaces.Dict, action_space: spaces.Box):
     )
 
 
-def stored_train_config(stored) -> TrainConfig:
-    """The :class:`TrainConfig` of a stored training config (a policy file's metadata, a run
-    folder's ``config.json``), validated; one that names no sensors was trained on the legacy
-    ones (:data:`~ncl_nav.rl.config.LEGACY_SENSORS`)."""
-    if isinstance(stored, dict):
-        stored = {"sensors": LEGACY_SENSORS, **stored}
-    return from_dict(TrainConfig, stored, "config")
+def stored_train_config(text: str, source) -> TrainConfig:
+    """The :class:`TrainConfig` of a stored training config, JSON ``text`` (a policy file's
+    metadata, a run folder's ``config.json``), validated; one that names no sensors was trained
+    on the legacy ones (:data:`~ncl_nav.rl.config.LEGACY_SENSORS`). A bad one is a one-line
+    :class:`ConfigError` naming ``source``."""
+    try:
+        stored = json.loads(text)
+        if isinstance(stored, dict):
+            stored = {"sensors": LEGACY_SENSORS, **stored}
+        return from_dict(TrainConfig, stored, "config")
+    except (ConfigError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{source} holds no valid ncl-nav training config: {exc}") from None
 
 
 def export(model, venv, path: str | Path, config: TrainConfig, extra: dict | None = None) -> Path:
@@ -195,10 +200,7 @@ class Policy:
         self.path, self.meta = path, meta
         if "config" not in meta:
             raise ConfigError(f"{path} holds no training config (metadata key 'config'); export it with ncl-nav train")
-        try:
-            self.config = stored_train_config(json.loads(meta["config"]))
-        except (ConfigError, json.JSONDecodeError) as exc:
-            raise ConfigError(f"{path} holds no valid ncl-nav training config: {exc}") from None
+        self.config = stored_train_config(meta["config"], path)
         self.clip, self.eps = (_number(meta, k, path) for k in ("clip_obs", "epsilon"))
         check_finite(tensors, path)
         keys = sorted({k.split(".")[1] for k in tensors if k.startswith("obs_rms.")})

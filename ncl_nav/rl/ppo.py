@@ -369,10 +369,7 @@ def export_checkpoint(run: str | Path, checkpoint: str, out: str | Path, command
     config_path = run / "config.json"
     if not config_path.is_file():
         raise ConfigError(f"run = {str(run)!r}: no config.json there (not a run folder written by ncl-nav train)")
-    try:
-        config = stored_train_config(json.loads(config_path.read_text()))
-    except (ConfigError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"{config_path} holds no valid ncl-nav training config: {exc}") from None
+    config = stored_train_config(config_path.read_text(), config_path)
     model_path, stats_path, steps = checkpoint_files(run, checkpoint)
     steps = config.timesteps if steps is None else steps
     config = dataclasses.replace(config, timesteps=steps)
