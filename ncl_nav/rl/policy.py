@@ -117,7 +117,7 @@ def make_policy(observation_space: spaces.Dict, action_space: spaces.Box):
     )
 
 
-def stored_train_config(text: str, source) -> TrainConfig:
+def stored_train_config(text: str, source: str | Path) -> TrainConfig:
     """The :class:`TrainConfig` of a stored training config, JSON ``text`` (a policy file's
     metadata, a run folder's ``config.json``), validated; one that names no sensors was trained
     on the legacy ones (:data:`~ncl_nav.rl.config.LEGACY_SENSORS`). A bad one is a one-line
