@@ -16,9 +16,9 @@ import tempfile
 import time
 
 import numpy as np
-import pybullet as p
 
 from envs.building import generate_building
+from envs.bullet import p
 from envs.dataset import DatasetConfig, generate, parse_resolution
 from envs.domains import resolve_domains
 from envs.recording import drive

@@ -153,7 +153,8 @@ def _picture(base, contact_xy, rows, path: Path, window: float = 3.0, px: int = 
     obstacle; white: never seen), the touched body's bounding boxes (green), the footprints at
     the start of the last 30 steps (that of the touching step black) and the contact (orange)."""
     import cv2
-    import pybullet as p
+
+    from envs.bullet import p
 
     cm = base.shield.costmap
     (body, _link), _ = next(iter(base.world.last_contacts.items()))

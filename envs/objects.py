@@ -15,9 +15,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import pybullet as p
 
 from envs import semantics as sem
+from envs.bullet import p
 
 RGB = tuple[float, float, float]
 

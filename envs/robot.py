@@ -17,8 +17,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
 
+from envs.bullet import p
 from envs.specs import RobotConfig
 
 

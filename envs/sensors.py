@@ -24,9 +24,9 @@ import sys
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
 
 from envs import semantics as sem
+from envs.bullet import p
 from envs.camera_effects import Imager, downsample_labels, linear_depth
 from envs.config import ConfigError
 from envs.specs import CameraConfig, LidarConfig

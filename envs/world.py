@@ -16,10 +16,10 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import pybullet as p
 
 from envs import semantics as sem
 from envs.building import Building
+from envs.bullet import p
 from envs.config import ConfigError
 from envs.objects import spawn
 from envs.robot import Robot, configure_physics

@@ -3,7 +3,7 @@
 Every command is parse → config dataclass (its flags generated from the dataclass's fields,
 :mod:`ncl_nav.cli.flags`) → one library call → print. Subcommands each have ``--help``; long
 work shows a progress bar on stderr; ``--json`` prints a machine-readable summary as the
-last line of stdout. Bad user input (:class:`~envs.config.ConfigError`, a missing or
+last line of stdout (``{"error": ...}`` when it fails). Bad user input (:class:`~envs.config.ConfigError`, a missing or
 unreadable file) exits with status 2 and a one-line message; anything else is a bug and
 keeps its traceback.
 """
@@ -11,6 +11,7 @@ keeps its traceback.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Callable, Sequence
 
@@ -51,6 +52,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         func(args)
     except (ConfigError, OSError) as exc:
         print(f"ncl-nav: error: {exc}", file=sys.stderr)
+        if getattr(args, "json", False):
+            # A script reading the last line of stdout gets the error too, not a stale line.
+            print(json.dumps({"error": str(exc)}))
         return 2
     except KeyboardInterrupt:
         # Dataset generation resumes where it stopped; other commands start again.
