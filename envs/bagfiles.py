@@ -15,16 +15,19 @@ read it as they read a generated one:
   return, as the simulator does; no return reads ``max_range``, which must be finite (a scanner whose
   ``range_max`` is inf needs ``--max-range``).
 - pairing: like ``message_filters.ApproximateTimeSynchronizer`` on ``header.stamp`` (:func:`pair_stamps`):
-  each image takes the scan nearest in stamp within ``slop`` seconds, each scan used once, the
+  each image takes the scan nearest in stamp within ``slop`` seconds (0: equal stamps only, as
+  ``message_filters.TimeSynchronizer``'s exact policy pairs), each scan used once, the
   closer pair winning a conflict, pairs never crossing in time; ``scan_age`` = image stamp − scan
   stamp; header stamps must be set (bag receive time is not used). (ROS stamps a scan at its
   first beam, the simulator's ``scan_age`` counts from the last: for a rotating scanner the two differ
   by the sweep, ``scan_time``; the export stamps by ``scan_age`` so that a round trip recovers it.)
 - optional: ``sensor_msgs/msg/CameraInfo`` (K), ``tf2_msgs/msg/TFMessage`` on ``/tf_static``
-  (base→camera, base→laser), ``nav_msgs/msg/Odometry`` (``pose`` x, y, yaw and the twist (v, ω),
-  interpolated at the image stamp), ``geometry_msgs/msg/Twist`` or ``TwistStamped`` commands (the last
-  one before each frame; a plain Twist is timed by the bag's receive time). ``velocity`` is the
-  command where a command topic is given, else the odometry's twist, else NaN.
+  (base→camera, base→laser; ROS 1's pre-tf2 ``tf/tfMessage``, the same definition, is read too, as
+  on an old bag's ``/tf``, where a later transform of a frame replaces an earlier one),
+  ``nav_msgs/msg/Odometry`` (``pose`` x, y, yaw and the twist (v, ω), interpolated at the image stamp),
+  ``geometry_msgs/msg/Twist`` or ``TwistStamped`` commands (the last one before each frame; a plain
+  Twist is timed by the bag's receive time). ``velocity`` is the command where a command topic is
+  given, else the odometry's twist, else NaN.
 - real data has no ground truth: ``labels`` and ``freespace`` hold 255 (not labelled),
   ``scan_class`` 0 (unknown).
 
@@ -81,6 +84,7 @@ import heapq
 import json
 import math
 import os
+import re
 import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -113,6 +117,7 @@ ODOMETRY = "nav_msgs/msg/Odometry"
 TWIST = "geometry_msgs/msg/Twist"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 TF = "tf2_msgs/msg/TFMessage"
+TF_ROS1 = "tf/msg/tfMessage"  # tf's message before tf2 (ROS 1 before Hydro): TF's definition, field for field
 
 #: Raw image encodings read: bytes per pixel and the OpenCV conversion to RGB (None: already RGB).
 RAW_ENCODINGS: dict[str, tuple[int, int | None]] = {
@@ -182,7 +187,10 @@ class BagImportConfig:
     max_range: float | None = field(
         default=None, metadata={"min": 0.0, "help": "no-return range in metres (default: the first scan's range_max)"}
     )
-    slop: float = field(default=0.05, metadata={"min": 0.0, "help": "max |image - scan stamp| of a pair, seconds"})
+    slop: float = field(
+        default=0.05,
+        metadata={"min": 0.0, "help": "max |image - scan stamp| of a pair, seconds (0: stamps must match exactly)"},
+    )
     every: int = field(default=1, metadata={"min": 1, "help": "keep every n-th image-scan pair"})
     start: float | None = field(
         default=None, metadata={"min": 0.0, "help": "seconds after the first image stamp to start at"}
@@ -194,9 +202,7 @@ class BagImportConfig:
         if isinstance(self.bags, str):  # one path given as a string
             object.__setattr__(self, "bags", (self.bags,))
         object.__setattr__(self, "bags", tuple(self.bags))
-        check_bounds(self)
-        if self.slop <= 0:
-            raise ConfigError(f"slop = {self.slop} must be positive (seconds)")
+        check_bounds(self)  # slop >= 0: 0 pairs only equal stamps (message_filters' ExactTime policy)
         if self.max_range is not None and not (math.isfinite(self.max_range) and self.max_range > 0):
             raise ConfigError(
                 f"max_range = {self.max_range} must be a positive number of metres (e.g. 5.0, the segmenter's)"
@@ -692,9 +698,12 @@ def _closest_dt(img: np.ndarray, scn: np.ndarray) -> float:
 
 def sync_stats(dt: np.ndarray, slop: float, bins: int = 10) -> dict:
     """Summary of image − scan stamp differences (seconds): mean, std, max |Δt| and a histogram of
-    ``bins`` fixed bins over [-slop, slop]."""
+    ``bins`` fixed bins over [-slop, slop] (one bin at 0 for slop 0, where every pair's Δt is 0)."""
     dt = np.asarray(dt, dtype=np.float64)
-    counts, edges = np.histogram(np.clip(dt, -slop, slop), bins=bins, range=(-slop, slop))
+    if slop > 0:
+        counts, edges = np.histogram(np.clip(dt, -slop, slop), bins=bins, range=(-slop, slop))
+    else:  # numpy would widen an empty range to [-0.5, 0.5]
+        counts, edges = np.array([len(dt)]), np.array([0.0, 0.0])
     return {
         "mean": float(dt.mean()) if len(dt) else None,
         "std": float(dt.std()) if len(dt) else None,
@@ -723,6 +732,7 @@ def _resolve_bag(text: str) -> _Bag:
     if p.is_file():
         if p.suffix != ".bag":
             raise ConfigError(f"{text} is not a bag: give a ROS 1 .bag file or a ROS 2 bag directory (metadata.yaml)")
+        _check_ros1_version(text, p)
         return _Bag(text, p, "ros1", "ros1")
     if not (p / "metadata.yaml").is_file():
         raise ConfigError(f"{text} is a directory without metadata.yaml, so not a ROS 2 bag")
@@ -731,6 +741,34 @@ def _resolve_bag(text: str) -> _Bag:
     if storage is None:
         raise ConfigError(f"ROS 2 bag {text} holds no .db3 or .mcap file; sqlite3 and mcap storage are read")
     return _Bag(text, p, "ros2", storage)
+
+
+def _check_ros1_version(text: str, path: Path) -> None:
+    """A ROS 1 bag of an older format than 2.0 (which is all ``rosbags`` reads) is refused for what it
+    is, not as a damaged file. A first line that is no bag version is left to the reader to judge."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.readline(64)
+    except OSError as exc:
+        raise ConfigError(f"cannot read bag {text}: {exc.strerror or exc}") from None
+    m = re.match(rb"#(ROSBAG|ROSRECORD|ROSLOG) V(\d+)\.(\d+)\n", head)
+    if m is None or (m[2], m[3]) == (b"2", b"0"):
+        return
+    version = f"{int(m[2])}.{int(m[3])}"
+    if version == "1.2":
+        # ROS 1's `rosbag reindex` reads a 1.2 bag and writes its messages as a 2.0 bag under the same
+        # name (the original kept as NAME.orig.bag); `rosbag fix` writes a 2.0 copy and migrates
+        # message types whose definitions changed since the recording.
+        raise ConfigError(
+            f"bag {text} is a valid ROS 1 bag of the older format 1.2 (#ROSRECORD V1.2, ROS 0.5 to 1.0); only "
+            f"format 2.0 is read: migrate it with ROS 1's tools, `rosbag reindex {text}` (rewrites it as 2.0, "
+            f"keeping the original as {path.with_suffix('.orig.bag').name}) or, where its message types have "
+            f"changed since, `rosbag fix {text} NEW.bag`"
+        )
+    raise ConfigError(
+        f"bag {text} is in the ROS 1 bag format {version} ({m[0].decode('ascii').strip()}); only format 2.0 "
+        "(ROS 1.1 and later) is read: rewrite it as a 2.0 bag with ROS 1's tools"
+    )
 
 
 def _bag_errors() -> tuple[type[BaseException], ...]:
@@ -784,8 +822,31 @@ def _reading(bag: _Bag) -> Iterator[None]:
     except Exception as exc:
         if not isinstance(exc, _bag_errors()) and not _decompressor_error(exc):
             raise
+        if bag.format == "ros1" and (check := _ros1_index_check(exc)) is not None:
+            raise ConfigError(
+                f"cannot read bag {bag.given}: its index is inconsistent (the ROS 1 reader's check `{check}` "
+                f"failed); rebuild the index with ROS 1's `rosbag reindex {bag.given}` (it keeps the original "
+                f"as {bag.path.with_suffix('.orig.bag').name}) and import again"
+            ) from None
         text = " ".join(str(exc).split()) or type(exc).__name__
         raise ConfigError(f"cannot read bag {bag.given} (truncated or damaged?): {text}") from None
+
+
+def _ros1_index_check(exc: BaseException) -> str | None:
+    """The source of the ``assert`` that failed, where ``exc`` is the ROS 1 reader's ``assert`` on a
+    bag's index (its records' sizes and counts, an index entry's time against its message's); None
+    for any other error. The reader checks its index with bare asserts, without a message."""
+    import traceback
+
+    if not isinstance(exc, AssertionError) or exc.__traceback__ is None:
+        return None
+    where = traceback.extract_tb(exc.__traceback__)[-1]
+    line = (where.line or "").strip()
+    if Path(where.filename).parent.name != "rosbag1" or where.name not in ("read_index_data", "messages"):
+        return None
+    if "self.bio" in line:  # the reader used while closed: a bug, not the bag
+        return None
+    return line.removeprefix("assert ").strip() or "assert"
 
 
 @contextlib.contextmanager
@@ -1140,18 +1201,22 @@ class _Plan:
 
 def import_bags(config: BagImportConfig, out: str | Path, progress: Callable[[int], None] | None = None) -> dict:
     """Import ``config.bags`` as a dataset in ``out`` (or resume an interrupted import); returns the
-    manifest. ``progress`` is called with the number of frames of each shard as it is done.
+    manifest. ``progress`` is called first with 0, once the bags' topics have been checked and their
+    messages are about to be read (a caller may open its progress bar then, so that input refused
+    before shows none), then with the number of frames of each shard as it is done.
 
     Nothing is written until the bags have been read and checked: a missing topic, a topic of the
-    wrong type, an unreadable bag, unset header stamps, no image-scan pair within ``slop``, images of
-    differing sizes, a no-return range that is not a positive number and an ``out`` that holds another
-    dataset are each a one-line :class:`ConfigError`."""
+    wrong type, an unreadable bag, a ROS 1 bag of a format older than 2.0, a bag given twice (by
+    path, or a copy: the same sha256), unset header stamps, no image-scan pair within ``slop``, images
+    of differing sizes, a no-return range that is not a positive number and an ``out`` that holds
+    another dataset are each a one-line :class:`ConfigError`."""
     if not config.bags:
         raise ConfigError("no bags given; name ROS 1 .bag files or ROS 2 bag directories")
     bags = [_resolve_bag(b) for b in config.bags]
+    _check_distinct(bags)
     out = Path(out)
     _check_out_path(out)
-    read = _read_bags(bags, config)
+    read = _read_bags(bags, config, progress)
     pairing = _pair(read.streams, config)
     plan = _plan(read, pairing, config)
     resumed = _check_out(out, plan.record, plan.source)
@@ -1159,8 +1224,22 @@ def import_bags(config: BagImportConfig, out: str | Path, progress: Callable[[in
     return load_manifest(out)
 
 
-def _read_bags(bags: list[_Bag], config: BagImportConfig) -> _Read:
-    """Check the topics, survey the geometry and read every stream but the images' pixels."""
+def _check_distinct(bags: list[_Bag]) -> None:
+    """Each bag once: read twice, a bag's every image would be paired and written twice. The same
+    file or directory under two names (a symlink, a hard link, a storage file and its directory)
+    counts as the same bag."""
+    seen: dict[tuple[int, int], _Bag] = {}
+    for bag in bags:
+        st = bag.path.stat()
+        first = seen.setdefault((st.st_dev, st.st_ino), bag)
+        if first is not bag:
+            also = "" if first.given == bag.given else f" (as {first.given} and as {bag.given})"
+            raise ConfigError(f"bag {first.given} is given twice{also}; name each bag once")
+
+
+def _read_bags(bags: list[_Bag], config: BagImportConfig, progress: Callable[[int], None] | None = None) -> _Read:
+    """Check the topics, survey the geometry and read every stream but the images' pixels; ``progress``
+    (0) says the topics checked out and the reading starts."""
     file = load_geometry(config.camera_yaml) if config.camera_yaml else None
     table = _topic_table(bags)
     types = {
@@ -1169,8 +1248,12 @@ def _read_bags(bags: list[_Bag], config: BagImportConfig) -> _Read:
         "camera_info": _check_topic(table, config.camera_info_topic, (CAMERA_INFO,), "camera info", bags),
         "odom": _check_topic(table, config.odom_topic, (ODOMETRY,), "odometry", bags),
         "cmd_vel": _check_topic(table, config.cmd_vel_topic, (TWIST, TWIST_STAMPED), "command", bags),
-        "tf_static": _check_topic(table, config.tf_static_topic, (TF,), "static transform", bags, required=False),
+        "tf_static": _check_topic(
+            table, config.tf_static_topic, (TF, TF_ROS1), "static transform", bags, required=False
+        ),
     }
+    if progress:
+        progress(0)
     survey = _survey(bags, config, types["tf_static"], types["camera_info"])
     geometry = _resolve_geometry(config, survey, file)
     streams = _read_streams(bags, config, types, geometry)
@@ -1214,9 +1297,11 @@ def _pair(streams: _Streams, config: BagImportConfig) -> _Pairing:
     partner = pair_stamps(img_rel, scan_rel, config.slop)
     if not (partner >= 0).any():
         closest = _closest_dt(img_rel, scan_rel)
+        # a difference under a millisecond (what an exact-match slop of 0 misses) in a unit that shows it
+        shown = f"{closest:+.3f} s" if abs(closest) >= 5e-4 else f"{closest * 1e6:+.1f} µs"
         raise ConfigError(
             f"no image has a scan within slop = {config.slop} s; the closest image - scan stamp difference is "
-            f"{closest:+.3f} s (raise --slop, or check the two sensors' clocks)"
+            f"{shown} (raise --slop, or check the two sensors' clocks)"
         )
     paired = np.flatnonzero(partner >= 0)
     kept = paired[:: config.every]
@@ -1278,10 +1363,18 @@ def _plan(read: _Read, pairing: _Pairing, config: BagImportConfig) -> _Plan:
     )
     paired = pairing.paired
     dt = (img_ns[pairing.in_window[paired]] - scan_ns[pairing.partner[paired]]) * 1e-9
+    digests = [_sha256(b) for b in bags]
+    for j, digest in enumerate(digests):
+        if (i := digests.index(digest)) < j:  # a copy: its stamps would pair every image twice
+            raise ConfigError(
+                f"bags {bags[i].given} and {bags[j].given} are the same recording (identical sha256); name it once"
+            )
     source = {
         "kind": "rosbag",
         "importer_version": IMPORTER_VERSION,
-        "bags": [{"path": b.given, "sha256": _sha256(b), "format": b.format, "storage": b.storage} for b in bags],
+        "bags": [
+            {"path": b.given, "sha256": d, "format": b.format, "storage": b.storage} for b, d in zip(bags, digests)
+        ],
         "topics": {
             "image": config.image_topic,
             "image_type": read.types["image"],

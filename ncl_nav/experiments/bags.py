@@ -40,16 +40,39 @@ class BagExportRun:
         check_bounds(self)
 
 
+class _LateBar:
+    """A tqdm bar opened at its first update, not before: the import's first update comes once the bags'
+    topics have checked out, so input refused before then (a missing bag, a missing topic) prints an
+    error and no bar."""
+
+    def __init__(self, **options):
+        self._options, self._bar = options, None
+
+    def update(self, n: int) -> None:
+        """Advance the bar by ``n`` frames, opening it first."""
+        from tqdm import tqdm
+
+        if self._bar is None:
+            self._bar = tqdm(**self._options)
+        self._bar.update(n)
+
+    def close(self) -> None:
+        """Close the bar, if it was opened."""
+        if self._bar is not None:
+            self._bar.close()
+
+
 def import_bag_run(run: BagImportRun) -> dict:
     """Import ``run.bag`` into ``run.out``; returns the summary (frames, shards, sync, geometry)."""
-    from tqdm import tqdm
-
     from envs.bagfiles import import_bags
 
     t0 = time.perf_counter()
     # The frame count is known only once the bags have been read: the bar counts without a total.
-    with tqdm(unit="frame", desc="importing", disable=run.quiet, file=sys.stderr) as bar:
+    bar = _LateBar(unit="frame", desc="importing", disable=run.quiet, file=sys.stderr)
+    try:
         manifest = import_bags(run.bag, run.out, progress=bar.update)
+    finally:
+        bar.close()
     source = manifest["source"]
     return {
         "command": "bag import",

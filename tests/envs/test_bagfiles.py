@@ -17,6 +17,7 @@ from envs.bagfiles import (
     IMAGE,
     SCAN,
     TF,
+    TF_ROS1,
     TWIST,
     BagExportConfig,
     BagImportConfig,
@@ -90,17 +91,23 @@ def _write_bag(
     t0: int = T0,
     range_max: float = 8.0,
     unstamped: tuple[str, ...] = (),
+    tf: tuple[str, str] = ("/tf_static", TF),
 ) -> Path:
     """A small bag: n rgb8 images at 10 Hz, a LaserScan per image ``scan_offset_s`` after it, and
-    optionally /tf_static (base_link -> laser, yawed), 50 Hz odometry (x = t, yaw = 0.1 t) and plain
-    Twist commands at 5 Hz (v = command number). ``unstamped``: "image" and/or "scan", whose header
-    stamps are left 0 (as a driver that does not set them writes)."""
+    optionally /tf_static (base_link -> laser, yawed; ``tf``: on another topic, of another type), 50 Hz
+    odometry (x = t, yaw = 0.1 t) and plain Twist commands at 5 Hz (v = command number).
+    ``unstamped``: "image" and/or "scan", whose header stamps are left 0 (as a driver that does not set
+    them writes)."""
+    from rosbags.typesys import get_types_from_msg
+
     sizes = sizes or [(16, 12)] * n
     ranges = np.full(beams, np.inf, np.float32) if ranges is None else np.asarray(ranges, np.float32)
     with BagWriter(path, fmt) as w:
+        if tf[1] not in w.typestore.fielddefs:
+            w.typestore.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", tf[1]))
         if laser_yaw_deg is not None:
             qx, qy, qz, qw = bagfiles.quaternion(bagfiles._rotation(0, 0, math.radians(laser_yaw_deg)))
-            tf = {
+            transform = {
                 "header": {"stamp": T0, "frame_id": "base_link"},
                 "child_frame_id": laser_frame,
                 "transform": {
@@ -108,7 +115,7 @@ def _write_bag(
                     "rotation": {"x": qx, "y": qy, "z": qz, "w": qw},
                 },
             }
-            w.write("/tf_static", TF, T0, {"transforms": [tf]}, latched=True)
+            w.write(tf[0], tf[1], T0, {"transforms": [transform]}, latched=True)
         for i in range(n):
             t = t0 + i * 100_000_000
             ww, hh = sizes[i]
@@ -363,6 +370,17 @@ def test_bag_scans_resample_through_the_mount_in_tf_static(tmp_path):
     assert m["config"]["lidar"]["recorded"]["beams"] == 720
 
 
+def test_a_ros1_tf_message_before_tf2_is_read_as_tf2s(tmp_path):
+    ranges = np.full(720, np.inf, np.float32)
+    ranges[420] = 2.0  # +30 degrees in the laser frame
+    bag = _write_bag(tmp_path / "old.bag", "ros1", ranges=ranges, laser_yaw_deg=90.0, tf=("/tf", TF_ROS1))
+    m = import_bags(BagImportConfig(bags=(str(bag),), tf_static_topic="/tf"), tmp_path / "ds")
+    assert m["source"]["geometry"]["lidar"] == "tf_static" and m["source"]["topics"]["tf_static"] == "/tf"
+    assert m["config"]["lidar"]["bearings_frame"] == "base" and m["config"]["lidar"]["mount_xy"] == [0.1, 0.0]
+    scan = _frames(tmp_path / "ds", ("scan",))["scan"]
+    assert (scan[:, 120] == 2.0).all()  # 30 + 90 degrees: rotated by the mount read from tf/tfMessage
+
+
 def test_the_manifest_says_which_frame_the_bearings_are_in(small_bag, tmp_path):
     mounted = _write_bag(tmp_path / "mounted", laser_yaw_deg=0.0)
     assert import_bags(BagImportConfig(bags=(str(mounted),)), tmp_path / "a")["config"]["lidar"]["bearings_frame"] == (
@@ -599,6 +617,50 @@ def test_a_damaged_compressed_ros1_chunk_is_named(tmp_path, monkeypatch, compres
     assert str(bag) in text
 
 
+def _index_record(data: bytes) -> tuple[int, int]:
+    """Where the first chunk's first index record of a ROS 1 bag keeps its entry count, and its first
+    entry (time sec, nsec, offset)."""
+    at = data.index(b"op=\x04")  # IDXDATA: header fields op, ver, conn, count, then the data length
+    count = data.index(b"count=", at) + len(b"count=")
+    return count, count + 4 + 4
+
+
+@pytest.mark.parametrize("damage", ["count", "time"])
+def test_a_ros1_bag_whose_index_disagrees_with_itself_says_reindex(tmp_path, damage):
+    bag = _write_bag(tmp_path / "i.bag", "ros1")
+    data = bytearray(bag.read_bytes())
+    count, entry = _index_record(data)
+    if damage == "count":  # the record says 5 entries and holds 6: rosbags' reader asserts on opening
+        data[count] -= 1
+    else:  # the first entry's time, a second before its message's: asserted on reading the message
+        data[entry] -= 1
+    bag.write_bytes(bytes(data))
+    text = _refused(BagImportConfig(bags=(str(bag),)), tmp_path / "ds", "its index is inconsistent")
+    assert f"`rosbag reindex {bag}`" in text and "i.orig.bag" in text
+    assert "AssertionError" not in text and "truncated or damaged" not in text
+
+
+def test_an_assert_elsewhere_is_still_a_damaged_bag(small_bag, tmp_path, monkeypatch):
+    from rosbags.highlevel import AnyReader
+
+    def deserialize(self, raw, msgtype):
+        raise AssertionError
+
+    monkeypatch.setattr(AnyReader, "deserialize", deserialize)
+    _refused(BagImportConfig(bags=(str(small_bag),)), tmp_path / "ds", "truncated or damaged")
+
+
+def test_an_older_ros1_bag_format_is_named_with_its_migration(tmp_path):
+    old = tmp_path / "2010.bag"
+    old.write_bytes(b"#ROSRECORD V1.2\n" + b"\x00" * 64)
+    text = _refused(BagImportConfig(bags=(str(old),)), tmp_path / "ds", "valid ROS 1 bag of the older format 1.2")
+    assert f"`rosbag reindex {old}`" in text and "2010.orig.bag" in text and f"`rosbag fix {old} NEW.bag`" in text
+    assert "damaged" not in text
+    older = tmp_path / "2009.bag"
+    older.write_bytes(b"#ROSRECORD V1.1\n" + b"\x00" * 64)
+    _refused(BagImportConfig(bags=(str(older),)), tmp_path / "ds", "ROS 1 bag format 1.1 .*only format 2.0")
+
+
 def test_no_pair_within_slop_says_the_closest_offset(tmp_path):
     bag = _write_bag(tmp_path / "late", n=3, scan_offset_s=0.5)  # images 0-0.2 s, scans 0.5-0.7 s
     text = _refused(BagImportConfig(bags=(str(bag),)), tmp_path / "ds", "no image has a scan within slop = 0.05")
@@ -611,10 +673,38 @@ def test_images_of_differing_sizes_and_bad_paths(tmp_path):
     _refused(BagImportConfig(bags=(str(tmp_path / "none.bag"),)), tmp_path / "ds", "does not exist")
     (tmp_path / "x.txt").write_text("hi")
     _refused(BagImportConfig(bags=(str(tmp_path / "x.txt"),)), tmp_path / "ds", "not a bag")
-    with pytest.raises(ConfigError, match="slop"):
-        BagImportConfig(slop=0.0)
     with pytest.raises(ConfigError, match="end = 1.0 must be after start = 2.0"):
         BagImportConfig(start=2.0, end=1.0)
+
+
+def test_slop_is_at_least_0_and_0_pairs_equal_stamps_only(tmp_path):
+    with pytest.raises(ConfigError, match=r"slop = -0.01 must be at least 0.0") as exc:
+        BagImportConfig(slop=-0.01)
+    _one_line(exc)
+    exact = _write_bag(tmp_path / "exact", n=3)  # each scan stamped as its image
+    m = import_bags(BagImportConfig(bags=(str(exact),), slop=0.0), tmp_path / "ds")
+    sync = m["source"]["sync"]
+    assert sync["frames"] == 3 and sync["dt"]["max_abs"] == 0.0 and m["source"]["slop"] == 0.0
+    assert sync["dt"]["histogram"] == {"edges": [0.0, 0.0], "counts": [3]}
+    late = _write_bag(tmp_path / "late", n=3, scan_offset_s=20e-6)
+    text = _refused(BagImportConfig(bags=(str(late),), slop=0.0), tmp_path / "ds2", "no image has a scan within slop")
+    assert "-20.0 µs" in text  # not +0.000 s
+    assert import_bags(BagImportConfig(bags=(str(late),), slop=1e-4), tmp_path / "ds3")["total_samples"] == 3
+
+
+def test_a_bag_given_twice_is_refused(tmp_path):
+    one = _write_bag(tmp_path / "one.bag", "ros1", n=2)
+    _refused(BagImportConfig(bags=(str(one), str(one))), tmp_path / "ds", f"bag {one} is given twice; name each")
+    (tmp_path / "link.bag").symlink_to(one)
+    text = _refused(BagImportConfig(bags=(str(one), str(tmp_path / "link.bag"))), tmp_path / "ds", "given twice")
+    assert f"as {one} and as {tmp_path / 'link.bag'}" in text
+    ros2 = _write_bag(tmp_path / "two", n=2)
+    storage = next(p for p in ros2.iterdir() if p.suffix == ".db3")
+    _refused(BagImportConfig(bags=(str(ros2), str(storage))), tmp_path / "ds", f"bag {ros2} is given twice")
+    copy = tmp_path / "copy.bag"
+    copy.write_bytes(one.read_bytes())
+    text = _refused(BagImportConfig(bags=(str(one), str(copy))), tmp_path / "ds", "same recording")
+    assert str(one) in text and str(copy) in text
 
 
 def test_an_image_that_does_not_decode_leaves_nothing_behind(tmp_path):
