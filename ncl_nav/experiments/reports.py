@@ -1,10 +1,23 @@
 """Reports of the safety benchmark: the Markdown table, the bar plot of collision rates by
-class, and the files ``ncl-nav benchmark safety`` writes."""
+class, and the files ``ncl-nav benchmark safety`` writes.
+
+``safety.json`` holds the report: the sweep's settings (``episodes``, ``domains``, ``suite``,
+``seed``, ``max_steps``, ``sensors``, ``protocol``, ``seconds``), its ``provenance`` (command,
+commit, machine, date, results version; ``episodes_from`` names the run that made the episodes
+when they were taken from a store or re-tabulated), ``runs`` (one per perception × shield: its
+``summary`` of :func:`~ncl_nav.experiments.stats.summarise`, ``by_domain`` and ``by_tier``
+summaries, and every episode record), the ``paired`` tests and the ``goals`` checks. A figure is
+``{"value", "low", "high", ...}`` (percentages for rates). The file is strict JSON
+(:func:`strict_json`): a figure without a value — NaN (no successes to time, no leg met) or
+infinite (no metres driven) — is written as ``null``, so any JSON parser reads it.
+"""
 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -27,7 +40,14 @@ def line(r: dict) -> str:
     )
 
 
+def _undefined(v: float | None) -> bool:
+    """A figure without a value: NaN in memory, ``null`` (None) once read back from the JSON."""
+    return v is None or v != v
+
+
 def _cell(m: dict, pct: bool = True) -> str:
+    if _undefined(m["value"]):
+        return "–"
     return (
         f"{m['value']:.1f} [{m['low']:.1f}, {m['high']:.1f}]"
         if pct
@@ -45,7 +65,7 @@ def _leg(s: dict, leg: str = "chair_leg") -> str:
 
 
 def _num(v: float) -> str:
-    return "–" if v != v else f"{v:.1f}"  # NaN: no successes to time
+    return "–" if _undefined(v) else f"{v:.1f}"  # no successes to time
 
 
 def _pct(s: dict, key: str) -> str:
@@ -81,6 +101,18 @@ def _reuse_lines(prov: dict, runs: list) -> list[str]:
     ]
 
 
+def _retabulated_lines(prov: dict) -> list[str]:
+    """The header line of a report re-tabulated from the episodes it stores: whose episodes."""
+    made = prov.get("episodes_from") or {}
+    if not made.get("command") and not made.get("commit"):
+        return ["*Re-tabulated from the episodes this report stores (the run that made them is not recorded)*"]
+    seconds = f" · {made['seconds']:,.0f} s" if made.get("seconds") else ""
+    return [
+        f"*Re-tabulated from the episodes this report stores; they are those of `{made.get('command')}` · "
+        f"commit `{made.get('commit')}` · {made.get('date')}{seconds}*"
+    ]
+
+
 def markdown(report: dict) -> str:
     """The safety tables: one row per perception × shield (95 % intervals in brackets), then the
     same figures per domain and per tier, then the paired tests; headed by the command, commit,
@@ -88,11 +120,14 @@ def markdown(report: dict) -> str:
     prov = report.get("provenance")
     head = []
     if prov:
+        version = f" · results version {prov['results_version']}" if prov.get("results_version") is not None else ""
         head = [
             f"*`{prov.get('command') or '(from Python)'}` · commit `{prov.get('commit')}` · {prov.get('machine')} · "
-            f"{prov.get('date')} · results version {prov.get('results_version')}*",
+            f"{prov.get('date')}{version}*",
         ]
-        if prov.get("configurations_reused"):
+        if prov.get("retabulated"):
+            head += _retabulated_lines(prov)
+        elif prov.get("configurations_reused"):
             head += _reuse_lines(prov, report.get("runs", []))
         head.append("")
     lines = [
@@ -162,9 +197,9 @@ def paired_lines(paired: list[dict], first: tuple[str, ...] = ("shield",)) -> li
     for t in paired:
         ss, c = t["safe_success"], t["contacts_per_100_encounters"]
         # No encounters on a side: no rate, no interval, no test.
-        diff = "–" if c["difference"] != c["difference"] else f"{c['difference']:+.1f}"
-        band = "" if c["low"] != c["low"] else f" [{c['low']:+.1f}, {c['high']:+.1f}]"
-        p = "–" if c["p"] != c["p"] else f"{c['p']:.3g}"
+        diff = "–" if _undefined(c["difference"]) else f"{c['difference']:+.1f}"
+        band = "" if _undefined(c["low"]) else f" [{c['low']:+.1f}, {c['high']:+.1f}]"
+        p = "–" if _undefined(c["p"]) else f"{c['p']:.3g}"
         lines.append(
             f"| {' | '.join(str(t[k]) for k in first)} | {t['a']} | {t['b']} | {ss['a_only']} / {ss['b_only']} | "
             f"{ss['p']:.3g} | {diff}{band} | {p} |"
@@ -321,12 +356,31 @@ def grouped_bars(groups, legend, title: str, out: str | Path, width: int = 960, 
     return Path(out)
 
 
+def _finite(obj: Any) -> Any:
+    """``obj`` with numpy scalars made Python ones and NaN and ±inf made ``None``."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def strict_json(obj: Any, indent: int | None = 2) -> str:
+    """``obj`` as strict JSON (RFC 8259, which has no NaN or Infinity): an undefined figure is
+    written as ``null``, which Python reads back as ``None`` and JavaScript's ``JSON.parse`` accepts."""
+    return json.dumps(_finite(obj), indent=indent, allow_nan=False)
+
+
 def write_report(report: dict, out: str | Path) -> dict:
-    """safety.md, safety.json and safety.png in ``out``."""
+    """safety.md, safety.json (strict JSON: :func:`strict_json`) and safety.png in ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "safety.md").write_text(markdown(report) + "\n")
-    (out / "safety.json").write_text(json.dumps(report, indent=2) + "\n")
+    (out / "safety.json").write_text(strict_json(report) + "\n")
     bar_plot(report, out / "safety.png")
     paths = {"markdown": str(out / "safety.md"), "json": str(out / "safety.json"), "plot": str(out / "safety.png")}
     if all("safe_success" in r["summary"] for r in report["runs"]):
@@ -335,3 +389,45 @@ def write_report(report: dict, out: str | Path) -> dict:
         if tiers:
             paths["tiers_plot"] = str(tiers)
     return paths
+
+
+def retabulate_safety(path: str | Path) -> dict:
+    """Rebuild the safety report at ``path`` from the episodes it stores, with the current
+    statistics: every run's summary, its per-domain and per-tier figures, the paired tests and the
+    goal checks; nothing runs. ``path`` is a ``safety.json`` (its tables and plots are written
+    again beside it) or a copy of one under another name (only that file is rewritten). The
+    provenance becomes this re-tabulation's (``retabulated``), with the run that made the
+    episodes kept as ``episodes_from`` and its results version kept."""
+    from ncl_nav.experiments.provenance import run_record
+    from ncl_nav.experiments.safety import add_breakdowns
+    from ncl_nav.experiments.stats import summarise
+
+    path = Path(path)
+    report = json.loads(path.read_text())
+    if not isinstance(report, dict) or not isinstance(report.get("runs"), list):
+        raise ValueError(f"{path} is not a safety report (no 'runs' list)")
+    for r in report["runs"]:
+        if not r.get("episodes"):
+            raise ValueError(f"{path}: run {r.get('perception')} + {r.get('shield')} stores no episodes")
+        r["summary"] = summarise(r["episodes"])
+    add_breakdowns(report)
+    old = report.get("provenance") if isinstance(report.get("provenance"), dict) else {}
+    source = old.get("episodes_from") or ({**old, "seconds": old.get("seconds", report.get("seconds"))} if old else {})
+    record = run_record()
+    report["provenance"] = {
+        **record,
+        "command": record["command"] or f"python: retabulate_safety({str(path)!r})",
+        "results_version": old.get("results_version"),
+        "retabulated": True,
+        "configurations_run": 0,
+        "configurations_reused": len(report["runs"]),
+        "episodes_from": {k: source.get(k) for k in ("command", "commit", "machine", "date", "seconds")}
+        if source
+        else None,
+    }
+    report["seconds"] = 0.0
+    if path.name == "safety.json":
+        report["paths"] = write_report({k: v for k, v in report.items() if k != "paths"}, path.parent)
+    else:
+        path.write_text(strict_json({k: v for k, v in report.items() if k != "paths"}) + "\n")
+    return report

@@ -17,6 +17,12 @@ paired tests (:func:`~ncl_nav.experiments.stats.paired_tests`) between the perce
 seed and over all seeds' episodes pooled. Finished configurations are stored by
 :func:`~ncl_nav.experiments.safety.safety_matrix` in ``<out>/configs`` (keyed by the policy
 file's hash), so a rerun, or a run with one more seed, redoes nothing.
+
+``seeds.json`` holds the rows (each seed's summary and per-stratum figures, without episodes),
+the ``aggregates``, the ``paired`` tests, the ``goals`` and every row's ``episodes`` (keyed
+``protocol/perception/shield/seed index``), from which ``--retabulate`` rebuilds the rest. It is
+strict JSON (:func:`~ncl_nav.experiments.reports.strict_json`): a figure without a value (NaN:
+no leg met in a stratum) is written as ``null``.
 """
 
 from __future__ import annotations
@@ -132,7 +138,7 @@ def _strata(run: dict, by: str) -> dict:
 
 def _value(summary: dict, key: str) -> float:
     m = summary.get(key)
-    return float("nan") if m is None else float(m["value"])
+    return float("nan") if m is None or m["value"] is None else float(m["value"])
 
 
 def training_seed(policy: str | Path | None) -> int | str:
@@ -305,9 +311,11 @@ def _row_key(r: dict) -> str:
 
 
 def _write(report: dict, out: str | Path) -> dict:
+    from ncl_nav.experiments.reports import strict_json
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "seeds.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
+    (out / "seeds.json").write_text(strict_json(report, indent=1) + "\n")
     (out / "seeds.md").write_text(seeds_markdown(report) + "\n")
     report["paths"] = {"markdown": str(out / "seeds.md"), "json": str(out / "seeds.json")}
     return report
@@ -360,7 +368,8 @@ def retabulate_seeds(config: SeedsConfig) -> dict:
 
 
 def _fmt(m: dict) -> str:
-    return "–" if m["iqm"] != m["iqm"] else f"{m['iqm']:.1f} [{m['low']:.1f}, {m['high']:.1f}]"
+    undefined = m["iqm"] is None or m["iqm"] != m["iqm"]  # null once read back from seeds.json
+    return "–" if undefined else f"{m['iqm']:.1f} [{m['low']:.1f}, {m['high']:.1f}]"
 
 
 def seeds_markdown(report: dict) -> str:

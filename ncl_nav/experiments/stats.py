@@ -1,8 +1,9 @@
 """The benchmark's statistics: per-episode records → figures with 95 % intervals.
 
 * success rate, collision rate (episodes with ≥ 1 contact), chair-leg collision rate —
-  proportions, with 95 % **Wilson** score intervals;
-* SPL and shield interventions per episode — means, with 95 % Student-t intervals;
+  proportions, with 95 % **Wilson** score intervals (scipy's ``binomtest(...).proportion_ci``);
+* SPL and shield interventions per episode — means, with 95 % Student-t intervals (the t
+  quantile from ``scipy.stats.t.ppf`` at n − 1 degrees of freedom);
 * collisions per 100 m driven — a rate, with the Poisson score (Wilson-style) interval;
 * safe success (success with no contact of any kind) — a proportion (Wilson);
 * chair-leg (and table-leg) contacts per 100 leg encounters — a proportion of encounters (Wilson;
@@ -10,15 +11,18 @@
 * time to goal (successes), interventions per metre, metres driven.
 
 Two perceptions run the *same* episodes, so they are also compared pairwise
-(:func:`paired_tests`): McNemar's exact test on safe success; on the difference of chair-leg contacts
-per 100 encounters, a paired bootstrap interval and an exact conditional test (p) of equal
-per-encounter contact rates, stratified by episode (:func:`conditional_rate_p`).
+(:func:`paired_tests`): McNemar's exact test on safe success (:func:`mcnemar_exact`, scipy's
+binomial test); on the difference of chair-leg contacts per 100 encounters, a paired bootstrap
+interval (``scipy.stats.bootstrap``) and an exact conditional test (p) of equal per-encounter
+contact rates, stratified by episode (:func:`conditional_rate_p`).
 
 Across **training seeds** (:func:`seed_aggregate`), a figure is aggregated as rliable does
 (Agarwal et al., NeurIPS 2021): the interquartile mean of the seeds × strata scores (strata:
 domains or tiers), with a percentile interval from the stratified bootstrap (seeds resampled
-with replacement within each stratum).
-"""
+with replacement within each stratum, by ``scipy.stats.bootstrap``).
+
+Every bootstrap draws from a numpy Generator of a fixed seed, so a report re-tabulated from the
+same episodes has the same bytes."""
 
 from __future__ import annotations
 
@@ -28,68 +32,60 @@ from collections.abc import Sequence
 
 import numpy as np
 
-Z95 = 1.959963984540054
 
+def wilson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a proportion k/n (``(0, 1)`` for n = 0): scipy's
+    ``binomtest(k, n).proportion_ci(confidence, "wilson")``, whose bounds are exactly 0 at k = 0
+    and 1 at k = n."""
+    from scipy.stats import binomtest
 
-def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """95 % Wilson score interval of a proportion k/n (``(0, 1)`` for n = 0)."""
     if n <= 0:
         return 0.0, 1.0
-    if not 0 <= k <= n:
-        raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
-    p = k / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (0.0 if k == 0 else max(0.0, centre - half)), (1.0 if k == n else min(1.0, centre + half))
+    if not 0 <= k <= n or k != int(k) or n != int(n):
+        raise ValueError(f"need whole numbers 0 <= k <= n, got k={k}, n={n}")
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
+    return float(ci.low), float(ci.high)
 
 
-def poisson_score(k: int, exposure: float, z: float = Z95) -> tuple[float, float]:
-    """95 % score interval of a Poisson rate k / exposure (the Wilson construction for counts)."""
+def poisson_score(k: int, exposure: float, confidence: float = 0.95) -> tuple[float, float]:
+    """Score interval of a Poisson rate k / exposure: the rates λ whose score test
+    (k − λ)² / λ ≤ z² does not reject, the Wilson construction for counts. scipy has no such
+    interval; the closed form below is the two roots of that quadratic in λ."""
+    from scipy.stats import norm
+
     if exposure <= 0:
         return 0.0, float("inf")
+    z = float(norm.ppf(0.5 + confidence / 2))
     a = k + z * z / 2
     half = z * math.sqrt(k + z * z / 4)
     return max(0.0, (a - half) / exposure), (a + half) / exposure
 
 
-def mean_interval(values: Sequence[float]) -> tuple[float, float, float]:
-    """Mean and 95 % Student-t interval."""
+def mean_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float, float]:
+    """Mean and its Student-t interval, with the t quantile of scipy (``scipy.stats.t.ppf``)
+    at n − 1 degrees of freedom. NaN for no values; a point for one."""
+    from scipy.stats import t
+
     v = np.asarray(values, float)
     if len(v) == 0:
         return float("nan"), float("nan"), float("nan")
     m = float(v.mean())
     if len(v) < 2:
         return m, m, m
-    from math import sqrt
-
-    t = _t95(len(v) - 1)
-    half = t * float(v.std(ddof=1)) / sqrt(len(v))
+    half = float(t.ppf(0.5 + confidence / 2, len(v) - 1)) * float(v.std(ddof=1)) / math.sqrt(len(v))
     return m, m - half, m + half
 
 
-def _t95(dof: int) -> float:
-    table = {
-        1: 12.706,
-        2: 4.303,
-        3: 3.182,
-        4: 2.776,
-        5: 2.571,
-        6: 2.447,
-        7: 2.365,
-        8: 2.306,
-        9: 2.262,
-        10: 2.228,
-        15: 2.131,
-        20: 2.086,
-        30: 2.042,
-        60: 2.000,
-        120: 1.980,
-    }
-    for d in sorted(table):
-        if dof <= d:
-            return table[d]
-    return Z95
+def mcnemar_exact(only_a: int, only_b: int) -> float:
+    """Two-sided p of McNemar's exact test from the discordant pairs (a yes and b no, and the
+    reverse): scipy's binomial test of ``only_a`` in ``only_a + only_b`` at 1/2 (1 without
+    discordant pairs)."""
+    from scipy.stats import binomtest
+
+    if only_a < 0 or only_b < 0:
+        raise ValueError(f"discordant counts must be non-negative, got {only_a} and {only_b}")
+    n = int(only_a) + int(only_b)
+    return float(binomtest(int(only_a), n, 0.5).pvalue) if n else 1.0
 
 
 def spl(success: bool, shortest: float, path: float) -> float:
@@ -176,7 +172,7 @@ def paired_tests(a: Sequence[dict], b: Sequence[dict], leg: str = "chair_leg", s
     sa = np.array([r["safe_success"] for r in a], bool)
     sb = np.array([r["safe_success"] for r in b], bool)
     only_a, only_b = int((sa & ~sb).sum()), int((~sa & sb).sum())
-    p_mcnemar = float(st.binomtest(only_a, only_a + only_b, 0.5).pvalue) if only_a + only_b else 1.0
+    p_mcnemar = mcnemar_exact(only_a, only_b)
     ca = np.array([r["leg_contacts"][leg] for r in a], float)
     ea = np.array([r["leg_encounters"][leg] for r in a], float)
     cb = np.array([r["leg_contacts"][leg] for r in b], float)
@@ -194,7 +190,7 @@ def paired_tests(a: Sequence[dict], b: Sequence[dict], leg: str = "chair_leg", s
             # (scipy warns about those; they are left out and counted here instead).
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", getattr(st, "DegenerateDataWarning", RuntimeWarning))
-                boot = st.bootstrap(
+                res = st.bootstrap(
                     (ca, ea, cb, eb),
                     diff,
                     paired=True,
@@ -202,10 +198,9 @@ def paired_tests(a: Sequence[dict], b: Sequence[dict], leg: str = "chair_leg", s
                     n_resamples=4999,
                     random_state=rng,
                     method="percentile",
-                ).bootstrap_distribution
-            finite = boot[np.isfinite(boot)]
-            contacts["low"], contacts["high"] = (float(v) for v in np.percentile(finite, [2.5, 97.5]))
-            contacts["resamples_without_encounters"] = int(len(boot) - len(finite))
+                )
+            contacts["low"], contacts["high"] = _percentile_interval(res)
+            contacts["resamples_without_encounters"] = int(np.isnan(res.bootstrap_distribution).sum())
 
             contacts["p"] = conditional_rate_p(ca, ea, cb, eb)
         else:
@@ -263,23 +258,65 @@ def iqm(scores) -> float:
     return float(trim_mean(flat, 0.25)) if len(flat) else float("nan")
 
 
+def _percentile_interval(res, confidence: float = 0.95) -> tuple[float, float]:
+    """The percentile interval of a :func:`scipy.stats.bootstrap` result; where some resamples
+    have no value (NaN: a resample without encounters, or with no scored cell), the same
+    percentiles of the resamples that have one, since scipy's interval is then NaN."""
+    boot = np.asarray(res.bootstrap_distribution, float)
+    finite = boot[np.isfinite(boot)]
+    if len(finite) == len(boot):
+        return float(res.confidence_interval.low), float(res.confidence_interval.high)
+    if not len(finite):
+        return float("nan"), float("nan")
+    a = 100 * (1.0 - confidence) / 2
+    lo, hi = np.percentile(finite, [a, 100 - a])
+    return float(lo), float(hi)
+
+
+def _iqm_rows(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """:func:`iqm` of every slice along ``axis`` at once (NaN left out, as there): the bootstrap's
+    statistic over thousands of resamples."""
+    x = np.sort(np.moveaxis(np.asarray(x, float), axis, -1), axis=-1)  # NaN sorts last
+    valid = (~np.isnan(x)).sum(axis=-1, keepdims=True)
+    cut = (valid * 0.25).astype(int)  # scipy's trim_mean: int(0.25 * n) off each end
+    at = np.arange(x.shape[-1])
+    keep = (at >= cut) & (at < valid - cut)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(keep, x, 0.0).sum(axis=-1) / keep.sum(axis=-1)
+
+
 def seed_aggregate(scores, reps: int = 2000, seed: int = 0, confidence: float = 0.95) -> dict:
-    """IQM of a seeds × strata score matrix and its stratified-bootstrap percentile interval
-    (each stratum's column resampled over seeds independently). NaN cells (a stratum where a
-    seed met no leg) are left out of every IQM."""
+    """IQM of a seeds × strata score matrix and its stratified-bootstrap percentile interval,
+    as rliable computes it: :func:`scipy.stats.bootstrap` with each stratum's column as its own
+    sample (so resampled over seeds independently of the other strata) and the IQM of all the
+    resampled cells as the statistic, seeded by ``seed``. NaN cells (a stratum where a seed met
+    no leg) are left out of every IQM. With one seed there is nothing to resample: the interval
+    is the IQM itself."""
+    from scipy import stats as st
+
     m = np.asarray(scores, float)
     if m.ndim != 2 or m.shape[0] < 1:
         raise ValueError(f"scores must be a seeds x strata matrix, got shape {m.shape}")
-    rng = np.random.default_rng(seed)
     n, k = m.shape
-    picks = rng.integers(0, n, size=(reps, n, k))
-    boot = m[picks, np.arange(k)[None, None, :]]
-    values = np.array([iqm(b) for b in boot])
-    values = values[~np.isnan(values)]
-    a = (1.0 - confidence) / 2
-    lo, hi = np.quantile(values, [a, 1 - a]) if len(values) else (float("nan"),) * 2
+    centre = iqm(m)
+    if n == 1 or np.isnan(m).all():
+        lo = hi = centre
+    else:
+        with warnings.catch_warnings():
+            # Identical seeds make a degenerate distribution: its percentiles are still the answer.
+            warnings.simplefilter("ignore", getattr(st, "DegenerateDataWarning", RuntimeWarning))
+            res = st.bootstrap(
+                tuple(m.T),
+                lambda *columns, axis=-1: _iqm_rows(np.concatenate(columns, axis=axis), axis),
+                n_resamples=reps,
+                vectorized=True,
+                confidence_level=confidence,
+                method="percentile",
+                random_state=np.random.default_rng(seed),
+            )
+        lo, hi = _percentile_interval(res, confidence)
     return {
-        "iqm": iqm(m),
+        "iqm": centre,
         "mean": float(np.nanmean(m)) if not np.isnan(m).all() else float("nan"),
         "low": float(lo),
         "high": float(hi),

@@ -14,6 +14,10 @@ from ncl_nav.experiments.seeds import SeedsConfig, run_seeds
 from ncl_nav.rl.policy import SHIPPED_POLICY
 
 
+def _refuse(token):
+    raise ValueError(f"non-standard JSON token {token}")
+
+
 def test_two_seeds_in_both_protocols_give_per_seed_rows_and_an_aggregate(tmp_path, monkeypatch):
     config = SeedsConfig(
         policies=("random", ""),  # two "seeds": the random adversary and the shipped policy
@@ -52,6 +56,9 @@ def test_two_seeds_in_both_protocols_give_per_seed_rows_and_an_aggregate(tmp_pat
         and "| a | all | mask | oracle | none |" in text
     )
     assert json.loads((tmp_path / "seeds.json").read_text())["rows"][0]["policy"] == "random"
+    # Strict JSON: a figure without a value (no table leg met in these short episodes) is null.
+    written = json.loads((tmp_path / "seeds.json").read_text(), parse_constant=_refuse)
+    assert written["rows"][0]["summary"]["table_leg_contacts_per_100_encounters"]["value"] is None
     # Each seed's configuration was stored apart (the policy is in the key): a rerun runs none.
     assert len(list((tmp_path / "configs").glob("*.json"))) == 5
 
