@@ -36,6 +36,31 @@ def git_commit() -> str:
     return out.stdout.strip()
 
 
+def cpu_kind() -> dict:
+    """The kind of CPU a result was computed on, as far as it decides torch's arithmetic: the
+    processor's model (``lscpu``'s "Model name"), torch's ATen vector capability and the oneDNN
+    instruction-set limit (``ONEDNN_MAX_CPU_ISA``; unset, oneDNN takes the processor's best).
+    Closed-loop values are only reproducible on the same kind (docs/determinism.md)."""
+    import os
+
+    import torch
+
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:  # not Linux: the platform's own name for it
+        pass
+    return {
+        "cpu_model": model,
+        "torch": torch.__version__,
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "onednn_max_cpu_isa": os.environ.get("ONEDNN_MAX_CPU_ISA"),
+    }
+
+
 def run_record() -> dict:
     """Who made a result: the command, the commit, the machine and the UTC date (written into
     every benchmark report, so its tables can name them)."""
@@ -47,6 +72,7 @@ def run_record() -> dict:
         "command": command_line(),
         "commit": git_commit(),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}",
+        "cpu": cpu_kind(),
         "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
     }
 
