@@ -412,7 +412,7 @@ def retabulate_safety(path: str | Path) -> dict:
         r["summary"] = summarise(r["episodes"])
     add_breakdowns(report)
     old = report.get("provenance") if isinstance(report.get("provenance"), dict) else {}
-    source = old.get("episodes_from") or ({**old, "seconds": old.get("seconds", report.get("seconds"))} if old else {})
+    source = old.get("episodes_from") or ({**old, "seconds": report.get("seconds")} if old else None)
     record = run_record()
     report["provenance"] = {
         **record,
@@ -421,9 +421,7 @@ def retabulate_safety(path: str | Path) -> dict:
         "retabulated": True,
         "configurations_run": 0,
         "configurations_reused": len(report["runs"]),
-        "episodes_from": {k: source.get(k) for k in ("command", "commit", "machine", "date", "seconds")}
-        if source
-        else None,
+        "episodes_from": source,
     }
     report["seconds"] = 0.0
     if path.name == "safety.json":
