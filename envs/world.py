@@ -82,7 +82,9 @@ class World:
 
     ``renderer`` is the camera's: ``"tiny"`` (PyBullet's CPU TinyRenderer, the default) or
     ``"egl"`` (OpenGL through the EGL plug-in; :attr:`renderer` says which one is in use, as it
-    falls back to the TinyRenderer with a warning where the plug-in cannot load)."""
+    falls back to the TinyRenderer with a warning where the plug-in cannot load).
+
+    A world cannot be copied or pickled (a ``TypeError``): the copy would drive the same client."""
 
     def __init__(
         self,
@@ -406,6 +408,12 @@ class World:
             if self._tmp is not None:
                 shutil.rmtree(self._tmp, ignore_errors=True)
             self._closed = True
+
+    def __reduce_ex__(self, protocol):
+        raise TypeError(
+            "a World cannot be copied or pickled: a copy would drive the same PyBullet client (stepping it moves "
+            "this robot, closing it disconnects this world); build another: World(world.building, camera=..., ...)"
+        )
 
     def __enter__(self) -> World:
         return self

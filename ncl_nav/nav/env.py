@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -26,7 +27,15 @@ from envs.domains import Domain, resolve_domains
 from envs.world import World
 from ncl_nav.nav.config import NavConfig, make_config
 from ncl_nav.nav.observation import observation_space, observe, registered_scan
-from ncl_nav.nav.perception import Perception, make_perception
+from ncl_nav.nav.perception import (
+    Perception,
+    PerceptionError,
+    PerceptionSpec,
+    SupportFrame,
+    check_mask,
+    make_perception,
+    plugin_name,
+)
 from ncl_nav.nav.render import composite
 from ncl_nav.nav.replan import StuckDetector, blocked_cells
 from ncl_nav.nav.shield import Shield
@@ -36,6 +45,58 @@ from ncl_nav.nav.task import Floor, NavTask
 RESET_OPTIONS = ("domain", "episode")
 #: Keys of the ``episode`` reset option (a fixed suite's episode, e.g. the gauntlet's).
 EPISODE_KEYS = ("domain", "building", "start", "yaw", "goal")
+
+_NO_COPY = (
+    "NCLIndoorNavEnv cannot be copied or pickled: its PyBullet simulator would be shared with the copy; "
+    "make another env with gym.make('NCLIndoorNav-v0', config=env.unwrapped.config) and reset it with the same "
+    "seed (an episode is a function of its seed and options), and give a vector env a factory, not an env"
+)
+
+
+class _Checked(Perception):
+    """The env's plug-in as the env and its :class:`DomainAdapter` call it: a mask out of the
+    convention, or an exception from ``adapt``, ``select`` or ``predict``, becomes one line naming
+    the plug-in — a :class:`PerceptionError` chained to the plug-in's own exception, or a
+    ``ConfigError`` where the plug-in rejected the configuration. The masks are the plug-in's own."""
+
+    def __init__(self, plugin: Perception, name: str, shape: tuple[int, int]):
+        self.plugin, self.name, self.shape = plugin, name, shape
+
+    @property
+    def needs_truth(self) -> bool:
+        return self.plugin.needs_truth
+
+    @property
+    def needs_support(self) -> bool:
+        return self.plugin.needs_support
+
+    def _failed(self, what: str, exc: Exception) -> Exception:
+        first = str(exc).strip().splitlines()
+        said = f": {first[0]}" if first else ""
+        if isinstance(exc, ConfigError):
+            return ConfigError(f"perception {self.name!r}: {what}{said}")
+        return PerceptionError(f"perception {self.name!r}: {what} raised {type(exc).__name__}{said}")
+
+    def adapt(self, support: Sequence[SupportFrame], key: str | None = None) -> None:
+        try:
+            self.plugin.adapt(support, key=key)
+        except Exception as exc:
+            raise self._failed("adapt", exc) from exc
+
+    def select(self, key: str) -> None:
+        try:
+            self.plugin.select(key)
+        except KeyError:  # not kept (a bounded cache): DomainAdapter adapts again
+            raise
+        except Exception as exc:
+            raise self._failed("select", exc) from exc
+
+    def predict(self, rgb, scan, truth=None):
+        try:
+            mask = self.plugin.predict(rgb, scan, truth=truth)
+        except Exception as exc:
+            raise self._failed("predict", exc) from exc
+        return check_mask(mask, self.shape, self.name)
 
 
 class NCLIndoorNavEnv(gym.Env):
@@ -106,6 +167,16 @@ class NCLIndoorNavEnv(gym.Env):
     ``PerceptionSpec`` or a ``Perception`` instance; it runs once per step and its mask feeds
     both the observation and the shield. A plug-in that adapts gets ``support_shots``
     labelled frames of each domain, once, from a separate building (``ncl_nav.nav.support``).
+    Every mask is checked (``ncl_nav.nav.perception.check_mask``: a numpy array of the camera's
+    H×W, uint8 or bool, 0 = obstacle, 1 = free); one out of that convention, or an exception from
+    the plug-in's ``adapt``, ``select`` or ``predict``, is a one-line
+    ``ncl_nav.nav.perception.PerceptionError`` naming the plug-in, chained to the plug-in's own
+    exception (a ``ConfigError`` the plug-in raised stays a ``ConfigError``, naming it).
+
+    ## Copying
+    The env owns a PyBullet simulator, so ``copy.copy``, ``copy.deepcopy`` and ``pickle`` refuse it
+    (a ``TypeError``): a copy would share the simulator. Make another env with the same config
+    (``env.unwrapped.config`` pickles) and reset it with the same seed; vector envs take factories.
 
     ## Arguments
     ``gym.make("NCLIndoorNav-v0", config="default" | "fast" | "paper" | NavConfig, render_mode=None |
@@ -132,7 +203,9 @@ class NCLIndoorNavEnv(gym.Env):
             raise ConfigError(f"render_mode {render_mode!r} is not supported; valid: rgb_array or None")
         self.render_mode = render_mode
         self.perception: Perception = make_perception(c.perception, device=c.device)
-        self.adapter = DomainAdapter(self.perception, c.support_shots, c.camera, c.lidar, c.robot, renderer=c.renderer)
+        name = c.perception.name if isinstance(c.perception, PerceptionSpec) else plugin_name(self.perception)
+        self._plugin = _Checked(self.perception, name, (c.camera.height, c.camera.width))
+        self.adapter = DomainAdapter(self._plugin, c.support_shots, c.camera, c.lidar, c.robot, renderer=c.renderer)
         self.shield = Shield(c.shield, c.camera, c.robot, c.lidar)
         self._stuck = StuckDetector(0)  # sized in control steps once the world exists
         self.observation_space = observation_space(c)
@@ -319,8 +392,8 @@ class NCLIndoorNavEnv(gym.Env):
         """Sense at robot state ``state``, run the perception once, and hand its mask to the
         observation and to the shield."""
         frame = self.world.observe(self.np_random)
-        truth = frame.labels if self.perception.needs_truth else None
-        mask = self.perception.predict(frame.rgb, frame.scan, truth=truth)
+        truth = frame.labels if self._plugin.needs_truth else None
+        mask = self._plugin.predict(frame.rgb, frame.scan, truth=truth)
         yaw = self.shield.mount_yaw
         obs = observe(self.config, frame, mask, self.task, state, registered_scan(frame.scan, yaw, self.config))
         self.shield.observe(mask, frame.scan, (state.x, state.y, state.yaw))
@@ -375,6 +448,9 @@ class NCLIndoorNavEnv(gym.Env):
             c.lidar,
             self.world.robot.config.footprint,
         )
+
+    def __reduce_ex__(self, protocol):
+        raise TypeError(_NO_COPY)
 
     def close(self):
         self._ended, self._shown = "after close()", None

@@ -23,7 +23,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from envs.config import ConfigError
-from ncl_nav.nav.perception.base import Perception, SupportFrame
+from ncl_nav.nav.perception.base import (
+    MASK_CONVENTION,
+    Perception,
+    PerceptionError,
+    SupportFrame,
+    check_mask,
+    plugin_name,
+)
 from ncl_nav.nav.perception.builtin import NoPerception, OraclePerception
 
 #: Methods with shipped weights, each also a built-in perception name.
@@ -146,13 +153,17 @@ def make_perception(spec: str | PerceptionSpec | Perception, device: str = "cpu"
 
 __all__ = [
     "LEARNED",
+    "MASK_CONVENTION",
     "PERCEPTIONS",
     "NoPerception",
     "OraclePerception",
     "Perception",
+    "PerceptionError",
     "PerceptionSpec",
     "SupportFrame",
+    "check_mask",
     "make_perception",
     "perception_help",
+    "plugin_name",
     "resolve_perception",
 ]

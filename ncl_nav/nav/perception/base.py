@@ -3,6 +3,9 @@
 :meth:`Perception.adapt` runs once per domain with K labelled support frames, then
 :meth:`Perception.predict` on each observation. A researcher's own segmenter subclasses
 :class:`Perception` and plugs in by import path (``perception="my_pkg.seg:MySegmenter"``).
+
+The env checks every mask a plug-in returns (:func:`check_mask`) and names the plug-in in a
+:class:`PerceptionError` when the mask breaks the convention or the plug-in raises.
 """
 
 from __future__ import annotations
@@ -23,8 +26,54 @@ class SupportFrame:
     mask: np.ndarray  # uint8 0/1 freespace
 
 
+#: The mask :meth:`Perception.predict` returns, as error messages state it.
+MASK_CONVENTION = "uint8 (or bool), 0 = obstacle, 1 = free"
+
+
+class PerceptionError(ValueError):
+    """A perception plug-in broke its contract: its mask is not in the convention
+    (:data:`MASK_CONVENTION`, :func:`check_mask`), or its ``adapt``, ``select`` or ``predict``
+    raised — that exception is the ``__cause__``, with its traceback. The one-line message names
+    the plug-in (:func:`plugin_name`)."""
+
+
+def plugin_name(perception: Perception) -> str:
+    """A plug-in instance's import path, ``module:Class``, as errors name it."""
+    cls = type(perception)
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
+def check_mask(mask, shape: tuple[int, int], name: str) -> np.ndarray:
+    """``mask`` if it is a freespace mask of ``shape`` (H, W) in the convention, else a one-line
+    :class:`PerceptionError` naming the plug-in ``name`` and what is wrong.
+
+    Any integer dtype holding only 0 and 1 passes, as does bool: the observation and the shield
+    read those alike. Floats do not (probabilities or NaN would be cut to 0, an obstacle), nor
+    values above 1 (the observation's 255 for free would read as an obstacle there and as free in
+    the shield). Cheap enough for every step: a dtype, a shape and a max (and a min for signed
+    integers) over one frame.
+    """
+    where = f"perception {name!r}: predict returned"
+    expected = f"expected a {shape[0]}x{shape[1]} (the camera's HxW) numpy array, {MASK_CONVENTION}"
+    if not isinstance(mask, np.ndarray):
+        got = "None" if mask is None else f"a {type(mask).__name__}"
+        raise PerceptionError(f"{where} {got}, not a numpy array; {expected}")
+    kind = mask.dtype.kind
+    if kind not in "biu":
+        hint = " (threshold probabilities: (p > 0.5).astype(np.uint8))" if kind == "f" else ""
+        raise PerceptionError(f"{where} a {mask.dtype} mask; {expected}{hint}")
+    if mask.shape != tuple(shape):
+        raise PerceptionError(f"{where} a mask of shape {mask.shape}; {expected}")
+    if kind != "b" and (mask.max() > 1 or (kind == "i" and mask.min() < 0)):
+        bad = np.unique(mask[(mask < 0) | (mask > 1)])
+        shown = ", ".join(map(str, bad[:5].tolist())) + (", ..." if len(bad) > 5 else "")
+        hint = " (255 is the observation's free; a plug-in's free is 1)" if 255 in bad else ""
+        raise PerceptionError(f"{where} mask values {shown}; {expected}{hint}")
+    return mask
+
+
 class Perception(ABC):
-    """Maps (rgb, scan) to a freespace mask (uint8 0/1, the camera's H×W)."""
+    """Maps (rgb, scan) to a freespace mask (uint8 0/1, the camera's H×W: :data:`MASK_CONVENTION`)."""
 
     #: True if :meth:`predict` needs the ground-truth labels (only the oracle does).
     needs_truth: bool = False
@@ -44,7 +93,8 @@ class Perception(ABC):
 
     @abstractmethod
     def predict(self, rgb: np.ndarray, scan: np.ndarray, truth: np.ndarray | None = None) -> np.ndarray:
-        """Freespace mask for one frame; ``truth`` (labels) is passed only if ``needs_truth``."""
+        """Freespace mask for one frame (the camera's H×W, uint8 0/1, 1 = free; bool is taken as
+        well); ``truth`` (labels) is passed only if ``needs_truth``."""
 
     def predict_batch(self, rgb: np.ndarray, scan: np.ndarray, truth: np.ndarray | None = None) -> np.ndarray:
         """Masks for a batch (N×H×W×3, N×beams); learned plug-ins override this to batch."""

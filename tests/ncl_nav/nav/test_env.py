@@ -534,3 +534,52 @@ def test_step_needs_a_reset_first_after_close_and_after_termination():
     env.reset(seed=1)  # a closed env opens again on reset
     env.step(np.zeros(2, np.float32))
     env.close()
+
+
+def _copiers():
+    import copy
+    import pickle
+
+    import cloudpickle
+
+    return {
+        "deepcopy": copy.deepcopy,
+        "copy": copy.copy,
+        "pickle": pickle.dumps,
+        "cloudpickle": cloudpickle.dumps,
+    }
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "copy", "pickle", "cloudpickle"])
+def test_an_env_and_its_world_refuse_to_be_copied_and_the_original_goes_on(how):
+    copier = _copiers()[how]
+    env = gym.make("NCLIndoorNav-v0", config="fast")
+    with pytest.raises(TypeError, match=r"cannot be copied or pickled.*gym\.make\('NCLIndoorNav-v0', config="):
+        copier(env.unwrapped)  # before the first reset too
+    env.reset(seed=0)
+    pose = env.unwrapped.world.robot.state()
+    # The wrappers gym.make adds, and the env itself (a wrapper's shallow copy holds the same env, not a copy).
+    for target in (env.unwrapped,) if how == "copy" else (env, env.unwrapped):
+        with pytest.raises(TypeError, match="NCLIndoorNavEnv cannot be copied or pickled"):
+            copier(target)
+    with pytest.raises(TypeError, match="a World cannot be copied or pickled"):
+        copier(env.unwrapped.world)
+    assert env.unwrapped.world.robot.state() == pose
+    env.step(np.array([0.5, 0.0], np.float32))  # the original still has its simulator
+    env.close()
+
+
+def test_an_env_is_remade_from_its_config_and_seed_and_a_factory_travels():
+    import cloudpickle
+
+    original = gym.make("NCLIndoorNav-v0", config="fast", shield="lidar")
+    config = original.unwrapped.config
+    factory = cloudpickle.loads(cloudpickle.dumps(lambda: gym.make("NCLIndoorNav-v0", config=config)))
+    remade = factory()
+    runs = []
+    for env in (original, remade):
+        out = [env.reset(seed=4)]
+        out += [env.step(np.array([0.6, -0.2], np.float32)) for _ in range(3)]
+        env.close()
+        runs.append(out)
+    assert _same(*runs)
