@@ -52,9 +52,12 @@ METRICS = (
     ("safe_success", "safe success %"),
     ("success", "success %"),
     ("collision", "collision %"),
+    ("collisions_per_100m", "collisions / 100 m"),
     ("chair_leg_contacts_per_100_encounters", "chair-leg contacts / 100 encounters"),
     ("frozen", "frozen %"),
 )
+#: Decimals shown per figure: a rate per 100 m is around 1, so one decimal would hide seed differences.
+DIGITS = {"collisions_per_100m": 2}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -367,9 +370,9 @@ def retabulate_seeds(config: SeedsConfig) -> dict:
     return _write(_tabulate(rows, config.strata, meta), config.out)
 
 
-def _fmt(m: dict) -> str:
+def _fmt(m: dict, digits: int = 1) -> str:
     undefined = m["iqm"] is None or m["iqm"] != m["iqm"]  # null once read back from seeds.json
-    return "–" if undefined else f"{m['iqm']:.1f} [{m['low']:.1f}, {m['high']:.1f}]"
+    return "–" if undefined else f"{m['iqm']:.{digits}f} [{m['low']:.{digits}f}, {m['high']:.{digits}f}]"
 
 
 def seeds_markdown(report: dict) -> str:
@@ -392,7 +395,7 @@ def seeds_markdown(report: dict) -> str:
     ]
     for r in report["rows"]:
         s = r["summary"]
-        cells = [f"{_value(s, k):.1f}" if _value(s, k) == _value(s, k) else "–" for k, _ in METRICS]
+        cells = [f"{_value(s, k):.{DIGITS.get(k, 1)}f}" if _value(s, k) == _value(s, k) else "–" for k, _ in METRICS]
         lines.append(f"| {r['protocol']} | {r['perception']} | {r['shield']} | {r['seed']} | {' | '.join(cells)} |")
     lines += [
         "",
@@ -403,7 +406,7 @@ def seeds_markdown(report: dict) -> str:
         "|---|---|---|---|" + "---|" * len(METRICS),
     ]
     for a in report["aggregates"]:
-        cells = [_fmt(a[k]) for k, _ in METRICS]
+        cells = [_fmt(a[k], DIGITS.get(k, 1)) for k, _ in METRICS]
         seeds = a[METRICS[0][0]]["seeds"]
         lines.append(f"| {a['protocol']} | {a['perception']} | {a['shield']} | {seeds} | {' | '.join(cells)} |")
     if report.get("paired"):
