@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Sequence
 
 from ncl_nav.cli.flags import add_flags
+from ncl_nav.experiments.reports import strict_json
 
 
 def add_command(sub, name: str, cls: type, func, text: str) -> argparse.ArgumentParser:
@@ -28,7 +28,7 @@ def emit(args: argparse.Namespace, summary: dict, lines: Sequence[str]) -> None:
     for line in lines:
         print(line)
     if getattr(args, "json", False):
-        print(json.dumps(summary, sort_keys=True, default=str))
+        print(strict_json(summary, indent=None, sort_keys=True, default=str))  # no bare NaN for a JSON parser
 
 
 def description(cls: type) -> str:

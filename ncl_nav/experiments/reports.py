@@ -369,10 +369,11 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
-def strict_json(obj: Any, indent: int | None = 2) -> str:
+def strict_json(obj: Any, indent: int | None = 2, **kwargs) -> str:
     """``obj`` as strict JSON (RFC 8259, which has no NaN or Infinity): an undefined figure is
-    written as ``null``, which Python reads back as ``None`` and JavaScript's ``JSON.parse`` accepts."""
-    return json.dumps(_finite(obj), indent=indent, allow_nan=False)
+    written as ``null``, which Python reads back as ``None`` and JavaScript's ``JSON.parse`` accepts.
+    ``kwargs`` go to :func:`json.dumps` (``sort_keys``, ``default``)."""
+    return json.dumps(_finite(obj), indent=indent, allow_nan=False, **kwargs)
 
 
 def write_report(report: dict, out: str | Path) -> dict:

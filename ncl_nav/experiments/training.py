@@ -14,6 +14,7 @@ from envs.config import ConfigError, check_bounds
 from envs.domains import resolve_domains
 from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, run_items
 from ncl_nav.experiments.provenance import command_line, git_commit
+from ncl_nav.experiments.reports import strict_json
 from ncl_nav.nav.perception import resolve_perception
 from ncl_nav.rl.config import TrainConfig
 
@@ -130,7 +131,7 @@ def train_seeds(run: TrainRun) -> dict:
     report = {"command": base.command or "train", "seeds": list(run.seeds), "runs": rows}
     out = Path(run.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "seeds.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
+    (out / "seeds.json").write_text(strict_json(report, default=str) + "\n")
     return report
 
 
