@@ -108,7 +108,7 @@ seeds: $(STAMP)
 weights: $(STAMP)
 	for m in ncl panet vision cwt bam; do $(BIN)/ncl-nav fss pretrain --method $$m --steps 4000 --batch 8 --seed 0 --threads 1 --out ncl/weights || exit 1; done
 
-# The README's few-shot table (novel buildings, 1/5-shot, 5 seeds) and qualitative figure.
+# The few-shot evaluation (novel buildings, 1/5-shot, 5 seeds) into runs/fss, and the qualitative figure.
 fss: $(STAMP)
 	$(BIN)/ncl-nav fss eval --methods ncl,vision,panet --shots 1,5 --seeds 5 --domains novel --out runs/fss
 	$(BIN)/ncl-nav fss figure --methods vision,ncl --out docs/results/fss_qualitative.png
