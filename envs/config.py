@@ -220,3 +220,82 @@ def _convert(tp: Any, value: Any, path: str, meta: typing.Mapping) -> Any:
             raise ConfigError(f"{path} must not be empty")
         return out
     raise TypeError(f"unsupported config type {tp!r} at {path}")  # a bug in a dataclass, not user input
+
+
+def from_record(cls: type, data: Any, path: str = "") -> Any:
+    """Build dataclass ``cls`` from a record a program wrote (a dataset manifest): the keys ``cls``
+    names are checked as :func:`from_dict` checks them (types, bounds, choices, required keys),
+    and the keys it does not name are skipped.
+
+    A person's document must not carry unknown keys, since a typo would pass silently; a record
+    is written by some version of the program, and a reader must read what other versions wrote,
+    so its unknown keys are theirs, not mistakes. Fields typed as a dataclass, a
+    ``tuple[X, ...]`` of one or a ``dict[str, X]`` of one are built the same way, and messages
+    name the field by its path (``shards[2].count``) in a line of bounded length.
+    """
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path or cls.__name__} must be an object, got {_json_kind(data)}")
+    hints = _hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    required = [
+        n
+        for n, f in fields.items()
+        if f.init and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    ]
+    missing = [n for n in required if n not in data]
+    if missing:
+        raise ConfigError(f"{path + ': ' if path else ''}missing required key '{missing[0]}'")
+    kwargs = {}
+    for name, f in fields.items():
+        if name in data and f.init:
+            kwargs[name] = _record_value(hints[name], data[name], f"{path}.{name}" if path else name, f.metadata)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:  # a cross-field check of cls: name where in the record it failed
+        if not path:
+            raise
+        message = str(exc)
+        first = message.split(" ", 1)[0].split("[", 1)[0]
+        raise ConfigError(f"{path}{'.' if first in fields else ': '}{message}") from None
+
+
+def _record_value(tp: Any, value: Any, path: str, meta: typing.Mapping) -> Any:
+    """One field of :func:`from_record`: records and collections of records recursively, any
+    other value as :func:`from_dict` converts it."""
+    inner, optional = _plain(tp)
+    if optional and value is None:
+        return None
+    if dataclasses.is_dataclass(inner):
+        return from_record(inner, value, path)
+    origin, args = typing.get_origin(inner), typing.get_args(inner)
+    if origin is tuple and len(args) == 2 and args[1] is Ellipsis and dataclasses.is_dataclass(args[0]):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{path} must be a list, got {_json_kind(value)}")
+        if meta.get("nonempty") and not value:
+            raise ConfigError(f"{path} must not be empty")
+        return tuple(from_record(args[0], v, f"{path}[{i}]") for i, v in enumerate(value))
+    if origin is dict and dataclasses.is_dataclass(args[1]):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{path} must be an object, got {_json_kind(value)}")
+        return {k: from_record(args[1], v, f"{path}.{k}") for k, v in value.items()}
+    if isinstance(value, (dict, list)) and origin not in (tuple, dict):
+        # A container where a plain value belongs: name its kind, not its (maybe long) contents.
+        raise ConfigError(f"{path} must be a single value, got {_json_kind(value)}")
+    if isinstance(value, float) and not math.isfinite(value):  # JSON's NaN and Infinity
+        raise ConfigError(f"{path} = {value!r} must be a finite number")
+    return _convert(tp, value, path, meta)
+
+
+def _json_kind(value: Any) -> str:
+    """What a JSON value is, in a few words (``a list``, ``the string 'eight'``)."""
+    if isinstance(value, dict):
+        return "an object"
+    if isinstance(value, (list, tuple)):
+        return "a list"
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    text = repr(value)
+    text = text if len(text) <= 40 else text[:37] + "..."
+    return f"the string {text}" if isinstance(value, str) else f"the number {text}"

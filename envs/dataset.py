@@ -38,7 +38,16 @@ from envs.sensor_presets import (
     preset_name,
     sensor_preset,
 )
-from envs.shards import MANIFEST, check_shard, load_manifest, read_meta, shard_name, write_json_atomic, write_shard
+from envs.shards import (
+    MANIFEST,
+    check_shard,
+    load_manifest,
+    read_manifest_document,
+    read_meta,
+    shard_name,
+    write_json_atomic,
+    write_shard,
+)
 from envs.specs import CameraConfig, LidarConfig
 from envs.world import World
 
@@ -305,8 +314,9 @@ def generate(
     record = json.loads(json.dumps(_config_record(config, domains)))  # as it reads back from disk
     manifest_path = out / MANIFEST
     if manifest_path.exists():
-        previous = json.loads(manifest_path.read_text())
-        changed = [k for k in record if previous.get("config", {}).get(k) != record[k]]
+        previous = read_manifest_document(manifest_path).get("config")
+        previous = previous if isinstance(previous, dict) else {}
+        changed = [k for k in record if previous.get(k) != record[k]]
         if changed:
             raise ConfigError(
                 f"{out} already holds a dataset generated with different settings ({', '.join(changed)}); "

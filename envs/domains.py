@@ -250,6 +250,8 @@ def builtin_domain(name: str) -> Domain:
 def load_domain_file(path: str | Path) -> Domain:
     """Load and validate a user domain file (TOML or JSON)."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{path} is a directory, not a domain file (a .toml or .json file)")
     if not path.is_file():
         raise FileNotFoundError(f"domain file not found: {path}")
     return domain_from_dict(_read_document(path), source=str(path))

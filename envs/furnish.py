@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
 from envs import objects as obj
@@ -112,18 +113,75 @@ def _overlaps(r: Rect, others: list[Rect], gap: float) -> bool:
     return any(r.x0 - gap < o.x1 and o.x0 < r.x1 + gap and r.y0 - gap < o.y1 and o.y0 < r.y1 + gap for o in others)
 
 
+def _components(ok: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """The largest 4-connected region of ``ok`` as :meth:`envs.planning.OccupancyGrid.free_space`
+    picks it (A* never cuts corners, so a diagonal-only link is no passage), its size in cells,
+    and the size of the next largest region (0 if none)."""
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(ok.astype(np.uint8), connectivity=4)
+    if n <= 1:
+        return np.zeros(ok.shape, dtype=bool), 0, 0
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    i = int(np.argmax(areas))
+    rest = np.delete(areas, i)
+    return comp == 1 + i, int(areas[i]), int(rest.max()) if rest.size else 0
+
+
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+
+
+class _Boxes:
+    """The placed groups' bounding boxes as one array: the overlap test of :func:`_overlaps`,
+    vectorised, since a large dense building holds thousands and tries each pose against all."""
+
+    def __init__(self):
+        self._a = np.empty((64, 4))
+        self._n = 0
+
+    def append(self, r: Rect) -> None:
+        if self._n == len(self._a):
+            self._a = np.concatenate([self._a, np.empty_like(self._a)])
+        self._a[self._n] = (r.x0, r.y0, r.x1, r.y1)
+        self._n += 1
+
+    def overlaps(self, r: Rect, gap: float) -> bool:
+        a = self._a[: self._n]
+        hit = (r.x0 - gap < a[:, 2]) & (a[:, 0] < r.x1 + gap) & (r.y0 - gap < a[:, 3]) & (a[:, 1] < r.y1 + gap)
+        return bool(hit.any())
+
+
 class _Placer:
     """Rejection sampling of group poses against walls, doors, earlier groups — and against
-    cutting the navigable floor in two."""
+    cutting the navigable floor in two.
+
+    The connectivity test keeps the coarse grid's passable cells (clearance above
+    :data:`PASSAGE_RADIUS`) and updates them only around each new group: a cell's clearance on
+    the fine grid is the smaller of its clearance before and its distance to the group, and that
+    distance is within the radius only inside the group's box grown by it. When the reachable
+    cells next to the ones the group blocks still join up inside that window, the reachable
+    floor stays connected whatever lies outside it, so most tests cost a distance transform and
+    a labelling of a small window; the others label the whole coarse grid. Either way a test
+    decides exactly as a distance transform of the whole fine grid would, at a cost that grows
+    with the group rather than with the building (a 60 m hall holds thousands of groups).
+    """
 
     def __init__(self, plan: FloorPlan, rng: np.random.Generator):
         self.plan, self.rng = plan, rng
-        self.placed: list[Rect] = []
+        self.placed = _Boxes()
         self.doors = [
             Rect(x - DOOR_KEEPOUT, y - DOOR_KEEPOUT, x + DOOR_KEEPOUT, y + DOOR_KEEPOUT) for x, y in plan.doors
         ]
-        self.fine, self.grid = floor_grid(plan.width, plan.depth, plan.walls, oversample=OVERSAMPLE)
-        self.reach = self.grid.free_space(PASSAGE_RADIUS)
+        self.fine, grid = floor_grid(plan.width, plan.depth, plan.walls, oversample=OVERSAMPLE)
+        self._grid: OccupancyGrid | None = grid
+        self.passable = grid.clearance() > PASSAGE_RADIUS
+        # The reachable cells, their number, and at least the size of any other passable region.
+        self.reach, self.reach_cells, self.others_max = _components(self.passable)
+
+    @property
+    def grid(self) -> OccupancyGrid:
+        """The planning grid of the walls and every placed group (see :func:`envs.planning.floor_grid`)."""
+        if self._grid is None:
+            self._grid = self.fine.coarsen(OVERSAMPLE)
+        return self._grid
 
     def fits(self, box: Rect, room: Rect, wall_gap: float, group_gap: float = GROUP_GAP) -> bool:
         """True if ``box`` lies ``wall_gap`` inside ``room`` and clear of doors and groups."""
@@ -134,7 +192,7 @@ class _Placer:
         # standing against a wall (wall_gap 0) may come within 1 cm of it.
         wall_margin = 0.01 if wall_gap == 0.0 else 0.05
         return not (
-            _overlaps(box, self.placed, group_gap)
+            self.placed.overlaps(box, group_gap)
             or _overlaps(box, self.doors, 0.0)
             or _overlaps(box, self.plan.walls, wall_margin)
         )
@@ -142,16 +200,96 @@ class _Placer:
     def keeps_floor_connected(self, group: list[obj.ObjectSpec]) -> bool:
         """Accept ``group`` only if no reachable floor becomes unreachable (a few cells of
         slack for pockets in corners); on success the group joins the grid."""
-        fine = OccupancyGrid(self.fine.occupied.copy(), self.fine.resolution, self.fine.origin)
-        for o in group:
-            fine.fill_polygon(o.footprint_corners())
-        grid = fine.coarsen(OVERSAMPLE)
-        reach = grid.free_space(PASSAGE_RADIUS)
-        still_free = (grid.clearance() > PASSAGE_RADIUS) & self.reach
-        if int((still_free & ~reach).sum()) > _POCKET_CELLS:
-            return False
-        self.fine, self.grid, self.reach = fine, grid, reach
+        fine, k = self.fine, OVERSAMPLE
+        # The cells fill_polygon would mark on the whole fine grid, in its integer coordinates.
+        polys = [
+            np.round((o.footprint_corners() - np.asarray(fine.origin)) / fine.resolution - 0.5).astype(np.int32)
+            for o in group
+        ]
+        pts = np.concatenate(polys)
+        h, w = fine.occupied.shape
+        margin = math.ceil(PASSAGE_RADIUS / fine.resolution) + 1
+        # The window: every fine cell within the radius of the group, widened to whole coarse cells.
+        r0 = max(0, (int(pts[:, 1].min()) - margin) // k * k)
+        c0 = max(0, (int(pts[:, 0].min()) - margin) // k * k)
+        r1 = min(h, -(-(int(pts[:, 1].max()) + margin + 1) // k) * k)
+        c1 = min(w, -(-(int(pts[:, 0].max()) + margin + 1) // k) * k)
+        mask = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+        for p in polys:
+            cv2.fillConvexPoly(mask, p - np.array([c0, r0], dtype=np.int32), 1)
+        dist = cv2.distanceTransform(1 - mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * fine.resolution
+        # Each coarse cell's smallest fine distance (a window cut at the grid's edge is padded
+        # with the far value: its coarse cells there already count as blocked).
+        rows, cols = -(-dist.shape[0] // k), -(-dist.shape[1] // k)
+        padded = np.full((rows * k, cols * k), np.inf, dtype=dist.dtype)
+        padded[: dist.shape[0], : dist.shape[1]] = dist
+        clear = padded.reshape(rows, k, cols, k).min(axis=(1, 3)) > PASSAGE_RADIUS
+        win = (slice(r0 // k, r0 // k + rows), slice(c0 // k, c0 // k + cols))
+        lost = self.reach[win] & ~clear  # reachable cells the group blocks
+        split = self._local_split(win, lost)
+        if split is None:
+            passable = self.passable.copy()
+            passable[win] &= clear
+            reach, cells, others = _components(passable)
+            if int((passable & self.reach & ~reach).sum()) > _POCKET_CELLS:
+                return False
+            self.passable, self.reach, self.reach_cells, self.others_max = passable, reach, cells, others
+        else:
+            near, pocket, largest_pocket = split
+            cut_off = int(pocket.sum())
+            if cut_off > _POCKET_CELLS:
+                return False
+            self.passable[win] &= clear
+            self.reach[win] &= ~lost
+            self.reach[near] &= ~pocket
+            self.reach_cells -= int(lost.sum()) + cut_off
+            self.others_max = max(self.others_max, largest_pocket)
+        fine.occupied[r0:r1, c0:c1] |= mask.astype(bool)
+        self._grid = None
         return True
+
+    def _local_split(
+        self, win: tuple[slice, slice], lost: np.ndarray
+    ) -> tuple[tuple[slice, slice], np.ndarray, int] | None:
+        """What blocking the reachable cells ``lost`` (in window ``win``) cuts off, told from a
+        window around ``win``: (that window, its cells cut off, the largest cut-off region's
+        size), or None when only labelling the whole grid can tell.
+
+        Regions of the remaining reachable cells next to lost ones that do not reach the
+        window's edge are cut off. If exactly one such region reaches the edge, every path that
+        crossed the lost cells can detour through it, so the rest stays one region; it is still
+        the largest region when it outnumbers the cut-off ones and every other region. While
+        several reach the edge, they may join further out: the window grows."""
+        n_lost = int(lost.sum())
+        if n_lost == 0:
+            return (win, np.zeros(lost.shape, dtype=bool), 0) if self.reach_cells > self.others_max else None
+        H, W = self.reach.shape
+        grow = 1
+        while True:
+            g0, g1 = max(0, win[0].start - grow), min(H, win[0].stop + grow)
+            h0, h1 = max(0, win[1].start - grow), min(W, win[1].stop + grow)
+            if (g0, h0, g1, h1) == (0, 0, H, W):
+                return None  # the whole grid: label it as a whole
+            near = (slice(g0, g1), slice(h0, h1))
+            gone = np.zeros((g1 - g0, h1 - h0), dtype=np.uint8)
+            gone[win[0].start - g0 : win[0].stop - g0, win[1].start - h0 : win[1].stop - h0] = lost
+            left = self.reach[near] & (gone == 0)
+            rim = left & (cv2.dilate(gone, _CROSS) > 0)
+            _, labels, stats, _ = cv2.connectedComponentsWithStats(left.astype(np.uint8), connectivity=4)
+            edge = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+            touching = np.unique(labels[rim])
+            cut_labels = np.setdiff1d(touching, edge)
+            if touching.size - cut_labels.size == 1:
+                break
+            if touching.size == cut_labels.size:
+                return None  # nothing left reaches out: let the whole grid tell which region is largest
+            grow *= 4
+        sizes = stats[cut_labels, cv2.CC_STAT_AREA]
+        largest = int(sizes.max()) if sizes.size else 0
+        rest = self.reach_cells - n_lost - int(sizes.sum())
+        if rest <= max(self.others_max, largest):
+            return None
+        return near, np.isin(labels, cut_labels), largest
 
     def accept(
         self, group: list[obj.ObjectSpec], box: Rect, room: Rect, wall_gap: float, group_gap: float = GROUP_GAP

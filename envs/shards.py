@@ -9,7 +9,8 @@ recorded (v, ω)) that shards imported from a bag carry. Zip entries carry a fix
 byte-identical files, and shards are written to a temporary name and renamed into place,
 so a shard that exists under its final name is complete — unless something damaged it later
 (a truncating copy, a failing disk): :func:`check_shard` and :func:`check_dataset` read every
-array to find out.
+array to find out. The manifest is checked where it is read (:func:`load_manifest`): every
+field readers rely on, typed and bounded (:class:`Manifest`), and its counts agree.
 """
 
 from __future__ import annotations
@@ -19,12 +20,13 @@ import json
 import os
 import zipfile
 import zlib
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from envs.config import ConfigError
+from envs.config import ConfigError, from_record
 
 ARRAYS: tuple[str, ...] = ("rgb", "scan", "scan_class", "labels", "freespace", "pose", "scan_age")
 #: Arrays a shard may hold besides :data:`ARRAYS` (recorded data only); read from a shard without
@@ -169,20 +171,141 @@ def check_shard(
     return None
 
 
-def check_dataset(root: str | Path) -> dict[str, str]:
+def check_dataset(root: str | Path, manifest: Manifest | None = None) -> dict[str, str]:
     """Every shard of the (complete) dataset in ``root`` checked against its manifest
-    (:func:`check_shard`): shard file → what is wrong, for the bad ones only (empty: all good)."""
-    manifest = load_manifest(root)
-    cfg = manifest.get("config", {})
-    res = cfg.get("resolution")
-    size = (int(res[0]), int(res[1])) if isinstance(res, list) and len(res) == 2 else None
-    beams = (cfg.get("lidar") or {}).get("num_beams")
+    (:func:`check_shard`): shard file → what is wrong, for the bad ones only (empty: all good).
+    ``manifest`` is ``root``'s, validated, where the caller has it (else it is read here)."""
+    m = manifest if manifest is not None else validate_manifest(load_manifest(root))
+    size, beams = m.config.resolution, m.config.lidar.num_beams
     bad = {}
-    for entry in manifest.get("shards", []):
-        problem = check_shard(Path(root) / entry["file"], entry.get("count"), size, beams)
+    for entry in m.shards:
+        problem = check_shard(Path(root) / entry.file, entry.count, size, beams)
         if problem is not None:
-            bad[entry["file"]] = problem
+            bad[entry.file] = problem
     return bad
+
+
+_COUNT = {"min": 0}
+_FRACTION = {"min": 0.0, "max": 1.0}
+
+
+@dataclass(frozen=True)
+class ManifestLidar:
+    """What a manifest's ``config.lidar`` record must tell readers (it holds the whole lidar config)."""
+
+    num_beams: int = field(metadata={"min": 1})
+    max_range: float | None = field(default=None, metadata={"min": 0.0})
+
+
+@dataclass(frozen=True)
+class ManifestCamera:
+    """What a manifest's ``config.camera`` record must tell readers (it holds the whole camera config)."""
+
+    width: int | None = field(default=None, metadata={"min": 1})
+    height: int | None = field(default=None, metadata={"min": 1})
+    hfov_deg: float | None = field(default=None, metadata={"min": 0.0, "max": 360.0})
+
+
+@dataclass(frozen=True)
+class ManifestConfig:
+    """A manifest's ``config``: what was generated or imported (the parts readers rely on)."""
+
+    generator_version: str
+    domains: tuple[str, ...] = field(metadata={"nonempty": True})
+    resolution: tuple[int, int] = field(metadata={"min": 1})
+    lidar: ManifestLidar
+    camera: ManifestCamera | None = None
+    seed: int | None = field(default=None, metadata={"min": 0})  # None: recorded, not generated
+    samples: int | None = field(default=None, metadata={"min": 1})
+    samples_per_shard: int | None = field(default=None, metadata={"min": 1})
+    frame_every: int | None = field(default=None, metadata={"min": 1})
+    sensors: str | None = None
+
+
+@dataclass(frozen=True)
+class ManifestShard:
+    """One entry of a manifest's ``shards``: the file, its frame count and where they come from."""
+
+    file: str
+    index: int = field(metadata={"min": 0})
+    domain: str
+    count: int = field(metadata={"min": 1})
+    building: int | None = field(default=None, metadata={"min": 0})
+    distance_m: float | None = field(default=None, metadata={"min": 0.0})
+    contacts: int | None = field(default=None, metadata=_COUNT)
+
+    def __post_init__(self):
+        if Path(self.file).name != self.file or self.file in ("", ".", ".."):
+            raise ConfigError(f"file = {self.file!r} must be the name of a file in the dataset directory")
+
+
+@dataclass(frozen=True)
+class ManifestDomainStats:
+    """One domain's entry of a manifest's ``stats.per_domain``."""
+
+    samples: int = field(metadata=_COUNT)
+    buildings: int = field(metadata=_COUNT)
+    freespace_fraction: float = field(metadata=_FRACTION)
+    chair_leg_pixel_fraction: float = field(metadata=_FRACTION)
+    contacts: int = field(metadata=_COUNT)
+    distance_m: float = field(metadata={"min": 0.0})
+    chair_leg_widths: tuple[int, ...] = field(default=(), metadata={"items": _COUNT})
+
+
+@dataclass(frozen=True)
+class ManifestStats:
+    """A manifest's ``stats``: per-domain and overall statistics of the frames."""
+
+    per_domain: dict[str, ManifestDomainStats]
+    chair_leg_widths: tuple[int, ...] = field(metadata={"items": _COUNT})
+    contacts: int = field(metadata=_COUNT)
+    chair_leg_width_median_px: float | None = field(default=None, metadata={"min": 0.0})
+
+
+@dataclass(frozen=True)
+class Manifest:
+    """A complete dataset's ``manifest.json``, validated: :func:`validate_manifest` builds it.
+
+    The fields are what the project's readers rely on, each with its type and bounds; other keys
+    (the full camera, lidar and drive records, the domain specs, a bag's ``source``) are
+    provenance and pass as written. Beyond each field, the counts must agree: ``total_samples``
+    is the shards' frames, no two shards share a file or an index, and every shard's domain is
+    one of ``config.domains``.
+    """
+
+    status: str = field(metadata={"choices": ("complete",)})
+    config: ManifestConfig
+    shards: tuple[ManifestShard, ...] = field(metadata={"nonempty": True})
+    total_samples: int = field(metadata={"min": 1})
+    stats: ManifestStats
+    domain_sources: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        frames = sum(s.count for s in self.shards)
+        if self.total_samples != frames:
+            raise ConfigError(
+                f"total_samples = {self.total_samples} but the {len(self.shards)} shards hold {frames} frames"
+            )
+        for key in ("file", "index"):
+            seen: set = set()
+            for i, s in enumerate(self.shards):
+                if getattr(s, key) in seen:
+                    raise ConfigError(f"shards[{i}].{key} = {getattr(s, key)!r} is also an earlier shard's")
+                seen.add(getattr(s, key))
+        for i, s in enumerate(self.shards):
+            if s.domain not in self.config.domains:
+                raise ConfigError(
+                    f"shards[{i}].domain = {s.domain!r} is not one of config.domains: {', '.join(self.config.domains)}"
+                )
+
+
+def validate_manifest(data: Any, where: str = "manifest") -> Manifest:
+    """The complete manifest ``data`` (as read from JSON) checked and typed (:class:`Manifest`); a
+    bad one is a one-line :class:`~envs.config.ConfigError` naming ``where``, the field and the value."""
+    try:
+        return from_record(Manifest, data)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
 
 
 def write_json_atomic(path: str | Path, data: dict) -> None:
@@ -193,12 +316,41 @@ def write_json_atomic(path: str | Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
+def read_manifest_document(path: str | Path) -> dict:
+    """The JSON object in the manifest file ``path``, complete or not, unchecked beyond being one;
+    a file that is no JSON object is a :class:`~envs.config.ConfigError` naming it."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path} is not a readable manifest (not UTF-8 text: byte {exc.start})") from None
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path} is not a readable manifest ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path} is not a manifest (a JSON {type(data).__name__}, not an object)")
+    return data
+
+
 def load_manifest(root: str | Path) -> dict:
-    """The manifest of the dataset in ``root``; a clear error if there is none."""
-    path = Path(root) / MANIFEST
+    """The manifest of the complete dataset in ``root``, validated (:func:`validate_manifest`) and
+    returned as read. No directory, no manifest, an unreadable or incomplete one, or one with a bad
+    field is an error of one line that says which and what to do."""
+    root = Path(root)
+    hint = "write one with `ncl-nav dataset generate` or `ncl-nav bag import`"
+    if not root.exists():
+        raise FileNotFoundError(
+            f"no dataset at {root}: the directory does not exist (a dataset is a directory of shards and "
+            f"{MANIFEST}; {hint})"
+        )
+    if not root.is_dir():
+        raise ConfigError(f"{root} is a file, not a dataset directory (one of shards and {MANIFEST})")
+    path = root / MANIFEST
     if not path.is_file():
-        raise FileNotFoundError(f"no dataset in {root}: {MANIFEST} is missing (run `ncl-nav dataset generate`)")
-    manifest = json.loads(path.read_text())
+        raise FileNotFoundError(f"no dataset in {root}: {MANIFEST} is missing ({hint})")
+    manifest = read_manifest_document(path)
     if manifest.get("status") != "complete":
-        raise ConfigError(f"dataset in {root} is incomplete; rerun the same `ncl-nav dataset generate` to resume")
+        raise ConfigError(
+            f"dataset in {root} is incomplete; rerun the same `ncl-nav dataset generate` (or `bag import`) to resume"
+        )
+    validate_manifest(manifest, str(path))
     return manifest

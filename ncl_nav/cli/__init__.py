@@ -27,13 +27,14 @@ class Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for docs and tests)."""
-    from ncl_nav.cli import bag, dataset, fss, nav, real
+    from ncl_nav.cli import bag, dataset, domains, fss, nav, real
 
     parser = Parser(
         prog="ncl-nav", description="NCL few-shot traversability segmentation and indoor navigation benchmark."
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     dataset.add_parsers(sub)
+    domains.add_parsers(sub)
     bag.add_parsers(sub)
     nav.add_parsers(sub)
     fss.add_parsers(sub)

@@ -1,4 +1,4 @@
-"""``ncl-nav dataset generate|preview|info|verify|export-bag`` and ``ncl-nav domains``."""
+"""``ncl-nav dataset generate|preview|info|verify|export-bag``."""
 
 from __future__ import annotations
 
@@ -15,7 +15,6 @@ from ncl_nav.experiments.datasets import (
     dataset_verify,
     generate_dataset,
     generate_lines,
-    list_domains,
 )
 
 
@@ -66,13 +65,8 @@ def cmd_export_bag(args: argparse.Namespace) -> None:
     emit(args, {k: v for k, v in s.items() if k != "true_scan_offsets"}, export_lines(s))
 
 
-def cmd_domains(args: argparse.Namespace) -> None:
-    listing = list_domains()
-    emit(args, {k: v for k, v in listing.items() if k != "lines"}, listing["lines"])
-
-
 def add_parsers(sub) -> None:
-    """``dataset ...`` and ``domains`` on the top-level subparsers."""
+    """``dataset ...`` on the top-level subparsers."""
     ds = sub.add_parser("dataset", help="generate, inspect and preview labelled RGB + lidar datasets")
     ds_sub = ds.add_subparsers(dest="action", required=True, metavar="ACTION")
     for name, cls, func, text in (
@@ -89,6 +83,3 @@ def add_parsers(sub) -> None:
         p.add_argument("dir", help="dataset directory")
         add_common(p)
         p.set_defaults(func=func)
-    dom = sub.add_parser("domains", help="list the built-in building domains and groups")
-    add_common(dom)
-    dom.set_defaults(func=cmd_domains)

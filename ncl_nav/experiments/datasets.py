@@ -111,32 +111,33 @@ def domain_lines(stats: dict, driven: bool = False) -> list[str]:
 def dataset_info(root: str) -> dict:
     """A dataset's manifest summarised: size, config, per-domain statistics and text lines, and
     every shard checked (:func:`envs.shards.check_dataset`): ``bad_shards`` names the damaged ones."""
-    from envs.shards import check_dataset, load_manifest
+    from envs.shards import check_dataset, load_manifest, validate_manifest
 
-    m = load_manifest(root)
-    bad = check_dataset(root)
-    cfg = m["config"]
+    raw = load_manifest(root)
+    m = validate_manifest(raw)
+    bad = check_dataset(root, m)
+    cfg = m.config
     lines = [
-        f"{root}: {m['total_samples']} samples, {len(m['shards'])} shards, domains {', '.join(cfg['domains'])}, "
-        f"{cfg['resolution'][0]}x{cfg['resolution'][1]}, seed {cfg['seed']}, generator {cfg['generator_version']}"
+        f"{root}: {m.total_samples} samples, {len(m.shards)} shards, domains {', '.join(cfg.domains)}, "
+        f"{cfg.resolution[0]}x{cfg.resolution[1]}, seed {cfg.seed}, generator {cfg.generator_version}"
     ]
-    lines += domain_lines(m["stats"], driven=True)
-    widths = m["stats"]["chair_leg_widths"]
+    lines += domain_lines(raw["stats"], driven=True)
+    widths = m.stats.chair_leg_widths
     total = max(sum(widths), 1)
     shares = "  ".join(
         f"{i + 1}{'+' if i == len(widths) - 1 else ''}px {100 * w / total:.1f}%" for i, w in enumerate(widths) if w
     )
     lines.append(f"  chair-leg run widths over {sum(widths)} runs: {shares}")
     if bad:
-        lines.append(f"  {len(bad)} of {len(m['shards'])} shards are damaged (`ncl-nav dataset verify {root}`):")
+        lines.append(f"  {len(bad)} of {len(m.shards)} shards are damaged (`ncl-nav dataset verify {root}`):")
         lines += [f"    {name}: {why}" for name, why in bad.items()]
     else:
-        lines.append(f"  all {len(m['shards'])} shards read back intact")
+        lines.append(f"  all {len(m.shards)} shards read back intact")
     return {
         "command": "dataset info",
         "dir": root,
-        "samples": m["total_samples"],
-        "stats": m["stats"],
+        "samples": m.total_samples,
+        "stats": raw["stats"],
         "bad_shards": bad,
         "lines": lines,
     }
@@ -146,11 +147,13 @@ def dataset_verify(root: str) -> dict:
     """Every shard of the dataset in ``root`` read and checked against the manifest: opens, holds
     every array at the manifest's image size, beam count and frame count. ``ok`` is False when any
     is damaged (``bad_shards``: file → what is wrong); a rerun of the same ``dataset generate``
-    rebuilds them."""
-    from envs.shards import check_dataset, load_manifest
+    rebuilds them. A manifest that does not hold together (:func:`envs.shards.validate_manifest`)
+    is an error, not a verdict on the shards."""
+    from envs.shards import check_dataset, load_manifest, validate_manifest
 
-    shards = len(load_manifest(root)["shards"])
-    bad = check_dataset(root)
+    m = validate_manifest(load_manifest(root))
+    shards = len(m.shards)
+    bad = check_dataset(root, m)
     lines = [f"{root}: {shards - len(bad)} of {shards} shards intact"] + [f"  {n}: {why}" for n, why in bad.items()]
     return {
         "command": "dataset verify",
@@ -177,15 +180,3 @@ def generate_lines(summary: dict) -> list[str]:
     if summary.get("rebuilt"):
         lines.append(f"  rebuilt {len(summary['rebuilt'])} damaged shards: {', '.join(summary['rebuilt'])}")
     return lines
-
-
-def list_domains() -> dict:
-    """The built-in domains by group, with one text line each."""
-    from envs.domains import GROUPS, builtin_domain
-
-    lines = [
-        f"{name:<10} {group:<5} {builtin_domain(name).description}"
-        for group in ("base", "novel")
-        for name in GROUPS[group]
-    ]
-    return {"command": "domains", "groups": {k: list(v) for k, v in GROUPS.items()}, "lines": lines}

@@ -241,3 +241,142 @@ def test_resume_rebuilds_a_shard_of_another_plan(tiny_dataset, tmp_path):
     generate(TINY, root, on_bad_shard=lambda name, why: heard.append((name, why)))
     assert heard == [(shard_name(0), "belongs to another shard or dataset (its index or seeds differ)")]
     assert _digests(root) == before
+
+
+# -- the manifest: validated once, where it is read -----------------------------------------------
+
+
+def _manifest_copy(tiny_dataset) -> dict:
+    import copy
+
+    return copy.deepcopy(tiny_dataset[1])
+
+
+def _pop(*keys):
+    def edit(m):
+        *path, last = keys
+        for k in path:
+            m = m[k]
+        del m[last]
+
+    return edit
+
+
+def _put(value, *keys):
+    def edit(m):
+        *path, last = keys
+        for k in path:
+            m = m[k]
+        m[last] = value
+
+    return edit
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (_pop("stats"), "missing required key 'stats'"),
+        (_pop("shards"), "missing required key 'shards'"),
+        (_pop("config"), "missing required key 'config'"),
+        (_pop("config", "lidar", "num_beams"), "config.lidar: missing required key 'num_beams'"),
+        (_pop("shards", 1, "count"), "shards[1]: missing required key 'count'"),
+        (_put({"a": 1}, "shards"), "shards must be a list, got an object"),
+        (_put([], "shards"), "shards must not be empty"),
+        (_put("eight", "total_samples"), "total_samples = 'eight' must be a number"),
+        (_put(-5, "total_samples"), "total_samples = -5 must be at least 1"),
+        (_put(59, "total_samples"), "total_samples = 59 but the 4 shards hold 60 frames"),
+        (_put(float("nan"), "stats", "contacts"), "stats.contacts = nan must be a finite number"),
+        (_put(-1, "shards", 2, "count"), "shards[2].count = -1 must be at least 1"),
+        (
+            _put("../elsewhere.npz", "shards", 0, "file"),
+            "shards[0].file = '../elsewhere.npz' must be the name of a file",
+        ),
+        (_put("shard-00000.npz", "shards", 3, "file"), "shards[3].file = 'shard-00000.npz' is also an earlier shard's"),
+        (_put("zoo", "shards", 0, "domain"), "shards[0].domain = 'zoo' is not one of config.domains: office, lab"),
+        (_put([64], "config", "resolution"), r"config.resolution = [64] must have 2 values"),
+        (_put(0, "config", "lidar", "num_beams"), "config.lidar.num_beams = 0 must be at least 1"),
+        (_put(1.5, "stats", "per_domain", "lab", "freespace_fraction"), "per_domain.lab.freespace_fraction = 1.5"),
+        (_put([1, 2], "stats", "per_domain"), "stats.per_domain must be an object, got a list"),
+        (_put({"x": 1}, "config", "generator_version"), "config.generator_version must be a single value"),
+    ],
+)
+def test_a_bad_manifest_is_one_line_naming_the_field(tiny_dataset, edit, message):
+    from envs.config import ConfigError
+    from envs.shards import validate_manifest
+
+    m = _manifest_copy(tiny_dataset)
+    edit(m)
+    with pytest.raises(ConfigError) as err:
+        validate_manifest(m, "ds/manifest.json")
+    assert str(err.value).startswith("ds/manifest.json: ") and message in str(err.value)
+    assert "\n" not in str(err.value) and len(str(err.value)) < 200
+
+
+def test_manifests_of_older_generators_and_of_bag_imports_still_load(tiny_dataset):
+    """What generator 1.0 wrote (no domain_sources, sensors or sensor_stream; shards naming their
+    domain's source) and what bag import writes (no seed, an unknown field of view, per-shard
+    stamps instead of seeds) are both manifests."""
+    from envs.shards import validate_manifest
+
+    old = _manifest_copy(tiny_dataset)
+    old["config"]["generator_version"] = "1.0"
+    for key in ("domain_sources",):
+        old.pop(key)
+    for key in ("sensors", "sensor_stream"):
+        old["config"].pop(key, None)
+    for s in old["shards"]:
+        s["domain_source"] = "builtin"
+    assert validate_manifest(old).config.generator_version == "1.0"
+    bag = _manifest_copy(tiny_dataset)
+    bag["config"].update(generator_version="bag-import-1.0", domains=["bag:run"], seed=None, sensors="recorded")
+    bag["config"]["camera"].update(hfov_deg=0.0, intrinsics=None)
+    bag["source"] = {"bags": [{"path": "run.bag", "format": "ros1"}]}
+    per = {"samples": 60, "buildings": 4, "freespace_fraction": 0.0, "chair_leg_pixel_fraction": 0.0}
+    per.update(chair_leg_widths=[0] * 12, contacts=0, distance_m=1.5, labelled_frames=0)
+    bag["stats"] = {"per_domain": {"bag:run": per}, "chair_leg_widths": [0] * 12, "chair_leg_width_median_px": None}
+    bag["stats"]["contacts"] = 0
+    for k, s in enumerate(bag["shards"]):
+        bag["shards"][k] = {"file": s["file"], "index": k, "domain": "bag:run", "building": k, "count": s["count"]}
+        bag["shards"][k].update(
+            first_stamp=1.0 * k, last_stamp=1.0 * k + 0.5, distance_m=0.4, contacts=0, odometry=True
+        )
+    m = validate_manifest(bag)
+    assert m.config.seed is None and m.total_samples == 60 and m.shards[3].index == 3
+
+
+def test_load_manifest_says_what_is_missing(tiny_dataset, tmp_path):
+    from envs.config import ConfigError
+    from envs.shards import load_manifest
+
+    with pytest.raises(FileNotFoundError) as err:
+        load_manifest(tmp_path / "nowhere")
+    assert "nowhere: the directory does not exist" in str(err.value) and "`ncl-nav bag import`" in str(err.value)
+    with pytest.raises(FileNotFoundError, match="manifest.json is missing.*dataset generate.*bag import"):
+        load_manifest(tmp_path)
+    (tmp_path / "a-file").write_text("x")
+    with pytest.raises(ConfigError, match="a-file is a file, not a dataset directory"):
+        load_manifest(tmp_path / "a-file")
+    for text, why in (("{", "is not a readable manifest"), ("[1]", "is not a manifest"), (b"\xff", "not UTF-8")):
+        (tmp_path / "manifest.json").write_bytes(text.encode() if isinstance(text, str) else text)
+        with pytest.raises(ConfigError, match=why):
+            load_manifest(tmp_path)
+
+
+def test_verify_and_resume_refuse_a_manifest_that_does_not_add_up(tiny_dataset, tmp_path):
+    import json
+
+    from envs.config import ConfigError
+    from envs.shards import check_dataset
+    from tests.conftest import TINY
+
+    root = _damaged_copy(tiny_dataset, tmp_path)
+    m = json.loads((root / "manifest.json").read_text())
+    m["total_samples"] = -5
+    (root / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(ConfigError, match="total_samples = -5"):
+        check_dataset(root)  # not "all shards intact"
+    before = _digests(root)
+    (root / "manifest.json").write_text('{"status": "complete", "config": ')  # cut short
+    with pytest.raises(ConfigError, match="manifest.json is not a readable manifest"):
+        generate(TINY, root)
+    assert _digests(root) == before and (root / "manifest.json").read_text().endswith('"config": ')

@@ -169,3 +169,41 @@ def test_generate_resume_names_and_rebuilds_a_truncated_shard(tmp_path, capsys):
     assert "Traceback" not in captured.err
     assert json.loads(captured.out.strip().splitlines()[-1])["rebuilt"].keys() == {"shard-00001.npz"}
     assert shard.read_bytes() == whole
+
+
+@pytest.mark.parametrize("action", [["info"], ["verify"], ["preview", "--out", "p.png"]])
+def test_a_dataset_directory_that_does_not_exist_is_named(tmp_path, capsys, action):
+    missing = tmp_path / "nowhere"
+    assert main(["dataset", action[0], str(missing), *action[1:], "--json"]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1 and f"{missing}: the directory does not exist" in err
+    assert "`ncl-nav dataset generate`" in err and "`ncl-nav bag import`" in err
+    assert "manifest.json is missing" not in err
+    assert json.loads(captured.out.strip().splitlines()[-1])["error"] == err.removeprefix("ncl-nav: error: ")
+
+
+@pytest.mark.parametrize(
+    "edit, needle",
+    [
+        (lambda m: m.pop("stats"), "missing required key 'stats'"),
+        (lambda m: m.update(shards={"shard-00000.npz": 15}), "shards must be a list, got an object"),
+        (lambda m: m.update(total_samples="eight"), "total_samples = 'eight' must be a number"),
+        (lambda m: m.update(total_samples=-5), "total_samples = -5 must be at least 1"),
+    ],
+)
+def test_info_and_verify_refuse_a_bad_manifest_in_one_line(tmp_path, tiny_dataset, capsys, edit, needle):
+    import shutil
+
+    root, _ = tiny_dataset
+    copy = tmp_path / "ds"
+    shutil.copytree(root, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    edit(manifest)
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    for action in ("info", "verify"):
+        assert main(["dataset", action, str(copy)]) == 2
+        captured = capsys.readouterr()
+        err = captured.err.strip()
+        assert len(err.splitlines()) == 1 and needle in err and str(copy / "manifest.json") in err
+        assert "intact" not in captured.out
