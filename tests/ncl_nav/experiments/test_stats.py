@@ -305,7 +305,7 @@ def test_strict_json_writes_undefined_figures_as_null():
 def test_a_safety_report_is_retabulated_from_its_episodes_into_strict_json(tmp_path):
     import json
 
-    from ncl_nav.experiments.reports import retabulate_safety
+    from ncl_nav.experiments.retabulate import retabulate_safety
 
     eps_a = [_rec(i, i % 3 > 0, contacts=int(i < 2)) for i in range(12)]
     eps_b = [_rec(i, i % 2 > 0) for i in range(12)]
