@@ -11,7 +11,9 @@ keeps its traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -51,6 +53,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     func: Callable[[argparse.Namespace], None] = args.func
     try:
         func(args)
+    except BrokenPipeError:
+        # The reader of stdout went away (`ncl-nav domains | head`): not an error of ours. Point
+        # stdout at the null device so the interpreter's final flush does not fail again.
+        with contextlib.suppress(OSError, ValueError):  # a stdout with no descriptor has no flush to fail
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except (ConfigError, OSError) as exc:
         print(f"ncl-nav: error: {exc}", file=sys.stderr)
         if getattr(args, "json", False):

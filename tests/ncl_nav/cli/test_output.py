@@ -17,3 +17,23 @@ def test_json_summary_is_strict_json_with_null_for_undefined_figures(capsys, tmp
 def test_without_json_only_the_lines_are_printed(capsys):
     emit(argparse.Namespace(json=False), {"x": 1}, ["one", "two"])
     assert capsys.readouterr().out.splitlines() == ["one", "two"]
+
+
+def test_a_reader_that_goes_away_is_not_an_error(tmp_path):
+    """`ncl-nav ... | head`: a closed stdout ends the command quietly, with status 0."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "flood.py"
+    script.write_text(
+        "import argparse, sys\n"
+        "import ncl_nav.cli as cli\n"
+        "args = argparse.Namespace(json=False, func=lambda a: [print('x' * 100) for _ in range(100_000)])\n"
+        "cli.build_parser = lambda: argparse.Namespace(parse_args=lambda argv: args)\n"
+        "sys.exit(cli.main([]))\n"
+    )
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.readline()
+    proc.stdout.close()
+    assert proc.wait(timeout=120) == 0
+    assert proc.stderr.read() == b""
