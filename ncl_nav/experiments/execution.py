@@ -9,11 +9,31 @@ is the same bytes on one core, a pool or a cluster — provided every item seeds
 arguments (none may draw from a shared generator).
 
 With a ``store`` folder, every finished item is written there as it completes (atomically, under a
-digest of its key) and skipped on a rerun: an interrupted sweep loses only the items in flight. A
-failing item does not stop the others: they finish and are stored, then :class:`SweepError` names
-the failed keys with their tracebacks. On Ray a worker process that dies (killed, out of memory) is
-retried up to ``max_retries`` times (Ray's task retries); an exception raised by the item itself is
-not retried — it would fail again.
+digest of its key) and skipped on a rerun: an interrupted sweep loses only the items in flight. What
+is read back is checked — valid JSON, the item's own key, and the sweep's own ``check`` of the
+result (the safety benchmark's: every episode its key asks for) — and a file that fails is named in
+a warning, run again and counted as run, and replaced only once its new result is written.
+
+Two runs sharing a store (two drivers on one ``--out``, on one machine or on a shared mount) share
+the work: a driver takes an advisory lock (``fcntl.flock``) on ``<digest>.lock`` before it starts an
+item and holds it until the result is stored. An item another run holds is passed over and tried
+again every second; once its lock is free it is read from the store (or, if the other run failed or
+died without storing it, run here). Locks are per item, not per store, so two sweeps over different
+configurations on one ``--out`` still run side by side. A driver that dies releases its locks with
+its file descriptors; a released lock file is unlinked by its holder, and a lock is taken only on
+the file still at its path, so no stale lock outlives its run. Where the filesystem has no locks the
+sweep runs unlocked (with one warning).
+
+A failing item does not stop the others: they finish and are stored, then :class:`SweepError` names
+the failed items (by their :attr:`WorkItem.label`) with their one-line causes and tracebacks. On
+Ray a worker process that dies (killed, out of memory) is retried up to ``max_retries`` times (Ray's
+task retries); an exception raised by the item itself is not retried — it would fail again.
+
+Interrupting the driver (SIGINT, or SIGTERM, which is handled the same way while a sweep runs)
+stores every result that has already arrived, stops the items in flight — a local pool's workers
+are killed, Ray tasks cancelled — and raises :class:`KeyboardInterrupt`. A local pool's workers also
+die with their driver when it is killed outright (SIGKILL): each asks Linux for ``SIGKILL`` when
+its parent exits (``PR_SET_PDEATHSIG``), and elsewhere watches its parent from a thread.
 
 Ray is optional (``pip install -e '.[ray]'``): ``backend="ray"`` connects to ``address``
 (``auto``, ``ray://host:port``, or ``RAY_ADDRESS``) or, without one, starts a local cluster for the
@@ -23,14 +43,22 @@ is put in Ray's object store once (``shared``).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import json
 import multiprocessing
 import os
+import signal
+import sys
+import threading
+import time
 import traceback
-from collections.abc import Callable, Sequence
+import warnings
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,6 +67,9 @@ from envs.config import ConfigError, check_bounds
 
 BACKENDS: tuple[str, ...] = ("local", "ray")
 RAY_INSTALL = "Ray is not installed: pip install -e '.[ray]' (or pip install 'ray>=2.9')"
+
+#: Seconds between tries at an item another run holds (and a parentless worker's checks).
+POLL_SECONDS = 1.0
 
 
 @dataclass(frozen=True)
@@ -65,27 +96,58 @@ class ExecutionConfig:
 class WorkItem:
     """One independent unit of a sweep: ``fn`` (``"module:function"``, importable on every worker)
     called as ``fn(*args)`` — or ``fn(shared, *args)`` when the sweep has a ``shared`` input.
-    ``key`` names it in the store, in progress and in errors; it must be JSON and unique in the sweep."""
+    ``key`` names it in the store and in progress; it must be JSON and unique in the sweep.
+    ``label`` names it in errors (default: its key's JSON, cut short)."""
 
     key: Any
     fn: str
     args: tuple = ()
     cpus: int = 1  # CPUs the item keeps busy (Ray reserves them; e.g. a training run's env workers)
+    label: str = ""
+
+    @property
+    def name(self) -> str:
+        """How messages name the item: its label, else its key's JSON (cut)."""
+        return self.label or short(key_text(self.key))
 
 
 class SweepError(RuntimeError):
     """Some items crashed (the others finished and are stored): ``failures`` maps each failed key's
-    JSON to its traceback (or, for bad input among them, its one-line message)."""
+    JSON to its traceback (or, for bad input among them, its one-line message); ``names`` maps it
+    to the item's label and ``causes`` to its exception's one line. The message lists every failed
+    item by name with its cause, then the tracebacks."""
 
-    def __init__(self, failures: dict[str, str]):
+    def __init__(
+        self,
+        failures: dict[str, str],
+        names: dict[str, str] | None = None,
+        causes: dict[str, str] | None = None,
+        total: int | None = None,
+    ):
         self.failures = failures
-        lines = [f"{len(failures)} item(s) failed:"] + [f"--- {short(k)}\n{tb}" for k, tb in failures.items()]
+        self.names = {k: (names or {}).get(k) or short(k) for k in failures}
+        self.causes = {k: (causes or {}).get(k) or _last_line(tb) for k, tb in failures.items()}
+        of = f" of {total}" if total is not None else ""
+        lines = [f"{len(failures)}{of} item(s) failed (the others finished):"]
+        lines += [f"  {self.names[k]}: {self.causes[k]}" for k in failures]
+        lines += [f"--- {self.names[k]}\n{tb.rstrip()}" for k, tb in failures.items()]
         super().__init__("\n".join(lines))
 
 
 def short(text: str, limit: int = 200) -> str:
     """A key's JSON cut for messages (a suite's key lists every episode)."""
     return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def _last_line(text: str) -> str:
+    lines = [line for line in text.splitlines() if line.strip()]
+    return lines[-1].strip() if lines else ""
+
+
+def _cause(exc: BaseException) -> str:
+    """An exception's one line: its type and the first line of its message."""
+    lines = str(exc).strip().splitlines()
+    return f"{type(exc).__qualname__}: {lines[0]}" if lines else type(exc).__qualname__
 
 
 #: Fields a report may differ in between runs of the same sweep: wall times, output paths, the
@@ -118,20 +180,41 @@ def _store_path(store: Path, key: Any) -> Path:
     return store / f"{hashlib.sha256(key_text(key).encode()).hexdigest()[:24]}.json"
 
 
-def load_stored(store: str | Path | None, key: Any) -> tuple[bool, Any]:
-    """(found, result) of an item in a sweep store (a stored key must match exactly)."""
+#: A sweep's check of a stored result: ``check(key, result)`` is why it cannot be reused, or None.
+Check = Callable[[Any, Any], "str | None"]
+
+
+def read_stored(store: str | Path, key: Any, check: Check | None = None) -> tuple[bool, Any]:
+    """(True, result) of an item in a sweep store; (False, None) where there is none; (False, why)
+    where its file cannot be reused: not JSON (torn or empty), another key's, or failing ``check``."""
+    path = _store_path(Path(store), key)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return False, None
+    except (OSError, UnicodeDecodeError) as e:
+        return False, f"cannot be read ({e})"
+    if not text.strip():
+        return False, "is empty"
+    try:
+        record = json.loads(text)
+    except json.JSONDecodeError as e:
+        return False, f"is not valid JSON ({e.msg} at character {e.pos}; torn?)"
+    if not isinstance(record, dict) or not {"key", "result"} <= record.keys():
+        return False, "is not a stored item (a JSON object of key and result)"
+    if record["key"] != json.loads(key_text(key)):
+        return False, "holds another item's key"
+    problem = check(record["key"], record["result"]) if check is not None else None
+    return (False, problem) if problem else (True, record["result"])
+
+
+def load_stored(store: str | Path | None, key: Any, check: Check | None = None) -> tuple[bool, Any]:
+    """(found, result) of an item in a sweep store (a stored key must match exactly, and the
+    result pass ``check`` where one is given)."""
     if store is None:
         return False, None
-    path = _store_path(Path(store), key)
-    if not path.is_file():
-        return False, None
-    try:
-        record = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return False, None  # a torn file from a killed driver: rerun the item
-    if not isinstance(record, dict) or "result" not in record or record.get("key") != json.loads(key_text(key)):
-        return False, None
-    return True, record["result"]
+    found, value = read_stored(store, key, check)
+    return (True, value) if found else (False, None)
 
 
 def save_stored(store: str | Path, key: Any, result: Any) -> None:
@@ -141,6 +224,70 @@ def save_stored(store: str | Path, key: Any, result: Any) -> None:
     tmp = path.with_suffix(f".{os.getpid()}.tmp")
     tmp.write_text(json.dumps({"key": json.loads(key_text(key)), "result": result}) + "\n")
     tmp.replace(path)
+
+
+class _Claims:
+    """Per-item advisory locks on a store (module docstring): :meth:`take` is False while another
+    run holds the item."""
+
+    def __init__(self, store: Path | None):
+        self.store, self.held = store, {}
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: no locks
+            self.fcntl = None
+        else:
+            self.fcntl = fcntl
+
+    def take(self, key: Any) -> bool:
+        if self.store is None or self.fcntl is None:
+            return True
+        path = _store_path(self.store, key).with_suffix(".lock")
+        while True:
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as e:
+                return self._unlocked(e)
+            try:
+                self.fcntl.flock(fd, self.fcntl.LOCK_EX | self.fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                return False
+            except OSError as e:
+                os.close(fd)
+                return self._unlocked(e)
+            try:
+                mine = os.path.samestat(os.fstat(fd), os.stat(path))
+            except FileNotFoundError:
+                mine = False
+            if mine:
+                break
+            os.close(fd)  # its holder unlinked it on release: lock the file now at the path
+        self.held[key_text(key)] = (fd, path)
+        for stale in path.parent.glob(f"{path.stem}.*.tmp"):  # a killed run's unfinished write
+            stale.unlink(missing_ok=True)
+        return True
+
+    def _unlocked(self, error: OSError) -> bool:
+        warnings.warn(f"{self.store}: no advisory locks here ({error}); runs sharing it may repeat work", stacklevel=3)
+        self.fcntl = None
+        return True
+
+    def release(self, key: Any) -> None:
+        held = self.held.pop(key_text(key), None)
+        if held is not None:
+            fd, path = held
+            with contextlib.suppress(OSError):
+                path.unlink()  # while still held: a waiter that locked the old file sees it is gone
+            os.close(fd)
+
+    def release_all(self) -> None:
+        for fd, path in list(self.held.values()):
+            with contextlib.suppress(OSError):
+                path.unlink()
+            os.close(fd)
+        self.held.clear()
 
 
 def resolve(fn: str) -> Callable:
@@ -169,14 +316,19 @@ CONFIG, CRASH = "config", "crash"
 
 
 def _guarded(fn: str, args: tuple, shared: Any, has_shared: bool) -> tuple[bool, Any]:
-    """(ok, result) or (False, (kind, message)): an item's exception becomes data, so the others
-    go on; bad input keeps its one line, anything else its traceback."""
+    """(ok, result) or (False, (kind, message, cause)): an item's exception becomes data, so the
+    others go on; bad input keeps its one line, anything else its traceback (and its one line)."""
     try:
         return True, _call(fn, args, shared, has_shared)
     except ConfigError as e:
-        return False, (CONFIG, str(e))
-    except Exception:  # noqa: BLE001 - reported with its traceback by run_items
-        return False, (CRASH, traceback.format_exc())
+        return False, (CONFIG, str(e), str(e))
+    except Exception as e:  # noqa: BLE001 - reported with its traceback by run_items
+        return False, (CRASH, traceback.format_exc(), _cause(e))
+
+
+def _crash_here(exc: BaseException) -> tuple[bool, Any]:
+    """The failure of an item whose worker was lost (or whose result could not be sent back)."""
+    return False, (CRASH, traceback.format_exc(), _cause(exc))
 
 
 def _worker_guarded(fn: str, args: tuple, shared: Any, has_shared: bool) -> tuple[bool, Any]:
@@ -185,16 +337,77 @@ def _worker_guarded(fn: str, args: tuple, shared: Any, has_shared: bool) -> tupl
 
 
 _SHARED: Any = None  # a local pool worker's copy of the sweep's shared input
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
-def _init_pool(shared: Any) -> None:
+def _die_with_driver(driver: int) -> None:
+    """Make this pool worker die with its driver, even one killed outright (SIGKILL): Linux sends
+    it SIGKILL when its parent exits; elsewhere a thread watches for its parent to change."""
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            zero = ctypes.c_ulong(0)
+            armed = libc.prctl(_PR_SET_PDEATHSIG, ctypes.c_ulong(int(signal.SIGKILL)), zero, zero, zero) == 0
+        except (OSError, AttributeError):
+            armed = False
+    if os.getppid() != driver:  # it died before the signal was armed: nobody will send it
+        os._exit(1)
+    if not armed:
+        threading.Thread(target=_watch_driver, args=(driver,), name="driver-watch", daemon=True).start()
+
+
+def _watch_driver(driver: int) -> None:
+    while os.getppid() == driver:
+        time.sleep(POLL_SECONDS)
+    os._exit(1)  # an orphaned worker's result has nowhere to go
+
+
+def _init_pool(shared: Any, driver: int) -> None:
     global _SHARED
+    _die_with_driver(driver)
+    # ^C at a terminal reaches the whole process group: the driver alone decides what stops (it
+    # keeps what has arrived and kills the workers). A handler, not SIG_IGN, so that processes an
+    # item starts get the default back when they exec.
+    signal.signal(signal.SIGINT, lambda signum, frame: None)
     _SHARED = shared
     _one_thread()
+    # An item's progress bars need no lock shared with other processes; tqdm's default one is a
+    # semaphore, which the resource tracker reports as leaked when an interrupted sweep kills us.
+    from tqdm import tqdm
+
+    tqdm.set_lock(threading.RLock())
 
 
 def _pool_call(fn: str, args: tuple, has_shared: bool) -> tuple[bool, Any]:
     return _guarded(fn, args, _SHARED, has_shared)  # _init_pool set one thread
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM reached a sweep's driver: handled as ^C (what has arrived is stored, the items in
+    flight are stopped), so a scheduler's or ``kill``'s stop loses no finished item."""
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """While a sweep runs, SIGTERM raises :class:`Terminated` in the driver (once: a second one
+    kills it outright, and its workers with it). Only from the main thread, and only where SIGTERM
+    still has its default action (an application's own handler is left alone)."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) != signal.SIG_DFL:
+        yield
+        return
+
+    def stop(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        raise Terminated(f"stopped by {signal.Signals(signum).name}")
+
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 class _Progress:
@@ -216,6 +429,134 @@ class _Progress:
             self.bar.close()
 
 
+class _InProcess:
+    """Runs each item in the driver when it starts."""
+
+    def __init__(self, items, shared, has_shared):
+        self.items, self.shared, self.has_shared = items, shared, has_shared
+        self.capacity, self.done = 1, []
+
+    @property
+    def busy(self) -> int:
+        return len(self.done)
+
+    def start(self, i: int) -> None:
+        it = self.items[i]
+        self.done.append((i, _guarded(it.fn, it.args, self.shared, self.has_shared)))
+
+    def collect(self, timeout: float | None) -> list:
+        done, self.done = self.done, []
+        return done
+
+    def stop(self) -> list:
+        return self.collect(0)
+
+    def close(self) -> None:
+        pass
+
+
+class _Pool:
+    """A local process pool of spawned workers that die with the driver."""
+
+    def __init__(self, items, shared, has_shared, workers: int):
+        # spawn, not fork: a worker starts clean (its own PyBullet client, no inherited torch
+        # threads), as Ray's workers do.
+        self.ctx = multiprocessing.get_context("spawn")
+        self.items, self.shared, self.has_shared, self.capacity, self.futures = items, shared, has_shared, workers, {}
+        self.ex = self._executor()
+
+    def _executor(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            self.capacity, mp_context=self.ctx, initializer=_init_pool, initargs=(self.shared, os.getpid())
+        )
+
+    @property
+    def busy(self) -> int:
+        return len(self.futures)
+
+    def start(self, i: int) -> None:
+        it = self.items[i]
+        try:
+            fut = self.ex.submit(_pool_call, it.fn, it.args, self.has_shared)
+        except BrokenProcessPool:  # a worker died (its items fail): the items after it get a new pool
+            self.ex.shutdown(wait=True)
+            self.ex = self._executor()
+            fut = self.ex.submit(_pool_call, it.fn, it.args, self.has_shared)
+        self.futures[fut] = i
+
+    def _outcome(self, fut) -> tuple[bool, Any]:
+        try:  # a worker that died (BrokenProcessPool) or an unpicklable result
+            return fut.result()
+        except Exception as e:  # noqa: BLE001 - the item's failure, reported by run_items
+            return _crash_here(e)
+
+    def collect(self, timeout: float | None) -> list:
+        finished, _ = wait(self.futures, timeout=timeout, return_when=FIRST_COMPLETED)
+        return [(self.futures.pop(f), self._outcome(f)) for f in finished]
+
+    def stop(self) -> list:
+        """The results that have arrived; then the workers are killed, the rest dropped."""
+        arrived = [f for f in self.futures if f.done() and not f.cancelled() and f.exception() is None]
+        out = [(self.futures.pop(f), f.result()) for f in arrived]
+        for proc in list((getattr(self.ex, "_processes", None) or {}).values()):
+            with contextlib.suppress(OSError, ValueError):
+                proc.kill()
+        self.ex.shutdown(wait=True, cancel_futures=True)
+        # Let its queues go now, not at exit, where the resource tracker would report their
+        # semaphores as leaked (the traceback being raised keeps this runner alive).
+        self.futures.clear()
+        self.ex = None
+        return out
+
+    def close(self) -> None:
+        if self.ex is not None:
+            self.ex.shutdown(wait=True)
+
+
+class _Ray:
+    """Ray tasks, as many in flight as the cluster has CPUs."""
+
+    def __init__(self, items, shared, has_shared, config: ExecutionConfig):
+        self.ray = ray = connect_ray(config)
+        self.task = ray.remote(num_cpus=1, max_retries=config.max_retries, retry_exceptions=False)(_worker_guarded)
+        self.shared_ref = ray.put(shared) if has_shared else None
+        self.items, self.has_shared, self.refs = items, has_shared, {}
+        self.capacity = max(config.workers, int(ray.cluster_resources().get("CPU", 1)))
+
+    @property
+    def busy(self) -> int:
+        return len(self.refs)
+
+    def start(self, i: int) -> None:
+        it = self.items[i]
+        opts = self.task.options(num_cpus=it.cpus)
+        self.refs[opts.remote(it.fn, it.args, self.shared_ref, self.has_shared)] = i
+
+    def _outcome(self, ref) -> tuple[bool, Any]:
+        try:
+            return self.ray.get(ref)
+        except Exception as e:  # noqa: BLE001 - a worker lost beyond its retries, reported per item
+            return _crash_here(e)
+
+    def collect(self, timeout: float | None) -> list:
+        ready, _ = self.ray.wait(list(self.refs), num_returns=1, timeout=timeout)
+        return [(self.refs.pop(r), self._outcome(r)) for r in ready]
+
+    def stop(self) -> list:
+        if not self.refs:
+            return []
+        ready, rest = self.ray.wait(list(self.refs), num_returns=len(self.refs), timeout=0)
+        out = [(self.refs.pop(r), self._outcome(r)) for r in ready]
+        for ref in rest:
+            with contextlib.suppress(Exception):
+                self.ray.cancel(ref, force=True)
+        self.refs.clear()
+        return [(i, o) for i, o in out if o[0]]
+
+    def close(self) -> None:
+        pass
+
+
 def run_items(
     items: Sequence[WorkItem],
     config: ExecutionConfig | None = None,
@@ -225,13 +566,19 @@ def run_items(
     desc: str = "",
     progress: bool = True,
     on_result: Callable[[WorkItem, Any], None] | None = None,
+    check: Check | None = None,
+    tally: dict[str, int] | None = None,
 ) -> list[Any]:
     """Run ``items`` on ``config``'s backend; their results in the items' order.
 
-    ``store``: a folder keeping each finished item (skipped on a rerun). ``shared``: one input
-    passed first to every item's function (sent once). ``on_result(item, result)`` runs on the
-    driver as each item finishes (stored ones included), e.g. to print a running table. Raises
-    :class:`SweepError` after the rest have finished if any item failed."""
+    ``store``: a folder keeping each finished item (skipped on a rerun, shared with a concurrent
+    run: module docstring); ``check(key, result)`` says why a stored result cannot be reused (None:
+    it can). ``shared``: one input passed first to every item's function (sent once).
+    ``on_result(item, result)`` runs on the driver as each item finishes (stored ones included),
+    e.g. to print a running table. ``tally``, where given, gets ``run`` (items computed by this
+    call) and ``reused`` (read from the store). Raises :class:`SweepError` after the rest have
+    finished if any item failed; :class:`KeyboardInterrupt` (:class:`Terminated` for SIGTERM) once
+    what has arrived is stored, if interrupted."""
     config = config or ExecutionConfig()
     keys = [key_text(it.key) for it in items]
     if len(set(keys)) != len(keys):
@@ -240,19 +587,34 @@ def run_items(
     for fn in {it.fn for it in items}:
         resolve(fn)  # a misspelt function fails here, once, not in every worker
     has_shared = shared is not None
+    store = Path(store) if store is not None else None
     results: dict[int, Any] = {}
+    counts = {"run": 0, "reused": 0}
     bar = _Progress(len(items), desc, progress)
+
+    def reuse(i: int, result: Any) -> None:
+        results[i] = result
+        counts["reused"] += 1
+        bar.done()
+        if on_result:
+            on_result(items[i], result)
+
+    def stored(i: int) -> bool:
+        found, value = read_stored(store, items[i].key, check) if store is not None else (False, None)
+        if found:
+            reuse(i, value)
+        return found
+
     todo = []
     for i, it in enumerate(items):
-        found, result = load_stored(store, it.key)
+        found, value = read_stored(store, it.key, check) if store is not None else (False, None)
         if found:
-            results[i] = result
-            bar.done()
-            if on_result:
-                on_result(it, result)
-        else:
-            todo.append(i)
-    failures: dict[str, tuple[str, str]] = {}
+            reuse(i, value)
+            continue
+        if value is not None:
+            warnings.warn(f"{_store_path(store, it.key)} ({it.name}) {value}; running it again", stacklevel=2)
+        todo.append(i)
+    failures: dict[str, tuple[str, str, str]] = {}
 
     def finish(i: int, ok: bool, value: Any) -> None:
         if not ok:
@@ -264,52 +626,83 @@ def run_items(
         results[i] = value
         if store is not None:
             save_stored(store, items[i].key, value)
+        counts["run"] += 1
         bar.done()
         if on_result:
             on_result(items[i], value)
 
+    claims = _Claims(store)
+    runner = None
     try:
-        if not todo:
-            pass
-        elif config.backend == "ray":
-            _run_ray(items, todo, config, shared, has_shared, finish)
-        elif config.workers > 1 and len(todo) > 1:
-            # spawn, not fork: a worker starts clean (its own PyBullet client, no inherited torch
-            # threads), as Ray's workers do.
-            ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(
-                min(config.workers, len(todo)), mp_context=ctx, initializer=_init_pool, initargs=(shared,)
-            ) as ex:
-                futures = {ex.submit(_pool_call, items[i].fn, items[i].args, has_shared): i for i in todo}
-                pending = set(futures)
-                try:
-                    while pending:
-                        finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                        for fut in finished:
-                            try:  # a worker that died (BrokenProcessPool) or an unpicklable result
-                                outcome = fut.result()
-                            except Exception:  # noqa: BLE001 - the item's failure, reported below
-                                outcome = (False, (CRASH, traceback.format_exc()))
-                            finish(futures[fut], *outcome)
-                except BaseException:  # the driver's own error or ^C: drop what has not started
-                    ex.shutdown(wait=True, cancel_futures=True)
-                    raise
-        else:
-            for i in todo:
-                finish(i, *_guarded(items[i].fn, items[i].args, shared, has_shared))
+        with _sigterm_interrupts():
+            if not todo:
+                pass
+            elif config.backend == "ray":
+                runner = _Ray(items, shared, has_shared, config)
+            elif config.workers > 1 and len(todo) > 1:
+                runner = _Pool(items, shared, has_shared, min(config.workers, len(todo)))
+            else:
+                runner = _InProcess(items, shared, has_shared)
+            try:
+                if runner is not None:
+                    _drive(todo, runner, claims, items, stored, finish)
+            except BaseException:  # ^C, SIGTERM or the driver's own error: keep what has arrived
+                for i, outcome in runner.stop() if runner is not None else ():
+                    if outcome[0]:
+                        with contextlib.suppress(Exception):  # the first error is the one raised
+                            finish(i, *outcome)
+                raise
+            finally:
+                if runner is not None:
+                    runner.close()
     finally:
+        claims.release_all()
         bar.close()
+        if tally is not None:
+            tally.update(counts)
     if failures:
         # In the items' order, not the order they failed in (which a pool's timing decides).
         failures = {k: failures[k] for k in keys if k in failures}
-        crashes = {k: m for k, (kind, m) in failures.items() if kind == CRASH}
+        crashes = {k: m for k, (kind, m, _) in failures.items() if kind == CRASH}
         if crashes:
-            raise SweepError({k: m for k, (_, m) in failures.items()})
+            names = {keys[i]: it.name for i, it in enumerate(items) if keys[i] in failures}
+            raise SweepError(
+                {k: m for k, (_, m, _) in failures.items()},
+                names,
+                {k: c for k, (_, _, c) in failures.items()},
+                total=len(items),
+            )
         # Bad input only: the first item's one line (they usually share it).
-        _, (_, message) = next(iter(failures.items()))
+        _, (_, message, _) = next(iter(failures.items()))
         more = f" (and {len(failures) - 1} more items)" if len(failures) > 1 else ""
         raise ConfigError(f"{message}{more}")
     return [results[i] for i in range(len(items))]
+
+
+def _drive(todo, runner, claims: _Claims, items, stored, finish) -> None:
+    """Start ``todo`` on ``runner`` as it has room, each once this run holds its claim (an item
+    another run holds is tried again each round, and read from the store once it is free)."""
+    queue, held = deque(todo), []
+    while queue or held or runner.busy:
+        queue.extendleft(reversed(held))
+        held = []
+        while queue and runner.busy < runner.capacity:
+            i = queue.popleft()
+            if not claims.take(items[i].key):
+                held.append(i)
+                continue
+            if stored(i):  # another run finished it since this one read the store
+                claims.release(items[i].key)
+                continue
+            runner.start(i)
+        if runner.busy:
+            for i, outcome in runner.collect(POLL_SECONDS if held else None):
+                try:
+                    finish(i, *outcome)
+                finally:
+                    claims.release(items[i].key)
+        elif held:
+            time.sleep(POLL_SECONDS)  # only items other runs hold are left: wait for them
 
 
 def _ray_module():
@@ -335,21 +728,3 @@ def connect_ray(config: ExecutionConfig):
             where = f"address = {address!r}" if address else "a local cluster"
             raise ConfigError(f"cannot start Ray on {where}: {str(e).splitlines()[0]}") from e
     return ray
-
-
-def _run_ray(items, todo, config: ExecutionConfig, shared, has_shared, finish) -> None:
-    ray = connect_ray(config)
-    task = ray.remote(num_cpus=1, max_retries=config.max_retries, retry_exceptions=False)(_worker_guarded)
-    shared_ref = ray.put(shared) if has_shared else None
-    refs = {
-        task.options(num_cpus=items[i].cpus).remote(items[i].fn, items[i].args, shared_ref, has_shared): i for i in todo
-    }
-    pending = list(refs)
-    while pending:
-        ready, pending = ray.wait(pending, num_returns=1)
-        for ref in ready:
-            try:
-                outcome = ray.get(ref)
-            except Exception:  # noqa: BLE001 - a worker lost beyond its retries, reported per item
-                outcome = (False, (CRASH, traceback.format_exc()))
-            finish(refs[ref], *outcome)

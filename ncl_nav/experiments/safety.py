@@ -212,6 +212,35 @@ def evaluate(config: EvaluateConfig) -> dict:
 RESULTS_VERSION = 14
 
 
+#: What a stored configuration's result must hold to be reused, and each of its episodes.
+RESULT_FIELDS = ("perception", "shield", "sensors", "policy", "summary", "episodes")
+EPISODE_FIELDS = ("seed", "domain", "success", "collision", "path_length", "spl", "interventions", "steps")
+
+
+def stored_problem(key: dict, result: object) -> str | None:
+    """Why a configuration's stored ``result`` cannot be reused under ``key`` (None: it can): not a
+    result of :func:`evaluate_policy`, another shield's, or fewer (or more) episodes than the key
+    asks for."""
+    if not isinstance(result, dict):
+        return "holds a result that is not a JSON object"
+    missing = [f for f in RESULT_FIELDS if f not in result]
+    if missing:
+        return f"holds a result without {', '.join(missing)}"
+    if result["shield"] != key.get("shield"):
+        return f"holds shield {result['shield']!r}'s result, its key says {key.get('shield')!r}"
+    asked = key.get("episodes")
+    want = len(asked) if isinstance(asked, list) else asked
+    episodes = result["episodes"]
+    if not isinstance(episodes, list) or len(episodes) != want:
+        n = len(episodes) if isinstance(episodes, list) else "no list of"
+        return f"holds {n} episodes, its key says {want}"
+    for j, ep in enumerate(episodes):
+        lacks = [f for f in EPISODE_FIELDS if not isinstance(ep, dict) or f not in ep]
+        if lacks:
+            return f"holds episode {j} without {', '.join(lacks)}"
+    return None
+
+
 def policy_identity(spec: str | Path | None) -> str:
     """What the result store keys a policy by: its file's sha256, or ``random``."""
     return RANDOM if spec is not None and str(spec) == RANDOM else file_sha256(resolve_policy(spec))
@@ -240,7 +269,7 @@ def safety_matrix(
     configuration is one work item of ``execution``'s backend
     (:mod:`~ncl_nav.experiments.execution`: a process pool or Ray); with ``resume_dir`` each
     finished one is stored there and reused by a rerun with the same settings (policy file,
-    episodes, limits)."""
+    episodes, limits), unless what is stored fails :func:`stored_problem` (it is then run again)."""
     (report,) = safety_matrices([(policies, perceptions)], *args, **kwargs)
     return report
 
@@ -257,10 +286,12 @@ def safety_matrices(
     suite: dict | None = None,
     resume_dir: str | Path | None = None,
     progress: bool = False,
+    tally: dict[str, int] | None = None,
 ) -> list[dict]:
     """:func:`safety_matrix` of each ``(policies, perceptions)`` of ``specs`` (e.g. one per
     training seed) with every configuration of all of them in one sweep, so the workers stay busy
-    across the specs; one report per spec."""
+    across the specs; one report per spec. ``tally``, where given, gets how many configurations
+    were ``run`` and how many ``reused`` from ``resume_dir`` (:func:`run_items`')."""
     resolved = tuple(resolve_domains(domains)) if suite is None else ()
     items, orders = [], []
     for policies, perceptions in specs:
@@ -285,12 +316,22 @@ def safety_matrices(
                 pol_arg = str(Path(pol).resolve()) if pol and Path(str(pol)).is_file() else pol
                 p_arg = str(Path(p).resolve()) if Path(p).suffix == ".safetensors" and Path(p).is_file() else p
                 args = (pol_arg, p_arg, s, episodes, resolved, seed, 1, max_steps, None, sensors)
-                items.append(WorkItem(key, "ncl_nav.experiments.safety:evaluate_policy", (*args, suite, progress)))
+                label = f"{p} + {s}, policy {pol or 'shipped'}"
+                fn = "ncl_nav.experiments.safety:evaluate_policy"
+                items.append(WorkItem(key, fn, (*args, suite, progress), label=label))
                 order.append((p, s))
         orders.append(order)
     # A configuration two specs share (a seed's policy in both protocols) runs once.
     unique = list({key_text(it.key): it for it in items}.values())
-    done = run_items(unique, execution, store=resume_dir, desc="configurations", progress=progress and len(unique) > 1)
+    done = run_items(
+        unique,
+        execution,
+        store=resume_dir,
+        desc="configurations",
+        progress=progress and len(unique) > 1,
+        check=stored_problem,
+        tally=tally,
+    )
     by_key = {key_text(it.key): r for it, r in zip(unique, done)}
     outs = [by_key[key_text(it.key)] for it in items]
     if suite is not None:
@@ -460,10 +501,8 @@ def benchmark_safety(config: SafetyConfig) -> dict:
         resolve_policy(pol)
     resolve_domains(config.domains)
     suite = load_suite(config.suite) if config.suite else None
-    store = Path(config.out) / "configs"
-    stored_before = set(store.glob("*.json")) if store.is_dir() else set()
     previous = _previous_provenance(Path(config.out) / "safety.json")
-    t0 = time.perf_counter()
+    t0, tally = time.perf_counter(), {}
     report = safety_matrix(
         policies,
         config.perceptions,
@@ -477,11 +516,12 @@ def benchmark_safety(config: SafetyConfig) -> dict:
         suite=suite,
         resume_dir=Path(config.out) / "configs",
         progress=True,
+        tally=tally,
     )
     report["seconds"] = time.perf_counter() - t0
-    computed = len(set(store.glob("*.json")) - stored_before)
+    computed = tally["run"]  # a damaged stored file that was run again counts as run, not reused
     prov = {**run_record(), "results_version": RESULTS_VERSION}
-    prov["configurations_run"], prov["configurations_reused"] = computed, len(report["runs"]) - computed
+    prov["configurations_run"], prov["configurations_reused"] = computed, tally["reused"]
     if computed == 0 and previous is not None:
         # Only re-tabulated: the episodes are the earlier run's, and its record says who ran them.
         prov["episodes_from"] = previous.get("episodes_from") or previous

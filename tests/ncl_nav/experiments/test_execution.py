@@ -61,9 +61,10 @@ def test_an_interrupted_driver_resumes_without_recomputing_finished_items(tmp_pa
     assert run_items(items, ExecutionConfig(workers=1), store=store, progress=False) == [0, 1, 2]
     assert len(list(calls.iterdir())) == 3
     # A torn store file (a driver killed mid-write) is rerun, not trusted.
-    torn = next(store.iterdir())
+    torn = next(store.glob("*.json"))
     torn.write_text('{"key": ')
-    assert run_items(items, ExecutionConfig(workers=1), store=store, progress=False) == [0, 1, 2]
+    with pytest.warns(UserWarning, match=f"{torn.name} .* is not valid JSON"):
+        assert run_items(items, ExecutionConfig(workers=1), store=store, progress=False) == [0, 1, 2]
     assert len(list(calls.iterdir())) == 4
 
 
@@ -74,6 +75,20 @@ def test_a_failing_item_is_reported_with_its_key_and_traceback_and_the_rest_fini
     assert list(e.value.failures) == [key_text({"seed": 2})]
     assert "item 2 fails on purpose" in e.value.failures[key_text({"seed": 2})] and "Traceback" in str(e.value)
     assert [load_stored(tmp_path, {"seed": s})[0] for s in range(4)] == [True, True, False, True]
+
+
+def test_a_pool_worker_that_dies_fails_its_item_and_the_later_ones_get_a_new_pool(tmp_path):
+    marker = tmp_path / "died"
+    items = [WorkItem(0, f"{P}:die_once", (0, str(marker)))] + [
+        WorkItem(s, f"{P}:fail_on", (s, -1)) for s in range(1, 6)
+    ]
+    with pytest.raises(SweepError) as e:
+        run_items(items, ExecutionConfig(workers=2), store=tmp_path / "store", progress=False)
+    assert marker.exists() and "BrokenProcessPool" in e.value.causes[key_text(0)]
+    # The pool may notice the death only at its next event (CPython's), so item 1, and item 2 sent
+    # in that moment, may go down with it; the items after that run on a new pool.
+    assert set(e.value.failures) <= {key_text(s) for s in range(3)}
+    assert [load_stored(tmp_path / "store", s) for s in range(3, 6)] == [(True, s * s) for s in range(3, 6)]
 
 
 def test_bad_input_inside_items_stays_a_one_line_error(tmp_path):
@@ -260,3 +275,149 @@ def test_fss_eval_on_ray_writes_the_same_report_as_locally_and_resumes_from_its_
     finally:
         fss.eval_cell = orig
     assert json.dumps(without_timing(again), sort_keys=True, default=str) == same[1]
+
+
+# -- the driver's signals: `benchmark safety --workers 2` in a subprocess -------------------------
+SIGNAL_PLUGIN = '''
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ncl_nav.nav.perception import Perception
+
+
+class Fast(Perception):
+    def predict(self, rgb, scan, truth=None):
+        mask = np.zeros(rgb.shape[:2], np.uint8)
+        mask[rgb.shape[0] // 2 :] = 1
+        return mask
+
+
+class Slow(Fast):
+    """Says it has started, then runs until its process is stopped."""
+
+    def predict(self, rgb, scan, truth=None):
+        Path(os.environ["SIGNAL_TEST_MARKS"], f"slow-{os.getpid()}").write_text("")
+        time.sleep(600)
+        return super().predict(rgb, scan, truth)
+'''
+
+linux_only = pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="finds a driver's workers through /proc")
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    stat = f.read()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                kids.append(int(d))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has exited
+    except OSError:
+        return False
+
+
+def _wait_for(condition, timeout: float = 120.0) -> bool:
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if condition():
+            return True
+        time.sleep(0.2)
+    return condition()
+
+
+def _start_sweep(tmp_path, perceptions: str, shields: str):
+    import subprocess
+    import sys
+
+    (tmp_path / "signal_plugin.py").write_text(SIGNAL_PLUGIN)
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")]),
+        "SIGNAL_TEST_MARKS": str(marks),
+    }
+    cmd = [sys.executable, "-m", "ncl_nav.cli", "benchmark", "safety", "--perceptions", perceptions]
+    cmd += ["--shields", shields, "--episodes", "1", "--domains", "lab", "--max-steps", "8", "--workers", "2"]
+    cmd += ["--out", str(tmp_path / "out")]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return proc, marks
+
+
+def _stop_all(proc, pids) -> None:
+    import signal
+
+    for pid in [proc.pid, *pids]:
+        if _alive(pid):
+            os.kill(pid, signal.SIGKILL)
+    proc.communicate()
+
+
+@linux_only
+@pytest.mark.slow
+def test_a_killed_driver_takes_its_workers_and_resource_tracker_with_it(tmp_path):
+    import signal
+
+    proc, marks = _start_sweep(tmp_path, "signal_plugin:Slow", "mask,lidar")
+    kids = []
+    try:
+        assert _wait_for(lambda: len(list(marks.iterdir())) == 2), "the workers never started their items"
+        kids = _children(proc.pid)
+        assert len(kids) >= 3  # two workers and the resource tracker
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=60)
+        assert _wait_for(lambda: not any(_alive(k) for k in kids), 60), [k for k in kids if _alive(k)]
+    finally:
+        _stop_all(proc, kids)
+
+
+@linux_only
+@pytest.mark.slow
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_a_stopped_driver_keeps_its_finished_configuration_and_stops_its_workers(tmp_path, monkeypatch, signame):
+    import signal
+
+    from ncl_nav.experiments import safety
+
+    proc, marks = _start_sweep(tmp_path, "signal_plugin:Fast,signal_plugin:Slow", "mask")
+    configs = tmp_path / "out" / "configs"
+    kids = []
+    try:
+        assert _wait_for(lambda: len(list(configs.glob("*.json"))) == 1 and any(marks.iterdir()))
+        kids = _children(proc.pid)
+        proc.send_signal(getattr(signal, signame))
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 130 and "ncl-nav: interrupted" in err, err
+        assert _wait_for(lambda: not any(_alive(k) for k in kids), 60), [k for k in kids if _alive(k)]
+        assert "leaked" not in err and not list(configs.glob("*.lock"))
+    finally:
+        _stop_all(proc, kids)
+    assert len(list(configs.glob("*.json"))) == 1
+    # A rerun takes the finished configuration from the store.
+    monkeypatch.syspath_prepend(str(tmp_path))
+    config = safety.SafetyConfig(
+        perceptions=("signal_plugin:Fast",),
+        shields=("mask",),
+        episodes=1,
+        domains="lab",
+        max_steps=8,
+        execution=ExecutionConfig(workers=1),
+        out=str(tmp_path / "out"),
+    )
+    prov = safety.benchmark_safety(config)["provenance"]
+    assert (prov["configurations_run"], prov["configurations_reused"]) == (0, 1)
