@@ -65,8 +65,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             # A script reading the last line of stdout gets the error too, not a stale line.
             print(json.dumps({"error": str(exc)}))
         return 2
-    except KeyboardInterrupt:
-        # Dataset generation resumes where it stopped; other commands start again.
-        print("ncl-nav: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        # Dataset generation and sweeps resume where they stopped; other commands start again.
+        from ncl_nav.experiments.execution import Terminated  # loaded already if a sweep raised it
+
+        terminated = isinstance(exc, Terminated)
+        print(f"ncl-nav: {'terminated' if terminated else 'interrupted'}", file=sys.stderr)
+        return 143 if terminated else 130  # 128 + the signal's number, as a shell reports it
     return 0

@@ -402,7 +402,8 @@ def test_a_stopped_driver_keeps_its_finished_configuration_and_stops_its_workers
         kids = _children(proc.pid)
         proc.send_signal(getattr(signal, signame))
         _, err = proc.communicate(timeout=120)
-        assert proc.returncode == 130 and "ncl-nav: interrupted" in err, err
+        code, word = (143, "terminated") if signame == "SIGTERM" else (130, "interrupted")
+        assert proc.returncode == code and f"ncl-nav: {word}" in err, err
         assert _wait_for(lambda: not any(_alive(k) for k in kids), 60), [k for k in kids if _alive(k)]
         assert "leaked" not in err and not list(configs.glob("*.lock"))
     finally:
