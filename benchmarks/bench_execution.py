@@ -21,7 +21,8 @@ import subprocess
 import time
 from pathlib import Path
 
-from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, run_items, without_timing
+from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, run_items
+from ncl_nav.experiments.store import without_timing
 
 
 def _items(configs: int, episodes: int, max_steps: int) -> list[WorkItem]:

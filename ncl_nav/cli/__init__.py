@@ -67,7 +67,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt as exc:
         # Dataset generation and sweeps resume where they stopped; other commands start again.
-        from ncl_nav.experiments.execution import Terminated  # loaded already if a sweep raised it
+        from ncl_nav.experiments.workers import Terminated  # loaded already if a sweep raised it
 
         terminated = isinstance(exc, Terminated)
         print(f"ncl-nav: {'terminated' if terminated else 'interrupted'}", file=sys.stderr)

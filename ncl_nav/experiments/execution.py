@@ -8,21 +8,9 @@ results **in the items' order**, whatever order they finished in, so a report as
 is the same bytes on one core, a pool or a cluster — provided every item seeds itself from its own
 arguments (none may draw from a shared generator).
 
-With a ``store`` folder, every finished item is written there as it completes (atomically, under a
-digest of its key) and skipped on a rerun: an interrupted sweep loses only the items in flight. What
-is read back is checked — valid JSON, the item's own key, and the sweep's own ``check`` of the
-result (the safety benchmark's: every episode its key asks for) — and a file that fails is named in
-a warning, run again and counted as run, and replaced only once its new result is written.
-
-Two runs sharing a store (two drivers on one ``--out``, on one machine or on a shared mount) share
-the work: a driver takes an advisory lock (``fcntl.flock``) on ``<digest>.lock`` before it starts an
-item and holds it until the result is stored. An item another run holds is passed over and tried
-again every second; once its lock is free it is read from the store (or, if the other run failed or
-died without storing it, run here). Locks are per item, not per store, so two sweeps over different
-configurations on one ``--out`` still run side by side. A driver that dies releases its locks with
-its file descriptors; a released lock file is unlinked by its holder, and a lock is taken only on
-the file still at its path, so no stale lock outlives its run. Where the filesystem has no locks the
-sweep runs unlocked (with one warning).
+With a ``store`` folder, every finished item is written there as it completes and skipped on a
+rerun, and runs sharing a store share the work (:mod:`ncl_nav.experiments.store`): an interrupted
+sweep loses only the items in flight.
 
 A failing item does not stop the others: they finish and are stored, then :class:`SweepError` names
 the failed items (by their :attr:`WorkItem.label`) with their one-line causes and tracebacks. On
@@ -31,9 +19,8 @@ task retries); an exception raised by the item itself is not retried — it woul
 
 Interrupting the driver (SIGINT, or SIGTERM, which is handled the same way while a sweep runs)
 stores every result that has already arrived, stops the items in flight — a local pool's workers
-are killed, Ray tasks cancelled — and raises :class:`KeyboardInterrupt`. A local pool's workers also
-die with their driver when it is killed outright (SIGKILL): each asks Linux for ``SIGKILL`` when
-its parent exits (``PR_SET_PDEATHSIG``), and elsewhere watches its parent from a thread.
+are killed, Ray tasks cancelled — and raises :class:`KeyboardInterrupt`; pool workers die with
+their driver even when it is killed outright (:mod:`ncl_nav.experiments.workers`).
 
 Ray is optional (``pip install -e '.[ray]'``): ``backend="ray"`` connects to ``address``
 (``auto``, ``ray://host:port``, or ``RAY_ADDRESS``) or, without one, starts a local cluster for the
@@ -44,19 +31,13 @@ is put in Ray's object store once (``shared``).
 from __future__ import annotations
 
 import contextlib
-import hashlib
-import importlib
 import json
 import multiprocessing
 import os
-import signal
-import sys
-import threading
 import time
-import traceback
 import warnings
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -64,12 +45,21 @@ from pathlib import Path
 from typing import Any
 
 from envs.config import ConfigError, check_bounds
+from ncl_nav.experiments.store import Check, StoreLocks, key_text, read_stored, save_stored, store_path
+from ncl_nav.experiments.workers import (
+    CRASH,
+    POLL_SECONDS,
+    crash_here,
+    guarded,
+    init_pool,
+    pool_call,
+    resolve,
+    sigterm_interrupts,
+    worker_guarded,
+)
 
 BACKENDS: tuple[str, ...] = ("local", "ray")
 RAY_INSTALL = "Ray is not installed: pip install -e '.[ray]' (or pip install 'ray>=2.9')"
-
-#: Seconds between tries at an item another run holds (and a parentless worker's checks).
-POLL_SECONDS = 1.0
 
 
 @dataclass(frozen=True)
@@ -144,272 +134,6 @@ def _last_line(text: str) -> str:
     return lines[-1].strip() if lines else ""
 
 
-def _cause(exc: BaseException) -> str:
-    """An exception's one line: its type and the first line of its message."""
-    lines = str(exc).strip().splitlines()
-    return f"{type(exc).__qualname__}: {lines[0]}" if lines else type(exc).__qualname__
-
-
-#: Fields a report may differ in between runs of the same sweep: wall times, output paths, the
-#: run's provenance (its command and date) and where it ran (``execution``: backend, workers);
-#: also any ``*per_second*``, ``*_seconds`` and ``*_ms`` figure (rates, adaptation and inference
-#: times).
-TIMING_FIELDS = ("seconds", "paths", "provenance", "execution")
-
-
-def _timing(key: str) -> bool:
-    return key in TIMING_FIELDS or "per_second" in key or key.endswith(("_seconds", "_ms"))
-
-
-def without_timing(obj: Any) -> Any:
-    """A report (nested dicts and lists) less its timing fields (:data:`TIMING_FIELDS`): what
-    must be the same bytes on every backend."""
-    if isinstance(obj, dict):
-        return {k: without_timing(v) for k, v in obj.items() if not (isinstance(k, str) and _timing(k))}
-    if isinstance(obj, list):
-        return [without_timing(v) for v in obj]
-    return obj
-
-
-def key_text(key: Any) -> str:
-    """The canonical JSON of a key (sorted, compact): what the store and errors name an item by."""
-    return json.dumps(key, sort_keys=True, separators=(",", ":"), default=str)
-
-
-def _store_path(store: Path, key: Any) -> Path:
-    return store / f"{hashlib.sha256(key_text(key).encode()).hexdigest()[:24]}.json"
-
-
-#: A sweep's check of a stored result: ``check(key, result)`` is why it cannot be reused, or None.
-Check = Callable[[Any, Any], "str | None"]
-
-
-def read_stored(store: str | Path, key: Any, check: Check | None = None) -> tuple[bool, Any]:
-    """(True, result) of an item in a sweep store; (False, None) where there is none; (False, why)
-    where its file cannot be reused: not JSON (torn or empty), another key's, or failing ``check``."""
-    path = _store_path(Path(store), key)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        return False, None
-    except (OSError, UnicodeDecodeError) as e:
-        return False, f"cannot be read ({e})"
-    if not text.strip():
-        return False, "is empty"
-    try:
-        record = json.loads(text)
-    except json.JSONDecodeError as e:
-        return False, f"is not valid JSON ({e.msg} at character {e.pos}; torn?)"
-    if not isinstance(record, dict) or not {"key", "result"} <= record.keys():
-        return False, "is not a stored item (a JSON object of key and result)"
-    if record["key"] != json.loads(key_text(key)):
-        return False, "holds another item's key"
-    problem = check(record["key"], record["result"]) if check is not None else None
-    return (False, problem) if problem else (True, record["result"])
-
-
-def load_stored(store: str | Path | None, key: Any, check: Check | None = None) -> tuple[bool, Any]:
-    """(found, result) of an item in a sweep store (a stored key must match exactly, and the
-    result pass ``check`` where one is given)."""
-    if store is None:
-        return False, None
-    found, value = read_stored(store, key, check)
-    return (True, value) if found else (False, None)
-
-
-def save_stored(store: str | Path, key: Any, result: Any) -> None:
-    """Write one item's result atomically (a driver killed mid-write leaves the old state)."""
-    path = _store_path(Path(store), key)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")
-    tmp.write_text(json.dumps({"key": json.loads(key_text(key)), "result": result}) + "\n")
-    tmp.replace(path)
-
-
-class _Claims:
-    """Per-item advisory locks on a store (module docstring): :meth:`take` is False while another
-    run holds the item."""
-
-    def __init__(self, store: Path | None):
-        self.store, self.held = store, {}
-        try:
-            import fcntl
-        except ImportError:  # not POSIX: no locks
-            self.fcntl = None
-        else:
-            self.fcntl = fcntl
-
-    def take(self, key: Any) -> bool:
-        if self.store is None or self.fcntl is None:
-            return True
-        path = _store_path(self.store, key).with_suffix(".lock")
-        while True:
-            try:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-            except OSError as e:
-                return self._unlocked(e)
-            try:
-                self.fcntl.flock(fd, self.fcntl.LOCK_EX | self.fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(fd)
-                return False
-            except OSError as e:
-                os.close(fd)
-                return self._unlocked(e)
-            try:
-                mine = os.path.samestat(os.fstat(fd), os.stat(path))
-            except FileNotFoundError:
-                mine = False
-            if mine:
-                break
-            os.close(fd)  # its holder unlinked it on release: lock the file now at the path
-        self.held[key_text(key)] = (fd, path)
-        for stale in path.parent.glob(f"{path.stem}.*.tmp"):  # a killed run's unfinished write
-            stale.unlink(missing_ok=True)
-        return True
-
-    def _unlocked(self, error: OSError) -> bool:
-        warnings.warn(f"{self.store}: no advisory locks here ({error}); runs sharing it may repeat work", stacklevel=3)
-        self.fcntl = None
-        return True
-
-    def release(self, key: Any) -> None:
-        held = self.held.pop(key_text(key), None)
-        if held is not None:
-            fd, path = held
-            with contextlib.suppress(OSError):
-                path.unlink()  # while still held: a waiter that locked the old file sees it is gone
-            os.close(fd)
-
-    def release_all(self) -> None:
-        for fd, path in list(self.held.values()):
-            with contextlib.suppress(OSError):
-                path.unlink()
-            os.close(fd)
-        self.held.clear()
-
-
-def resolve(fn: str) -> Callable:
-    """The function named ``module:function``."""
-    module, _, name = fn.partition(":")
-    if not module or not name:
-        raise ConfigError(f"work item function {fn!r} must be 'module:function'")
-    return getattr(importlib.import_module(module), name)  # a misspelt name is a bug: its traceback
-
-
-def _one_thread() -> None:
-    """A worker process runs its item with one torch thread: several workers with more each would
-    oversubscribe the cores. (In process, the driver's own setting is left alone.)"""
-    import torch
-
-    torch.set_num_threads(1)
-
-
-def _call(fn: str, args: tuple, shared: Any, has_shared: bool) -> Any:
-    f = resolve(fn)
-    return f(shared, *args) if has_shared else f(*args)
-
-
-#: The failure kinds of an item: bad input (a one-line ConfigError) and anything else (a traceback).
-CONFIG, CRASH = "config", "crash"
-
-
-def _guarded(fn: str, args: tuple, shared: Any, has_shared: bool) -> tuple[bool, Any]:
-    """(ok, result) or (False, (kind, message, cause)): an item's exception becomes data, so the
-    others go on; bad input keeps its one line, anything else its traceback (and its one line)."""
-    try:
-        return True, _call(fn, args, shared, has_shared)
-    except ConfigError as e:
-        return False, (CONFIG, str(e), str(e))
-    except Exception as e:  # noqa: BLE001 - reported with its traceback by run_items
-        return False, (CRASH, traceback.format_exc(), _cause(e))
-
-
-def _crash_here(exc: BaseException) -> tuple[bool, Any]:
-    """The failure of an item whose worker was lost (or whose result could not be sent back)."""
-    return False, (CRASH, traceback.format_exc(), _cause(exc))
-
-
-def _worker_guarded(fn: str, args: tuple, shared: Any, has_shared: bool) -> tuple[bool, Any]:
-    _one_thread()
-    return _guarded(fn, args, shared, has_shared)
-
-
-_SHARED: Any = None  # a local pool worker's copy of the sweep's shared input
-_PR_SET_PDEATHSIG = 1  # linux/prctl.h
-
-
-def _die_with_driver(driver: int) -> None:
-    """Make this pool worker die with its driver, even one killed outright (SIGKILL): Linux sends
-    it SIGKILL when its parent exits; elsewhere a thread watches for its parent to change."""
-    armed = False
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
-
-            libc = ctypes.CDLL(None, use_errno=True)
-            zero = ctypes.c_ulong(0)
-            armed = libc.prctl(_PR_SET_PDEATHSIG, ctypes.c_ulong(int(signal.SIGKILL)), zero, zero, zero) == 0
-        except (OSError, AttributeError):
-            armed = False
-    if os.getppid() != driver:  # it died before the signal was armed: nobody will send it
-        os._exit(1)
-    if not armed:
-        threading.Thread(target=_watch_driver, args=(driver,), name="driver-watch", daemon=True).start()
-
-
-def _watch_driver(driver: int) -> None:
-    while os.getppid() == driver:
-        time.sleep(POLL_SECONDS)
-    os._exit(1)  # an orphaned worker's result has nowhere to go
-
-
-def _init_pool(shared: Any, driver: int) -> None:
-    global _SHARED
-    _die_with_driver(driver)
-    # ^C at a terminal reaches the whole process group: the driver alone decides what stops (it
-    # keeps what has arrived and kills the workers). A handler, not SIG_IGN, so that processes an
-    # item starts get the default back when they exec.
-    signal.signal(signal.SIGINT, lambda signum, frame: None)
-    _SHARED = shared
-    _one_thread()
-    # An item's progress bars need no lock shared with other processes; tqdm's default one is a
-    # semaphore, which the resource tracker reports as leaked when an interrupted sweep kills us.
-    from tqdm import tqdm
-
-    tqdm.set_lock(threading.RLock())
-
-
-def _pool_call(fn: str, args: tuple, has_shared: bool) -> tuple[bool, Any]:
-    return _guarded(fn, args, _SHARED, has_shared)  # _init_pool set one thread
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM reached a sweep's driver: handled as ^C (what has arrived is stored, the items in
-    flight are stopped), so a scheduler's or ``kill``'s stop loses no finished item."""
-
-
-@contextlib.contextmanager
-def _sigterm_interrupts() -> Iterator[None]:
-    """While a sweep runs, SIGTERM raises :class:`Terminated` in the driver (once: a second one
-    kills it outright, and its workers with it). Only from the main thread, and only where SIGTERM
-    still has its default action (an application's own handler is left alone)."""
-    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) != signal.SIG_DFL:
-        yield
-        return
-
-    def stop(signum, frame):
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        raise Terminated(f"stopped by {signal.Signals(signum).name}")
-
-    signal.signal(signal.SIGTERM, stop)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-
-
 class _Progress:
     """Items done / total with an ETA on the driver (tqdm), counting items found in the store."""
 
@@ -442,7 +166,7 @@ class _InProcess:
 
     def start(self, i: int) -> None:
         it = self.items[i]
-        self.done.append((i, _guarded(it.fn, it.args, self.shared, self.has_shared)))
+        self.done.append((i, guarded(it.fn, it.args, self.shared, self.has_shared)))
 
     def collect(self, timeout: float | None) -> list:
         done, self.done = self.done, []
@@ -467,7 +191,7 @@ class _Pool:
 
     def _executor(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(
-            self.capacity, mp_context=self.ctx, initializer=_init_pool, initargs=(self.shared, os.getpid())
+            self.capacity, mp_context=self.ctx, initializer=init_pool, initargs=(self.shared, os.getpid())
         )
 
     @property
@@ -477,18 +201,18 @@ class _Pool:
     def start(self, i: int) -> None:
         it = self.items[i]
         try:
-            fut = self.ex.submit(_pool_call, it.fn, it.args, self.has_shared)
+            fut = self.ex.submit(pool_call, it.fn, it.args, self.has_shared)
         except BrokenProcessPool:  # a worker died (its items fail): the items after it get a new pool
             self.ex.shutdown(wait=True)
             self.ex = self._executor()
-            fut = self.ex.submit(_pool_call, it.fn, it.args, self.has_shared)
+            fut = self.ex.submit(pool_call, it.fn, it.args, self.has_shared)
         self.futures[fut] = i
 
     def _outcome(self, fut) -> tuple[bool, Any]:
         try:  # a worker that died (BrokenProcessPool) or an unpicklable result
             return fut.result()
         except Exception as e:  # noqa: BLE001 - the item's failure, reported by run_items
-            return _crash_here(e)
+            return crash_here(e)
 
     def collect(self, timeout: float | None) -> list:
         finished, _ = wait(self.futures, timeout=timeout, return_when=FIRST_COMPLETED)
@@ -518,7 +242,7 @@ class _Ray:
 
     def __init__(self, items, shared, has_shared, config: ExecutionConfig):
         self.ray = ray = connect_ray(config)
-        self.task = ray.remote(num_cpus=1, max_retries=config.max_retries, retry_exceptions=False)(_worker_guarded)
+        self.task = ray.remote(num_cpus=1, max_retries=config.max_retries, retry_exceptions=False)(worker_guarded)
         self.shared_ref = ray.put(shared) if has_shared else None
         self.items, self.has_shared, self.refs = items, has_shared, {}
         self.capacity = max(config.workers, int(ray.cluster_resources().get("CPU", 1)))
@@ -536,7 +260,7 @@ class _Ray:
         try:
             return self.ray.get(ref)
         except Exception as e:  # noqa: BLE001 - a worker lost beyond its retries, reported per item
-            return _crash_here(e)
+            return crash_here(e)
 
     def collect(self, timeout: float | None) -> list:
         ready, _ = self.ray.wait(list(self.refs), num_returns=1, timeout=timeout)
@@ -612,7 +336,7 @@ def run_items(
             reuse(i, value)
             continue
         if value is not None:
-            warnings.warn(f"{_store_path(store, it.key)} ({it.name}) {value}; running it again", stacklevel=2)
+            warnings.warn(f"{store_path(store, it.key)} ({it.name}) {value}; running it again", stacklevel=2)
         todo.append(i)
     failures: dict[str, tuple[str, str, str]] = {}
 
@@ -631,10 +355,10 @@ def run_items(
         if on_result:
             on_result(items[i], value)
 
-    claims = _Claims(store)
+    claims = StoreLocks(store)
     runner = None
     try:
-        with _sigterm_interrupts():
+        with sigterm_interrupts():
             if not todo:
                 pass
             elif config.backend == "ray":
@@ -679,7 +403,7 @@ def run_items(
     return [results[i] for i in range(len(items))]
 
 
-def _drive(todo, runner, claims: _Claims, items, stored, finish) -> None:
+def _drive(todo, runner, claims: StoreLocks, items, stored, finish) -> None:
     """Start ``todo`` on ``runner`` as it has room, each once this run holds its claim (an item
     another run holds is tried again each round, and read from the store once it is free)."""
     queue, held = deque(todo), []

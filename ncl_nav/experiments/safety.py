@@ -24,12 +24,13 @@ from envs.domains import Domain, resolve_domains
 from envs.sensor_presets import SENSOR_PRESETS
 from ncl_nav import MAX_EPISODE_STEPS
 from ncl_nav.experiments.episodes import episode_plan, run_episodes, suite_plan
-from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, key_text, run_items
+from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, run_items
 from ncl_nav.experiments.gauntlet import load_suite
 from ncl_nav.experiments.goals import goal_checks
 from ncl_nav.experiments.provenance import file_sha256, run_record
 from ncl_nav.experiments.reports import write_report
 from ncl_nav.experiments.stats import paired_tests, summarise
+from ncl_nav.experiments.store import key_text
 from ncl_nav.nav.perception import perception_help, resolve_perception
 from ncl_nav.nav.shield import SHIELD_MODES
 from ncl_nav.rl.policy import RANDOM, resolve_policy

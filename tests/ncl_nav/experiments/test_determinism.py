@@ -8,8 +8,8 @@ import json
 import subprocess
 import sys
 
-from ncl_nav.experiments.execution import without_timing
 from ncl_nav.experiments.safety import EvaluateConfig, evaluate
+from ncl_nav.experiments.store import without_timing
 
 # A learned perception (adaptation + forward passes), two short episodes in two novel domains.
 ARGS = {"perception": "ncl", "episodes": 2, "domains": "novel", "seed": 3, "threads": 1, "max_steps": 40}

@@ -8,15 +8,8 @@ import os
 import pytest
 
 from envs.config import ConfigError
-from ncl_nav.experiments.execution import (
-    ExecutionConfig,
-    SweepError,
-    WorkItem,
-    key_text,
-    load_stored,
-    run_items,
-    without_timing,
-)
+from ncl_nav.experiments.execution import ExecutionConfig, SweepError, WorkItem, run_items
+from ncl_nav.experiments.store import key_text, load_stored, without_timing
 
 P = "ncl_nav.experiments.probes"
 

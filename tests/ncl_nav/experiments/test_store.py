@@ -13,18 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from ncl_nav.experiments.execution import (
-    ExecutionConfig,
-    SweepError,
-    WorkItem,
-    _store_path,
-    key_text,
-    load_stored,
-    read_stored,
-    run_items,
-    save_stored,
-    without_timing,
-)
+from ncl_nav.experiments.execution import ExecutionConfig, SweepError, WorkItem, run_items
+from ncl_nav.experiments.store import key_text, load_stored, read_stored, save_stored, store_path, without_timing
 
 P = "ncl_nav.experiments.probes"
 ONE = ExecutionConfig(workers=1)
@@ -53,7 +43,7 @@ def test_a_damaged_store_file_is_run_again_counted_as_run_and_named(tmp_path, te
     calls, items = _counted(tmp_path)
     store = tmp_path / "store"
     run_items(items, ONE, store=store, progress=False)
-    bad = _store_path(store, 1)
+    bad = store_path(store, 1)
     bad.write_text(text)
     tally = {}
     with pytest.warns(UserWarning, match=f"{bad.name} \\(1\\) {problem}.*running it again"):
@@ -83,7 +73,7 @@ def test_a_result_the_sweeps_check_rejects_is_run_again_and_the_check_sees_key_a
 def test_a_damaged_file_stays_until_its_replacement_is_written(tmp_path):
     store = tmp_path / "store"
     items = [WorkItem(s, f"{P}:fail_on", (s, 1)) for s in range(2)]
-    bad = _store_path(store, 1)
+    bad = store_path(store, 1)
     bad.parent.mkdir()
     bad.write_text('{"key": 1, "res')
     with pytest.warns(UserWarning, match="not valid JSON"), pytest.raises(SweepError):
@@ -93,7 +83,7 @@ def test_a_damaged_file_stays_until_its_replacement_is_written(tmp_path):
 
 def _hold(store: Path, key) -> int:
     """Take an item's lock as another run would (a separate open file: flock excludes it too)."""
-    path = _store_path(store, key).with_suffix(".lock")
+    path = store_path(store, key).with_suffix(".lock")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd = os.open(path, os.O_RDWR | os.O_CREAT)
     fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -101,7 +91,7 @@ def _hold(store: Path, key) -> int:
 
 
 def _let_go(store: Path, key, fd: int) -> None:
-    _store_path(store, key).with_suffix(".lock").unlink()
+    store_path(store, key).with_suffix(".lock").unlink()
     os.close(fd)
 
 
