@@ -44,6 +44,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _stdout_gone() -> bool:
+    """Whether stdout's reader went away (``ncl-nav domains | head``): not an error of ours. The
+    write end of a pipe whose reader closed polls as an error (POSIX); then stdout is pointed at the
+    null device, so the interpreter's final flush does not fail again."""
+    import select
+
+    try:
+        fd = sys.stdout.fileno()
+        poller = select.poll()
+        poller.register(fd, select.POLLOUT)
+        gone = any(events & (select.POLLERR | select.POLLHUP) for _, events in poller.poll(0))
+    except (OSError, ValueError, AttributeError):  # no descriptor, or no poll here: not provably ours
+        return False
+    if gone:
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), fd)
+    return gone
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``ncl-nav`` console script; returns the exit status."""
     try:
@@ -54,10 +73,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         func(args)
     except BrokenPipeError:
-        # The reader of stdout went away (`ncl-nav domains | head`): not an error of ours. Point
-        # stdout at the null device so the interpreter's final flush does not fail again.
-        with contextlib.suppress(OSError, ValueError):  # a stdout with no descriptor has no flush to fail
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        if not _stdout_gone():
+            raise  # another pipe (a worker's, a subprocess's): a failure to report, with its traceback
         return 0
     except (ConfigError, OSError) as exc:
         print(f"ncl-nav: error: {exc}", file=sys.stderr)

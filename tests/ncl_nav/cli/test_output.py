@@ -37,3 +37,20 @@ def test_a_reader_that_goes_away_is_not_an_error(tmp_path):
     proc.stdout.close()
     assert proc.wait(timeout=120) == 0
     assert proc.stderr.read() == b""
+
+
+def test_a_broken_pipe_that_is_not_stdout_keeps_its_traceback(monkeypatch):
+    """A worker's or subprocess's pipe breaking is a failure, not a reader that went away."""
+    import argparse
+
+    import pytest
+
+    import ncl_nav.cli as cli
+
+    def boom(args):
+        raise BrokenPipeError(32, "Broken pipe (a worker's)")
+
+    args = argparse.Namespace(json=False, func=boom)
+    monkeypatch.setattr(cli, "build_parser", lambda: argparse.Namespace(parse_args=lambda argv: args))
+    with pytest.raises(BrokenPipeError, match="a worker's"):
+        cli.main([])
