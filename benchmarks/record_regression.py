@@ -7,7 +7,7 @@ trajectory. So the exact values are kept per CPU kind (:func:`ncl_nav.experiment
 and checked only on that kind; elsewhere the test checks the aggregates within their intervals.
 
     python benchmarks/record_regression.py                          # this machine's kind
-    ONEDNN_MAX_CPU_ISA=AVX2 python benchmarks/record_regression.py  # the kind an AVX2 machine is
+    ONEDNN_MAX_CPU_ISA=AVX2 python benchmarks/record_regression.py  # this CPU with oneDNN capped at AVX2
 
 Each run adds (or replaces) its kind's entry in ``tests/data/regression.json``.
 """
@@ -52,6 +52,7 @@ def run(perception: str, setup: dict) -> list[dict]:
 
 
 def main() -> int:
+    """Run the regression episodes and store them under this CPU kind; returns the exit status."""
     from ncl_nav.experiments.provenance import cpu_kind, git_commit
 
     kind = cpu_kind()

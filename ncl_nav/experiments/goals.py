@@ -141,7 +141,7 @@ def goal_lines(checks: Sequence[dict], group: Sequence[str] = ("shield",)) -> li
     if not checks:
         return []
     lines = [
-        "**Goals** (step 3's headline, which the issue sets on the gauntlet with protocol a and the mask shield; "
+        "**Goals** (the benchmark's headline goals, set on the gauntlet with protocol a and the mask shield; "
         "checked on this report's episodes and the paired tests above; *not shown*: within the bound but not "
         "significant, or no contact to compare)",
         "",

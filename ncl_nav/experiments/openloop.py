@@ -102,14 +102,25 @@ def observations(inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 def compute_outputs(inputs: dict[str, np.ndarray], threads: int = 1) -> dict[str, np.ndarray]:
     """Each learned perception's masks on the query frames (after adapting to the support frames)
     and each shipped policy's deterministic actions on the observations."""
-    import gymnasium as gym
     import torch
+
+    import ncl_nav  # noqa: F401
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return _outputs(inputs)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _outputs(inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    import gymnasium as gym
 
     import ncl_nav  # noqa: F401
     from ncl_nav.nav.perception import LEARNED, SupportFrame, make_perception
     from ncl_nav.rl.policy import load_policy
 
-    torch.set_num_threads(threads)
     out: dict[str, np.ndarray] = {}
     for method in LEARNED:
         perception = make_perception(method)

@@ -38,23 +38,28 @@ def git_commit() -> str:
 
 def cpu_kind() -> dict:
     """The kind of CPU a result was computed on, as far as it decides torch's arithmetic: the
-    processor's model (``lscpu``'s "Model name"), torch's ATen vector capability and the oneDNN
+    processor's model name and a digest of its feature flags (both from ``/proc/cpuinfo``, where
+    ``lscpu`` reads them; two hosts that show the same model name may still differ in features,
+    and so in the kernels oneDNN picks), torch's version and ATen vector capability, and the oneDNN
     instruction-set limit (``ONEDNN_MAX_CPU_ISA``; unset, oneDNN takes the processor's best).
     Closed-loop values are only reproducible on the same kind (docs/determinism.md)."""
+    import hashlib
     import os
 
     import torch
 
-    model = platform.processor() or platform.machine()
+    found: dict[str, str] = {}  # the first core's lines: every core of a host is the same kind
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:  # not Linux: the platform's own name for it
+            key, _, value = line.partition(":")
+            found.setdefault(key.strip(), value.strip())
+    except OSError:  # not Linux: the platform's own name for it, and no flags
         pass
+    model = found.get("model name") or platform.processor() or platform.machine()
+    flags = " ".join(sorted((found.get("flags") or found.get("Features") or "").split()))  # x86 / ARM
     return {
         "cpu_model": model,
+        "cpu_flags_sha256": hashlib.sha256(flags.encode()).hexdigest()[:12] if flags else None,
         "torch": torch.__version__,
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "onednn_max_cpu_isa": os.environ.get("ONEDNN_MAX_CPU_ISA"),
