@@ -4,7 +4,7 @@ PyBullet's C module prints ``pybullet build time: ...`` (to stderr in the 3.2 wh
 loads, so every ``ncl-nav`` command, ``--help`` included, would open with it. Both standard streams
 are pointed at the null device at the file-descriptor level while the module loads (C's buffers are
 flushed inside the redirect, so nothing of it comes out later); an import error is still raised.
-Every module of the project takes ``pybullet`` from here.
+Every module of the packages takes ``pybullet`` from here.
 """
 
 from __future__ import annotations
@@ -15,14 +15,18 @@ import sys
 
 
 def _import_quietly():
+    saved: dict[int, int] = {}
     try:
         libc = ctypes.CDLL(None)
         for stream in (sys.stdout, sys.stderr):
             if stream is not None:
                 stream.flush()
         libc.fflush(None)
-        saved = {fd: os.dup(fd) for fd in (1, 2)}
-    except (OSError, AttributeError, ValueError):  # no C library handle or no fds 1/2: nothing to hide
+        for fd in (1, 2):
+            saved[fd] = os.dup(fd)
+    except (OSError, AttributeError, ValueError, TypeError):  # no C library handle (Windows) or no fds
+        for copy in saved.values():
+            os.close(copy)
         import pybullet
 
         return pybullet

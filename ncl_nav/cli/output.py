@@ -6,7 +6,7 @@ import argparse
 from collections.abc import Sequence
 
 from ncl_nav.cli.flags import add_flags
-from ncl_nav.experiments.reports import strict_json
+from ncl_nav.experiments.jsonfiles import strict_json
 
 
 def add_command(sub, name: str, cls: type, func, text: str) -> argparse.ArgumentParser:

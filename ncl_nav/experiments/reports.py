@@ -14,15 +14,13 @@ infinite (no metres driven) — is written as ``null``, so any JSON parser reads
 
 from __future__ import annotations
 
-import json
-import math
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
 
 from ncl_nav.experiments.goals import goal_lines
+from ncl_nav.experiments.jsonfiles import strict_json
 from ncl_nav.experiments.stats import wilson
 
 
@@ -354,26 +352,6 @@ def grouped_bars(groups, legend, title: str, out: str | Path, width: int = 960, 
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out), img)
     return Path(out)
-
-
-def _finite(obj: Any) -> Any:
-    """``obj`` with numpy scalars made Python ones and NaN and ±inf made ``None``."""
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
-def strict_json(obj: Any, indent: int | None = 2, **kwargs) -> str:
-    """``obj`` as strict JSON (RFC 8259, which has no NaN or Infinity): an undefined figure is
-    written as ``null``, which Python reads back as ``None`` and JavaScript's ``JSON.parse`` accepts.
-    ``kwargs`` go to :func:`json.dumps` (``sort_keys``, ``default``)."""
-    return json.dumps(_finite(obj), indent=indent, allow_nan=False, **kwargs)
 
 
 def write_report(report: dict, out: str | Path) -> dict:

@@ -9,8 +9,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ncl_nav.experiments.jsonfiles import strict_json
 from ncl_nav.experiments.provenance import run_record
-from ncl_nav.experiments.reports import strict_json, write_report
+from ncl_nav.experiments.reports import write_report
 from ncl_nav.experiments.safety import add_breakdowns
 from ncl_nav.experiments.stats import summarise
 

@@ -314,7 +314,7 @@ def _row_key(r: dict) -> str:
 
 
 def _write(report: dict, out: str | Path) -> dict:
-    from ncl_nav.experiments.reports import strict_json
+    from ncl_nav.experiments.jsonfiles import strict_json
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

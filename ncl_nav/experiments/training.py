@@ -13,8 +13,8 @@ from pathlib import Path
 from envs.config import ConfigError, check_bounds
 from envs.domains import resolve_domains
 from ncl_nav.experiments.execution import ExecutionConfig, WorkItem, run_items
+from ncl_nav.experiments.jsonfiles import strict_json
 from ncl_nav.experiments.provenance import command_line, git_commit
-from ncl_nav.experiments.reports import strict_json
 from ncl_nav.nav.perception import resolve_perception
 from ncl_nav.rl.config import TrainConfig
 

@@ -296,7 +296,7 @@ def _strict(text: str):
 def test_strict_json_writes_undefined_figures_as_null():
     import numpy as np
 
-    from ncl_nav.experiments.reports import strict_json
+    from ncl_nav.experiments.jsonfiles import strict_json
 
     obj = {"a": float("nan"), "b": [float("inf"), -float("inf"), np.float64("nan")], "c": np.int64(3), "d": 0.5}
     assert _strict(strict_json(obj)) == {"a": None, "b": [None, None, None], "c": 3, "d": 0.5}
