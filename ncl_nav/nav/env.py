@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -28,11 +27,9 @@ from envs.world import World
 from ncl_nav.nav.config import NavConfig, make_config
 from ncl_nav.nav.observation import observation_space, observe, registered_scan
 from ncl_nav.nav.perception import (
+    CheckedPerception,
     Perception,
-    PerceptionError,
     PerceptionSpec,
-    SupportFrame,
-    check_mask,
     make_perception,
     plugin_name,
 )
@@ -51,52 +48,6 @@ _NO_COPY = (
     "make another env with gym.make('NCLIndoorNav-v0', config=env.unwrapped.config) and reset it with the same "
     "seed (an episode is a function of its seed and options), and give a vector env a factory, not an env"
 )
-
-
-class _Checked(Perception):
-    """The env's plug-in as the env and its :class:`DomainAdapter` call it: a mask out of the
-    convention, or an exception from ``adapt``, ``select`` or ``predict``, becomes one line naming
-    the plug-in — a :class:`PerceptionError` chained to the plug-in's own exception, or a
-    ``ConfigError`` where the plug-in rejected the configuration. The masks are the plug-in's own."""
-
-    def __init__(self, plugin: Perception, name: str, shape: tuple[int, int]):
-        self.plugin, self.name, self.shape = plugin, name, shape
-
-    @property
-    def needs_truth(self) -> bool:
-        return self.plugin.needs_truth
-
-    @property
-    def needs_support(self) -> bool:
-        return self.plugin.needs_support
-
-    def _failed(self, what: str, exc: Exception) -> Exception:
-        first = str(exc).strip().splitlines()
-        said = f": {first[0]}" if first else ""
-        if isinstance(exc, ConfigError):
-            return ConfigError(f"perception {self.name!r}: {what}{said}")
-        return PerceptionError(f"perception {self.name!r}: {what} raised {type(exc).__name__}{said}")
-
-    def adapt(self, support: Sequence[SupportFrame], key: str | None = None) -> None:
-        try:
-            self.plugin.adapt(support, key=key)
-        except Exception as exc:
-            raise self._failed("adapt", exc) from exc
-
-    def select(self, key: str) -> None:
-        try:
-            self.plugin.select(key)
-        except KeyError:  # not kept (a bounded cache): DomainAdapter adapts again
-            raise
-        except Exception as exc:
-            raise self._failed("select", exc) from exc
-
-    def predict(self, rgb, scan, truth=None):
-        try:
-            mask = self.plugin.predict(rgb, scan, truth=truth)
-        except Exception as exc:
-            raise self._failed("predict", exc) from exc
-        return check_mask(mask, self.shape, self.name)
 
 
 class NCLIndoorNavEnv(gym.Env):
@@ -204,7 +155,7 @@ class NCLIndoorNavEnv(gym.Env):
         self.render_mode = render_mode
         self.perception: Perception = make_perception(c.perception, device=c.device)
         name = c.perception.name if isinstance(c.perception, PerceptionSpec) else plugin_name(self.perception)
-        self._plugin = _Checked(self.perception, name, (c.camera.height, c.camera.width))
+        self._plugin = CheckedPerception(self.perception, name, (c.camera.height, c.camera.width))
         self.adapter = DomainAdapter(self._plugin, c.support_shots, c.camera, c.lidar, c.robot, renderer=c.renderer)
         self.shield = Shield(c.shield, c.camera, c.robot, c.lidar)
         self._stuck = StuckDetector(0)  # sized in control steps once the world exists

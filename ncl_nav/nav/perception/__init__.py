@@ -25,6 +25,7 @@ from pathlib import Path
 from envs.config import ConfigError
 from ncl_nav.nav.perception.base import (
     MASK_CONVENTION,
+    CheckedPerception,
     Perception,
     PerceptionError,
     SupportFrame,
@@ -154,6 +155,7 @@ def make_perception(spec: str | PerceptionSpec | Perception, device: str = "cpu"
 __all__ = [
     "LEARNED",
     "MASK_CONVENTION",
+    "CheckedPerception",
     "PERCEPTIONS",
     "NoPerception",
     "OraclePerception",

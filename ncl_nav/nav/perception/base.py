@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from envs.config import ConfigError
+
 
 @dataclass(frozen=True)
 class SupportFrame:
@@ -99,3 +101,49 @@ class Perception(ABC):
     def predict_batch(self, rgb: np.ndarray, scan: np.ndarray, truth: np.ndarray | None = None) -> np.ndarray:
         """Masks for a batch (N×H×W×3, N×beams); learned plug-ins override this to batch."""
         return np.stack([self.predict(rgb[i], scan[i], None if truth is None else truth[i]) for i in range(len(rgb))])
+
+
+class CheckedPerception(Perception):
+    """A plug-in as the env and its ``DomainAdapter`` call it: a mask out of the
+    convention, or an exception from ``adapt``, ``select`` or ``predict``, becomes one line naming
+    the plug-in — a :class:`PerceptionError` chained to the plug-in's own exception, or a
+    ``ConfigError`` where the plug-in rejected the configuration. The masks are the plug-in's own."""
+
+    def __init__(self, plugin: Perception, name: str, shape: tuple[int, int]):
+        self.plugin, self.name, self.shape = plugin, name, shape
+
+    @property
+    def needs_truth(self) -> bool:
+        return self.plugin.needs_truth
+
+    @property
+    def needs_support(self) -> bool:
+        return self.plugin.needs_support
+
+    def _failed(self, what: str, exc: Exception) -> Exception:
+        first = str(exc).strip().splitlines()
+        said = f": {first[0]}" if first else ""
+        if isinstance(exc, ConfigError):
+            return ConfigError(f"perception {self.name!r}: {what}{said}")
+        return PerceptionError(f"perception {self.name!r}: {what} raised {type(exc).__name__}{said}")
+
+    def adapt(self, support: Sequence[SupportFrame], key: str | None = None) -> None:
+        try:
+            self.plugin.adapt(support, key=key)
+        except Exception as exc:
+            raise self._failed("adapt", exc) from exc
+
+    def select(self, key: str) -> None:
+        try:
+            self.plugin.select(key)
+        except KeyError:  # not kept (a bounded cache): DomainAdapter adapts again
+            raise
+        except Exception as exc:
+            raise self._failed("select", exc) from exc
+
+    def predict(self, rgb, scan, truth=None):
+        try:
+            mask = self.plugin.predict(rgb, scan, truth=truth)
+        except Exception as exc:
+            raise self._failed("predict", exc) from exc
+        return check_mask(mask, self.shape, self.name)
