@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +44,17 @@ def die_once(seed: int, marker: str) -> int:
         path.write_text(str(os.getpid()))
         os.kill(os.getpid(), signal.SIGKILL)
     return seed + 1000
+
+
+def square_after(seed: int, marker: str, timeout: float = 120.0) -> int:
+    """``seed * seed`` once ``marker`` exists (waiting at most ``timeout`` s): an item that cannot
+    finish before another item has reached a point, whatever order the workers started in."""
+    path, deadline = Path(marker), time.monotonic() + timeout
+    while not path.exists():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{marker} did not appear within {timeout:.0f} s")
+        time.sleep(0.01)
+    return seed * seed
 
 
 def count_calls(seed: int, folder: str) -> int:

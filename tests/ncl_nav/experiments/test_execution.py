@@ -72,8 +72,10 @@ def test_a_failing_item_is_reported_with_its_key_and_traceback_and_the_rest_fini
 
 def test_a_pool_worker_that_dies_fails_its_item_and_the_later_ones_get_a_new_pool(tmp_path):
     marker = tmp_path / "died"
+    # The later items wait for the death (a worker's start-up time would otherwise decide which
+    # items are in flight when it dies).
     items = [WorkItem(0, f"{P}:die_once", (0, str(marker)))] + [
-        WorkItem(s, f"{P}:fail_on", (s, -1)) for s in range(1, 6)
+        WorkItem(s, f"{P}:square_after", (s, str(marker))) for s in range(1, 6)
     ]
     with pytest.raises(SweepError) as e:
         run_items(items, ExecutionConfig(workers=2), store=tmp_path / "store", progress=False)
