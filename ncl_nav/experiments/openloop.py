@@ -104,8 +104,6 @@ def compute_outputs(inputs: dict[str, np.ndarray], threads: int = 1) -> dict[str
     and each shipped policy's deterministic actions on the observations."""
     import torch
 
-    import ncl_nav  # noqa: F401
-
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:

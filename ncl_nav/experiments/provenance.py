@@ -7,7 +7,6 @@ be traced to the command that made it.
 from __future__ import annotations
 
 import datetime
-import json
 import platform
 import sys
 from pathlib import Path
@@ -91,7 +90,9 @@ def file_sha256(path) -> str:
 
 def data_record(root: Path) -> dict:
     """What a provenance record says about a dataset: its generation config and size."""
-    manifest = json.loads((Path(root) / "manifest.json").read_text())
+    from envs.shards import load_manifest
+
+    manifest = load_manifest(root)  # the one validated reader: a broken manifest is one line, not a KeyError
     cfg = manifest["config"]
     w, h = cfg.get("resolution", (160, 120))
     sensors = cfg.get("sensors", "ideal")  # datasets written before the sensor presets had the ideal ones
